@@ -1,0 +1,55 @@
+# Two commands: `make run` and `make test`. Both create .venv with the pinned dependencies when it
+# is missing (or when the requirement files or setup.py/setup.cfg change).
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := run
+
+# The ROS wheels are cp311: prefer python3.11 when it is on PATH.
+PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
+VENV := $(CURDIR)/.venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.stamp
+
+# One random domain per make invocation (override: make test TEST_ROS_DOMAIN_ID=42).
+ifndef TEST_ROS_DOMAIN_ID
+TEST_ROS_DOMAIN_ID := $(shell echo $$((RANDOM % 100 + 1)))
+endif
+
+# The ROS wheels do not set AMENT_PREFIX_PATH themselves.
+RUN_ENV := AMENT_PREFIX_PATH=$(VENV)
+TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) PYTHONHASHSEED=0
+
+.PHONY: venv run test clean distclean
+
+venv: $(STAMP)
+
+# 1. the venv and the pinned dependencies;
+# 2. the package itself, editable (PEP 660: --use-pep517 so that pip never falls back to
+#    `setup.py develop`, which would honour setup.cfg's [develop] script_dir and put the console
+#    scripts in .venv/lib/dipr_ros instead of .venv/bin);
+# 3. what the editable install drops (data_files): the ament index marker and share/dipr_ros, as
+#    symlinks into the repo, so that get_package_share_directory('dipr_ros') works in the venv.
+$(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
+	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install -r requirements-dev.txt
+	$(VPY) -m pip install --no-deps --no-build-isolation --use-pep517 -e .
+	mkdir -p $(VENV)/share/ament_index/resource_index/packages $(VENV)/share/dipr_ros
+	touch $(VENV)/share/ament_index/resource_index/packages/dipr_ros
+	ln -sfn $(CURDIR)/package.xml $(VENV)/share/dipr_ros/package.xml
+	rm -rf $(VENV)/share/dipr_ros/config
+	ln -sfn $(CURDIR)/config $(VENV)/share/dipr_ros/config
+	touch $@
+
+run: venv
+	$(RUN_ENV) $(VENV)/bin/dipr_demo
+
+test: venv
+	$(TEST_ENV) $(VPY) -m pytest -q test
+
+clean:
+	rm -rf build install log .pytest_cache *.egg-info
+	find . -path ./.venv -prune -o -path ./.git -prune -o \
+		\( -name __pycache__ -o -name .pytest_cache \) -type d -print0 | xargs -0 rm -rf
+
+distclean: clean
+	rm -rf $(VENV)

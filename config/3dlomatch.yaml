@@ -1,0 +1,59 @@
+# DIPR preset for indoor RGB-D fragments (3DLoMatch, overlap 10-30 %).
+# Paper values unless noted; the training-free matcher's values were chosen by measurement.
+name: 3dlomatch
+benchmark: 3DLoMatch
+pyramid:
+  voxel_size: 0.025          # level 0 voxel (m); 5 levels: 2.5 ... 40 cm
+  num_levels: 5
+  base_radius: 2.5
+  neighbor_limits: [37, 36, 36, 38, 36]
+  fine_level: 2
+  max_points: 0
+matcher:
+  name: fpfh
+  fpfh:
+    normal_level: 1
+    normal_radius: 0.1
+    feature_radius: 0.4
+    max_neighbors: 64
+    coarse_temperature: 0.1
+    fine_temperature: 0.01
+matching:
+  num_correspondences: 128
+  points_per_patch: 32
+  dual_normalization: false    # off for pooled FPFH (measured: 39 % vs 13 % correct node pairs on KITTI 00)
+lgr:
+  topk: 3
+  score_threshold: 0.01
+  acceptance_radius: 0.1
+  min_local_correspondences: 3
+  num_refinement_steps: 5
+classifier:
+  enabled: true
+  metric: sc
+  sc_distance: 0.1
+  max_correspondences: 1000
+  global_threshold: 150
+  local_thresholds: [15, 25, 35, 45]
+refined_nodes:
+  method: dbscan
+  eps: [0.25, 0.30, 0.35, 0.40]
+  min_pts: 5
+  max_adapt_steps: 10
+  augment_radius: 0.25
+  augment_growth: 1.1
+  max_nodes: 256
+  min_nodes: 5
+icp:
+  voxel_size: 0.025
+  max_correspondence_distance: 0.1
+  max_iterations: 30
+  normal_radius: 0.08
+  convergence: 1.0e-5
+pipeline:
+  max_local_iterations: 4
+  refine: none
+  device: cpu
+  seed: 0
+  min_inliers: 6
+  min_points: 32

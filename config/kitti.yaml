@@ -1,0 +1,59 @@
+# DIPR preset for outdoor spinning LiDAR (KITTI odometry, HDL-64E).
+# Paper values unless noted; the training-free matcher's values were chosen by measurement.
+name: kitti
+benchmark: KITTI
+pyramid:
+  voxel_size: 0.3            # level 0 voxel (m); 6 levels: 0.3 ... 9.6 m
+  num_levels: 6
+  base_radius: 4.25
+  neighbor_limits: [65, 63, 70, 74, 69, 58]
+  fine_level: 2
+  max_points: 0
+matcher:
+  name: fpfh
+  fpfh:
+    normal_level: 1
+    normal_radius: 1.2
+    feature_radius: 4.8
+    max_neighbors: 64
+    coarse_temperature: 0.1
+    fine_temperature: 0.01
+matching:
+  num_correspondences: 256
+  points_per_patch: 64
+  dual_normalization: false    # off for pooled FPFH (measured: 39 % vs 13 % correct node pairs on KITTI 00)
+lgr:
+  topk: 2
+  score_threshold: 0.01
+  acceptance_radius: 1.2         # paper 0.6 (learned); = fine voxel for FPFH
+  min_local_correspondences: 3
+  num_refinement_steps: 5
+classifier:
+  enabled: true
+  metric: sc
+  sc_distance: 0.3
+  max_correspondences: 1000
+  global_threshold: 30
+  local_thresholds: [10, 0, -10]
+refined_nodes:
+  method: dbscan
+  eps: [3.0, 3.0, 3.0]
+  min_pts: 5
+  max_adapt_steps: 10
+  augment_radius: 0.25
+  augment_growth: 1.1
+  max_nodes: 256
+  min_nodes: 5
+icp:
+  voxel_size: 0.3
+  max_correspondence_distance: 1.0
+  max_iterations: 30
+  normal_radius: 1.0
+  convergence: 1.0e-5
+pipeline:
+  max_local_iterations: 2
+  refine: none
+  device: cpu
+  seed: 0
+  min_inliers: 6
+  min_points: 32

@@ -1,0 +1,304 @@
+"""Typed configuration: dataclasses, named presets from config/*.yaml, validation at the boundary."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import sys
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from .errors import ConfigError
+
+PRESETS = ("kitti", "3dmatch", "3dlomatch")
+
+
+def _f(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
+    """A dataclass field with range / choice metadata checked by `from_dict`."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc}
+    if isinstance(default, list):
+        return field(default_factory=lambda d=default: list(d), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class PyramidConfig:
+    """Deeper Sampling voxel pyramid."""
+    voxel_size: float = _f(0.3, lo=0.0, lo_open=True, doc="level-0 voxel (m); each level doubles it")
+    num_levels: int = _f(6, lo=3, hi=8, doc="pyramid depth (KITTI 6, 3DMatch 5)")
+    base_radius: float = _f(4.25, lo=0.0, lo_open=True, doc="neighbour radius in voxels of the level")
+    neighbor_limits: list = _f([65, 63, 70, 74, 69, 58], doc="max neighbours per level")
+    fine_level: int = _f(2, lo=0, hi=7, doc="level whose points form the patches (paper: 2)")
+    max_points: int = _f(0, lo=0, doc="random subsample of level 0 beyond this count (0 = off)")
+
+
+@dataclass
+class FPFHConfig:
+    """Training-free matcher: FPFH at fine points, pooled FPFH at nodes."""
+    normal_level: int = _f(1, lo=0, hi=7, doc="pyramid level used to estimate normals")
+    normal_radius: float = _f(1.2, lo=0.0, lo_open=True, doc="normal estimation radius (m)")
+    feature_radius: float = _f(4.8, lo=0.0, lo_open=True, doc="FPFH support radius (m)")
+    max_neighbors: int = _f(64, lo=4, hi=512, doc="neighbours per FPFH histogram")
+    coarse_temperature: float = _f(0.1, lo=0.0, lo_open=True,
+                                   doc="node similarity exp(-d^2 / T) on unit descriptors")
+    fine_temperature: float = _f(0.05, lo=0.0, lo_open=True,
+                                 doc="dual-softmax temperature of patch point scores")
+
+
+@dataclass
+class MatcherConfig:
+    """Which descriptors feed the basic matching module."""
+    name: str = _f("fpfh", choices=("fpfh",), doc="matcher (fpfh = training-free)")
+    fpfh: FPFHConfig = field(default_factory=FPFHConfig)
+
+
+@dataclass
+class MatchingConfig:
+    """Coarse node matching and point-to-node patches."""
+    num_correspondences: int = _f(256, lo=1, hi=4096, doc="global top-k node correspondences")
+    points_per_patch: int = _f(64, lo=4, hi=512, doc="K fine points per node patch")
+    dual_normalization: bool = _f(True, doc="dual normalisation of node scores")
+
+
+@dataclass
+class LGRConfig:
+    """Local-to-Global Registration."""
+    topk: int = _f(2, lo=1, hi=16, doc="mutual top-k inside each patch pair")
+    score_threshold: float = _f(0.05, lo=0.0, hi=1.0, doc="minimum point-match score")
+    acceptance_radius: float = _f(0.6, lo=0.0, lo_open=True, doc="inlier radius (m)")
+    min_local_correspondences: int = _f(3, lo=3, doc="correspondences for a patch hypothesis")
+    num_refinement_steps: int = _f(5, lo=0, hi=50, doc="re-weighted global Procrustes steps")
+
+
+@dataclass
+class ClassifierConfig:
+    """SC Classifier: global exit threshold N_g and local stop thresholds N_l^i."""
+    enabled: bool = _f(True, doc="early exit on; off runs every local stage")
+    metric: str = _f("sc", choices=("sc", "inlier_ratio"), doc="exit metric")
+    sc_distance: float = _f(0.05, lo=0.0, lo_open=True, doc="hard SC length tolerance (m)")
+    max_correspondences: int = _f(1000, lo=10, hi=10000, doc="cap on correspondences scored")
+    global_threshold: float = _f(30.0, doc="N_g: exit after the global stage at or above this")
+    local_thresholds: list = _f([10.0, 0.0, -10.0], doc="N_l^i: stop when the score drops more")
+
+
+@dataclass
+class RefinedNodesConfig:
+    """Refined Nodes: adaptive DBSCAN, centroids, neighbourhood augmentation."""
+    method: str = _f("dbscan", choices=("dbscan", "random", "average"), doc="node selection")
+    eps: list = _f([3.0, 3.0, 3.0], doc="DBSCAN radius per local iteration (m)")
+    min_pts: int = _f(5, lo=1, doc="DBSCAN density threshold")
+    max_adapt_steps: int = _f(10, lo=0, hi=100, doc="bound on the adaptive eps / minPts loop")
+    augment_radius: float = _f(0.25, lo=0.0, lo_open=True, doc="initial augmentation radius (m)")
+    augment_growth: float = _f(1.1, lo=1.0, lo_open=True, doc="radius growth per step")
+    max_nodes: int = _f(256, lo=1, hi=4096, doc="cap on refined nodes")
+    min_nodes: int = _f(5, lo=1, doc="stop the local loop below this many nodes")
+
+
+@dataclass
+class ICPConfig:
+    """Optional point-to-plane ICP seeded by the pipeline's transform."""
+    voxel_size: float = _f(0.3, lo=0.0, lo_open=True, doc="ICP voxel (m)")
+    max_correspondence_distance: float = _f(1.0, lo=0.0, lo_open=True, doc="max pair distance (m)")
+    max_iterations: int = _f(30, lo=1, hi=500, doc="Gauss-Newton iterations")
+    normal_radius: float = _f(1.0, lo=0.0, lo_open=True, doc="normal radius on the target (m)")
+    convergence: float = _f(1e-5, lo=0.0, lo_open=True, doc="stop when the update is below this")
+
+
+@dataclass
+class PipelineConfig:
+    """Dynamic iteration and run-time options."""
+    max_local_iterations: int = _f(2, lo=0, hi=8, doc="local stages after the global one")
+    refine: str = _f("none", choices=("none", "icp"), doc="final refinement")
+    device: str = _f("cpu", choices=("cpu", "cuda", "auto"), doc="torch device for dense stages")
+    seed: int = _f(0, lo=0, doc="seed of every random choice")
+    min_inliers: int = _f(6, lo=3, doc="fewer inliers in the kept stage = failed")
+    min_points: int = _f(32, lo=4, doc="fewer fine points in a cloud = input error")
+
+
+@dataclass
+class DiprConfig:
+    """The whole configuration of one registration setup."""
+    name: str = _f("kitti", doc="preset name")
+    benchmark: str = _f("KITTI", choices=("KITTI", "3DMatch", "3DLoMatch", "LiDAR"),
+                        doc="success rule used by evaluations")
+    pyramid: PyramidConfig = field(default_factory=PyramidConfig)
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    lgr: LGRConfig = field(default_factory=LGRConfig)
+    classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
+    refined_nodes: RefinedNodesConfig = field(default_factory=RefinedNodesConfig)
+    icp: ICPConfig = field(default_factory=ICPConfig)
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (YAML/JSON-serialisable)."""
+        return dataclasses.asdict(self)
+
+    def validate(self) -> "DiprConfig":
+        """Cross-field checks; returns self or raises ConfigError naming the key."""
+        p = self.pyramid
+        if len(p.neighbor_limits) != p.num_levels:
+            raise ConfigError(f"pyramid.neighbor_limits: {len(p.neighbor_limits)} values for "
+                              f"pyramid.num_levels = {p.num_levels}; expected one per level")
+        if any((not isinstance(v, int)) or v < 1 for v in p.neighbor_limits):
+            raise ConfigError("pyramid.neighbor_limits: expected positive integers")
+        if not p.fine_level < p.num_levels - 1:
+            raise ConfigError(f"pyramid.fine_level = {p.fine_level}: must be below the last "
+                              f"level ({p.num_levels - 1}), which holds the coarse nodes")
+        f = self.matcher.fpfh
+        if f.normal_level >= p.num_levels:
+            raise ConfigError(f"matcher.fpfh.normal_level = {f.normal_level}: pyramid has "
+                              f"{p.num_levels} levels")
+        it = self.pipeline.max_local_iterations
+        if len(self.refined_nodes.eps) < it:
+            raise ConfigError(f"refined_nodes.eps: {len(self.refined_nodes.eps)} values, "
+                              f"pipeline.max_local_iterations = {it} needs at least {it}")
+        if any(not isinstance(e, (int, float)) or e <= 0 for e in self.refined_nodes.eps):
+            raise ConfigError("refined_nodes.eps: expected positive numbers")
+        if len(self.classifier.local_thresholds) < it:
+            raise ConfigError(f"classifier.local_thresholds: {len(self.classifier.local_thresholds)}"
+                              f" values, pipeline.max_local_iterations = {it} needs at least {it}")
+        if any(not isinstance(e, (int, float)) for e in self.classifier.local_thresholds):
+            raise ConfigError("classifier.local_thresholds: expected numbers")
+        return self
+
+
+def _check_value(key: str, value, f: dataclasses.Field, typ):
+    meta = f.metadata
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true/false, got {value!r}")
+    elif typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+    elif typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        value = float(value)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+    elif typ is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        value = list(value)
+    if meta.get("choices") and value not in meta["choices"]:
+        raise ConfigError(f"{key}: {value!r} is not one of {list(meta['choices'])}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        op = ">" if meta.get("lo_open") else ">="
+        raise ConfigError(f"{key}: {value!r} is out of range, expected {op} {lo}"
+                          + (f" and <= {hi}" if hi is not None else ""))
+    if hi is not None and value > hi:
+        raise ConfigError(f"{key}: {value!r} is out of range, expected <= {hi}")
+    return value
+
+
+T = typing.TypeVar("T")
+
+
+def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
+    """Build dataclass `cls` from a nested dict; unknown keys and bad values raise ConfigError."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"unknown key '{prefix}{unknown[0]}'; known keys: {sorted(fields)}")
+    kwargs = {}
+    for name, value in data.items():
+        f, typ = fields[name], hints[name]
+        key = prefix + name
+        if dataclasses.is_dataclass(typ):
+            kwargs[name] = from_dict(typ, value, key + ".")
+        else:
+            kwargs[name] = _check_value(key, value, f, typ)
+    return cls(**kwargs)
+
+
+def _merge(base: dict, over: dict, prefix: str = "") -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v, prefix + k + ".")
+        else:
+            out[k] = v
+    return out
+
+
+def _dotted_to_nested(overrides: dict) -> dict:
+    nested: dict = {}
+    for key, value in overrides.items():
+        parts = key.split(".")
+        cur = nested
+        for p in parts[:-1]:
+            cur = cur.setdefault(p, {})
+        cur[parts[-1]] = value
+    return nested
+
+
+def config_dirs() -> list[Path]:
+    """Where preset YAML files are looked up, in order."""
+    dirs = []
+    env = os.environ.get("DIPR_CONFIG_DIR")
+    if env:
+        dirs.append(Path(env))
+    dirs.append(Path(__file__).resolve().parents[2] / "config")  # source checkout
+    try:  # colcon / ament install
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(Path(get_package_share_directory("dipr_ros")) / "config")
+    except Exception:  # noqa: BLE001 - ament is optional for the core
+        pass
+    dirs.append(Path(sys.prefix) / "share" / "dipr_ros" / "config")
+    return dirs
+
+
+def preset_path(name: str) -> Path:
+    """Path of preset `name`'s YAML file."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset '{name}'; expected one of {list(PRESETS)}")
+    for d in config_dirs():
+        p = d / f"{name}.yaml"
+        if p.is_file():
+            return p
+    raise ConfigError(f"preset file {name}.yaml not found in {[str(d) for d in config_dirs()]}")
+
+
+def load_yaml(path: str | os.PathLike) -> dict:
+    """Read a YAML mapping, with errors that name the file."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def load_config(preset: str | os.PathLike | dict | DiprConfig = "kitti",
+                overrides: dict | None = None) -> DiprConfig:
+    """A validated DiprConfig from a preset name, a YAML path, a dict or a config.
+
+    `overrides` is a nested dict or dotted keys ({"pipeline.max_local_iterations": 0}).
+    """
+    if isinstance(preset, DiprConfig):
+        data = preset.to_dict()
+    elif isinstance(preset, dict):
+        data = preset
+    elif str(preset) in PRESETS:
+        data = load_yaml(preset_path(str(preset)))
+    elif Path(preset).suffix in (".yaml", ".yml"):
+        data = load_yaml(preset)
+    else:
+        raise ConfigError(f"unknown preset '{preset}'; expected one of {list(PRESETS)} "
+                          f"or a .yaml file")
+    if overrides:
+        data = _merge(data, _dotted_to_nested(overrides))
+    return from_dict(DiprConfig, data).validate()

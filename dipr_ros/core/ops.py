@@ -1,0 +1,117 @@
+"""Point operations: voxel-grid barycentres, padded radius / k-NN neighbours, normals."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import InputError
+
+
+def as_points(points, name: str = "points") -> np.ndarray:
+    """`points` as a C-contiguous float64 (N, 3) array (finiteness not checked) or InputError."""
+    try:
+        arr = np.asarray(points)
+    except Exception as exc:  # noqa: BLE001 - any conversion failure is a bad input
+        raise InputError(f"{name}: cannot be read as an array ({exc})") from exc
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating)
+                                   or np.issubdtype(arr.dtype, np.integer)):
+        raise InputError(f"{name}: expected a numeric (N, 3) array, got dtype {arr.dtype}")
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InputError(f"{name}: expected shape (N, 3), got {arr.shape}")
+    return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+def validate_points(points, name: str = "points", min_points: int = 1) -> np.ndarray:
+    """`points` as float64 (N, 3), all finite, at least `min_points` rows, or InputError saying why."""
+    arr = as_points(points, name)
+    if arr.shape[0] < min_points:
+        raise InputError(f"{name}: {arr.shape[0]} points, at least {min_points} needed")
+    if not np.isfinite(arr).all():
+        raise InputError(f"{name}: contains NaN or Inf coordinates; drop them first "
+                         f"(e.g. points[np.isfinite(points).all(1)])")
+    return arr
+
+
+def finite_points(points: np.ndarray) -> np.ndarray:
+    """Rows of an (N, 3) array whose coordinates are all finite."""
+    points = np.asarray(points)
+    return points[np.isfinite(points).all(axis=1)]
+
+
+def voxel_grid(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """One point per occupied voxel, at the barycentre of the points in it.
+
+    points: (N, 3) -> (M, 3) float64, M <= N; output order is deterministic (sorted voxel keys).
+    """
+    if voxel_size <= 0:
+        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    if len(points) == 0:
+        return np.zeros((0, 3), dtype=np.float64)
+    coords = np.floor(points / voxel_size).astype(np.int64)  # (N, 3)
+    coords -= coords.min(axis=0)
+    dims = coords.max(axis=0) + 1
+    keys = (coords[:, 0] * dims[1] + coords[:, 1]) * dims[2] + coords[:, 2]  # (N,)
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    out = np.empty((len(counts), 3), dtype=np.float64)
+    for d in range(3):
+        out[:, d] = np.bincount(inverse, weights=points[:, d], minlength=len(counts))
+    out /= counts[:, None]
+    return out
+
+
+def radius_neighbors(tree: cKDTree, queries: np.ndarray, radius: float, limit: int) -> np.ndarray:
+    """Indices of up to `limit` support points within `radius` of each query, nearest first.
+
+    Missing neighbours are padded with the support size N (the "shadow" point).
+    tree over (N, 3) support; queries: (M, 3) -> (M, limit) int64.
+    """
+    if limit <= 0:
+        raise ValueError(f"limit must be > 0, got {limit}")
+    n = tree.n
+    if n == 0 or len(queries) == 0:
+        return np.full((len(queries), limit), n, dtype=np.int64)
+    k = min(limit, n)
+    _, idx = tree.query(queries, k=k, distance_upper_bound=radius, workers=-1)
+    idx = np.asarray(idx, dtype=np.int64).reshape(len(queries), k)
+    if k < limit:
+        idx = np.concatenate([idx, np.full((len(queries), limit - k), n, dtype=np.int64)], axis=1)
+    return idx
+
+
+def knn(tree: cKDTree, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k nearest support points of each query: distances (M, k) and indices (M, k)."""
+    k_eff = min(k, tree.n)
+    dist, idx = tree.query(queries, k=k_eff, workers=-1)
+    return (np.asarray(dist, dtype=np.float64).reshape(len(queries), k_eff),
+            np.asarray(idx, dtype=np.int64).reshape(len(queries), k_eff))
+
+
+def estimate_normals(support: np.ndarray, tree: cKDTree, queries: np.ndarray, radius: float,
+                     max_neighbors: int = 32, viewpoint=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """PCA normals at `queries` from support points within `radius`, oriented towards `viewpoint`.
+
+    Returns normals (M, 3) and a validity mask (M,) (False where fewer than 3 neighbours exist;
+    those normals are set to the direction to the viewpoint).
+    """
+    idx = radius_neighbors(tree, queries, radius, max_neighbors)  # (M, K)
+    n = len(support)
+    mask = idx < n  # (M, K)
+    padded = np.concatenate([support, np.zeros((1, 3))], axis=0)
+    nb = padded[idx]  # (M, K, 3)
+    cnt = mask.sum(axis=1)  # (M,)
+    safe = np.maximum(cnt, 1)[:, None]
+    mean = (nb * mask[..., None]).sum(axis=1) / safe  # (M, 3)
+    centred = (nb - mean[:, None, :]) * mask[..., None]  # (M, K, 3)
+    cov = np.einsum("mki,mkj->mij", centred, centred) / safe[..., None]  # (M, 3, 3)
+    _, vecs = np.linalg.eigh(cov)
+    normals = vecs[:, :, 0]  # eigenvector of the smallest eigenvalue, (M, 3)
+    to_view = np.asarray(viewpoint, dtype=np.float64)[None, :] - queries  # (M, 3)
+    flip = (normals * to_view).sum(axis=1) < 0
+    normals[flip] *= -1.0
+    valid = cnt >= 3
+    if not valid.all():
+        fallback = to_view[~valid]
+        norm = np.linalg.norm(fallback, axis=1, keepdims=True)
+        normals[~valid] = np.where(norm > 0, fallback / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
+    return normals, valid

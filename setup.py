@@ -1,0 +1,38 @@
+"""ament_python packaging of dipr_ros (built by colcon, or installed editable into .venv by make)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE_NAME = 'dipr_ros'
+VERSION = '0.1.0'
+
+# The one list of executables. test/test_package_layout.py reads it with ast, so keep it a
+# literal list of 'name = module:function' strings.
+CONSOLE_SCRIPTS = [
+    'dipr_eval = dipr_ros.tools.eval:main',
+    'dipr_demo = dipr_ros.tools.demo:main',
+]
+
+setup(
+    name=PACKAGE_NAME,
+    version=VERSION,
+    packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'benchmarks.*']),
+    # Patterns that match nothing are ignored, so these are safe before any weights exist.
+    package_data={PACKAGE_NAME: ['weights/*.pt', '*.yaml']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
+        ('share/' + PACKAGE_NAME, ['package.xml']),
+        ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
+    ],
+    # Runtime dependencies are pinned in requirements.txt (pip) and declared in package.xml (rosdep).
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='DIPR maintainers',
+    maintainer_email='dipr-maintainers@example.com',
+    description='DIPR point cloud registration (AAAI 2025) for ROS 2 Jazzy, with a ROS-free core.',
+    license='Apache-2.0',
+    # Not tests_require: with it, `colcon test` collects 0 tests.
+    extras_require={'test': ['pytest']},
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)
