@@ -16,12 +16,12 @@ matcher:
     normal_radius: 0.1
     feature_radius: 0.4
     max_neighbors: 64
-    coarse_temperature: 0.1
+    coarse_temperature: 0.03   # dual-normalised exp(-d^2/T) on unit Hellinger-FPFH node descriptors
     fine_temperature: 0.01
 matching:
-  num_correspondences: 128
+  num_correspondences: 1024  # paper 128 (learned); FPFH nodes need more hypotheses (sim RR 83 % vs 17 %)
   points_per_patch: 32
-  dual_normalization: false    # off for pooled FPFH (measured: 39 % vs 13 % correct node pairs on KITTI 00)
+  dual_normalization: true
 lgr:
   topk: 3
   score_threshold: 0.01

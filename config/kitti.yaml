@@ -16,12 +16,12 @@ matcher:
     normal_radius: 1.2
     feature_radius: 4.8
     max_neighbors: 64
-    coarse_temperature: 0.1
+    coarse_temperature: 0.03   # dual-normalised exp(-d^2/T) on unit Hellinger-FPFH node descriptors
     fine_temperature: 0.01
 matching:
-  num_correspondences: 256
+  num_correspondences: 512   # paper 256 (learned); FPFH node matching needs more hypotheses (sim RR 99 % vs 97 %)
   points_per_patch: 64
-  dual_normalization: false    # off for pooled FPFH (measured: 39 % vs 13 % correct node pairs on KITTI 00)
+  dual_normalization: true
 lgr:
   topk: 2
   score_threshold: 0.01
@@ -34,10 +34,10 @@ classifier:
   sc_distance: 0.3
   max_correspondences: 1000
   global_threshold: 30
-  local_thresholds: [10, 0, -10]
+  local_thresholds: [10, 0, -10, -20]   # paper {10, 0, -10}; a 4th for the 0-4 ablation
 refined_nodes:
   method: dbscan
-  eps: [3.0, 3.0, 3.0]
+  eps: [3.0, 3.0, 3.0, 3.0]
   min_pts: 5
   max_adapt_steps: 10
   augment_radius: 0.25

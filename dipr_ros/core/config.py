@@ -144,7 +144,7 @@ class DiprConfig:
         if len(p.neighbor_limits) != p.num_levels:
             raise ConfigError(f"pyramid.neighbor_limits: {len(p.neighbor_limits)} values for "
                               f"pyramid.num_levels = {p.num_levels}; expected one per level")
-        if any((not isinstance(v, int)) or v < 1 for v in p.neighbor_limits):
+        if any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in p.neighbor_limits):
             raise ConfigError("pyramid.neighbor_limits: expected positive integers")
         if not p.fine_level < p.num_levels - 1:
             raise ConfigError(f"pyramid.fine_level = {p.fine_level}: must be below the last "
@@ -157,14 +157,20 @@ class DiprConfig:
         if len(self.refined_nodes.eps) < it:
             raise ConfigError(f"refined_nodes.eps: {len(self.refined_nodes.eps)} values, "
                               f"pipeline.max_local_iterations = {it} needs at least {it}")
-        if any(not isinstance(e, (int, float)) or e <= 0 for e in self.refined_nodes.eps):
-            raise ConfigError("refined_nodes.eps: expected positive numbers")
+        if not all(_is_number(e) and 0 < e < float("inf") for e in self.refined_nodes.eps):
+            raise ConfigError(f"refined_nodes.eps: {self.refined_nodes.eps}: expected finite "
+                              f"positive numbers")
         if len(self.classifier.local_thresholds) < it:
             raise ConfigError(f"classifier.local_thresholds: {len(self.classifier.local_thresholds)}"
                               f" values, pipeline.max_local_iterations = {it} needs at least {it}")
-        if any(not isinstance(e, (int, float)) for e in self.classifier.local_thresholds):
-            raise ConfigError("classifier.local_thresholds: expected numbers")
+        if not all(_is_number(e) and abs(e) < float("inf") for e in self.classifier.local_thresholds):
+            raise ConfigError(f"classifier.local_thresholds: {self.classifier.local_thresholds}: "
+                              f"expected finite numbers")
         return self
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _check_value(key: str, value, f: dataclasses.Field, typ):
@@ -206,7 +212,8 @@ T = typing.TypeVar("T")
 def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
     """Build dataclass `cls` from a nested dict; unknown keys and bad values raise ConfigError."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix or 'config'}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got "
+                          f"{type(data).__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))

@@ -68,10 +68,21 @@ def _patch_procrustes(ref_pts, src_pts, weights, eps=1e-8):
     return T
 
 
+def _inlier_counts(hyps, src, ref, r2, chunk):
+    """Correspondences within sqrt(r2) under each of H transforms: (H,)."""
+    counts = []
+    for start in range(0, len(hyps), chunk):
+        h = hyps[start:start + chunk]
+        res = transform_torch(src[None].expand(len(h), -1, -1), h) - ref[None]
+        counts.append(((res ** 2).sum(-1) < r2).sum(dim=1))
+    return torch.cat(counts)
+
+
 def local_to_global_registration(ref_knn_points: torch.Tensor, src_knn_points: torch.Tensor,
                                  ref_knn_masks: torch.Tensor, src_knn_masks: torch.Tensor,
                                  score_mat: torch.Tensor, cfg: LGRConfig,
-                                 max_hypotheses_chunk: int = 64) -> LGRResult:
+                                 max_hypotheses_chunk: int = 64, prescore_correspondences: int = 2048,
+                                 rescore_hypotheses: int = 16) -> LGRResult:
     """LGR over C patch pairs.
 
     ref_knn_points / src_knn_points (C, K, 3), masks (C, K), score_mat (C, K, K) in [0, 1].
@@ -92,13 +103,15 @@ def local_to_global_registration(ref_knn_points: torch.Tensor, src_knn_points: t
     weights = (score_mat * corr)[good]
     hyps = _patch_procrustes(ref_knn_points[good], src_knn_points[good], weights)  # (H, 4, 4)
     r2 = cfg.acceptance_radius ** 2
-    counts = []
-    for start in range(0, len(hyps), max_hypotheses_chunk):
-        h = hyps[start:start + max_hypotheses_chunk]
-        res = transform_torch(src_corr[None].expand(len(h), -1, -1), h) - ref_corr[None]
-        counts.append(((res ** 2).sum(-1) < r2).sum(dim=1))
-    counts = torch.cat(counts)  # (H,)
-    best = hyps[int(counts.argmax())]
+    # preemptive scoring: all hypotheses on an evenly strided subset, the best few on everything
+    stride = max(1, len(scores) // prescore_correspondences)
+    counts = _inlier_counts(hyps, src_corr[::stride], ref_corr[::stride], r2, max_hypotheses_chunk)
+    if stride > 1:
+        top = counts.topk(min(rescore_hypotheses, len(hyps))).indices
+        full = _inlier_counts(hyps[top], src_corr, ref_corr, r2, max_hypotheses_chunk)
+        best = hyps[top[int(full.argmax())]]
+    else:
+        best = hyps[int(counts.argmax())]
     T = best
     inliers = ((transform_torch(src_corr, T) - ref_corr) ** 2).sum(-1) < r2
     for _ in range(cfg.num_refinement_steps):

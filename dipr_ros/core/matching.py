@@ -37,7 +37,8 @@ def coarse_matching(ref_feats: torch.Tensor, src_feats: torch.Tensor, ref_masks:
     """Top-k node correspondences from unit node descriptors.
 
     ref_feats (M, D), src_feats (N, D) L2-normalised; masks drop nodes with empty patches.
-    s_ij = exp(-||f_i - f_j||^2 / T), dual-normalised s_ij^2 / (sum_k s_ik * sum_k s_kj).
+    s_ij = exp(-||f_i - f_j||^2 / T), dual-normalised s_ij^2 / (sum_k s_ik * sum_k s_kj) (in the log
+    domain, so small temperatures do not underflow).
     Returns ref_idx (C,), src_idx (C,), scores (C,) with C = min(k, valid pairs).
     """
     ref_valid = torch.nonzero(ref_masks, as_tuple=True)[0]
@@ -46,14 +47,13 @@ def coarse_matching(ref_feats: torch.Tensor, src_feats: torch.Tensor, ref_masks:
         empty = torch.zeros(0, dtype=torch.long, device=ref_feats.device)
         return empty, empty, torch.zeros(0, dtype=ref_feats.dtype, device=ref_feats.device)
     rf, sf = ref_feats[ref_valid], src_feats[src_valid]
-    sq = (2.0 - 2.0 * rf @ sf.T).clamp(min=0.0)  # (M', N')
-    scores = torch.exp(-(sq - sq.min()) / temperature)
-    if dual_normalization:
-        scores = (scores / scores.sum(dim=1, keepdim=True)) * (scores / scores.sum(dim=0, keepdim=True))
-    k = min(num_correspondences, scores.numel())
-    top, flat = scores.flatten().topk(k)
-    ncol = scores.shape[1]
-    return ref_valid[flat // ncol], src_valid[flat % ncol], top
+    log_s = -(2.0 - 2.0 * rf @ sf.T).clamp(min=0.0) / temperature  # (M', N') log s_ij
+    if dual_normalization:  # log of s_ij^2 / (sum_k s_ik * sum_k s_kj), stable for any T
+        log_s = 2.0 * log_s - log_s.logsumexp(dim=1, keepdim=True) - log_s.logsumexp(dim=0, keepdim=True)
+    k = min(num_correspondences, log_s.numel())
+    top, flat = log_s.flatten().topk(k)  # ranked in the log domain: no ties from underflow
+    ncol = log_s.shape[1]
+    return ref_valid[flat // ncol], src_valid[flat % ncol], top.exp()
 
 
 def dual_softmax_scores(ref_patch_feats: torch.Tensor, src_patch_feats: torch.Tensor,

@@ -55,12 +55,14 @@ def weighted_dbscan(points: np.ndarray, weights: np.ndarray, eps: float, min_pts
     core_idx = np.nonzero(core)[0]
     _, relabel = np.unique(comp[core_idx], return_inverse=True)
     labels[core_idx] = relabel
-    # border points join the cluster of their first core neighbour (by index order)
-    border = ~core[rows] & core[cols]
+    # a border point joins the cluster of the first core point (by index) whose ball holds it
+    border = core[rows] & ~core[cols]
     if border.any():
-        b_rows, b_cols = rows[border], cols[border]
-        first = np.unique(b_rows, return_index=True)[1]
-        labels[b_rows[first]] = labels[b_cols[first]]
+        b_core, b_pts = rows[border], cols[border]
+        order = np.lexsort((b_core, b_pts))
+        b_core, b_pts = b_core[order], b_pts[order]
+        first = np.unique(b_pts, return_index=True)[1]
+        labels[b_pts[first]] = labels[b_core[first]]
     return labels
 
 

@@ -15,7 +15,7 @@ from typing import Optional, Union
 
 import numpy as np
 
-from .scene import Scene, raycast, surface_properties
+from .scene import Hits, Scene, raycast, surface_properties
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ def scan(scene: Scene, pose, model: Union[str, LidarModel] = "hdl64",
     r = hits.t + noise
     valid = np.isfinite(hits.t) & keep_draw & (r >= model.min_range) & (r <= model.max_range)
     idx = np.nonzero(valid)[0]
-    sub_hits = type(hits)(hits.t[idx], hits.kind[idx], hits.index[idx])
+    sub_hits = Hits(hits.t[idx], hits.kind[idx], hits.index[idx])
     p_world = origin + hits.t[idx, None] * dirs_w[idx]  # (N, 3)
     normals, refl = surface_properties(scene, p_world, sub_hits)
     cos_inc = np.abs(np.sum(normals * dirs_w[idx], axis=1))

@@ -142,7 +142,8 @@ class Ground:
     @staticmethod
     def flat(z: float = 0.0, refl: float = 0.3) -> "Ground":
         """A horizontal plane at height ``z``."""
-        return Ground(Profile1D.constant(z), Profile1D.constant(0.0), refl_road=refl, refl_side=refl)
+        return Ground(Profile1D.constant(z), Profile1D.constant(0.0), refl_road=refl,
+                      refl_side=refl)
 
     def height(self, x, y) -> np.ndarray:
         """Ground height at ``(x, y)``."""
@@ -409,7 +410,8 @@ def _hit_ellipsoids(el: Ellipsoids, o, d, t_min, t_max):
 
 def _azimuth_bounds_boxes(bx: Boxes, o, t_max):
     """Range-culled box indices and the azimuth interval (mid, half) of each footprint."""
-    keep = np.nonzero(np.linalg.norm(bx.center - o, axis=1) - np.linalg.norm(bx.half, axis=1) <= t_max)[0]
+    gap = np.linalg.norm(bx.center - o, axis=1) - np.linalg.norm(bx.half, axis=1)
+    keep = np.nonzero(gap <= t_max)[0]
     ctr, half, yaw = bx.center[keep], bx.half[keep], bx.yaw[keep]
     c, s = np.cos(yaw), np.sin(yaw)
     rel = o[:2] - ctr[:, :2]  # (K, 2)
@@ -418,8 +420,9 @@ def _azimuth_bounds_boxes(bx: Boxes, o, t_max):
     inside = (np.abs(lx) <= half[:, 0] + 1e-6) & (np.abs(ly) <= half[:, 1] + 1e-6)
     sx = np.array([1.0, 1.0, -1.0, -1.0])
     sy = np.array([1.0, -1.0, 1.0, -1.0])
-    cx = ctr[:, 0:1] + c[:, None] * sx * half[:, 0:1] - s[:, None] * sy * half[:, 1:2] - o[0]  # (K, 4)
-    cyy = ctr[:, 1:2] + s[:, None] * sx * half[:, 0:1] + c[:, None] * sy * half[:, 1:2] - o[1]
+    ax, ay = sx * half[:, 0:1], sy * half[:, 1:2]  # (K, 4) local corner offsets
+    cx = ctr[:, 0:1] + c[:, None] * ax - s[:, None] * ay - o[0]  # (K, 4)
+    cyy = ctr[:, 1:2] + s[:, None] * ax + c[:, None] * ay - o[1]
     centre_az = np.arctan2(ctr[:, 1] - o[1], ctr[:, 0] - o[0])
     rel_az = _wrap(np.arctan2(cyy, cx) - centre_az[:, None])
     lo, hi = rel_az.min(axis=1), rel_az.max(axis=1)
@@ -460,7 +463,8 @@ def raycast(scene: Scene, origin, dirs, t_max: float, t_min: float = 1e-6,
 
     families = []  # (kind, primitives, keep, mid, half, hit_fn)
     if len(scene.boxes):
-        families.append((KIND_BOX, scene.boxes, *_azimuth_bounds_boxes(scene.boxes, o, t_max), _hit_boxes))
+        families.append((KIND_BOX, scene.boxes, *_azimuth_bounds_boxes(scene.boxes, o, t_max),
+                         _hit_boxes))
     if len(scene.cylinders):
         cy = scene.cylinders
         hz = 0.5 * (cy.z1 - cy.z0)
@@ -469,9 +473,9 @@ def raycast(scene: Scene, origin, dirs, t_max: float, t_min: float = 1e-6,
             cy.xy, cy.radius, np.hypot(cy.radius, hz), c3, o, t_max), _hit_cylinders))
     if len(scene.ellipsoids):
         el = scene.ellipsoids
-        families.append((KIND_ELLIPSOID, el, *_azimuth_bounds_round(
-            el.center[:, :2], el.radii[:, :2].max(axis=1), el.radii.max(axis=1), el.center, o, t_max),
-            _hit_ellipsoids))
+        bounds = _azimuth_bounds_round(el.center[:, :2], el.radii[:, :2].max(axis=1),
+                                       el.radii.max(axis=1), el.center, o, t_max)
+        families.append((KIND_ELLIPSOID, el, *bounds, _hit_ellipsoids))
 
     az = np.arctan2(d[:, 1], d[:, 0])
     n_sec = int(np.clip(n // max(rays_per_sector, 1), 1, 1440))
@@ -529,11 +533,13 @@ def surface_properties(scene: Scene, points, hits: Hits):
         bx, k = scene.boxes, hits.index[m]
         c, s = np.cos(bx.yaw[k]), np.sin(bx.yaw[k])
         rel = p[m] - bx.center[k]
-        local = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]])
+        local = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1],
+                                 rel[:, 2]])
         axis = np.argmax(np.abs(local) / bx.half[k], axis=1)
         nl = np.zeros_like(local)
         nl[np.arange(len(k)), axis] = np.sign(local[np.arange(len(k)), axis])
-        normals[m] = np.column_stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1], nl[:, 2]])
+        normals[m] = np.column_stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1],
+                                      nl[:, 2]])
         refl[m] = bx.refl[k]
     m = hits.kind == KIND_CYLINDER
     if np.any(m):
@@ -582,8 +588,9 @@ class _Builder:
         c, s = np.cos(yaw), np.sin(yaw)
         lx = np.array([0.0, hx, hx, -hx, -hx])
         ly = np.array([0.0, hy, -hy, hy, -hy])
-        z = self.ground.height(cx + c * lx - s * ly, cy + s * lx + c * ly) if self.ground is not None \
-            else np.zeros(5)
+        if self.ground is None:
+            return 0.0, 0.0
+        z = self.ground.height(cx + c * lx - s * ly, cy + s * lx + c * ly)
         return float(z.min()), float(z.max())
 
     def local_box(self, frame, lx, ly, z0, z1, hx, hy, refl):
@@ -628,8 +635,10 @@ def _street_ground(rng: np.random.Generator, length: float, road: dict) -> Groun
     lines = np.array([[0.0, 0.07, rng.uniform(8.0, 12.0), 0.35],
                       [mark_left, 0.06, 0.0, 1.0],
                       [mark_right, 0.06, 0.0, 1.0]])
-    return Ground(px, py, refl_road=float(rng.uniform(0.08, 0.15)), refl_side=float(rng.uniform(0.2, 0.3)),
-                  road_y=(-wl, wr), lines=lines, refl_line=float(rng.uniform(0.55, 0.75)))
+    refl_road, refl_side, refl_line = (float(v) for v in rng.uniform([0.08, 0.2, 0.55],
+                                                                      [0.15, 0.3, 0.75]))
+    return Ground(px, py, refl_road=refl_road, refl_side=refl_side, road_y=(-wl, wr), lines=lines,
+                  refl_line=refl_line)
 
 
 def _add_building(b: _Builder, rng, cx, cy, hx, hy, yaw, height, storey, facade):
@@ -648,7 +657,8 @@ def _add_building(b: _Builder, rng, cx, cy, hx, hy, yaw, height, storey, facade)
         w = hx * rng.uniform(0.5, 0.9)
         ox = rng.uniform(-(hx - w), hx - w)
         extra = rng.uniform(3.0, 9.0)
-        b.local_box(frame, ox, -facade * inset / 2.0 + 0.0, top - 0.01, top + extra, w, hy - inset / 2.0, refl)
+        b.local_box(frame, ox, -facade * inset / 2.0, top - 0.01, top + extra, w,
+                    hy - inset / 2.0, refl)
     if rng.random() < 0.3:  # roof structures
         for _ in range(rng.integers(1, 4)):
             w, dpt = rng.uniform(0.6, 2.0, 2)
@@ -669,22 +679,26 @@ def _add_building(b: _Builder, rng, cx, cy, hx, hy, yaw, height, storey, facade)
             for lx in xs:
                 if count < 14 and rng.random() < 0.6:
                     z0 = base + k * storey
-                    b.local_box(frame, lx, fy + facade * dpt / 2.0, z0, z0 + 1.05, w, dpt / 2.0, refl * 0.8)
+                    b.local_box(frame, lx, fy + facade * dpt / 2.0, z0, z0 + 1.05, w,
+                                dpt / 2.0, refl * 0.8)
                     count += 1
     if rng.random() < 0.3:  # ground-floor awning
         w, dpt = hx * rng.uniform(0.3, 0.9), rng.uniform(1.2, 2.0)
         z0 = base + rng.uniform(2.6, 3.2)
-        b.local_box(frame, rng.uniform(-(hx - w), hx - w), fy + facade * dpt / 2.0, z0, z0 + rng.uniform(0.1, 0.25),
-                    w, dpt / 2.0, float(rng.uniform(0.3, 0.8)))
+        lx, thick = rng.uniform(-(hx - w), hx - w), rng.uniform(0.1, 0.25)
+        b.local_box(frame, lx, fy + facade * dpt / 2.0, z0, z0 + thick, w, dpt / 2.0,
+                    float(rng.uniform(0.3, 0.8)))
     if rng.random() < 0.35:  # entrance steps
         w, dpt = rng.uniform(1.0, 1.6), rng.uniform(0.6, 1.0)
         lx = rng.uniform(-(hx - w), hx - w)
         for step in range(int(rng.integers(1, 3))):
             ext = dpt * (2 - step) / 2.0
-            b.local_box(frame, lx, fy + facade * ext / 2.0, z_lo - 0.5, base + 0.16 * (step + 1), w, ext / 2.0, 0.3)
+            b.local_box(frame, lx, fy + facade * ext / 2.0, z_lo - 0.5, base + 0.16 * (step + 1),
+                        w, ext / 2.0, 0.3)
     if rng.random() < 0.3:  # cornice
         prot = rng.uniform(0.3, 0.6)
-        b.local_box(frame, 0.0, fy + facade * prot / 2.0, top - rng.uniform(0.4, 0.8), top, hx, prot / 2.0, refl)
+        z0 = top - rng.uniform(0.4, 0.8)
+        b.local_box(frame, 0.0, fy + facade * prot / 2.0, z0, top, hx, prot / 2.0, refl)
 
 
 def _add_building_row(b: _Builder, rng, side, y_front, x0, x1, gaps, depth, heights, front=True):
@@ -760,7 +774,8 @@ def _add_tree(b: _Builder, rng, x, y):
     b.cylinder(x, y, z - 0.5, z + h + 0.3, r, float(rng.uniform(0.3, 0.5)))
     rx, ry, rz = rng.uniform(1.2, 3.0), rng.uniform(1.2, 3.0), rng.uniform(1.2, 2.8)
     refl = float(rng.uniform(0.35, 0.6))
-    b.ellipsoid(x + rng.uniform(-0.3, 0.3), y + rng.uniform(-0.3, 0.3), z + h + 0.7 * rz, rx, ry, rz, refl)
+    ox, oy = rng.uniform(-0.3, 0.3, 2)
+    b.ellipsoid(x + ox, y + oy, z + h + 0.7 * rz, rx, ry, rz, refl)
     if rng.random() < 0.3:
         b.ellipsoid(x, y, z + h + 1.6 * rz, 0.6 * rx, 0.6 * ry, 0.7 * rz, refl)
 
@@ -803,7 +818,8 @@ def _add_sidewalk_furniture(b: _Builder, rng, side, w, s, x0, x1, gaps):
         if not free(x):
             pass
         elif u < 0.35:
-            b.box(x, y, z - 0.1, z + rng.uniform(0.8, 1.1), 0.3, 0.3, float(rng.uniform(-0.5, 0.5)), 0.5)
+            h, yaw = rng.uniform(0.8, 1.1), float(rng.uniform(-0.5, 0.5))
+            b.box(x, y, z - 0.1, z + h, 0.3, 0.3, yaw, 0.5)
         elif u < 0.6:
             hw = rng.uniform(0.8, 1.1)
             b.box(x, y, z + 0.4, z + 0.47, hw, 0.22, 0.0, 0.35)
@@ -835,7 +851,8 @@ def _add_bushes_and_walls(b: _Builder, rng, side, y_back, x0, x1, alleys, gaps):
                 g0 = rng.uniform(a0, a1 - 1.0)
                 for lo, hi in ((a0, g0), (g0 + 1.0, a1)):
                     if hi - lo > 0.3:
-                        b.box((lo + hi) / 2.0, y, z_lo - 0.5, z_top, (hi - lo) / 2.0, 0.12, 0.0, 0.3)
+                        b.box((lo + hi) / 2.0, y, z_lo - 0.5, z_top, (hi - lo) / 2.0, 0.12,
+                              0.0, 0.3)
             else:
                 b.box((a0 + a1) / 2.0, y, z_lo - 0.5, z_top, (a1 - a0) / 2.0, 0.12, 0.0, 0.3)
     n_walls = int(rng.integers(1, 4))
@@ -861,7 +878,8 @@ def make_street_scene(seed: int, length: float = 300.0, width: float = 80.0) -> 
     """
     rng = np.random.default_rng(seed)
     road = dict(half_left=float(rng.uniform(6.5, 8.5)), half_right=float(rng.uniform(6.5, 8.5)),
-                sidewalk_left=float(rng.uniform(2.5, 5.0)), sidewalk_right=float(rng.uniform(2.5, 5.0)),
+                sidewalk_left=float(rng.uniform(2.5, 5.0)),
+                sidewalk_right=float(rng.uniform(2.5, 5.0)),
                 curb_left=float(rng.uniform(0.1, 0.18)), curb_right=float(rng.uniform(0.1, 0.18)))
     ground = _street_ground(rng, length, road)
     b = _Builder(ground)
@@ -873,7 +891,9 @@ def make_street_scene(seed: int, length: float = 300.0, width: float = 80.0) -> 
         wc = rng.uniform(12.0, 18.0)
         cross.append((xc - wc / 2.0, xc + wc / 2.0, int(rng.choice([-1, 1, 0]))))  # 0: both sides
     half_width = width / 2.0
-    for side, w, s in ((-1, road["half_left"], road["sidewalk_left"]), (1, road["half_right"], road["sidewalk_right"])):
+    sides = ((-1, road["half_left"], road["sidewalk_left"]),
+             (1, road["half_right"], road["sidewalk_right"]))
+    for side, w, s in sides:
         gaps = [(g0, g1) for g0, g1, gs in cross if gs in (0, side)]
         y_front = w + s
         alleys = _add_building_row(b, rng, side, y_front, x0, x1, gaps, (8.0, 16.0), (2, 9))
@@ -884,7 +904,8 @@ def make_street_scene(seed: int, length: float = 300.0, width: float = 80.0) -> 
         xc = x0 + rng.uniform(0.0, 6.0)
         while xc < x1:  # parked cars
             if rng.random() < 0.6 and not any(g[0] - 3.0 <= xc <= g[1] + 3.0 for g in gaps):
-                heading = float(rng.normal(0.0, np.deg2rad(2.0)) + (np.pi if rng.random() < 0.5 else 0.0))
+                flip = np.pi if rng.random() < 0.5 else 0.0
+                heading = float(rng.normal(0.0, np.deg2rad(2.0)) + flip)
                 xc += _add_car(b, rng, xc, side * (w - 1.15 + rng.normal(0.0, 0.1)), heading)
                 xc += rng.uniform(0.8, 3.0)
             else:

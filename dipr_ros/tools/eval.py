@@ -14,7 +14,7 @@ from ..core.config import PRESETS
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate, preset_for_benchmark
 from ..core.pipeline import DiprPipeline
-from .datasets import PairSample, read_pairs
+from .datasets import PairSample, read_samples
 
 
 def ablation_overrides(matcher: str | None = None, max_iterations: int | None = None,
@@ -121,7 +121,8 @@ def format_table(report: dict) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dipr_eval", description=__doc__.strip() + " Prints a table and "
                                 "optionally writes JSON (per-pair rows and a per-dataset summary).")
-    p.add_argument("pairs", nargs="+", help="pairs.json files (or their folders)")
+    p.add_argument("pairs", nargs="+", help="pairs.json files (or their folders), or simulated sets "
+                   "sim:lidar:N[:SEED] / sim:rgbd:N[:SEED]")
     p.add_argument("--preset", choices=PRESETS, help="preset for every pair (default: by benchmark)")
     p.add_argument("--matcher", choices=("fpfh",), help="matcher override")
     p.add_argument("--max-iterations", type=int, help="max local iterations (0-8)")
@@ -141,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ov = ablation_overrides(args.matcher, args.max_iterations, args.no_classifier,
                                 args.node_selection, args.refine, args.device, args.set)
-        samples = [s for path in args.pairs for s in read_pairs(path)]
+        samples = [s for spec in args.pairs for s in read_samples(spec)]
         report = evaluate_samples(samples, args.preset, ov, args.repeat)
     except (DiprError, ValueError, OSError) as exc:
         print(f"dipr_eval: error: {exc}", file=sys.stderr)

@@ -1,0 +1,206 @@
+"""dipr_ros.core.matchers.fpfh: FPFH descriptors (Rusu et al. 2009, PCL pair features)."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from conftest import random_transform, sample_rectangle, sample_sphere, structured_scene, transform_points
+from dipr_ros.core.matchers.fpfh import DIM, NUM_BINS, fpfh
+from dipr_ros.core.ops import estimate_normals, voxel_grid
+
+RADIUS = 2.0
+MAX_NB = 48
+
+
+@pytest.fixture(scope="module")
+def cloud():
+    """Voxelised structured scene with normals oriented to a viewpoint above the scene."""
+    pts = voxel_grid(structured_scene(seed=0, n_points=10000), 0.5)
+    vp = np.array([0.0, 0.0, 10.0])
+    normals, _ = estimate_normals(pts, cKDTree(pts), pts, 1.0, 32, vp)
+    desc = fpfh(pts, normals, pts, normals, RADIUS, MAX_NB, queries_are_surface=True)
+    return pts, normals, vp, desc
+
+
+# ---------------------------------------------------------------------------------------------
+# independent reference (float64, per pair, PCL's computePairFeatures)
+
+def _pair(p1, n1, p2, n2):
+    d = p2 - p1
+    f4 = np.linalg.norm(d)
+    d = d / f4
+    a1, a2 = n1 @ d, n2 @ d
+    if np.arccos(min(abs(a1), 1.0)) > np.arccos(min(abs(a2), 1.0)):
+        n1, n2, d, f3 = n2, n1, -d, -a2
+    else:
+        f3 = a1
+    v = np.cross(d, n1)
+    v /= np.linalg.norm(v)
+    w = np.cross(n1, v)
+    f2 = v @ n2
+    f1 = np.arctan2(w @ n2, n1 @ n2)
+    return f1, f2, f3
+
+
+def _bins(f1, f2, f3):
+    b1 = min(int(np.floor(NUM_BINS * (f1 + np.pi) / (2 * np.pi))), NUM_BINS - 1)
+    b2 = min(int(np.floor(NUM_BINS * (f2 + 1) * 0.5)), NUM_BINS - 1)
+    b3 = min(int(np.floor(NUM_BINS * (f3 + 1) * 0.5)), NUM_BINS - 1)
+    return max(b1, 0), max(b2, 0), max(b3, 0)
+
+
+def _neighbours(surface, p, radius, limit):
+    d = np.linalg.norm(surface - p, axis=1)
+    inside = np.nonzero(d < radius)[0]
+    inside = inside[np.argsort(d[inside], kind="stable")][:limit]
+    keep = d[inside] > 1e-6
+    return inside[keep], d[inside][keep]
+
+
+def _spfh_ref(p, n, surface, normals, radius, limit):
+    idx, dist = _neighbours(surface, p, radius, limit)
+    h = np.zeros(DIM)
+    for j in idx:
+        b1, b2, b3 = _bins(*_pair(p, n, surface[j], normals[j]))
+        h[b1] += 1
+        h[NUM_BINS + b2] += 1
+        h[2 * NUM_BINS + b3] += 1
+    return h * (100.0 / max(len(idx), 1)), idx, dist
+
+
+def _fpfh_ref(q, nq, surface, normals, radius, limit):
+    own, idx, dist = _spfh_ref(q, nq, surface, normals, radius, limit)
+    agg = np.zeros(DIM)
+    for j, dj in zip(idx, dist):
+        s, _, _ = _spfh_ref(surface[j], normals[j], surface, normals, radius, limit)
+        agg += s / dj
+    out = (own + agg / max(len(idx), 1)).reshape(3, NUM_BINS)
+    out *= 100.0 / out.sum(1, keepdims=True)
+    return out.reshape(-1)
+
+
+# ---------------------------------------------------------------------------------------------
+
+def test_shape_and_three_histograms_of_100(cloud):
+    pts, normals, _, d = cloud
+    assert d.shape == (len(pts), 33) and d.dtype == np.float32
+    assert (d >= 0).all()
+    np.testing.assert_allclose(d.reshape(-1, 3, 11).sum(-1), 100.0, rtol=1e-5)
+
+
+def test_matches_independent_reference(cloud):
+    pts, normals, _, _ = cloud
+    rng = np.random.default_rng(0)
+    q = rng.choice(len(pts), size=5, replace=False)
+    d = fpfh(pts[q], normals[q], pts, normals, RADIUS, MAX_NB)
+    ref = np.stack([_fpfh_ref(pts[i], normals[i], pts, normals, RADIUS, MAX_NB) for i in q])
+    l1 = np.abs(d - ref).sum(1)
+    # float32 vs float64 may flip a pair across a bin edge now and then; nothing more
+    assert np.median(l1) < 1e-3, l1
+    assert l1.max() < 5.0, l1
+
+
+def test_plane_puts_all_mass_in_the_middle_bins():
+    """Coplanar points with equal normals: f1 = f2 = f3 = 0 for every pair -> bin 5 of each."""
+    rng = np.random.default_rng(1)
+    pts = sample_rectangle(rng, (-3, -3, 0), (6, 0, 0), (0, 6, 0), 3000)
+    normals = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    q = np.nonzero(np.linalg.norm(pts[:, :2], axis=1) < 1.0)[0][:20]
+    d = fpfh(pts[q], normals[q], pts, normals, 1.0, 64)
+    expected = np.zeros(33)
+    expected[[5, 16, 27]] = 100.0
+    np.testing.assert_allclose(d, np.tile(expected, (len(q), 1)), atol=1e-3)
+
+
+def test_rigid_invariance(cloud):
+    pts, normals, vp, d = cloud
+    rng = np.random.default_rng(2)
+    T = random_transform(rng, max_translation=10.0)
+    p2, vp2 = transform_points(pts, T), transform_points(vp[None], T)[0]
+    n2, _ = estimate_normals(p2, cKDTree(p2), p2, 1.0, 32, vp2)
+    np.testing.assert_allclose(n2, normals @ T[:3, :3].T, atol=1e-5)
+    d2 = fpfh(p2, n2, p2, n2, RADIUS, MAX_NB, queries_are_surface=True)
+    l1 = np.abs(d - d2).sum(1)
+    other = np.abs(d - d[rng.permutation(len(d))]).sum(1)
+    assert l1.mean() < 0.5, l1.mean()
+    assert np.quantile(l1, 0.99) < 2.0
+    assert other.mean() > 50 * max(l1.mean(), 1e-3)
+
+
+def test_flipped_normals_change_the_descriptor(cloud):
+    """The descriptor depends on normal orientation (so the invariance test can fail)."""
+    pts, normals, _, d = cloud
+    rng = np.random.default_rng(3)
+    flip = np.where(rng.uniform(size=len(pts)) < 0.5, -1.0, 1.0)[:, None]
+    d2 = fpfh(pts, normals * flip, pts, normals * flip, RADIUS, MAX_NB, queries_are_surface=True)
+    assert np.abs(d - d2).sum(1).mean() > 20
+
+
+def test_queries_are_surface_matches_general_path(cloud):
+    pts, normals, _, _ = cloud
+    part = pts[:, 0] < -4.0  # a smaller cloud of its own: one corner of the scene
+    p, n = pts[part], normals[part]
+    a = fpfh(p, n, p, n, RADIUS, MAX_NB, queries_are_surface=True)
+    b = fpfh(p, n, p, n, RADIUS, MAX_NB, queries_are_surface=False)
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    # a given tree and a subset of the queries give the same rows
+    sub = np.arange(0, len(p), 5)
+    c = fpfh(p[sub], n[sub], p, n, RADIUS, MAX_NB, surface_tree=cKDTree(p))
+    np.testing.assert_allclose(a[sub], c, atol=1e-4)
+
+
+def test_queries_off_the_surface_use_surface_neighbours(cloud):
+    """A subset of queries gets exactly the rows of the full computation."""
+    pts, normals, _, full = cloud
+    sub = np.arange(0, len(pts), 7)
+    part = fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB)
+    np.testing.assert_allclose(part, full[sub], atol=1e-4)
+
+
+def _corner(rng, n, size=3.0):
+    """Three orthogonal faces meeting at the origin; the query lies on the floor near the corner."""
+    a = sample_rectangle(rng, (0, 0, 0), (size, 0, 0), (0, size, 0), n)
+    b = sample_rectangle(rng, (0, 0, 0), (size, 0, 0), (0, 0, size), n)
+    c = sample_rectangle(rng, (0, 0, 0), (0, size, 0), (0, 0, size), n)
+    pts = np.concatenate([a, b, c])
+    nrm = np.concatenate([np.tile([0, 0, 1.0], (n, 1)), np.tile([0, 1.0, 0], (n, 1)),
+                          np.tile([1.0, 0, 0], (n, 1))])
+    return pts, nrm, np.array([0.3, 0.3, 0.0]), np.array([0, 0, 1.0])
+
+
+def _plane(rng, n):
+    pts = sample_rectangle(rng, (-3, -3, 0), (6, 0, 0), (0, 6, 0), n)
+    return pts, np.tile([0, 0, 1.0], (n, 1)), np.zeros(3), np.array([0, 0, 1.0])
+
+
+def _sphere(rng, n, r=1.0):
+    pts = sample_sphere(rng, (0, 0, 0), r, n)
+    return pts, pts / r, np.array([0.0, 0.0, r]), np.array([0, 0, 1.0])
+
+
+def _desc_at(pts, nrm, q, nq, noise_rng):
+    """FPFH at the query q (normal nq) over the noisy surface with its true normals."""
+    pts = pts + noise_rng.normal(scale=0.005, size=pts.shape)
+    return fpfh(q[None], nq[None], pts, nrm, 0.8, 128)[0]
+
+
+def test_distinct_geometry_is_distinguishable():
+    descs = {}
+    # about 50 points / m^2, so that the whole 0.8 m support is used (no neighbour truncation)
+    for kind, make, n in (("plane", _plane, 1800), ("corner", _corner, 450), ("sphere", _sphere, 630)):
+        descs[kind] = [_desc_at(*make(np.random.default_rng(s), n), np.random.default_rng(100 + s))
+                       for s in range(2)]
+    within = max(np.abs(v[0] - v[1]).sum() for v in descs.values())
+    kinds = list(descs)
+    between = min(np.abs(descs[a][i] - descs[b][j]).sum()
+                  for ai, a in enumerate(kinds) for b in kinds[ai + 1:]
+                  for i in range(2) for j in range(2))
+    assert between > 3 * within, (between, within)
+    assert between > 40.0
+
+
+def test_isolated_query_gives_finite_descriptor():
+    pts = np.array([[0.0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0.1, 0.1, 0.01]])
+    nrm = np.tile([0, 0, 1.0], (4, 1))
+    d = fpfh(np.array([[50.0, 50, 50]]), np.array([[0, 0, 1.0]]), pts, nrm, 0.5, 8)
+    assert d.shape == (1, 33) and np.isfinite(d).all()

@@ -1,0 +1,202 @@
+"""dipr_ros.core.lgr: mutual top-k, patch hypotheses, global re-weighted refinement."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from conftest import random_transform, structured_scene, transform_points
+from dipr_ros.core.config import LGRConfig
+from dipr_ros.core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
+from dipr_ros.core.lgr import local_to_global_registration, mutual_topk_correspondences
+from dipr_ros.core.ops import voxel_grid
+
+
+def _t(x, dtype=torch.float64):
+    return torch.as_tensor(np.asarray(x), dtype=dtype)
+
+
+# ---------------------------------------------------------------------------------------------
+# mutual top-k
+
+def _brute_mutual(S, rm, sm, k, thr):
+    C, KR, KS = S.shape
+    out = np.zeros_like(S, dtype=bool)
+    for c in range(C):
+        for i in range(KR):
+            row_top = set(np.argsort(-S[c, i])[:min(k, KS)])
+            for j in range(KS):
+                col_top = set(np.argsort(-S[c, :, j])[:min(k, KR)])
+                out[c, i, j] = (j in row_top and i in col_top and rm[c, i] and sm[c, j]
+                                and S[c, i, j] > thr)
+    return out
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_mutual_topk_against_brute_force(k):
+    rng = np.random.default_rng(0)
+    C, KR, KS = 4, 9, 7  # non-square on purpose
+    S = rng.uniform(size=(C, KR, KS))
+    rm = rng.uniform(size=(C, KR)) > 0.2
+    sm = rng.uniform(size=(C, KS)) > 0.2
+    S = S * rm[:, :, None] * sm[:, None, :]  # padding scores are zero, as the matchers produce
+    got = mutual_topk_correspondences(_t(S), _t(rm, torch.bool), _t(sm, torch.bool), k, 0.3).numpy()
+    exp = _brute_mutual(S, rm, sm, k, 0.3)
+    assert got.any()
+    np.testing.assert_array_equal(got, exp)
+
+
+def test_mutual_topk_threshold_and_k_larger_than_patch():
+    S = torch.tensor([[[0.9, 0.2], [0.8, 0.04]]], dtype=torch.float64)
+    ones = torch.ones(1, 2, dtype=torch.bool)
+    got = mutual_topk_correspondences(S, ones, ones, 5, 0.05)
+    assert got.tolist() == [[[True, True], [True, False]]]  # 0.04 below threshold
+    got = mutual_topk_correspondences(S, ones, ones, 1, 0.05)
+    # (1, 0) is row 1's best but column 0 prefers row 0: not mutual
+    assert got.tolist() == [[[True, False], [False, False]]]
+
+
+# ---------------------------------------------------------------------------------------------
+# synthetic patch pairs
+
+def _patch_problem(seed=0, C=8, K=24, noise=0.005,
+                   inlier_fracs=(1.0, 0.9, 0.6, 0.5, 0.35, 0.25, 0.1, 0.0)):
+    """C patch pairs of K points from the structured scene; src = T_gt^-1 ref (+ noise).
+
+    In patch c a fraction inlier_fracs[c] of the ref points get their best score on their true
+    source partner, the others on a wrong point of the patch at least 1 m away. Scores of
+    true matches are in [0.3, 0.9], of wrong ones in [0.3, 0.9], background < 0.02.
+    """
+    rng = np.random.default_rng(seed)
+    fine = voxel_grid(structured_scene(seed=seed, n_points=20000), 0.3)
+    tree = cKDTree(fine)
+    centres = fine[rng.choice(len(fine), size=C, replace=False)]
+    _, nn = tree.query(centres, k=K)  # (C, K) local patches
+    T_gt = random_transform(rng, max_translation=10.0)
+    ref = fine[nn]  # (C, K, 3)
+    src_true = transform_points(ref.reshape(-1, 3), inverse_transform(T_gt)).reshape(C, K, 3)
+    src_true += rng.normal(scale=noise, size=src_true.shape)
+    perm = np.stack([rng.permutation(K) for _ in range(C)])  # src slot -> ref index
+    src = np.take_along_axis(src_true, perm[..., None], axis=1)
+    inv = np.argsort(perm, axis=1)  # ref index -> src slot
+    S = rng.uniform(0.0, 0.02, size=(C, K, K))
+    truth = np.zeros((C, K, K), dtype=bool)
+    used = np.zeros((C, K), dtype=bool)
+    for c in range(C):
+        n_in = int(round(inlier_fracs[c] * K))
+        order = rng.permutation(K)
+        for r, i in enumerate(order):
+            if r < n_in:
+                j = inv[c, i]
+                truth[c, i, j] = True
+            else:  # a wrong partner at least 1 m from the true one, not used yet
+                far = np.linalg.norm(ref[c] - ref[c, i], axis=1) > 1.0
+                cand = [inv[c, m] for m in np.nonzero(far)[0] if not used[c, inv[c, m]]]
+                if not cand:
+                    continue
+                j = cand[rng.integers(len(cand))]
+            used[c, j] = True
+            S[c, i, j] = rng.uniform(0.3, 0.9)
+    masks = np.ones((C, K), dtype=bool)
+    return dict(ref=ref, src=src, S=S, masks=masks, T_gt=T_gt, truth=truth)
+
+
+def _run(p, cfg, dtype=torch.float64):
+    m = _t(p["masks"], torch.bool)
+    return local_to_global_registration(_t(p["ref"], dtype), _t(p["src"], dtype), m, m,
+                                        _t(p["S"], dtype), cfg)
+
+
+def test_lgr_recovers_transform_with_half_outliers():
+    p = _patch_problem()
+    cfg = LGRConfig(topk=2, score_threshold=0.05, acceptance_radius=0.1)
+    res = _run(p, cfg)
+    assert res.valid and res.num_hypotheses >= 6
+    L = len(res.corr_scores)
+    # correspondences = the planted high-score entries (background is below the threshold)
+    n_planted = int((p["S"] > 0.05).sum())
+    assert L == n_planted
+    frac_out = 1.0 - p["truth"].sum() / L
+    assert 0.4 < frac_out < 0.6, frac_out
+    T = res.transform.numpy()
+    assert relative_rotation_error(T, p["T_gt"]) < 0.2
+    assert relative_translation_error(T, p["T_gt"]) < 0.01
+    # inlier mask = correspondences within the acceptance radius under the ground truth
+    resid = np.linalg.norm(transform_points(res.src_corr_points.numpy(), p["T_gt"])
+                           - res.ref_corr_points.numpy(), axis=1)
+    assert (resid[res.inlier_masks.numpy()] < 0.05).all()
+    np.testing.assert_array_equal(res.inlier_masks.numpy(), resid < 0.1)
+    assert res.num_inliers == int(p["truth"].sum())
+    # scores and points are the entries of the correspondence matrix
+    b, i, j = np.nonzero(p["S"] > 0.05)
+    np.testing.assert_allclose(np.sort(res.corr_scores.numpy()), np.sort(p["S"][b, i, j]))
+
+
+def test_lgr_float32():
+    p = _patch_problem(seed=1)
+    res = _run(p, LGRConfig(topk=2, score_threshold=0.05, acceptance_radius=0.1), torch.float32)
+    T = res.transform.double().numpy()
+    assert res.transform.dtype == torch.float32
+    assert relative_rotation_error(T, p["T_gt"]) < 0.3
+    assert relative_translation_error(T, p["T_gt"]) < 0.02
+
+
+def test_lgr_best_hypothesis_without_refinement():
+    """num_refinement_steps=0: the output is the patch hypothesis with the most global inliers."""
+    p = _patch_problem(seed=2, noise=0.0)
+    cfg = LGRConfig(topk=1, score_threshold=0.05, acceptance_radius=0.1, num_refinement_steps=0)
+    res = _run(p, cfg)
+    # the all-inlier patch 0 is exact: it has every inlier of every patch
+    np.testing.assert_allclose(res.transform.numpy(), p["T_gt"], atol=1e-8)
+    assert res.num_inliers == int(p["truth"].sum())
+
+
+def test_lgr_refinement_fixes_a_noisy_best_patch():
+    """With the clean patch removed, the best hypothesis is contaminated; refinement cleans it."""
+    fracs = (0.85, 0.75, 0.5, 0.4, 0.25, 0.1, 0.0, 0.0)
+    p = _patch_problem(seed=3, inlier_fracs=fracs, K=32)
+    base = LGRConfig(topk=1, score_threshold=0.05, acceptance_radius=0.15, num_refinement_steps=0)
+    r0 = _run(p, base)
+    r5 = _run(p, LGRConfig(topk=1, score_threshold=0.05, acceptance_radius=0.15,
+                           num_refinement_steps=5))
+    e0 = relative_translation_error(r0.transform.numpy(), p["T_gt"])
+    e5 = relative_translation_error(r5.transform.numpy(), p["T_gt"])
+    assert e5 < 0.01
+    assert r5.num_inliers >= r0.num_inliers
+    assert r5.num_inliers == int(p["truth"].sum())
+    assert e0 > 0.005 and e5 < e0 / 5  # the contaminated hypothesis is cm-off; refinement is not
+
+
+def test_lgr_invalid_when_no_patch_has_enough_correspondences():
+    p = _patch_problem(seed=4, C=3, K=10, inlier_fracs=(1.0, 1.0, 1.0))
+    # keep only 2 planted entries per patch: below min_local_correspondences = 3
+    S = p["S"].copy()
+    for c in range(3):
+        hi = np.argwhere(S[c] > 0.05)
+        for i, j in hi[2:]:
+            S[c, i, j] = 0.01
+    p["S"] = S
+    res = _run(p, LGRConfig(topk=1, score_threshold=0.05, min_local_correspondences=3))
+    assert not res.valid
+    assert res.num_hypotheses == 0
+    np.testing.assert_array_equal(res.transform.numpy(), np.eye(4))
+    assert len(res.corr_scores) == 6 and not res.inlier_masks.any() and res.num_inliers == 0
+    # nothing above the threshold at all
+    p["S"] = np.full_like(S, 0.01)
+    res = _run(p, LGRConfig(topk=1, score_threshold=0.05))
+    assert not res.valid and len(res.corr_scores) == 0
+
+
+def test_lgr_respects_masks():
+    p = _patch_problem(seed=5)
+    rm = p["masks"].copy()
+    rm[:, ::2] = False  # pad half of the ref points
+    S = p["S"] * rm[:, :, None]
+    res = local_to_global_registration(_t(p["ref"]), _t(p["src"]), _t(rm, torch.bool),
+                                       _t(p["masks"], torch.bool), _t(S),
+                                       LGRConfig(topk=2, score_threshold=0.05, acceptance_radius=0.1))
+    ref_pts = res.ref_corr_points.numpy()
+    allowed = p["ref"][rm]
+    d = cKDTree(allowed).query(ref_pts)[0]
+    assert (d < 1e-12).all()
+    assert len(ref_pts) == int(((S > 0.05)).sum())

@@ -1,0 +1,227 @@
+"""dipr_ros.core.matching: point-to-node partition, coarse matching, dual-softmax patch scores."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import structured_scene
+from dipr_ros.core.matching import coarse_matching, dual_softmax_scores, point_to_node_partition
+from dipr_ros.core.ops import voxel_grid
+
+
+def _t(x, dtype=torch.float64):
+    return torch.as_tensor(np.asarray(x), dtype=dtype)
+
+
+# ---------------------------------------------------------------------------------------------
+# point-to-node partition
+
+@pytest.fixture(scope="module")
+def fine_and_nodes():
+    pts = structured_scene(seed=4, n_points=12000)
+    fine = voxel_grid(pts, 0.6)
+    nodes = voxel_grid(fine, 4.8)
+    return fine, nodes
+
+
+@pytest.mark.parametrize("K", [8, 32])
+def test_partition_matches_brute_force(fine_and_nodes, K):
+    fine, nodes = fine_and_nodes
+    n, m = len(fine), len(nodes)
+    node_masks, idx, masks = point_to_node_partition(_t(fine), _t(nodes), K)
+    node_masks, idx, masks = node_masks.numpy(), idx.numpy(), masks.numpy()
+    assert idx.shape == (m, K) and masks.shape == (m, K) and node_masks.shape == (m,)
+    d = np.linalg.norm(fine[:, None] - nodes[None], axis=-1)  # (N, M)
+    owner = d.argmin(1)
+    for j in range(m):
+        owned = np.nonzero(owner == j)[0]
+        expect = owned[np.argsort(d[owned, j], kind="stable")][:K]
+        got = idx[j][masks[j]]
+        # the K nearest assigned points, nearest first
+        np.testing.assert_array_equal(got, expect)
+        assert masks[j].sum() == min(K, len(owned))
+        # masks right: a prefix; padded slots hold N
+        assert masks[j][:len(got)].all() and not masks[j][len(got):].any()
+        assert (idx[j][~masks[j]] == n).all()
+        assert node_masks[j] == (len(owned) > 0)
+    # every patch point belongs to its node (nearest node of the point)
+    assert (owner[idx[masks]] == np.nonzero(masks)[0]).all()
+
+
+def test_partition_empty_patch_and_padding_beyond_n():
+    points = np.array([[0.0, 0, 0], [0.2, 0, 0], [0.1, 0.1, 0], [5.0, 0, 0], [5.3, 0, 0]])
+    nodes = np.array([[0.0, 0, 0], [5.0, 0, 0], [50.0, 0, 0]])
+    node_masks, idx, masks = point_to_node_partition(_t(points), _t(nodes), 8)  # K > N
+    assert node_masks.tolist() == [True, True, False]
+    assert idx.shape == (3, 8)
+    assert idx[0].tolist() == [0, 2, 1, 5, 5, 5, 5, 5]
+    assert idx[1].tolist() == [3, 4, 5, 5, 5, 5, 5, 5]
+    assert idx[2].tolist() == [5] * 8
+    assert masks.sum(1).tolist() == [3, 2, 0]
+
+
+def test_partition_float32_large_coordinates():
+    """float32 input far from the origin still assigns each point to its true nearest node."""
+    rng = np.random.default_rng(0)
+    offset = np.array([300.0, -200.0, 10.0])
+    fine = rng.uniform(-20, 20, size=(3000, 3)) + offset
+    nodes = rng.uniform(-20, 20, size=(40, 3)) + offset
+    node_masks, idx, masks = point_to_node_partition(_t(fine, torch.float32),
+                                                     _t(nodes, torch.float32), 16)
+    d = np.linalg.norm(fine[:, None] - nodes[None], axis=-1)
+    idx, masks = idx.numpy(), masks.numpy()
+    rows = np.nonzero(masks)[0]
+    pts = idx[masks]
+    # assigned node distance equals the true minimum (to float32 precision)
+    np.testing.assert_allclose(d[pts, rows], d[pts].min(1), atol=2e-3)
+
+
+# ---------------------------------------------------------------------------------------------
+# coarse matching
+
+def _unit_rows(rng, n, d):
+    x = rng.normal(size=(n, d))
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def _brute_coarse(rf, sf, rm, sm, T, dual):
+    rv, sv = np.nonzero(rm)[0], np.nonzero(sm)[0]
+    sq = np.array([[np.sum((rf[i] - sf[j]) ** 2) for j in sv] for i in rv])
+    s = np.exp(-sq / T)
+    if dual:
+        s = s ** 2 / (s.sum(1, keepdims=True) * s.sum(0, keepdims=True))
+    pairs = [(s[a, b], rv[a], sv[b]) for a in range(len(rv)) for b in range(len(sv))]
+    return s, rv, sv, sorted(pairs, key=lambda x: -x[0])
+
+
+@pytest.mark.parametrize("dual", [True, False])
+def test_coarse_matching_against_brute_force(dual):
+    rng = np.random.default_rng(1)
+    rf, sf = _unit_rows(rng, 30, 16), _unit_rows(rng, 25, 16)
+    rm = rng.uniform(size=30) > 0.2
+    sm = rng.uniform(size=25) > 0.2
+    T, k = 0.5, 40
+    ri, si, sc = coarse_matching(_t(rf), _t(sf), _t(rm, torch.bool), _t(sm, torch.bool), k, T, dual)
+    ri, si, sc = ri.numpy(), si.numpy(), sc.numpy()
+    s, rv, sv, pairs = _brute_coarse(rf, sf, rm, sm, T, dual)
+    assert len(ri) == k
+    # sorted by score, respecting the masks
+    assert (np.diff(sc) <= 0).all()
+    assert rm[ri].all() and sm[si].all()
+    np.testing.assert_array_equal(ri, [p[1] for p in pairs[:k]])
+    np.testing.assert_array_equal(si, [p[2] for p in pairs[:k]])
+    if dual:
+        # dual normalisation s_ij^2 / (sum_k s_ik sum_k s_kj), exactly (scale-invariant)
+        np.testing.assert_allclose(sc, [p[0] for p in pairs[:k]], rtol=1e-10)
+    else:
+        # exp(-d^2 / T) up to one common factor (the implementation shifts by the minimum)
+        ratio = sc / np.array([p[0] for p in pairs[:k]])
+        np.testing.assert_allclose(ratio, ratio[0], rtol=1e-10)
+        assert sc.max() <= 1.0 + 1e-12
+
+
+def test_coarse_matching_finds_planted_matches():
+    rng = np.random.default_rng(2)
+    sf = _unit_rows(rng, 50, 32)
+    perm = rng.permutation(50)
+    rf = sf[perm] + rng.normal(scale=0.02, size=(50, 32))
+    rf /= np.linalg.norm(rf, axis=1, keepdims=True)
+    ones = torch.ones(50, dtype=torch.bool)
+    ri, si, _ = coarse_matching(_t(rf), _t(sf), ones, ones, 50, 0.1, True)
+    assert sorted(ri.tolist()) == list(range(50))
+    assert (perm[ri.numpy()] == si.numpy()).all()
+
+
+def test_coarse_matching_k_larger_than_pairs_and_empty():
+    rng = np.random.default_rng(3)
+    rf, sf = _unit_rows(rng, 4, 8), _unit_rows(rng, 3, 8)
+    rm = torch.tensor([True, False, True, True])
+    sm = torch.tensor([True, True, False])
+    ri, si, sc = coarse_matching(_t(rf), _t(sf), rm, sm, 100, 1.0)
+    assert len(ri) == 3 * 2
+    assert set(zip(ri.tolist(), si.tolist())) == {(a, b) for a in (0, 2, 3) for b in (0, 1)}
+    ri, si, sc = coarse_matching(_t(rf), _t(sf), torch.zeros(4, dtype=torch.bool), sm, 10, 1.0)
+    assert len(ri) == len(si) == len(sc) == 0
+
+
+def test_coarse_matching_low_temperature_without_dual_normalisation():
+    rng = np.random.default_rng(4)
+    rf, sf = _unit_rows(rng, 20, 8), -_unit_rows(rng, 20, 8)
+    ones = torch.ones(20, dtype=torch.bool)
+    ri, si, sc = coarse_matching(_t(rf, torch.float32), _t(sf, torch.float32), ones, ones, 5,
+                                 0.01, False)
+    assert torch.isfinite(sc).all()
+    _, _, _, pairs = _brute_coarse(rf, sf, ones.numpy(), ones.numpy(), 1.0, False)  # by distance
+    assert list(zip(ri.tolist(), si.tolist())) == [(p[1], p[2]) for p in pairs[:5]]
+
+
+def _log_dual_brute(rf, sf, T):
+    """Dual-normalised scores computed in the log domain (float64, no underflow)."""
+    log_s = -((rf[:, None] - sf[None]) ** 2).sum(-1) / T
+
+    def lse(x, axis):
+        m = x.max(axis=axis, keepdims=True)
+        return m + np.log(np.exp(x - m).sum(axis=axis, keepdims=True))
+
+    return 2 * log_s - lse(log_s, 1) - lse(log_s, 0)
+
+
+def test_coarse_matching_dual_normalisation_low_temperature_no_nan():
+    rng = np.random.default_rng(4)
+    rf, sf = _unit_rows(rng, 20, 8), -_unit_rows(rng, 20, 8)
+    ones = torch.ones(20, dtype=torch.bool)
+    ri, si, sc = coarse_matching(_t(rf, torch.float32), _t(sf, torch.float32), ones, ones, 5,
+                                 0.01, True)
+    assert torch.isfinite(sc).all(), sc
+    ld = _log_dual_brute(rf, sf, 0.01)
+    order = np.argsort(-ld, axis=None)[:5]
+    # the top entries differ by ~1e-6 in the log domain (float32 noise): compare them as a set
+    assert set(zip(ri.tolist(), si.tolist())) == {divmod(int(o), 20) for o in order}
+
+
+# ---------------------------------------------------------------------------------------------
+# dual softmax patch scores
+
+def _brute_dual_softmax(rf, sf, rm, sm, T):
+    C, K, _ = rf.shape
+    out = np.zeros((C, K, K))
+    for c in range(C):
+        sim = rf[c] @ sf[c].T / T
+        valid = rm[c][:, None] & sm[c][None, :]
+        e = np.where(valid, np.exp(sim - sim.max()), 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rows = np.nan_to_num(e / e.sum(1, keepdims=True))
+            cols = np.nan_to_num(e / e.sum(0, keepdims=True))
+        out[c] = rows * cols
+    return out
+
+
+def test_dual_softmax_against_brute_force_and_padding():
+    rng = np.random.default_rng(5)
+    C, K, D = 5, 12, 33
+    rf = _unit_rows(rng, C * K, D).reshape(C, K, D)
+    sf = _unit_rows(rng, C * K, D).reshape(C, K, D)
+    rm = rng.uniform(size=(C, K)) > 0.3
+    sm = rng.uniform(size=(C, K)) > 0.3
+    rm[2] = False  # a fully padded patch
+    out = dual_softmax_scores(_t(rf), _t(sf), _t(rm, torch.bool), _t(sm, torch.bool), 0.05).numpy()
+    assert out.shape == (C, K, K)
+    np.testing.assert_allclose(out, _brute_dual_softmax(rf, sf, rm, sm, 0.05), atol=1e-12)
+    valid = rm[:, :, None] & sm[:, None, :]
+    assert (out[~valid] == 0).all()
+    assert (out >= 0).all() and (out <= 1).all()
+    assert np.isfinite(out).all()
+    # row sums of a product of two stochastic matrices are <= 1
+    assert (out.sum(2) <= 1 + 1e-9).all() and (out.sum(1) <= 1 + 1e-9).all()
+
+
+def test_dual_softmax_peaks_on_identical_descriptors():
+    rng = np.random.default_rng(6)
+    K, D = 16, 33
+    f = _unit_rows(rng, K, D)
+    perm = rng.permutation(K)
+    ones = torch.ones(1, K, dtype=torch.bool)
+    out = dual_softmax_scores(_t(f[None]), _t(f[perm][None]), ones, ones, 0.02)[0].numpy()
+    # ref i matches src j where perm[j] == i
+    np.testing.assert_array_equal(out.argmax(1), np.argsort(perm))
+    assert out.max(1).min() > 0.9

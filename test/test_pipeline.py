@@ -1,0 +1,216 @@
+"""The dynamic-iteration pipeline on simulated and real scans: accuracy, ablations, bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dipr_ros.core.errors import InputError
+from dipr_ros.core.evaluation import evaluate
+from dipr_ros.core.geometry import is_rigid
+from dipr_ros.core.pipeline import DiprPipeline, register
+from dipr_ros.sim import lidar_pair, rgbd_pair
+from dipr_ros.tools.datasets import read_pairs
+
+from data_paths import shared_dataset
+
+
+@pytest.fixture(scope="module")
+def sim_pair():
+    return lidar_pair(seed=11, baseline=6.0, max_yaw_deg=40.0)
+
+
+@pytest.fixture(scope="module")
+def kitti_pipe():
+    return DiprPipeline("kitti")
+
+
+def _ok(res, pair, benchmark="KITTI"):
+    m = evaluate(res.transform, pair["T_target_source"], benchmark)
+    return m["rre_deg"] < 5.0 and m["rte_m"] < 2.0, m
+
+
+def test_sim_pair_registers_with_records(kitti_pipe, sim_pair):
+    res = kitti_pipe.register(sim_pair["source"], sim_pair["target"])
+    ok, m = _ok(res, sim_pair)
+    assert res.success and ok, m
+    assert m["rre_deg"] < 1.5 and m["rte_m"] < 0.5
+    assert is_rigid(res.transform)
+    assert res.exit_stage == next(s.name for s in res.stages if s.accepted)
+    assert res.stages[0].name == "global"
+    for s in res.stages:
+        assert s.num_correspondences >= s.num_inliers > 0
+        assert s.time_s > 0 and s.num_hypotheses > 0
+    assert set(res.correspondences) == {"target", "source", "scores", "inliers"}
+    assert len(res.correspondences["source"]) == res.stages[[s.accepted for s in res.stages].index(True)].num_correspondences
+    for key in ("pyramid", "features", "global", "total"):
+        assert res.timings[key] > 0
+
+
+def test_deterministic(kitti_pipe, sim_pair):
+    a = kitti_pipe.register(sim_pair["source"], sim_pair["target"])
+    b = DiprPipeline("kitti").register(sim_pair["source"], sim_pair["target"])
+    np.testing.assert_array_equal(a.transform, b.transform)
+    assert [s.score for s in a.stages] == [s.score for s in b.stages]
+
+
+def test_swapped_pair_gives_inverse(kitti_pipe, sim_pair):
+    fwd = kitti_pipe.register(sim_pair["source"], sim_pair["target"])
+    bwd = kitti_pipe.register(sim_pair["target"], sim_pair["source"])
+    m = evaluate(bwd.transform, np.linalg.inv(sim_pair["T_target_source"]), "KITTI")
+    assert fwd.success and bwd.success and m["rre_deg"] < 2 and m["rte_m"] < 0.5
+
+
+@pytest.mark.parametrize("iterations", [0, 1, 2, 3, 4])
+def test_max_local_iterations_without_classifier(sim_pair, iterations):
+    pipe = DiprPipeline("kitti", {"pipeline.max_local_iterations": iterations,
+                                  "classifier.enabled": False})
+    res = pipe.register(sim_pair["source"], sim_pair["target"])
+    assert [s.name for s in res.stages] == ["global"] + [f"local_{i}" for i in range(1, iterations + 1)]
+    assert res.exit_stage == res.stages[-1].name  # nothing stops early without the classifier
+    assert _ok(res, sim_pair)[0]
+    for s in res.stages[1:]:
+        assert s.num_nodes[0] <= 256 and s.info["clusters"][0] >= 0
+
+
+def test_classifier_exits_after_global_when_score_is_high(sim_pair):
+    low = DiprPipeline("kitti", {"classifier.global_threshold": 1.0})
+    res = low.register(sim_pair["source"], sim_pair["target"])
+    assert res.exit_stage == "global" and res.stages_run == 1 and res.stop_reason == "global_threshold"
+    high = DiprPipeline("kitti", {"classifier.global_threshold": 1e9})
+    res = high.register(sim_pair["source"], sim_pair["target"])
+    assert res.stages_run >= 2 and res.stages[0].score < 1e9
+
+
+def test_local_stop_keeps_previous_stage(sim_pair):
+    # a drop of more than -1e9 always counts: the first local stage is run, then rejected
+    pipe = DiprPipeline("kitti", {"classifier.global_threshold": 1e9,
+                                  "classifier.local_thresholds": [-1e9, -1e9, -1e9, -1e9]})
+    res = pipe.register(sim_pair["source"], sim_pair["target"])
+    assert [s.name for s in res.stages] == ["global", "local_1"]
+    assert res.exit_stage == "global" and res.stages[0].accepted and not res.stages[1].accepted
+    assert res.stop_reason == "local_threshold"
+
+
+@pytest.mark.parametrize("method", ["dbscan", "random", "average"])
+def test_node_selection_ablation(sim_pair, method):
+    pipe = DiprPipeline("kitti", {"refined_nodes.method": method, "classifier.enabled": False,
+                                  "pipeline.max_local_iterations": 1})
+    res = pipe.register(sim_pair["source"], sim_pair["target"])
+    assert [s.name for s in res.stages] == ["global", "local_1"]
+    n_global_nodes = res.stages[0].num_nodes
+    assert res.stages[1].num_nodes == tuple(min(256, n) for n in n_global_nodes)
+    if method == "dbscan":
+        assert _ok(res, sim_pair)[0]
+
+
+def test_inlier_ratio_metric(sim_pair):
+    pipe = DiprPipeline("kitti", {"classifier.metric": "inlier_ratio", "classifier.global_threshold": 5.0})
+    res = pipe.register(sim_pair["source"], sim_pair["target"])
+    assert 0 < res.stages[0].score <= 100 and _ok(res, sim_pair)[0]
+
+
+def test_icp_refinement_improves_sim_pair(sim_pair):
+    plain = DiprPipeline("kitti").register(sim_pair["source"], sim_pair["target"])
+    icp = DiprPipeline("kitti", {"pipeline.refine": "icp"}).register(sim_pair["source"], sim_pair["target"])
+    m0, m1 = _ok(plain, sim_pair)[1], _ok(icp, sim_pair)[1]
+    assert icp.refined and "refine" in icp.timings
+    assert m1["rte_m"] < 0.1 and m1["rre_deg"] < 0.3
+    assert m1["rte_m"] <= m0["rte_m"] + 1e-6
+
+
+def test_sim_rgbd_pair_3dmatch_preset():
+    pair = rgbd_pair(seed=3, overlap=(0.5, 0.7))
+    res = register(pair["source"], pair["target"], "3dmatch")
+    m = evaluate(res.transform, pair["T_target_source"], "3DMatch", pair["source"].astype(float),
+                 pair["target"].astype(float))
+    assert res.success and m["success"], m
+
+
+def test_simulated_lidar_recall():
+    """A small slice of the 100-pair evaluation (2-10 m, up to 60 deg yaw): at most one failure."""
+    from dipr_ros.tools.datasets import simulated_pairs
+    pipe = DiprPipeline("kitti")
+    samples = simulated_pairs("lidar", 8, seed=5)
+    ok = [evaluate(pipe.register(s.source, s.target).transform, s.T_target_source, "KITTI")["success"]
+          for s in samples]
+    assert sum(ok) >= 7, ok
+
+
+# -- bad inputs ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((0, 3)), "no finite points"),
+    (np.full((50, 3), np.nan), "no finite points"),
+    (np.full((50, 3), np.inf), "no finite points"),
+    (np.ones((5000, 3)), "at least"),
+    (np.zeros((10, 2)), "shape (N, 3)"),
+    (np.array([["a", "b", "c"]]), "numeric"),
+    (np.random.default_rng(0).normal(size=(20, 3)), "at least"),
+    ([[0.0, 1.0]], "shape (N, 3)"),
+])
+def test_bad_inputs_raise_input_error(kitti_pipe, sim_pair, bad, message):
+    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        kitti_pipe.register(bad, sim_pair["target"])
+    with pytest.raises(InputError):
+        kitti_pipe.register(sim_pair["source"], bad)
+
+
+def test_nan_points_are_dropped_and_counted(kitti_pipe, sim_pair):
+    src = sim_pair["source"].copy()
+    src[::4] = np.nan
+    src[1::4, 2] = np.inf
+    res = kitti_pipe.register(src, sim_pair["target"])
+    assert res.num_points["source_input"] == len(src)
+    assert res.num_points["source_finite"] == len(src) - len(src[::4]) - len(src[1::4])
+    assert res.success and _ok(res, sim_pair)[0]
+
+
+@pytest.mark.parametrize("shape", ["plane", "line"])
+def test_degenerate_geometry_is_flagged_failed(kitti_pipe, shape):
+    rng = np.random.default_rng(1)
+    n = 40000
+    if shape == "plane":
+        a = np.c_[rng.uniform(-40, 40, (n, 2)), rng.normal(0, 0.02, n)]
+        b = np.c_[rng.uniform(-40, 40, (n, 2)), rng.normal(0, 0.02, n)]
+    else:
+        a = np.c_[rng.uniform(-40, 40, n), rng.normal(0, 0.02, (n, 2))]
+        b = a + [1.0, 0.0, 0.0]
+    res = kitti_pipe.register(a, b)
+    assert not res.success and res.exit_stage == "failed"
+    assert "degenerate" in res.failure_reason and shape in res.failure_reason
+    np.testing.assert_array_equal(res.transform, np.eye(4))
+
+
+def test_unrelated_clouds_are_not_reported_as_success(kitti_pipe):
+    """Two scans of different streets: either flagged failed or scored low by the classifier."""
+    a = lidar_pair(seed=21, baseline=3.0)["target"]
+    b = lidar_pair(seed=99, baseline=3.0)["target"]
+    res = kitti_pipe.register(a, b)
+    kept = next((s for s in res.stages if s.accepted), None)
+    assert (not res.success) or kept.score < DiprPipeline("kitti").cfg.classifier.global_threshold * 3
+
+
+def test_cuda_requested_without_cuda_is_a_clear_error():
+    import torch
+    if torch.cuda.is_available():
+        pytest.skip("CUDA present")
+    with pytest.raises(InputError, match="cuda"):
+        DiprPipeline("kitti", {"pipeline.device": "cuda"})
+
+
+# -- real data (skipped without ../shared/data) ---------------------------------------------------
+
+@pytest.mark.parametrize("dataset", ["lidar_kitti00_f0_f1", "lidar_koide_pair", "rgbd_3dmatch_dev"])
+def test_real_dev_pairs(dataset):
+    path = shared_dataset(dataset)
+    for s in read_pairs(path):
+        preset = "kitti" if s.kind == "lidar" else "3dmatch"
+        res = register(s.source, s.target, preset)
+        m = evaluate(res.transform, s.T_target_source, s.benchmark, s.source.astype(float),
+                     s.target.astype(float))
+        assert res.success and m["success"], (s.id, m)
+        if s.kind == "lidar":
+            assert m["rre_deg"] < 1.0 and m["rte_m"] < 0.5, (s.id, m)
+        else:
+            assert m["rmse_m"] < 0.2, (s.id, m)
