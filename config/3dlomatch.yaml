@@ -31,7 +31,7 @@ lgr:
 classifier:
   enabled: true
   metric: sc
-  sc_distance: 0.1
+  sc_distance: 0.05
   max_correspondences: 1000
   global_threshold: 150
   local_thresholds: [15, 25, 35, 45]

@@ -31,7 +31,7 @@ lgr:
 classifier:
   enabled: true
   metric: sc
-  sc_distance: 0.1
+  sc_distance: 0.05
   max_correspondences: 1000
   global_threshold: 200
   local_thresholds: [20, 0, -20, -40]

@@ -33,7 +33,7 @@ classifier:
   metric: sc
   sc_distance: 0.3
   max_correspondences: 1000
-  global_threshold: 30
+  global_threshold: 150      # paper 30; authors' code 150: below it the sim pairs that failed at the global stage (SC 55-82) go on to local stages
   local_thresholds: [10, 0, -10, -20]   # paper {10, 0, -10}; a 4th for the 0-4 ablation
 refined_nodes:
   method: dbscan

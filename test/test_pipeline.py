@@ -182,13 +182,14 @@ def test_degenerate_geometry_is_flagged_failed(kitti_pipe, shape):
     np.testing.assert_array_equal(res.transform, np.eye(4))
 
 
-def test_unrelated_clouds_are_not_reported_as_success(kitti_pipe):
-    """Two scans of different streets: either flagged failed or scored low by the classifier."""
-    a = lidar_pair(seed=21, baseline=3.0)["target"]
-    b = lidar_pair(seed=99, baseline=3.0)["target"]
+@pytest.mark.parametrize("seeds", [(21, 99), (5, 77)])
+def test_unrelated_clouds_do_not_pass_the_global_exit(kitti_pipe, seeds):
+    """Scans of two different streets: the SC Classifier must not accept them at the global stage."""
+    a = lidar_pair(seed=seeds[0], baseline=3.0)["target"]
+    b = lidar_pair(seed=seeds[1], baseline=3.0)["target"]
     res = kitti_pipe.register(a, b)
-    kept = next((s for s in res.stages if s.accepted), None)
-    assert (not res.success) or kept.score < DiprPipeline("kitti").cfg.classifier.global_threshold * 3
+    assert res.stages[0].score < kitti_pipe.cfg.classifier.global_threshold
+    assert res.stages_run >= 2 and res.stop_reason != "global_threshold"
 
 
 def test_cuda_requested_without_cuda_is_a_clear_error():
