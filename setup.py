@@ -12,6 +12,9 @@ VERSION = '0.1.0'
 CONSOLE_SCRIPTS = [
     'dipr_eval = dipr_ros.tools.eval:main',
     'dipr_demo = dipr_ros.tools.demo:main',
+    'register_node = dipr_ros.ros.register_node:main',
+    'dipr_replay = dipr_ros.tools.replay:main',
+    'dipr_play = dipr_ros.tools.play:main',
 ]
 
 setup(

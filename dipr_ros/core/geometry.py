@@ -32,6 +32,30 @@ def rotation_about_z(angle_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a (3, 3) rotation matrix."""
+    R = np.asarray(R, dtype=np.float64)
+    m = np.array([
+        [R[0, 0] - R[1, 1] - R[2, 2], R[1, 0] + R[0, 1], R[2, 0] + R[0, 2], R[2, 1] - R[1, 2]],
+        [R[1, 0] + R[0, 1], R[1, 1] - R[0, 0] - R[2, 2], R[2, 1] + R[1, 2], R[0, 2] - R[2, 0]],
+        [R[2, 0] + R[0, 2], R[2, 1] + R[1, 2], R[2, 2] - R[0, 0] - R[1, 1], R[1, 0] - R[0, 1]],
+        [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1], R[0, 0] + R[1, 1] + R[2, 2]],
+    ]) / 3.0  # Bar-Itzhack: the eigenvector of the largest eigenvalue is the quaternion
+    vals, vecs = np.linalg.eigh(m)
+    q = vecs[:, np.argmax(vals)]
+    return q if q[3] >= 0 else -q
+
+
+def quaternion_to_rotation(q) -> np.ndarray:
+    """(3, 3) rotation of a quaternion (x, y, z, w) (normalised first)."""
+    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
 def is_rigid(T: np.ndarray, tol: float = 1e-6) -> bool:
     """True when T is a finite 4x4 proper rigid transform (R^T R = I, det R = +1)."""
     T = np.asarray(T, dtype=np.float64)

@@ -150,6 +150,10 @@ class DiprPipeline:
                            num_inliers=result.num_inliers, num_hypotheses=result.num_hypotheses,
                            time_s=time.perf_counter() - t0, valid=result.valid)
 
+    def check_cloud(self, points, name: str = "points") -> None:
+        """Raise InputError when `points` cannot be registered with this configuration."""
+        self._prepare(points, name, np.random.default_rng(self.cfg.pipeline.seed), {})
+
     # -- main entry ----------------------------------------------------------------------------
     @torch.inference_mode()
     def register(self, source, target) -> Result:
