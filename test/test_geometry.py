@@ -199,3 +199,17 @@ def test_registration_rmse():
     exp_m = np.sqrt(np.mean((2 * np.sin(theta / 2) * rad[mask]) ** 2))
     assert registration_rmse(src, T_est, T_gt, mask) == pytest.approx(exp_m, rel=1e-9)
     assert np.isnan(registration_rmse(src, T_est, T_gt, np.zeros(200, bool)))
+
+
+def test_quaternion_round_trip():
+    from dipr_ros.core.geometry import quaternion_to_rotation, rotation_to_quaternion
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        R = quaternion_to_rotation(q)
+        q2 = rotation_to_quaternion(R)
+        assert q2[3] >= 0
+        np.testing.assert_allclose(q2, q if q[3] >= 0 else -q, atol=1e-9)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(rotation_to_quaternion(np.diag([1.0, -1.0, -1.0])), [1, 0, 0, 0], atol=1e-12)
