@@ -40,8 +40,10 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 	ln -sfn $(CURDIR)/config $(VENV)/share/dipr_ros/config
 	touch $@
 
+# The live demo: a simulated drive published to register_node (a subprocess) over loopback DDS.
+# The offline version without ROS is `.venv/bin/dipr_demo`.
 run: venv
-	$(RUN_ENV) $(VENV)/bin/dipr_demo
+	$(RUN_ENV) $(VPY) -m dipr_ros.ros.live_demo
 
 test: venv
 	$(TEST_ENV) $(VPY) -m pytest -q test

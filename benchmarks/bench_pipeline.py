@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import sys
@@ -25,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 from dipr_ros.core.evaluation import evaluate, preset_for_benchmark  # noqa: E402
 from dipr_ros.core.pipeline import DiprPipeline  # noqa: E402
 from dipr_ros.tools.datasets import read_pairs  # noqa: E402
+from dipr_ros.tools.reporting import write_json  # noqa: E402
 
 VARIANTS = {
     "dipr": {},
@@ -94,9 +94,7 @@ def main(argv=None) -> int:
     report = {"date": str(datetime.date.today()), "machine": {
         "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
         "platform": platform.platform()}, "repeat": args.repeat, "pairs": rows}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(report, indent=1))
-    print(f"wrote {args.json}")
+    write_json(args.json, report)
     return 0
 
 

@@ -11,6 +11,7 @@ pyramid:
   max_points: 0
 matcher:
   name: fpfh
+  weights: ""                # checkpoint for name: learned (none shipped yet)
   fpfh:
     normal_level: 1
     normal_radius: 1.2

@@ -96,3 +96,8 @@ def test_core_imports_without_rclpy():
     code = ("import sys, dipr_ros.core, dipr_ros.sim, dipr_ros.tools.eval; "
             "assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_learned_matcher_without_weights_is_refused(pairs_json, capsys):
+    assert dipr_eval.main([str(pairs_json), "--matcher", "learned"]) == 2
+    assert "trained weights" in capsys.readouterr().err

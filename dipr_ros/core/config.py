@@ -52,7 +52,8 @@ class FPFHConfig:
 @dataclass
 class MatcherConfig:
     """Which descriptors feed the basic matching module."""
-    name: str = _f("fpfh", choices=("fpfh",), doc="matcher (fpfh = training-free)")
+    name: str = _f("fpfh", choices=("fpfh", "learned"), doc="matcher (fpfh = training-free)")
+    weights: str = _f("", doc="checkpoint of the learned matcher (weights-only torch file)")
     fpfh: FPFHConfig = field(default_factory=FPFHConfig)
 
 

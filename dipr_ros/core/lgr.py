@@ -21,6 +21,7 @@ class LGRResult:
     inlier_masks: torch.Tensor  # (L,) bool under the acceptance radius
     num_hypotheses: int
     valid: bool  # False when no patch pair gave a hypothesis
+    num_node_correspondences: int = 0  # coarse correspondences that fed the patches (set by caller)
 
     @property
     def num_inliers(self) -> int:

@@ -145,7 +145,7 @@ class DiprPipeline:
         self._sync()
         return StageRecord(name=name, score=float(score),
                            num_nodes=(int(ref_nodes.points.shape[0]), int(src_nodes.points.shape[0])),
-                           num_node_correspondences=int(getattr(result, "num_node_correspondences", 0)),
+                           num_node_correspondences=result.num_node_correspondences,
                            num_correspondences=int(len(result.corr_scores)),
                            num_inliers=result.num_inliers, num_hypotheses=result.num_hypotheses,
                            time_s=time.perf_counter() - t0, valid=result.valid)

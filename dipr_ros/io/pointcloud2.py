@@ -113,6 +113,8 @@ def decode(msg, intensity_fields=("intensity", "reflectivity", "i")) -> DecodedC
         raise CloudDecodeError(f"point_step {point_step} must be positive")
     dtype = _field_dtype(fields, big, point_step)
     for c in "xyz":
+        if c not in dtype.names:
+            raise CloudDecodeError(f"field '{c}' has count 0; x, y and z need count 1")
         kind = dtype.fields[c][0]
         if kind.kind != "f" or kind.shape != ():
             raise CloudDecodeError(f"field '{c}' must be a single FLOAT32 or FLOAT64, got {kind}")

@@ -7,7 +7,6 @@ data or weights.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -20,6 +19,7 @@ from ..core.evaluation import evaluate
 from ..core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
 from ..core.pipeline import DiprPipeline
 from .eval import ablation_overrides
+from .reporting import write_json
 
 
 def run_drive(num_scans: int, seed: int, preset: str, overrides: dict, step: int,
@@ -104,9 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dipr_demo: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
-        print(f"wrote {args.json}")
+        write_json(args.json, report)
     return 0
 
 

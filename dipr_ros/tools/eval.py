@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Iterable
@@ -15,6 +14,7 @@ from ..core.errors import DiprError
 from ..core.evaluation import evaluate, preset_for_benchmark
 from ..core.pipeline import DiprPipeline
 from .datasets import PairSample, read_samples
+from .reporting import write_json
 
 
 def ablation_overrides(matcher: str | None = None, max_iterations: int | None = None,
@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("pairs", nargs="+", help="pairs.json files (or their folders), or simulated sets "
                    "sim:lidar:N[:SEED] / sim:rgbd:N[:SEED]")
     p.add_argument("--preset", choices=PRESETS, help="preset for every pair (default: by benchmark)")
-    p.add_argument("--matcher", choices=("fpfh",), help="matcher override")
+    p.add_argument("--matcher", choices=("fpfh", "learned"), help="matcher override")
+    p.add_argument("--weights", help="checkpoint for --matcher learned")
     p.add_argument("--max-iterations", type=int, help="max local iterations (0-8)")
     p.add_argument("--no-classifier", action="store_true", help="run every local stage")
     p.add_argument("--node-selection", choices=("dbscan", "random", "average"), help="refined nodes ablation")
@@ -142,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ov = ablation_overrides(args.matcher, args.max_iterations, args.no_classifier,
                                 args.node_selection, args.refine, args.device, args.set)
+        if args.weights:
+            ov["matcher.weights"] = args.weights
         samples = [s for spec in args.pairs for s in read_samples(spec)]
         report = evaluate_samples(samples, args.preset, ov, args.repeat)
     except (DiprError, ValueError, OSError) as exc:
@@ -149,9 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(format_table(report))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
-        print(f"wrote {args.json}")
+        write_json(args.json, report)
     return 0
 
 

@@ -13,6 +13,9 @@ def make_matcher(cfg: DiprConfig, device: torch.device) -> Matcher:
     if cfg.matcher.name == "fpfh":
         from .fpfh_matcher import FPFHMatcher
         return FPFHMatcher(cfg, device)
+    if cfg.matcher.name == "learned":
+        from .learned import LearnedMatcher
+        return LearnedMatcher(cfg, device, cfg.matcher.weights)
     raise ValueError(f"unknown matcher '{cfg.matcher.name}'")
 
 

@@ -14,7 +14,7 @@ class CloudFeatures:
     """One cloud after Deeper Sampling and description (tensors on the pipeline device)."""
     pyramid: Pyramid
     fine_points: torch.Tensor  # (N_f, 3) points of the fine level
-    fine_feats: torch.Tensor  # (N_f, D) unit descriptors of the fine points
+    fine_feats: torch.Tensor  # (N_f, D) descriptors of the fine points (unit-length for fpfh)
     node_points: torch.Tensor  # (M, 3) global coarse nodes (last pyramid level)
     extra: dict = field(default_factory=dict)  # matcher-specific tensors
 

@@ -1,0 +1,34 @@
+# register_node parameters (an example for --ros-args --params-file):
+#   ros2 run dipr_ros register_node --ros-args --params-file config/register_node.yaml \
+#       -r points:=/velodyne_points
+# `/**:` matches the node under any name and namespace. Floating-point parameters must be written
+# with a decimal point (1.0, not 1): ROS rejects an integer for a double parameter.
+# Read-only parameters (mode, preset, matcher, device, overrides, queue_size, pair_policy,
+# sync_buffer) need a restart; the others can be changed with `ros2 param set` and are validated.
+/**:
+  ros__parameters:
+    mode: consecutive            # consecutive (odometry on `points`) | pair (source_points -> target_points)
+    preset: kitti                # kitti | 3dmatch | 3dlomatch | /path/to/preset.yaml
+    matcher: fpfh                # training-free matcher
+    device: cpu                  # cpu | cuda | auto
+    overrides: [""]              # extra pipeline settings, e.g. ["lgr.acceptance_radius=1.0"]
+    max_local_iterations: -1     # -1: the preset's value (kitti: 2); 0..8
+    classifier_enabled: true     # SC Classifier early exit
+    refine: none                 # none | icp
+    queue_size: 1                # bounded worker queue, oldest dropped (counted) when full
+    # pair mode
+    sync_slop: 0.05              # s, pair_policy stamp
+    pair_policy: stamp           # stamp | latest_target
+    sync_buffer: 10              # unmatched clouds kept per side
+    # consecutive mode
+    keyframe_policy: distance    # distance | angle | always
+    keyframe_distance: 1.0       # m
+    keyframe_angle_deg: 10.0     # deg
+    odom_frame: odom
+    sensor_frame: ""             # "" = the cloud's header.frame_id
+    path_max_length: 1000
+    publish_tf: true             # only when tf2_ros is importable
+    # diagnostics
+    min_inliers_warn: 30
+    late_stage_warn: 2
+    use_sim_time: false

@@ -1,0 +1,171 @@
+"""Typed configuration of the learned DIPR network (backbone, encoders, matching head, losses).
+
+A checkpoint carries its NetworkConfig as a plain dict; `network_preset` gives the paper's
+KITTI / 3DMatch configurations and the GeoTransformer baselines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from ..core.config import DiprConfig, _f, from_dict
+from ..core.errors import ConfigError
+
+NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3dmatch")
+
+
+@dataclass
+class BackboneConfig:
+    """KPConv encoder / decoder over the voxel pyramid."""
+    deeper_sampling: bool = _f(True, doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
+    num_levels: int = _f(6, lo=2, hi=8, doc="pyramid depth; must equal pyramid.num_levels")
+    voxel_size: float = _f(0.3, lo=0.0, lo_open=True, doc="level-0 voxel (m); must equal pyramid.voxel_size")
+    base_radius: float = _f(4.25, lo=0.0, lo_open=True, doc="KPConv radius in voxels; = pyramid.base_radius")
+    base_sigma: float = _f(2.0, lo=0.0, lo_open=True, doc="KPConv influence extent in voxels")
+    fine_level: int = _f(2, lo=0, hi=7, doc="decoder output level (patch points)")
+    input_dim: int = _f(1, lo=1, doc="input feature width (ones)")
+    init_dim: int = _f(64, lo=1, doc="width of the first KPConv; doubles per stage")
+    output_dim: int = _f(256, lo=1, doc="fine feature width")
+    group_norm: int = _f(32, lo=1, doc="GroupNorm groups")
+
+    @property
+    def start_level(self) -> int:
+        """Pyramid level of the first encoder stage."""
+        return 1 if self.deeper_sampling else 0
+
+    @property
+    def num_stages(self) -> int:
+        return self.num_levels - self.start_level
+
+    @property
+    def stage_dims(self) -> list[int]:
+        """Output width of each encoder stage (init_dim x 2, x 4, ...)."""
+        return [self.init_dim * 2 ** (s + 1) for s in range(self.num_stages)]
+
+    @property
+    def coarse_dim(self) -> int:
+        """Width of the coarse node features (last level)."""
+        return self.stage_dims[-1]
+
+    @property
+    def fine_stage(self) -> int:
+        return self.fine_level - self.start_level
+
+
+@dataclass
+class EncoderConfig:
+    """Geometric Transformer encoders (global stage and local stages)."""
+    hidden_dim: int = _f(128, lo=1, doc="transformer width (KITTI 128, 3DMatch 256)")
+    output_dim: int = _f(256, lo=1, doc="node descriptor width")
+    num_heads: int = _f(4, lo=1, doc="attention heads")
+    blocks: list = _f(["self", "cross"] * 3, doc="attention block sequence")
+    sigma_d: float = _f(4.8, lo=0.0, lo_open=True, doc="distance scale of the global encoder (m)")
+    local_sigma_d: float = _f(4.8, lo=0.0, lo_open=True,
+                              doc="distance scale of the local encoder (m); unused with shared_encoder")
+    sigma_a: float = _f(15.0, lo=0.0, lo_open=True, doc="angle scale (degrees)")
+    angle_k: int = _f(3, lo=1, doc="nearest nodes of the triplet angles")
+    dropout: float = _f(0.0, lo=0.0, hi=1.0, doc="attention / FFN dropout")
+    shared_encoder: bool = _f(False, doc="ablation: local stages reuse the global transformer")
+    local_stages: bool = _f(True, doc="build the local encoder (False: GeoTransformer, global only)")
+
+
+@dataclass
+class HeadConfig:
+    """Point matching head."""
+    sinkhorn_iterations: int = _f(100, lo=1, hi=1000, doc="log-domain Sinkhorn iterations")
+
+
+@dataclass
+class LossConfig:
+    """Training losses: overlap-aware circle loss (nodes) + point matching NLL (patches)."""
+    positive_overlap: float = _f(0.1, lo=0.0, hi=1.0, doc="patch pairs above this overlap are positive")
+    pos_margin: float = _f(0.1, lo=0.0, doc="positive margin Delta_p")
+    neg_margin: float = _f(1.4, lo=0.0, doc="negative margin Delta_n")
+    pos_optimal: float = _f(0.1, lo=0.0, doc="positive optimum of the circle weights")
+    neg_optimal: float = _f(1.4, lo=0.0, doc="negative optimum of the circle weights")
+    log_scale: float = _f(40.0, lo=0.0, lo_open=True, doc="circle loss scale (KITTI 40, 3DMatch 24)")
+    positive_radius: float = _f(0.6, lo=0.0, lo_open=True, doc="point match / patch overlap radius (m)")
+    num_node_samples: int = _f(128, lo=1, doc="GT node pairs sampled for the point loss")
+    fine_weight: float = _f(1.0, lo=0.0, doc="lambda of L_coarse + lambda L_fine")
+
+
+@dataclass
+class NetworkConfig:
+    """The whole learned network."""
+    name: str = _f("kitti", doc="preset this configuration came from")
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (checkpoint / YAML / JSON)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "NetworkConfig":
+        """Validated config from a nested dict; unknown keys and bad values raise ConfigError."""
+        return from_dict(cls, data).validate()
+
+    def validate(self) -> "NetworkConfig":
+        """Cross-field checks; returns self or raises ConfigError naming the key."""
+        b, e = self.backbone, self.encoder
+        if b.num_stages < 2:
+            raise ConfigError(f"backbone.num_levels = {b.num_levels}: the encoder needs at least 2 "
+                              f"stages from level {b.start_level}")
+        if not b.start_level <= b.fine_level < b.num_levels - 1:
+            raise ConfigError(f"backbone.fine_level = {b.fine_level}: must be in "
+                              f"[{b.start_level}, {b.num_levels - 2}] (encoder start .. last level - 1)")
+        g = b.group_norm
+        widths = {b.init_dim} | set(b.stage_dims) | {d // 4 for d in b.stage_dims}
+        bad = sorted(w for w in widths if w % g or w < g)
+        if bad:
+            raise ConfigError(f"backbone.group_norm = {g}: does not divide the widths {bad} "
+                              f"(init_dim {b.init_dim}, stage widths {b.stage_dims} and their quarters)")
+        if e.hidden_dim % e.num_heads:
+            raise ConfigError(f"encoder.hidden_dim = {e.hidden_dim} is not divisible by "
+                              f"encoder.num_heads = {e.num_heads}")
+        if e.hidden_dim % 2:
+            raise ConfigError(f"encoder.hidden_dim = {e.hidden_dim}: must be even (sinusoidal embedding)")
+        if not e.blocks or any(x not in ("self", "cross") for x in e.blocks):
+            raise ConfigError(f"encoder.blocks = {e.blocks}: expected a non-empty list of 'self' / 'cross'")
+        return self
+
+
+def network_preset(name: str) -> NetworkConfig:
+    """The paper's network for `name` (kitti, 3dmatch) or the GeoTransformer baseline."""
+    if name not in NETWORK_PRESETS:
+        raise ConfigError(f"unknown network preset '{name}'; expected one of {list(NETWORK_PRESETS)}")
+    outdoor = name.endswith("kitti")
+    deeper = not name.startswith("geotransformer")
+    if outdoor:
+        backbone = BackboneConfig(deeper_sampling=deeper, num_levels=6 if deeper else 5, voxel_size=0.3,
+                                  base_radius=4.25, fine_level=2 if deeper else 1)
+        encoder = EncoderConfig(hidden_dim=128, sigma_d=4.8, local_sigma_d=4.8, local_stages=deeper)
+        loss = LossConfig(log_scale=40.0, positive_radius=0.6)
+    else:
+        backbone = BackboneConfig(deeper_sampling=deeper, num_levels=5 if deeper else 4, voxel_size=0.025,
+                                  base_radius=2.5, fine_level=2 if deeper else 1)
+        encoder = EncoderConfig(hidden_dim=256, sigma_d=0.2, local_sigma_d=0.2, local_stages=deeper)
+        loss = LossConfig(log_scale=24.0, positive_radius=0.05)
+    return NetworkConfig(name=name, backbone=backbone, encoder=encoder, head=HeadConfig(),
+                         loss=loss).validate()
+
+
+def check_compatible(net: NetworkConfig, cfg: DiprConfig) -> None:
+    """Raise ConfigError when the pipeline's pyramid differs from the one the network was built on."""
+    p, b = cfg.pyramid, net.backbone
+    problems = []
+    if p.num_levels != b.num_levels:
+        problems.append(f"pyramid.num_levels {p.num_levels} != network {b.num_levels}")
+    if not math.isclose(p.voxel_size, b.voxel_size, rel_tol=1e-6):
+        problems.append(f"pyramid.voxel_size {p.voxel_size} != network {b.voxel_size}")
+    if not math.isclose(p.base_radius, b.base_radius, rel_tol=1e-6):
+        problems.append(f"pyramid.base_radius {p.base_radius} != network {b.base_radius}")
+    if p.fine_level != b.fine_level:
+        problems.append(f"pyramid.fine_level {p.fine_level} != network {b.fine_level}")
+    if problems:
+        raise ConfigError(f"the network (preset '{net.name}') was built for another pyramid than "
+                          f"config '{cfg.name}': " + "; ".join(problems))

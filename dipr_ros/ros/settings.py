@@ -1,0 +1,151 @@
+"""register_node's parameters: one table (type, default, range or choices, read-only, description)
+and their validation. ROS-free: the node turns each `Param` into a ParameterDescriptor.
+
+Validation happens twice: at start (every value) and on every set (the changed values merged
+with the current ones); both return a reason instead of raising so that the node can say why.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from ..core.config import PRESETS
+from ..core.errors import DiprError
+from ..core.odometry import KEYFRAME_POLICIES
+from ..io.sync import PAIR_POLICIES
+
+MODES = ("consecutive", "pair")
+MATCHERS = ("fpfh",)
+DEVICES = ("cpu", "cuda", "auto")
+REFINES = ("none", "icp")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter."""
+    name: str
+    default: Any  # its type is the parameter's type; a list of str means STRING_ARRAY
+    description: str
+    lo: float | None = None  # inclusive range (IntegerRange / FloatingPointRange)
+    hi: float | None = None
+    choices: tuple | None = None  # allowed strings (checked by the set-parameters callback)
+    read_only: bool = False  # a change needs a restart
+    pipeline: bool = False  # a change rebuilds the DiprPipeline
+
+
+PARAMS: tuple[Param, ...] = (
+    Param("mode", "consecutive", "consecutive: scan-to-keyframe odometry on `points`; pair: "
+          "register `source_points` into `target_points`", choices=MODES, read_only=True),
+    Param("preset", "kitti", f"DIPR preset: one of {list(PRESETS)} or a path to a preset YAML",
+          read_only=True, pipeline=True),
+    Param("matcher", "fpfh", "matcher of the pipeline (fpfh: training-free)", choices=MATCHERS,
+          read_only=True, pipeline=True),
+    Param("device", "cpu", "torch device of the dense stages (cpu, cuda, auto)", choices=DEVICES,
+          read_only=True, pipeline=True),
+    Param("overrides", [], "extra pipeline settings as 'dotted.key=yaml-value' strings, e.g. "
+          "['lgr.acceptance_radius=1.0'] (empty strings are ignored)", read_only=True,
+          pipeline=True),
+    Param("max_local_iterations", -1, "local stages after the global one (-1: the preset's "
+          "value)", lo=-1, hi=8, pipeline=True),
+    Param("classifier_enabled", True, "SC Classifier early exit; false runs every local stage",
+          pipeline=True),
+    Param("refine", "none", "final refinement: none or icp (point-to-plane)", choices=REFINES,
+          pipeline=True),
+    Param("queue_size", 1, "bounded queue between the callbacks and the worker; when full the "
+          "oldest entry is dropped (counted)", lo=1, hi=100, read_only=True),
+    Param("sync_slop", 0.05, "pair mode, pair_policy stamp: largest source/target stamp "
+          "difference (s)", lo=0.0, hi=10.0),
+    Param("pair_policy", "stamp", "pair mode: 'stamp' (pair by header stamp within sync_slop) or "
+          "'latest_target' (every source against the newest target, e.g. a map)",
+          choices=PAIR_POLICIES, read_only=True),
+    Param("sync_buffer", 10, "pair mode: unmatched clouds kept per side while waiting for a "
+          "partner (oldest dropped, counted as sync_drops)", lo=1, hi=1000, read_only=True),
+    Param("keyframe_policy", "distance", "consecutive mode: new keyframe when moved >= "
+          "keyframe_distance or turned >= keyframe_angle_deg (distance), when turned (angle), or "
+          "every registered scan (always)", choices=KEYFRAME_POLICIES),
+    Param("keyframe_distance", 1.0, "consecutive mode: keyframe distance (m)", lo=0.0, hi=1000.0),
+    Param("keyframe_angle_deg", 10.0, "consecutive mode: keyframe angle (deg)", lo=0.0, hi=180.0),
+    Param("odom_frame", "odom", "consecutive mode: frame_id of pose / odometry / path / TF"),
+    Param("sensor_frame", "", "consecutive mode: child frame of odometry and TF ('' = the "
+          "cloud's header.frame_id)"),
+    Param("path_max_length", 1000, "consecutive mode: poses kept in `path` (oldest dropped)",
+          lo=1, hi=1000000),
+    Param("publish_tf", True, "consecutive mode: broadcast odom_frame -> sensor frame on /tf "
+          "(only when tf2_ros is importable; otherwise logged once)"),
+    Param("min_inliers_warn", 30, "diagnostics: WARN below this many inliers in the kept stage",
+          lo=0, hi=1000000),
+    Param("late_stage_warn", 2, "diagnostics: WARN when more stages than this ran (exited late)",
+          lo=1, hi=9),
+)
+
+BY_NAME = {p.name: p for p in PARAMS}
+DEFAULTS = {p.name: p.default for p in PARAMS}
+
+
+def pipeline_overrides(values: dict) -> dict:
+    """Dotted DiprPipeline overrides of the node parameters (raises DiprError on a bad entry)."""
+    from ..tools.eval import ablation_overrides
+    extra = [s for s in (values.get("overrides") or []) if str(s).strip()]
+    mli = int(values["max_local_iterations"])
+    return ablation_overrides(matcher=values["matcher"], device=values["device"],
+                              max_iterations=None if mli < 0 else mli,
+                              no_classifier=not values["classifier_enabled"],
+                              refine=values["refine"], extra=extra)
+
+
+def check_value(name: str, value) -> str:
+    """Why `value` is not acceptable for parameter `name`, or ''."""
+    p = BY_NAME.get(name)
+    if p is None:
+        return ""  # not ours (use_sim_time, qos overrides, ...)
+    if isinstance(p.default, bool):
+        if not isinstance(value, bool):
+            return f"{name}: expected true/false, got {value!r}"
+    elif isinstance(p.default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            return f"{name}: expected an integer, got {value!r}"
+    elif isinstance(p.default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+            return f"{name}: expected a number, got {value!r}"
+    elif isinstance(p.default, str):
+        if not isinstance(value, str):
+            return f"{name}: expected a string, got {value!r}"
+    elif isinstance(p.default, list):
+        if value is None:
+            return ""
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            return f"{name}: expected a list of strings, got {value!r}"
+    if p.choices is not None and value not in p.choices:
+        return f"{name}: {value!r} is not one of {list(p.choices)}"
+    if p.lo is not None and value < p.lo or p.hi is not None and value > p.hi:
+        return f"{name}: {value!r} is out of range [{p.lo}, {p.hi}]"
+    if name == "odom_frame" and not value.strip():
+        return "odom_frame: must not be empty"
+    if name == "preset" and value not in PRESETS and not str(value).endswith((".yaml", ".yml")):
+        return f"preset: {value!r} is neither one of {list(PRESETS)} nor a .yaml path"
+    return ""
+
+
+def validate(values: dict, build_pipeline=None) -> str:
+    """Why this full set of values is not acceptable, or ''.
+
+    With `build_pipeline` (a callable taking (preset, overrides)) the pipeline-affecting values
+    are also checked by building the pipeline (cross-field rules such as the preset's per-stage
+    lists against max_local_iterations).
+    """
+    for name in BY_NAME:
+        if name not in values:
+            return f"{name}: missing"
+        reason = check_value(name, values[name])
+        if reason:
+            return reason
+    try:
+        overrides = pipeline_overrides(values)
+        if build_pipeline is not None:
+            build_pipeline(values["preset"], overrides)
+    except DiprError as exc:
+        return str(exc)
+    except (OSError, ValueError) as exc:  # e.g. a preset path that cannot be read
+        return f"preset {values['preset']!r}: {exc}"
+    return ""

@@ -1,0 +1,57 @@
+"""Fixtures for the tests that talk to a register_node over loopback DDS.
+
+Each test starts its own node (a subprocess running .venv/bin/register_node) in a unique
+namespace, so tests never see each other's topics even within one ROS_DOMAIN_ID (the Makefile
+picks one random domain per `make test`; without it `setup_ros_environ` picks one). The client
+side runs in this process on a private rclpy Context (it does not touch the default context that
+other tests may use) and is spun in a thread; rclpy is shut down before that thread is joined.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from dipr_ros.ros.harness import (NodeProcess, RegistrationClient, setup_ros_environ,  # noqa: E402
+                                  unique_namespace)
+
+# At import (test collection), before any test creates a DDS participant in this process: Fast DDS
+# reads its XML profile once, when the first participant is created, and without the large-data
+# profile the 1.4 MB best-effort clouds published from here rarely reach the node.
+setup_ros_environ()
+
+DISCOVERY_TIMEOUT = 60.0  # node start (imports torch) + discovery; generous on a busy machine
+ANSWER_TIMEOUT = 60.0  # one registration on a busy 2-core machine
+
+
+@pytest.fixture(scope="module")
+def ros_context():
+    setup_ros_environ()
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    ctx.try_shutdown()
+
+
+@contextlib.contextmanager
+def running_node(ctx, params: dict | None = None, topics=("points",), remaps: dict | None = None,
+                 params_file: str | None = None, prefix: str = "t"):
+    """(NodeProcess, RegistrationClient) connected over DDS; the node gets SIGINT at the end."""
+    ns = unique_namespace(prefix)
+    node = NodeProcess(ns, params, remaps=remaps, params_file=params_file).start()
+    client = None
+    try:
+        client = RegistrationClient(ns, context=ctx)
+        if not client.wait_connected(topics, DISCOVERY_TIMEOUT, node=node):
+            pytest.fail(f"register_node did not connect within {DISCOVERY_TIMEOUT} s:\n"
+                        f"{node.output()}")
+        yield node, client
+    finally:
+        if client is not None:
+            client.close()
+        rc = node.stop(signal.SIGINT)
+        node.last_rc = rc

@@ -1,0 +1,69 @@
+"""dipr_ros.network.sinkhorn: marginals with dustbins and masks, masked entries, gradients."""
+
+import pytest
+import torch
+
+from dipr_ros.network.sinkhorn import LearnableSinkhorn
+
+
+def _masks(c, k, n_valid, device=None):
+    m = torch.zeros(c, k, dtype=torch.bool)
+    for i, v in enumerate(n_valid):
+        m[i, :v] = True
+    return m
+
+
+@pytest.mark.parametrize("iterations", [100])
+def test_marginals_with_masks(iterations):
+    torch.manual_seed(0)
+    c, k, l = 4, 7, 9
+    scores = 3.0 * torch.randn(c, k, l)
+    rm = _masks(c, k, [7, 5, 3, 1])
+    cm = _masks(c, l, [9, 2, 6, 4])
+    sk = LearnableSinkhorn(iterations)
+    out = sk(scores, rm, cm)
+    assert out.shape == (c, k + 1, l + 1)
+    p = out.exp()
+    # valid real rows (including their dustbin entry) and valid real columns each hold mass 1
+    rows = p.sum(2)[:, :k]
+    cols = p.sum(1)[:, :l]
+    assert torch.allclose(rows[rm], torch.ones(int(rm.sum())), atol=1e-3)
+    assert torch.allclose(cols[cm], torch.ones(int(cm.sum())), atol=1e-3)
+    # the dustbins absorb the other side's surplus: dustbin row = #valid cols, column = #valid rows
+    assert torch.allclose(p[:, k].sum(1), cm.sum(1).float(), atol=1e-2)
+    assert torch.allclose(p[:, :, l].sum(1), rm.sum(1).float(), atol=1e-2)
+    # padded rows / columns carry nothing
+    valid = torch.cat([rm, torch.ones(c, 1, dtype=torch.bool)], 1)[:, :, None] & \
+        torch.cat([cm, torch.ones(c, 1, dtype=torch.bool)], 1)[:, None, :]
+    assert torch.isinf(out[~valid]).all() and (p[~valid] == 0).all()
+    assert torch.isfinite(out[valid]).all()
+
+
+def test_no_masks_equals_all_valid():
+    torch.manual_seed(1)
+    s = torch.randn(2, 5, 6)
+    sk = LearnableSinkhorn(50)
+    a = sk(s)
+    b = sk(s, torch.ones(2, 5, dtype=torch.bool), torch.ones(2, 6, dtype=torch.bool))
+    assert torch.allclose(a, b)
+
+
+def test_strong_matches_win_and_alpha_learns():
+    k = 6
+    scores = torch.full((1, k, k), -5.0)
+    scores[0, torch.arange(k), torch.arange(k)] = 8.0
+    sk = LearnableSinkhorn(100)
+    out = sk(scores)
+    p = out.exp()[0]
+    assert (p[:k, :k].argmax(1) == torch.arange(k)).all()
+    assert (p[torch.arange(k), torch.arange(k)] > 0.9).all()
+    (-out[0, :k, k].sum()).backward()  # push everything into the dustbin
+    assert sk.alpha.grad is not None and sk.alpha.grad.item() < 0  # alpha should grow
+
+
+def test_empty_patch_is_finite():
+    s = torch.randn(2, 4, 4)
+    rm = torch.tensor([[True] * 4, [False] * 4])
+    cm = torch.tensor([[True] * 4, [True, False, False, False]])
+    out = LearnableSinkhorn(20)(s, rm, cm)
+    assert not torch.isnan(out).any()

@@ -1,0 +1,318 @@
+"""register_node's building blocks without a running node (no DDS, no spin): PointCloud2 decoding
+of rclpy messages (valid layouts compared with the original arrays, malformed ones named),
+message conversions, the drop-oldest queue, parameter validation, the worker's front-ends and
+`register_node --help`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from cloud_variants import (FLOAT32, FLOAT64, UINT8, UINT16, Field, base_points, layout,  # noqa: E402
+                            malformed_variants)
+from dipr_ros.core.diagnostics import ERROR, OK, Diagnosis  # noqa: E402
+from dipr_ros.core.geometry import make_transform, rotation_about_z  # noqa: E402
+from dipr_ros.io.pointcloud2 import CloudDecodeError, decode, encode  # noqa: E402
+from dipr_ros.ros import messages as m  # noqa: E402
+from dipr_ros.ros import settings  # noqa: E402
+from dipr_ros.ros.frontend import ConsecutiveFrontend, PairFrontend, decode_points, twist_between  # noqa: E402
+from dipr_ros.ros.jobs import DropOldestQueue, Job  # noqa: E402
+
+
+def _msg(cf, frame="velodyne", stamp=12.25):
+    msg = m.cloud_fields_to_msg(cf, frame, stamp)
+    assert type(msg).__name__ == "PointCloud2"
+    return msg
+
+
+def _xyz_columns(pts):
+    return {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
+
+
+# -- decoding valid layouts ----------------------------------------------------------------------
+def test_decode_float32_with_intensity_round_trip():
+    pts = base_points(1000)
+    inten = np.linspace(0, 255, 1000, dtype=np.float32)
+    msg = m.point_cloud2(pts, "velodyne", 3.5, intensity=inten)
+    assert msg.header.frame_id == "velodyne" and m.stamp_key(msg.header.stamp) == "3.500000000"
+    out = decode(msg)
+    np.testing.assert_array_equal(out.points, pts)
+    np.testing.assert_array_equal(out.intensity, inten)
+    assert out.num_total == 1000 and out.num_invalid == 0
+
+
+@pytest.mark.parametrize("big_endian", [False, True])
+def test_decode_float64(big_endian):
+    pts = base_points(800).astype(np.float64) * 1.000001
+    out = decode(m.point_cloud2(pts, "lidar", 1.0, big_endian=big_endian, float64=True))
+    np.testing.assert_array_equal(out.points, pts.astype(np.float32))
+
+
+def test_decode_big_endian_float32():
+    pts = base_points(500)
+    cf = encode(pts, intensity=np.arange(500, dtype=np.float32), big_endian=True)
+    assert cf.data != encode(pts, intensity=np.arange(500, dtype=np.float32)).data
+    out = decode(_msg(cf))
+    np.testing.assert_array_equal(out.points, pts)
+    np.testing.assert_array_equal(out.intensity, np.arange(500, dtype=np.float32))
+
+
+def test_decode_padding_and_odd_offsets():
+    """Unaligned float32 x/y/z after a uint8 flag, a float64 field in between, trailing padding."""
+    n = 700
+    pts = base_points(n)
+    fields = [Field("flag", 0, UINT8), Field("x", 1, FLOAT32), Field("range", 5, FLOAT64),
+              Field("y", 13, FLOAT32), Field("z", 21, FLOAT32), Field("ring", 25, UINT16)]
+    cols = dict(_xyz_columns(pts), flag=np.ones(n), range=np.linalg.norm(pts, axis=1),
+                ring=np.arange(n) % 64)
+    cf = layout(cols, fields, point_step=31)  # 4 bytes of padding at the end of each point
+    out = decode(_msg(cf))
+    np.testing.assert_array_equal(out.points, pts)
+    assert out.intensity is None and out.time is None
+
+
+def test_decode_organised_cloud_with_nans_and_row_padding():
+    h, w = 16, 90
+    pts = base_points(h * w)
+    bad = np.zeros(h * w, bool)
+    bad[::7] = True
+    pts[bad, 1] = np.nan
+    pts[3, 2] = np.inf
+    bad[3] = True
+    fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32),
+              Field("intensity", 16, FLOAT32)]
+    cols = dict(_xyz_columns(pts), intensity=np.arange(h * w, dtype=np.float32))
+    cf = layout(cols, fields, point_step=32, height=h, row_pad=24)
+    assert cf.row_step == w * 32 + 24 and cf.height == h and cf.width == w
+    out = decode(_msg(cf))
+    np.testing.assert_array_equal(out.points, pts[~bad])
+    np.testing.assert_array_equal(out.intensity, np.arange(h * w, dtype=np.float32)[~bad])
+    assert out.num_total == h * w and out.num_invalid == int(bad.sum())
+
+
+@pytest.mark.parametrize("big_endian", [False, True])
+def test_decode_intensity_and_time_fields(big_endian):
+    """An Ouster-like layout: x y z (float32), padding, intensity, t (uint32 ns), reflectivity."""
+    n = 640
+    pts = base_points(n)
+    fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32),
+              Field("intensity", 16, FLOAT32), Field("time", 20, FLOAT32),
+              Field("reflectivity", 24, UINT16), Field("ring", 26, UINT8)]
+    inten = np.linspace(0, 1000, n, dtype=np.float32)
+    t = np.linspace(0, 0.1, n, dtype=np.float32)
+    cols = dict(_xyz_columns(pts), intensity=inten, time=t, reflectivity=np.arange(n),
+                ring=np.arange(n) % 128)
+    out = decode(_msg(layout(cols, fields, point_step=48, big_endian=big_endian)))
+    np.testing.assert_array_equal(out.points, pts)
+    np.testing.assert_array_equal(out.intensity, inten)
+    np.testing.assert_array_equal(out.time, t)
+
+
+def test_decode_float64_xyz_mixed_with_float32_intensity():
+    n = 300
+    pts = base_points(n).astype(np.float64)
+    fields = [Field("x", 0, FLOAT64), Field("y", 8, FLOAT64), Field("z", 16, FLOAT64),
+              Field("intensity", 24, FLOAT32)]
+    cols = dict(_xyz_columns(pts), intensity=np.full(n, 7.0))
+    out = decode(_msg(layout(cols, fields, point_step=32)))
+    np.testing.assert_array_equal(out.points, pts.astype(np.float32))
+    assert np.all(out.intensity == 7.0)
+
+
+# -- decoding malformed messages -----------------------------------------------------------------
+VARIANTS = malformed_variants()
+DECODE_ERRORS = [v for v in VARIANTS if v[0] != "too_few_points_for_preset"]  # that one decodes
+
+
+def test_there_are_at_least_15_malformed_variants():
+    assert len(VARIANTS) >= 15
+    assert len({name for name, _, _ in VARIANTS}) == len(VARIANTS)
+
+
+@pytest.mark.parametrize("name,cf,words", DECODE_ERRORS, ids=[v[0] for v in DECODE_ERRORS])
+def test_malformed_messages_are_named(name, cf, words):
+    with pytest.raises(CloudDecodeError) as err:
+        decode_points(_msg(cf))
+    assert words in str(err.value), (name, str(err.value))
+
+
+# -- conversions ---------------------------------------------------------------------------------
+def test_pose_round_trip_and_quaternion_convention():
+    T = make_transform(rotation_about_z(np.radians(30.0)), [1.0, -2.0, 0.5])
+    pose = m.pose_stamped(T, "odom", m.sec_to_stamp(5.25))
+    assert pose.header.frame_id == "odom" and pose.header.stamp.sec == 5
+    assert pose.header.stamp.nanosec == 250_000_000
+    q = pose.pose.orientation
+    np.testing.assert_allclose([q.x, q.y, q.z, q.w], [0, 0, np.sin(np.radians(15)), np.cos(np.radians(15))],
+                               atol=1e-12)
+    np.testing.assert_allclose(m.pose_to_transform(pose.pose), T, atol=1e-12)
+
+
+def test_odometry_and_path_messages():
+    T0, T1 = np.eye(4), make_transform(rotation_about_z(0.1), [1.0, 0.0, 0.0])
+    twist = twist_between(T0, T1, 0.5)
+    np.testing.assert_allclose(twist[0], [2.0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(twist[1], [0, 0, 0.2], atol=1e-12)
+    assert twist_between(T0, T1, 0.0) is None
+    odo = m.odometry(T1, "odom", "velodyne", m.sec_to_stamp(1.0), twist)
+    assert odo.child_frame_id == "velodyne" and odo.header.frame_id == "odom"
+    assert odo.twist.twist.linear.x == pytest.approx(2.0)
+    assert odo.twist.twist.angular.z == pytest.approx(0.2)
+    np.testing.assert_allclose(m.pose_to_transform(odo.pose.pose), T1, atol=1e-12)
+    p = m.path([m.pose_stamped(T0, "odom", 0.0), m.pose_stamped(T1, "odom", 1.0)], "odom", 1.0)
+    assert len(p.poses) == 2 and p.header.frame_id == "odom"
+    tf = m.transform_stamped(T1, "odom", "velodyne", 1.0)
+    assert tf.child_frame_id == "velodyne" and tf.transform.translation.x == pytest.approx(1.0)
+
+
+def test_stamps_are_exact():
+    st = m.sec_to_stamp(1797188955.818058012)
+    assert m.stamp_key(st).startswith("1797188955.8180")
+    from builtin_interfaces.msg import Time
+    assert m.stamp_key(Time(sec=3, nanosec=7)) == "3.000000007"
+    assert m.stamp_to_sec(Time(sec=3, nanosec=500_000_000)) == 3.5
+
+
+def test_diagnostic_status_conversion():
+    d = Diagnosis(ERROR, "bad input: truncated data", {"exit_stage": "failed", "stages_run": "0"})
+    st = m.diagnostic_status(d, "dipr_ros: register_node", "velodyne")
+    assert m.status_level(st) == ERROR and st.hardware_id == "velodyne"
+    assert m.status_values(st) == {"exit_stage": "failed", "stages_run": "0"}
+    arr = m.diagnostic_array([st], m.sec_to_stamp(2.0))
+    assert arr.status[0].name == "dipr_ros: register_node"
+    assert m.status_level(m.diagnostic_status(Diagnosis(OK, "ok"), "n", "h")) == OK
+
+
+# -- the queue -----------------------------------------------------------------------------------
+def test_drop_oldest_queue_is_bounded_and_counts_drops():
+    q = DropOldestQueue(2)
+    assert q.put(1) is None and q.put(2) is None
+    assert q.put(3) == 1 and q.put(4) == 2
+    assert len(q) == 2 and q.dropped == 2 and q.put_count == 4 and q.high_water == 2
+    assert q.get(0.01) == 3 and q.get(0.01) == 4 and q.get(0.01) is None
+    assert q.taken == 2 and q.put_count == q.taken + q.dropped
+    q.close()
+    assert q.get(10.0) is None  # returns at once once closed
+    with pytest.raises(ValueError):
+        DropOldestQueue(0)
+
+
+def test_queue_get_wakes_on_put():
+    import threading
+    import time
+    q = DropOldestQueue(1)
+    threading.Timer(0.05, q.put, args=("x",)).start()
+    t = time.monotonic()
+    assert q.get(5.0) == "x"
+    assert time.monotonic() - t < 2.0
+
+
+# -- parameters ----------------------------------------------------------------------------------
+def test_parameter_table_covers_the_issue_list():
+    required = {"mode", "preset", "matcher", "device", "max_local_iterations", "classifier_enabled",
+                "refine", "queue_size", "sync_slop", "pair_policy", "keyframe_policy",
+                "keyframe_distance", "keyframe_angle_deg", "odom_frame", "path_max_length",
+                "publish_tf"}
+    assert required <= set(settings.BY_NAME)
+    for p in settings.PARAMS:
+        assert p.description and settings.check_value(p.name, p.default) == "", p.name
+    assert {p.name for p in settings.PARAMS if p.read_only} >= {"mode", "preset", "matcher",
+                                                                  "device", "queue_size"}
+
+
+@pytest.mark.parametrize("name,value,words", [
+    ("mode", "bogus", "is not one of ['consecutive', 'pair']"),
+    ("keyframe_policy", "sometimes", "keyframe_policy: 'sometimes' is not one of"),
+    ("pair_policy", "nearest", "pair_policy"),
+    ("refine", "gicp", "refine"),
+    ("device", "tpu", "device"),
+    ("queue_size", 0, "out of range"),
+    ("keyframe_distance", -1.0, "out of range"),
+    ("keyframe_angle_deg", 200.0, "out of range"),
+    ("sync_slop", float("nan"), "expected a number"),
+    ("path_max_length", 1.5, "expected an integer"),
+    ("publish_tf", 1, "expected true/false"),
+    ("odom_frame", "  ", "must not be empty"),
+    ("preset", "kitty", "neither one of"),
+    ("overrides", ["a=1", 2], "list of strings"),
+])
+def test_check_value_rejects_with_a_reason(name, value, words):
+    assert words in settings.check_value(name, value)
+
+
+def test_validate_builds_the_pipeline_for_cross_field_rules():
+    from dipr_ros.core.pipeline import DiprPipeline
+    values = dict(settings.DEFAULTS)
+    assert settings.validate(values, DiprPipeline) == ""
+    bad = dict(values, max_local_iterations=6)  # the kitti preset lists thresholds for 4 stages
+    assert "max_local_iterations = 6" in settings.validate(bad, DiprPipeline)
+    assert "unknown key" in settings.validate(dict(values, overrides=["lgr.bogus=1"]), DiprPipeline)
+    assert "KEY=VALUE" in settings.validate(dict(values, overrides=["novalue"]), DiprPipeline)
+    assert "no CUDA" in settings.validate(dict(values, device="cuda"), DiprPipeline) or \
+        __import__("torch").cuda.is_available()
+    ov = settings.pipeline_overrides(dict(values, max_local_iterations=0, classifier_enabled=False,
+                                          refine="icp", overrides=["", "lgr.topk=3"]))
+    assert ov == {"matcher.name": "fpfh", "pipeline.max_local_iterations": 0,
+                  "classifier.enabled": False, "pipeline.refine": "icp", "pipeline.device": "cpu",
+                  "lgr.topk": 3}
+    assert "pipeline.max_local_iterations" not in settings.pipeline_overrides(values)
+
+
+# -- front-ends (what the worker does), no ROS graph -----------------------------------------------
+@pytest.fixture(scope="module")
+def sim_pair():
+    from dipr_ros.sim import lidar_pair
+    return lidar_pair(3, baseline=(3.0, 5.0), max_yaw_deg=10.0)
+
+
+def _job(msg, kind="scan", target=None):
+    return Job(kind, msg, m.stamp_to_sec(msg.header.stamp), m.stamp_key(msg.header.stamp),
+               msg.header.frame_id, target_msg=target,
+               target_stamp=None if target is None else m.stamp_to_sec(target.header.stamp),
+               target_stamp_str="" if target is None else m.stamp_key(target.header.stamp),
+               target_frame_id="" if target is None else target.header.frame_id)
+
+
+def test_consecutive_frontend_survives_bad_input(sim_pair):
+    from dipr_ros.core.geometry import relative_translation_error
+    from dipr_ros.core.pipeline import DiprPipeline
+    fe = ConsecutiveFrontend(DiprPipeline("kitti"), "always", odom_frame="odom")
+    first = fe.process(_job(m.point_cloud2(sim_pair["target"], "velodyne", 1.0)))
+    assert first.diagnosis.level == OK and first.diagnosis.values["exit_stage"] == "none"
+    np.testing.assert_array_equal(first.transform, np.eye(4))
+    bad = fe.process(_job(_msg(malformed_variants()[0][1], stamp=1.5)))
+    assert bad.diagnosis.level == ERROR and "truncated data" in bad.diagnosis.message
+    assert bad.transform is None and bad.timings["processing_s"] >= 0
+    out = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 2.0)))
+    assert out.diagnosis.level in (OK, 1) and out.frame_id == "odom" and out.child_frame_id == "velodyne"
+    assert relative_translation_error(out.transform, sim_pair["T_target_source"]) < 0.5
+    assert out.twist is not None and out.keyframe
+    fe.reset()
+    again = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 3.0)))
+    np.testing.assert_array_equal(again.transform, np.eye(4))
+
+
+def test_pair_frontend_names_the_bad_side(sim_pair):
+    from dipr_ros.core.pipeline import DiprPipeline
+    fe = PairFrontend(DiprPipeline("kitti"))
+    tgt = m.point_cloud2(sim_pair["target"], "map", 1.0)
+    bad = _msg(malformed_variants()[4][1], stamp=1.0)  # missing x
+    out = fe.process(_job(bad, "pair", tgt))
+    assert out.diagnosis.level == ERROR and "source cloud: missing field(s) ['x']" in out.diagnosis.message
+    out = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 1.0), "pair", bad))
+    assert "target cloud: missing field(s) ['x']" in out.diagnosis.message
+    out = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 1.0), "pair", tgt))
+    assert out.transform is not None and out.frame_id == "map" and out.child_frame_id == "velodyne"
+    assert out.diagnosis.values["target_frame_id"] == "map"
+
+
+# -- the console script ----------------------------------------------------------------------------
+def test_help_and_bad_arguments(capsys):
+    from dipr_ros.ros.register_node import main
+    assert main(["register_node", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "usage: register_node" in text and "keyframe_policy" in text and "--params-file" in text
+    assert main(["register_node", "--bogus"]) == 2
+    assert "unexpected arguments" in capsys.readouterr().err
