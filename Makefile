@@ -19,7 +19,7 @@ endif
 RUN_ENV := AMENT_PREFIX_PATH=$(VENV)
 TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) PYTHONHASHSEED=0
 
-.PHONY: venv run test clean distclean
+.PHONY: venv run test bench clean distclean
 
 venv: $(STAMP)
 
@@ -48,10 +48,36 @@ run: venv
 test: venv
 	$(TEST_ENV) $(VPY) -m pytest -q test
 
+# `make bench` (not part of `make test` / CI): DIPR against the registration tools users would
+# pick instead (small_gicp, KISS-ICP, Open3D), scan odometry and the ablations, in a venv of its
+# own (.venv-anchors) so that the anchors never enter .venv. Open3D needs libusb-1.0-0 from Debian.
+# torch first, pinned like requirements.txt (a CPU wheel on local disk); the package itself runs
+# from the work tree (PYTHONPATH). Extra flags: make bench BENCH_ARGS="--quick".
+ANCHORS_PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
+ANCHORS_VENV := $(CURDIR)/.venv-anchors
+APY := $(ANCHORS_VENV)/bin/python
+ANCHORS_STAMP := $(ANCHORS_VENV)/.stamp
+ANCHOR_PACKAGES := kiss-icp==1.3.0 small-gicp==1.0.1 open3d==0.20.0 matplotlib
+# the core's own pins from requirements.txt (numpy, scipy, PyYAML, rosbags; not the ROS wheels)
+ANCHOR_CORE_PINS := $(shell grep -iE '^(numpy|scipy|pyyaml|rosbags)==' requirements.txt)
+BENCH_ARGS ?=
+
+$(ANCHORS_STAMP): requirements.txt Makefile
+	dpkg -s libusb-1.0-0 >/dev/null 2>&1 || apt-get install -y libusb-1.0-0 || \
+		{ apt-get update && apt-get install -y libusb-1.0-0; }
+	test -x $(APY) || $(ANCHORS_PYTHON) -m venv $(ANCHORS_VENV)
+	$(APY) -m pip install torch==2.13.0
+	$(APY) -m pip install $(ANCHOR_CORE_PINS)
+	$(APY) -m pip install $(ANCHOR_PACKAGES)
+	touch $@
+
+bench: $(ANCHORS_STAMP)
+	PYTHONPATH=$(CURDIR) $(APY) benchmarks/bench_compare.py $(BENCH_ARGS)
+
 clean:
 	rm -rf build install log .pytest_cache *.egg-info
-	find . -path ./.venv -prune -o -path ./.git -prune -o \
+	find . -path ./.venv -prune -o -path ./.venv-anchors -prune -o -path ./.git -prune -o \
 		\( -name __pycache__ -o -name .pytest_cache \) -type d -print0 | xargs -0 rm -rf
 
 distclean: clean
-	rm -rf $(VENV)
+	rm -rf $(VENV) $(ANCHORS_VENV)

@@ -15,6 +15,7 @@ CONSOLE_SCRIPTS = [
     'register_node = dipr_ros.ros.register_node:main',
     'dipr_replay = dipr_ros.tools.replay:main',
     'dipr_play = dipr_ros.tools.play:main',
+    'dipr_train = dipr_ros.tools.train:main',
 ]
 
 setup(
@@ -22,7 +23,7 @@ setup(
     version=VERSION,
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'benchmarks.*']),
     # Patterns that match nothing are ignored, so these are safe before any weights exist.
-    package_data={PACKAGE_NAME: ['weights/*.pt', '*.yaml']},
+    package_data={PACKAGE_NAME: ['weights/*.pt', 'weights/*.md', 'weights/*.jsonl', '*.yaml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
         ('share/' + PACKAGE_NAME, ['package.xml']),

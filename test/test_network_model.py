@@ -210,8 +210,10 @@ def test_checkpoint_refuses_pickles_and_missing_files(tmp_path):
         ckpt.load_checkpoint(tmp_path / "partial.pt")
 
 
-def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path):
+def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path, monkeypatch):
+    import dipr_ros.core.matchers.learned as learned
     cfg = load_config("kitti", PIPELINE_OVERRIDES)
+    monkeypatch.setattr(learned, "SHIPPED_WEIGHTS", {})  # as for a preset without shipped weights
     for weights in (None, ""):
         with pytest.raises(ConfigError, match="needs trained weights"):
             LearnedMatcher(cfg, torch.device("cpu"), weights)

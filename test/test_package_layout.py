@@ -206,3 +206,18 @@ def test_installed_executable_help(colcon_install, exe):
     assert proc.returncode == 0, \
         f'{exe} --help exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}'
     assert proc.stdout.strip(), f'{exe} --help printed nothing on stdout'
+
+
+@pytest.mark.colcon
+def test_shipped_weights_are_installed(colcon_install):
+    """The learned matcher's checkpoints travel as package data (what `matcher: learned` loads)."""
+    _, install = colcon_install
+    shipped = sorted((REPO / PKG / 'weights').glob('*.pt'))
+    if not shipped:
+        pytest.skip('no checkpoint in dipr_ros/weights')
+    site = Path(_site_packages(install))
+    for w in shipped:
+        installed = site / PKG / 'weights' / w.name
+        assert installed.is_file(), f'{w.name} not installed under {installed.parent}'
+        assert installed.stat().st_size == w.stat().st_size
+        assert w.stat().st_size < 20e6  # the package-size budget of a checkpoint

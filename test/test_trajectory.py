@@ -182,3 +182,36 @@ def test_relative_to_first():
     np.testing.assert_allclose(rel[0], np.eye(4), atol=1e-12)
     np.testing.assert_allclose(rel[1][:3, 3], [math.cos(math.radians(30)),
                                                -math.sin(math.radians(30)), 0], atol=1e-12)
+
+
+def test_kitti_drift_scale_error_and_rotation_drift():
+    """A straight 1 m-step drive of 301 poses: 1 % too long -> 1 % translation drift, 0 rotation;
+    an extra yaw of a deg per pose -> rotation drift (frames in the segment - 1) * a per segment."""
+    gt = np.array([_pose(float(k), 0.0, 0.0) for k in range(301)])
+    long = np.array([_pose(1.01 * k, 0.0, 0.0) for k in range(301)])
+    d = traj.kitti_drift(long, gt)
+    # segments of 100 / 200 / 300 m: first poses 0, 10, ... with a pose more than L further on
+    assert d["per_length"]["100.0"]["segments"] == 20 and d["per_length"]["200.0"]["segments"] == 10
+    assert "300.0" not in d["per_length"] and d["segments"] == 30
+    # the segment ends at the first pose more than L on (L + 1 m): the error is 1 % of L + 1
+    assert d["per_length"]["100.0"]["translation_pct"] == pytest.approx(1.01, rel=1e-9)
+    assert d["rotation_deg_per_100m"] == pytest.approx(0.0, abs=1e-9)
+    a = 0.01
+    turned = np.array([T @ _pose(0, 0, 0, a * k) for k, T in enumerate(gt)])
+    r = traj.kitti_drift(turned, gt, lengths=(100.0,))
+    assert r["segments"] == 20
+    assert r["rotation_deg_per_100m"] == pytest.approx(101 * a, rel=1e-6)
+    exact = traj.kitti_drift(gt, gt)
+    assert exact["translation_pct"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_kitti_drift_short_path_and_errors():
+    gt = np.array([_pose(float(k), 0.0, 0.0) for k in range(20)])
+    d = traj.kitti_drift(gt, gt)
+    assert d["segments"] == 0 and d["translation_pct"] is None and d["per_length"] == {}
+    np.testing.assert_allclose(traj.path_distances(gt), np.arange(20.0))
+    assert traj.kitti_drift(gt, gt, lengths=(5.0,), step=5)["segments"] == 3  # first 0, 5, 10
+    with pytest.raises(ValueError):
+        traj.kitti_drift(gt[:3], gt)
+    with pytest.raises(ValueError):
+        traj.kitti_drift(gt, gt, step=0)

@@ -12,7 +12,8 @@ from .config import DiprConfig, load_config
 from .errors import InputError
 from .geometry import is_rigid
 from .lgr import LGRResult, local_to_global_registration
-from .matchers import CloudFeatures, Nodes, make_matcher
+from .matchers import CloudFeatures, Matcher, Nodes, make_matcher
+from .matchers.learned import adapt_config
 from .matching import coarse_matching, point_to_node_partition
 from .ops import as_points, finite_points
 from .pyramid import Pyramid
@@ -80,10 +81,14 @@ def resolve_device(name: str) -> torch.device:
 class DiprPipeline:
     """Holds a config and a matcher; `register` runs the dynamic iteration on one pair."""
 
-    def __init__(self, config: DiprConfig | str | dict = "kitti", overrides: dict | None = None):
+    def __init__(self, config: DiprConfig | str | dict = "kitti", overrides: dict | None = None,
+                 matcher: Matcher | None = None):
+        """`matcher` replaces the one the config names (e.g. a network being trained)."""
         self.cfg = load_config(config, overrides)
+        if matcher is None:
+            self.cfg = adapt_config(self.cfg, overrides)
         self.device = resolve_device(self.cfg.pipeline.device)
-        self.matcher = make_matcher(self.cfg, self.device)
+        self.matcher = matcher if matcher is not None else make_matcher(self.cfg, self.device)
         self.classifier = SCClassifier(self.cfg.classifier)
 
     # -- helpers -------------------------------------------------------------------------------
@@ -117,13 +122,15 @@ class DiprPipeline:
                              f"small in extent for preset '{self.cfg.name}'")
         return pyr
 
-    def _nodes(self, cloud: CloudFeatures, points: torch.Tensor, fine_index=None) -> Nodes:
+    def make_nodes(self, cloud: CloudFeatures, points: torch.Tensor, fine_index=None) -> Nodes:
+        """Nodes at `points` (M, 3) with their patches of the cloud's fine points."""
         masks, knn_idx, knn_masks = point_to_node_partition(cloud.fine_points, points,
                                                             self.cfg.matching.points_per_patch)
         return Nodes(points, fine_index, masks, knn_idx, knn_masks)
 
-    def _stage(self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes,
-               src_nodes: Nodes) -> LGRResult:
+    def run_stage(self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes,
+                  src_nodes: Nodes) -> LGRResult:
+        """One Basic Matching Module pass (node encoding, coarse + point matching, LGR)."""
         m = self.cfg.matching
         ref_f, src_f = self.matcher.encode_nodes(stage, ref, src, ref_nodes, src_nodes)
         ref_idx, src_idx, _ = coarse_matching(ref_f, src_f, ref_nodes.node_masks, src_nodes.node_masks,
@@ -187,8 +194,8 @@ class DiprPipeline:
         stages: list[StageRecord] = []
         results: list[LGRResult] = []
         t = time.perf_counter()
-        ref_nodes, src_nodes = self._nodes(ref, ref.node_points), self._nodes(src, src.node_points)
-        res = self._stage(0, ref, src, ref_nodes, src_nodes)
+        ref_nodes, src_nodes = self.make_nodes(ref, ref.node_points), self.make_nodes(src, src.node_points)
+        res = self.run_stage(0, ref, src, ref_nodes, src_nodes)
         score = self.classifier.score(res)
         stages.append(self._record("global", res, score, ref_nodes, src_nodes, t))
         results.append(res)
@@ -218,9 +225,9 @@ class DiprPipeline:
                     break
                 ri = torch.from_numpy(ref_rn.indices).to(self.device)
                 si = torch.from_numpy(src_rn.indices).to(self.device)
-                ref_nodes = self._nodes(ref, ref.fine_points[ri], ri)
-                src_nodes = self._nodes(src, src.fine_points[si], si)
-                res = self._stage(it, ref, src, ref_nodes, src_nodes)
+                ref_nodes = self.make_nodes(ref, ref.fine_points[ri], ri)
+                src_nodes = self.make_nodes(src, src.fine_points[si], si)
+                res = self.run_stage(it, ref, src, ref_nodes, src_nodes)
                 score = self.classifier.score(res)
                 rec = self._record(f"local_{it}", res, score, ref_nodes, src_nodes, t)
                 rec.info = {"clusters": [ref_rn.num_clusters, src_rn.num_clusters],

@@ -2,7 +2,8 @@
 
 * TUM (`stamp tx ty tz qx qy qz qw`, one pose per line) and KITTI (the 3x4 matrix row-major,
   12 numbers per line, stamps in a separate `times` file) writers and readers, as read by `evo`.
-* Absolute trajectory error (ATE) after Umeyama / Horn alignment, relative pose error (RPE).
+* Absolute trajectory error (ATE) after Umeyama / Horn alignment, relative pose error (RPE),
+  KITTI odometry drift (translation % and rotation deg / 100 m over path-length segments).
 * Ground-truth lookup at given stamps (nearest or interpolated).
 
 Poses are 4x4 float64 `world_T_sensor` matrices; stamps are seconds (float) or integer
@@ -327,6 +328,61 @@ def rpe(est: np.ndarray, gt: np.ndarray, delta: int = 1) -> dict:
         rot.append(relative_rotation_error(E, np.eye(4)))
     return {"delta": int(delta), "translation_m": _stats(np.array(trans)),
             "rotation_deg": _stats(np.array(rot))}
+
+
+KITTI_SEGMENT_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+
+
+def path_distances(poses: np.ndarray) -> np.ndarray:
+    """Cumulative path length (m) at each pose of (N, 4, 4) poses; 0 at the first."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if len(poses) == 0:
+        return np.zeros(0)
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def kitti_drift(est: np.ndarray, gt: np.ndarray, lengths: Sequence[float] = KITTI_SEGMENT_LENGTHS,
+                step: int = 10) -> dict:
+    """KITTI odometry devkit drift of matched pose lists (N, 4, 4).
+
+    For every `step`-th first pose and every segment length L (metres of ground-truth path), the
+    segment ends at the first pose more than L further along the path;
+    E = inv(est_first^-1 est_last) (gt_first^-1 gt_last), and the segment's errors are
+    ||t(E)|| / L and angle(E) / L. Returns the means as translation_pct (%) and
+    rotation_deg_per_100m, the number of segments, and the same per length that had segments
+    (None everywhere when no segment fits in the path)."""
+    est, gt = np.asarray(est, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    if est.shape != gt.shape:
+        raise ValueError(f"kitti_drift: {len(est)} estimated poses for {len(gt)} ground-truth poses")
+    if step < 1:
+        raise ValueError(f"kitti_drift: step must be >= 1, got {step}")
+    dist = path_distances(gt)
+    per: dict = {}
+    for first in range(0, len(gt), step):
+        for length in lengths:
+            last = int(np.searchsorted(dist, dist[first] + length, side="right"))
+            if last >= len(gt):
+                continue
+            d_est = inverse_transform(est[first]) @ est[last]
+            d_gt = inverse_transform(gt[first]) @ gt[last]
+            E = inverse_transform(d_est) @ d_gt
+            per.setdefault(float(length), []).append(
+                (float(np.linalg.norm(E[:3, 3])) / length,
+                 relative_rotation_error(E, np.eye(4)) / length))
+    errs = [e for v in per.values() for e in v]
+
+    def summary(rows):
+        if not rows:
+            return {"segments": 0, "translation_pct": None, "rotation_deg_per_100m": None}
+        a = np.asarray(rows)
+        return {"segments": int(len(a)), "translation_pct": float(100.0 * a[:, 0].mean()),
+                "rotation_deg_per_100m": float(100.0 * a[:, 1].mean())}
+
+    out = summary(errs)
+    out["per_length"] = {str(k): summary(v) for k, v in per.items()}
+    out["lengths_m"] = [float(x) for x in lengths]
+    return out
 
 
 def relative_to_first(poses: Iterable[np.ndarray]) -> np.ndarray:

@@ -47,10 +47,31 @@ def _check_plain(value, key: str = "metadata"):
                     f"list, dict); checkpoints hold no pickled objects")
 
 
-def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dict | None = None) -> Path:
-    """Write weights, config and plain `metadata` (epoch, dataset, metrics, ...) to `path`."""
+def _check_state(value, key: str = "training_state"):
+    """Tensors and plain values only (optimizer / scheduler state dicts have int keys)."""
+    if isinstance(value, torch.Tensor) or value is None or isinstance(value, (bool, int, float, str)):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_state(v, f"{key}[{i}]")
+        return
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, (str, int)):
+                raise TypeError(f"{key}: keys must be str or int, got {k!r}")
+            _check_state(v, f"{key}.{k}")
+        return
+    raise TypeError(f"{key}: {type(value).__name__} is neither a tensor nor a plain value")
+
+
+def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dict | None = None,
+                    training_state: dict | None = None) -> Path:
+    """Write weights, config and plain `metadata` (epoch, dataset, metrics, ...) to `path`;
+    `training_state` (optimizer / scheduler state, tensors allowed) is kept for resuming."""
     metadata = dict(metadata or {})
     _check_plain(metadata)
+    if training_state is not None:
+        _check_state(training_state)
     state = {k: v.detach().cpu().clone() for k, v in network.state_dict().items()}
     payload = {
         "format": FORMAT,
@@ -62,6 +83,8 @@ def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dic
         "metadata": metadata,
         "state_dict": state,
     }
+    if training_state is not None:
+        payload["training_state"] = training_state
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from ..core.config import DiprConfig, _f, from_dict
 from ..core.errors import ConfigError
 
-NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3dmatch")
+NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3dmatch",
+                   "kitti-small", "geotransformer-kitti-small", "3dmatch-small", "geotransformer-3dmatch-small")
 
 
 @dataclass
@@ -135,9 +136,23 @@ class NetworkConfig:
 
 
 def network_preset(name: str) -> NetworkConfig:
-    """The paper's network for `name` (kitti, 3dmatch) or the GeoTransformer baseline."""
+    """The paper's network for `name` (kitti, 3dmatch) or the GeoTransformer baseline.
+
+    '-small' variants keep the architecture and the pyramid but use 1/4 of the widths (init_dim 16,
+    transformer 64, descriptors 128, fine features 64) and 20 Sinkhorn iterations (100 took half of
+    a CPU training step): the size that trains on a CPU here.
+    """
     if name not in NETWORK_PRESETS:
         raise ConfigError(f"unknown network preset '{name}'; expected one of {list(NETWORK_PRESETS)}")
+    small = name.endswith("-small")
+    if small:
+        net = network_preset(name[:-len("-small")])
+        b, e = net.backbone, net.encoder
+        b.init_dim, b.output_dim, b.group_norm = 16, 64, 8
+        e.hidden_dim, e.output_dim = 64, 128
+        net.head.sinkhorn_iterations = 20
+        net.name = name
+        return net.validate()
     outdoor = name.endswith("kitti")
     deeper = not name.startswith("geotransformer")
     if outdoor:
@@ -169,3 +184,17 @@ def check_compatible(net: NetworkConfig, cfg: DiprConfig) -> None:
     if problems:
         raise ConfigError(f"the network (preset '{net.name}') was built for another pyramid than "
                           f"config '{cfg.name}': " + "; ".join(problems))
+
+
+def pipeline_overrides(net: NetworkConfig, cfg: DiprConfig) -> dict:
+    """Dotted pipeline overrides that make `cfg` fit the network: pyramid depth / fine level (the
+    GeoTransformer layouts have one level fewer) and no local stages without a local encoder."""
+    b, p = net.backbone, cfg.pyramid
+    ov = {"pyramid.voxel_size": b.voxel_size, "pyramid.num_levels": b.num_levels,
+          "pyramid.base_radius": b.base_radius, "pyramid.fine_level": b.fine_level}
+    limits = list(p.neighbor_limits)
+    if len(limits) != b.num_levels:
+        ov["pyramid.neighbor_limits"] = (limits + [limits[-1]] * b.num_levels)[:b.num_levels]
+    if not net.encoder.local_stages:
+        ov["pipeline.max_local_iterations"] = 0
+    return ov

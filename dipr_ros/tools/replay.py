@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import signal
 import sys
@@ -43,6 +42,7 @@ from ..io import bag as bagio
 from ..io import trajectory as traj
 from ..io.sync import PAIR_POLICIES, PairMatcher
 from .eval import ablation_overrides
+from .reporting import Progress
 
 MODES = ("consecutive", "pair")
 # register_node's topics in the root namespace
@@ -86,48 +86,6 @@ class ReplayOptions:
     progress: bool | None = None  # None: when stderr is a terminal
     plot: bool = True
     overwrite: bool = False
-
-
-class Progress:
-    """A one-line progress bar with rate and ETA on a stream (redrawn at most 10 times a second)."""
-
-    def __init__(self, total: int, stream=None, enabled: bool | None = None, width: int = 28):
-        self.stream = stream or sys.stderr
-        self.enabled = (self.stream.isatty() if hasattr(self.stream, "isatty") else False) \
-            if enabled is None else enabled
-        self.total, self.width = max(int(total), 0), width
-        self.t0 = time.perf_counter()
-        self._last = 0.0
-        self.count = 0
-
-    def line(self, count: int, note: str = "") -> str:
-        elapsed = time.perf_counter() - self.t0
-        rate = count / elapsed if elapsed > 0 else 0.0
-        if self.total:
-            frac = min(count / self.total, 1.0)
-            bar = "#" * int(round(frac * self.width))
-            eta = (self.total - count) / rate if rate > 0 and count < self.total else 0.0
-            head = f"[{bar:<{self.width}s}] {count}/{self.total} scans"
-        else:
-            eta, head = float("nan"), f"{count} scans"
-        eta_s = "--:--" if not math.isfinite(eta) else time.strftime("%M:%S", time.gmtime(eta)) \
-            if eta < 3600 else time.strftime("%H:%M:%S", time.gmtime(eta))
-        return f"{head}  {rate:5.2f}/s  ETA {eta_s}" + (f"  {note}" if note else "")
-
-    def update(self, count: int, note: str = "", force: bool = False) -> None:
-        self.count = count
-        now = time.perf_counter()
-        if not self.enabled or (not force and now - self._last < 0.1):
-            return
-        self._last = now
-        self.stream.write("\r" + self.line(count, note) + "\033[K")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.update(self.count, force=True)
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def _atomic_write_json(path: Path, data) -> None:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
+import sys
+import time
 from pathlib import Path
 
 
@@ -14,3 +17,46 @@ def write_json(path: str | Path, data, announce: bool = True) -> Path:
     if announce:
         print(f"wrote {path}")
     return path
+
+
+class Progress:
+    """A one-line progress bar with rate and ETA on a stream (redrawn at most 10 times a second)."""
+
+    def __init__(self, total: int, stream=None, enabled: bool | None = None, width: int = 28,
+                 unit: str = "scans"):
+        self.stream = stream or sys.stderr
+        self.enabled = (self.stream.isatty() if hasattr(self.stream, "isatty") else False) \
+            if enabled is None else enabled
+        self.total, self.width, self.unit = max(int(total), 0), width, unit
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+        self.count = 0
+
+    def line(self, count: int, note: str = "") -> str:
+        elapsed = time.perf_counter() - self.t0
+        rate = count / elapsed if elapsed > 0 else 0.0
+        if self.total:
+            frac = min(count / self.total, 1.0)
+            bar = "#" * int(round(frac * self.width))
+            eta = (self.total - count) / rate if rate > 0 and count < self.total else 0.0
+            head = f"[{bar:<{self.width}s}] {count}/{self.total} {self.unit}"
+        else:
+            eta, head = float("nan"), f"{count} {self.unit}"
+        eta_s = "--:--" if not math.isfinite(eta) else time.strftime("%M:%S", time.gmtime(eta)) \
+            if eta < 3600 else time.strftime("%H:%M:%S", time.gmtime(eta))
+        return f"{head}  {rate:5.2f}/s  ETA {eta_s}" + (f"  {note}" if note else "")
+
+    def update(self, count: int, note: str = "", force: bool = False) -> None:
+        self.count = count
+        now = time.perf_counter()
+        if not self.enabled or (not force and now - self._last < 0.1):
+            return
+        self._last = now
+        self.stream.write("\r" + self.line(count, note) + "\033[K")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.update(self.count, force=True)
+            self.stream.write("\n")
+            self.stream.flush()

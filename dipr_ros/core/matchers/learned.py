@@ -1,9 +1,10 @@
 """Learned matcher: the DIPR network (KPConv + Geometric Transformer + Sinkhorn) behind the
-Matcher interface. Needs trained weights; none ship with the package yet."""
+Matcher interface, with the checkpoint shipped for a preset or one given by path."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import torch
 
@@ -11,6 +12,53 @@ from ..config import DiprConfig
 from ..errors import ConfigError
 from ..pyramid import Pyramid
 from .base import CloudFeatures, Matcher, Nodes
+
+
+WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
+# checkpoints shipped with the package, per pipeline preset (trained by the commands in weights/README.md)
+SHIPPED_WEIGHTS = {"kitti": "kitti_small_sim.pt"}
+
+
+def default_weights(preset: str) -> Path | None:
+    """The shipped checkpoint of a preset, or None when the package has none for it."""
+    name = SHIPPED_WEIGHTS.get(preset)
+    path = WEIGHTS_DIR / name if name else None
+    return path if path is not None and path.is_file() else None
+
+
+def resolve_weights(cfg: DiprConfig) -> str:
+    """cfg.matcher.weights, else the preset's shipped checkpoint; ConfigError when there is none."""
+    if cfg.matcher.weights:
+        return cfg.matcher.weights
+    path = default_weights(cfg.name)
+    if path is None:
+        shipped = sorted(k for k in SHIPPED_WEIGHTS if default_weights(k))
+        raise ConfigError(f"the learned matcher needs trained weights: preset '{cfg.name}' has no shipped "
+                          f"checkpoint (shipped: {shipped or 'none'}). Pass matcher.weights=<checkpoint .pt> "
+                          f"written by dipr_train, or use matcher.name = 'fpfh' (training-free)")
+    return str(path)
+
+
+def adapt_config(cfg: DiprConfig, overrides: dict | None = None) -> DiprConfig:
+    """For matcher 'learned': the config with the weights resolved, the settings the checkpoint
+    recommends for its matcher (metadata 'pipeline_recommended', e.g. the paper's 256 node
+    correspondences) under the caller's `overrides`, and the pyramid / stage count the network was
+    built for (a GeoTransformer-layout network has one level fewer)."""
+    if cfg.matcher.name != "learned":
+        return cfg
+    from ...network.checkpoint import read_checkpoint
+    from ...network.config import NetworkConfig, pipeline_overrides
+    from ..config import load_config
+    weights = resolve_weights(cfg)
+    data = read_checkpoint(weights)
+    net = NetworkConfig.from_dict(data["config"])
+    recommended = dict(data.get("metadata", {}).get("pipeline_recommended", {}))
+    if recommended:
+        cfg = load_config(load_config(cfg, recommended), overrides)
+    required = pipeline_overrides(net, cfg)
+    if cfg.pipeline.max_local_iterations == 0:
+        required.pop("pipeline.max_local_iterations", None)
+    return load_config(cfg, {**required, "matcher.weights": weights})
 
 
 class LearnedMatcher(Matcher):
@@ -23,10 +71,7 @@ class LearnedMatcher(Matcher):
     name = "learned"
 
     def __init__(self, cfg: DiprConfig, device: torch.device, weights: str | os.PathLike | None = None):
-        if not weights:
-            raise ConfigError("the learned matcher needs trained weights: pass weights=<checkpoint .pt> "
-                              "written by dipr_ros.network.checkpoint.save_checkpoint. dipr_ros ships no "
-                              "trained weights yet; use matcher.name = 'fpfh' (training-free) meanwhile")
+        weights = weights or resolve_weights(cfg)
         from ...network.checkpoint import load_checkpoint
         net, meta = load_checkpoint(weights, map_location=device)
         self._setup(cfg, device, net, meta)
