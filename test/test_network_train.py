@@ -15,7 +15,7 @@ from dipr_ros.core.config import load_config
 from dipr_ros.network import DIPRNetwork
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.datasets import Augmentation, SimulatedPairs
-from dipr_ros.network.train import PairLoss, TrainConfig, Trainer, _matched_points, export_weights
+from dipr_ros.network.train import PairLoss, TrainConfig, Trainer, _matched_points, export_weights, model_card
 from test_network_model import PIPELINE_OVERRIDES, VOXEL, tiny_network_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +41,7 @@ def _trainer(out, data, epochs=2, steps=2, seed=0, **kw):
     tc = TrainConfig(epochs=epochs, steps_per_epoch=steps, lr=1e-3, seed=seed, max_points=8000,
                      lr_decay=0.5, lr_decay_epochs=1, **kw)
     return Trainer(DIPRNetwork(tiny_network_config()), cfg, tc, data[0], data[1], out, "cpu",
-                   Augmentation(shift=1.0), {"data": "sim test"}, progress=False, log=lambda *_: None)
+                   Augmentation(shift=1.0), {"data": "sim test", "command": f"train {epochs}"}, progress=False, log=lambda *_: None)
 
 
 def test_epochs_checkpoints_and_resume(tmp_path, data):
@@ -69,6 +69,9 @@ def test_epochs_checkpoints_and_resume(tmp_path, data):
     w = export_weights(res2.last, tmp_path / "w.pt", {"note": "test"})
     net, meta = ckpt.load_checkpoint(w)
     assert meta["note"] == "test" and meta["epoch"] == 3
+    assert meta["commands"] == ["train 2"] and meta["command"] == "train 3"  # both segments recorded
+    card = model_card(w)
+    assert "| 3 | " in card and "earlier segment: `train 2`" in card and "val RR" in card
     with pytest.raises(ValueError, match="weights only"):
         _trainer(tmp_path / "x", data).resume(w)
 

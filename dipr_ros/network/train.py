@@ -248,7 +248,11 @@ class Trainer:
         self.scheduler.load_state_dict(state["scheduler"])
         self.epoch = int(state["epoch"])
         self.best_rr = float(state.get("best_rr", -1.0))
-        self.history = list(data.get("metadata", {}).get("history", []))
+        old = data.get("metadata", {})
+        self.history = list(old.get("history", []))
+        earlier = list(old.get("commands", [])) + ([old["command"]] if old.get("command") else [])
+        if earlier:  # the commands of the earlier segments of this run, oldest first
+            self.metadata["commands"] = earlier
         self.log(f"resumed {path} at epoch {self.epoch}")
 
     # -- epochs ----------------------------------------------------------------------------------
@@ -350,6 +354,36 @@ def export_weights(src: str | Path, dst: str | Path, extra: dict | None = None) 
     return save_checkpoint(dst, net, meta)
 
 
+def model_card(path: str | Path, title: str = "") -> str:
+    """Markdown description of a checkpoint: network, data, commands, per-epoch log."""
+    data = read_checkpoint(path)
+    meta, cfg = data.get("metadata", {}), data["config"]
+    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    b, e = cfg["backbone"], cfg["encoder"]
+    params = sum(v.numel() for v in data["state_dict"].values())
+    lines = [f"# {title or Path(path).name}", "",
+             f"- network preset `{meta.get('network_preset', cfg['name'])}`: {params / 1e6:.2f} M parameters "
+             f"(tensor elements), KPConv init width {b['init_dim']}, {b['num_levels']} levels of "
+             f"{b['voxel_size']} m, Deeper Sampling {b['deeper_sampling']}, transformer {e['hidden_dim']}, "
+             f"shared encoder {e['shared_encoder']}, local encoder {e['local_stages']}, "
+             f"Sinkhorn iterations {cfg['head']['sinkhorn_iterations']}",
+             f"- data: {meta.get('data')}, {meta.get('train_pairs')} training / {meta.get('val_pairs')} "
+             f"validation pairs; trained {meta.get('epoch')} epochs",
+             ]
+    for c in meta.get("commands", []):
+        lines.append(f"- earlier segment: `{c}`")
+    lines.append(f"- command{' (last segment)' if meta.get('commands') else ''}: `{meta.get('command')}`")
+    lines += ["", "| epoch | lr | loss | coarse (global) | fine (global) | steps | teacher-forced | time s | "
+              "val RR | val RRE deg | val RTE m |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for h in meta.get("history", []):
+        rr = h.get("val_rr")
+        lines.append(f"| {h['epoch']} | {h['lr']:.2e} | {fmt(h['loss'], '.4f')} | {fmt(h['coarse_global'], '.3f')} | "
+                     f"{fmt(h['fine_global'], '.3f')} | {h['steps']} | {h['teacher_forced']} | {h['time_s']:.0f} | "
+                     f"{fmt(None if rr is None else 100 * rr, '.1f')} % | {fmt(h.get('val_median_rre_deg'), '.2f')} | "
+                     f"{fmt(h.get('val_median_rte_m'), '.3f')} |")
+    return "\n".join(lines) + "\n"
+
+
 def set_threads(n: int) -> None:
     """Intra-op threads for CPU training (0 = torch's default)."""
     if n > 0:
@@ -357,4 +391,4 @@ def set_threads(n: int) -> None:
 
 
 __all__ = ["TrainConfig", "PairLoss", "Trainer", "TrainResult", "validate", "export_weights",
-           "set_threads"]
+           "model_card", "set_threads"]
