@@ -975,7 +975,7 @@ def write_markdown(path: Path, report: dict, plot: Path | None) -> Path:
          "(downsampling, normals, features) included, loading and set-up excluded; median and p90 "
          "over the pairs; the first pair of each set is run once untimed before (warm-up).",
          "- Peak RSS: every method runs in a fresh subprocess per dataset; `peak` is that process's "
-         "ru_maxrss (interpreter, libraries and the loaded dataset included), `over base` is the "
+         "VmHWM (interpreter, libraries and the loaded dataset included), `over base` is the "
          "peak minus the RSS after imports and loading, i.e. what registering added.",
          "- Success: the project's rules (`dipr_ros.core.evaluation.evaluate`): LiDAR / KITTI "
          "RRE < 5 deg and RTE < 2 m, 3DMatch RMSE < 0.2 m over the GT overlap. DIPR counts a pair "
@@ -1170,7 +1170,7 @@ def main(argv=None) -> int:
         "methods": methods, "notes": notes,
         "measurement": {"time": "wall time of one call per pair (preprocessing included, loading "
                                 "excluded), first pair warmed up untimed",
-                        "peak_rss": "ru_maxrss of a fresh subprocess per method and dataset; "
+                        "peak_rss": "VmHWM of a fresh subprocess per method and dataset; "
                                     "baseline_rss = RSS after imports and loading"},
         "datasets": [{k: v for k, v in d.items() if k != "npz"} for d in datasets],
         "pairs": pairs, "identity": identity, "pooled": pooled_by_kind(pairs, datasets),

@@ -16,7 +16,6 @@ import argparse
 import datetime
 import json
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -89,9 +88,14 @@ def _count(items) -> dict:
 # ---------------------------------------------------------------------------------------------
 # part 2: network configurations, one subprocess each
 
-def _rss_mib() -> float:
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[1]) * resource.getpagesize() / 2 ** 20
+def _status_mib(key: str) -> float:
+    """VmRSS / VmHWM of this process (MiB). ru_maxrss is not used: after fork + exec it can report
+    the parent's peak."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"{key} not in /proc/self/status")
 
 
 def worker(spec: dict) -> dict:
@@ -103,8 +107,8 @@ def worker(spec: dict) -> dict:
     for s in spec["samples"]:
         samples.extend(read_samples(s) if s.startswith("sim:") else read_pairs(s))
     pipe = DiprPipeline(spec["preset"], {"matcher.name": "learned", "matcher.weights": spec["weights"]})
-    pipe.register(samples[0].source, samples[0].target)  # warm-up
-    base = _rss_mib()
+    base = _status_mib("VmRSS")  # loaded: imports, data, network
+    pipe.register(samples[0].source, samples[0].target)  # warm-up (counts towards the peak)
     rows = []
     for s in samples:
         times = []
@@ -117,7 +121,7 @@ def worker(spec: dict) -> dict:
         rows.append({"dataset": s.dataset, "id": s.id, "time_s": float(np.median(times)), "success": m["success"],
                      "rre_deg": m["rre_deg"], "rte_m": m["rte_m"], "rmse_m": m["rmse_m"], "exit": res.exit_stage,
                      "stage_times": {k: v for k, v in res.timings.items()}})
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak = _status_mib("VmHWM")
     return {"rows": rows, "rss_loaded_mib": base, "peak_rss_mib": peak, "working_mib": peak - base,
             "pyramid_levels": pipe.cfg.pyramid.num_levels, "local_iterations": pipe.cfg.pipeline.max_local_iterations}
 
@@ -169,8 +173,12 @@ def main(argv=None) -> int:
     ap.add_argument("--sim-rgbd", type=int, default=24)
     ap.add_argument("--config-sim", type=int, default=20, help="simulated pairs per benchmark in part 2")
     ap.add_argument("--kitti-weights", default=str(ROOT / "dipr_ros" / "weights" / "kitti_small_sim.pt"))
+    ap.add_argument("--cfg-kitti-weights", default="", help="DIPR side of part 2 (default --kitti-weights); "
+                    "give the checkpoint trained as long as the GeoTransformer one")
+    ap.add_argument("--cfg-3dmatch-weights", default="", help="DIPR side of part 2 (default --3dmatch-weights)")
     ap.add_argument("--geo-kitti-weights", default="")
-    ap.add_argument("--3dmatch-weights", dest="m_weights", default="")
+    ap.add_argument("--3dmatch-weights", dest="m_weights",
+                    default=str(ROOT / "dipr_ros" / "weights" / "3dmatch_small_sim.pt"))
     ap.add_argument("--geo-3dmatch-weights", dest="geo_m_weights", default="")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
@@ -185,7 +193,9 @@ def main(argv=None) -> int:
     weights = {"kitti": exists(args.kitti_weights), "3dmatch": exists(args.m_weights)}
     report = {"date": datetime.datetime.now().isoformat(timespec="seconds"), "machine": platform.processor()
               or platform.machine(), "threads": args.threads, "weights": weights,
-              "geo_weights": {"kitti": exists(args.geo_kitti_weights), "3dmatch": exists(args.geo_m_weights)}}
+              "geo_weights": {"kitti": exists(args.geo_kitti_weights), "3dmatch": exists(args.geo_m_weights)},
+              "config_weights": {"kitti": exists(args.cfg_kitti_weights) or weights["kitti"],
+                                 "3dmatch": exists(args.cfg_3dmatch_weights) or weights["3dmatch"]}}
     real = real_samples(args.data)
     if not args.skip_side_by_side:
         print("part 1: fpfh vs learned matcher")
@@ -201,11 +211,11 @@ def main(argv=None) -> int:
     real_files = {b: sorted({str(f) for f in args.data.glob("*/pairs.json")
                              if any(s.benchmark in b for s in read_pairs(f))}) for b in (("KITTI", "LiDAR"), ("3DMatch",))}
     configs = {
-        "KITTI": {"dipr": {"preset": "kitti", "weights": weights["kitti"],
+        "KITTI": {"dipr": {"preset": "kitti", "weights": report["config_weights"]["kitti"],
                            "samples": real_files[("KITTI", "LiDAR")] + [f"sim:lidar:{args.config_sim}:0"]},
                   "geotransformer": {"preset": "kitti", "weights": report["geo_weights"]["kitti"],
                                      "samples": real_files[("KITTI", "LiDAR")] + [f"sim:lidar:{args.config_sim}:0"]}},
-        "3DMatch": {"dipr": {"preset": "3dmatch", "weights": weights["3dmatch"],
+        "3DMatch": {"dipr": {"preset": "3dmatch", "weights": report["config_weights"]["3dmatch"],
                              "samples": real_files[("3DMatch",)] + [f"sim:rgbd:{max(args.config_sim // 2, 1)}:0"]},
                     "geotransformer": {"preset": "3dmatch", "weights": report["geo_weights"]["3dmatch"],
                                        "samples": real_files[("3DMatch",)] + [f"sim:rgbd:{max(args.config_sim // 2, 1)}:0"]}},

@@ -11,7 +11,7 @@ pyramid:
   max_points: 0
 matcher:
   name: fpfh
-  weights: ""                # checkpoint for name: learned (none shipped yet)
+  weights: ""                # checkpoint for name: learned; empty = the one shipped for this preset (dipr_ros/weights, kitti only)
   fpfh:
     normal_level: 1
     normal_radius: 0.1

@@ -9,7 +9,7 @@
   ros__parameters:
     mode: consecutive            # consecutive (odometry on `points`) | pair (source_points -> target_points)
     preset: kitti                # kitti | 3dmatch | 3dlomatch | /path/to/preset.yaml
-    matcher: fpfh                # training-free matcher
+    matcher: fpfh                # training-free matcher; learned = the shipped network
     device: cpu                  # cpu | cuda | auto
     overrides: [""]              # extra pipeline settings, e.g. ["lgr.acceptance_radius=1.0"]
     max_local_iterations: -1     # -1: the preset's value (kitti: 2); 0..8

@@ -11,22 +11,25 @@ from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.tools.datasets import simulated_pairs
 
-pytestmark = pytest.mark.skipif(default_weights("kitti") is None, reason="no shipped kitti checkpoint")
 
-
-def test_shipped_checkpoint_is_documented_and_small():
-    path = WEIGHTS_DIR / SHIPPED_WEIGHTS["kitti"]
+@pytest.mark.parametrize("preset,network", [("kitti", "kitti-small"), ("3dmatch", "3dmatch-small")])
+def test_shipped_checkpoint_is_documented_and_small(preset, network):
+    if default_weights(preset) is None:
+        pytest.skip(f"no shipped {preset} checkpoint")
+    path = WEIGHTS_DIR / SHIPPED_WEIGHTS[preset]
     assert path.stat().st_size < 20e6
     raw = torch.load(path, weights_only=True)
     assert "training_state" not in raw  # weights only, no optimizer state
     meta = raw["metadata"]
-    assert meta["command"].startswith("dipr_train ") and meta["network_preset"] == "kitti-small"
+    assert meta["command"].startswith("dipr_train ") and meta["network_preset"] == network
     hist = meta["history"]
     assert len(hist) == meta["epoch"] and all(np.isfinite(e["loss"]) for e in hist)
     assert all(0.0 <= e["val_rr"] <= 1.0 for e in hist)
     assert (WEIGHTS_DIR / "README.md").is_file()
     net, _ = ckpt.load_checkpoint(path)
-    assert net.cfg.name == "kitti-small"
+    assert net.cfg.name == network
+    pipe = DiprPipeline(preset, {"matcher.name": "learned"})  # found without a path
+    assert pipe.cfg.matcher.weights == str(path) and pipe.matcher.network.cfg.name == network
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +40,7 @@ def threads():
     torch.set_num_threads(n)
 
 
+@pytest.mark.skipif(default_weights("kitti") is None, reason="no shipped kitti checkpoint")
 def test_learned_preset_registers_held_out_sim_pairs(threads):
     pipe = DiprPipeline("kitti", {"matcher.name": "learned"})  # no path: the shipped checkpoint
     assert pipe.cfg.matcher.weights.endswith(SHIPPED_WEIGHTS["kitti"])

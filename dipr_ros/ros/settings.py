@@ -16,7 +16,7 @@ from ..core.odometry import KEYFRAME_POLICIES
 from ..io.sync import PAIR_POLICIES
 
 MODES = ("consecutive", "pair")
-MATCHERS = ("fpfh",)
+MATCHERS = ("fpfh", "learned")
 DEVICES = ("cpu", "cuda", "auto")
 REFINES = ("none", "icp")
 
@@ -39,8 +39,8 @@ PARAMS: tuple[Param, ...] = (
           "register `source_points` into `target_points`", choices=MODES, read_only=True),
     Param("preset", "kitti", f"DIPR preset: one of {list(PRESETS)} or a path to a preset YAML",
           read_only=True, pipeline=True),
-    Param("matcher", "fpfh", "matcher of the pipeline (fpfh: training-free)", choices=MATCHERS,
-          read_only=True, pipeline=True),
+    Param("matcher", "fpfh", "matcher of the pipeline (fpfh: training-free; learned: the shipped "
+          "network, or matcher.weights=PATH in overrides)", choices=MATCHERS, read_only=True, pipeline=True),
     Param("device", "cpu", "torch device of the dense stages (cpu, cuda, auto)", choices=DEVICES,
           read_only=True, pipeline=True),
     Param("overrides", [], "extra pipeline settings as 'dotted.key=yaml-value' strings, e.g. "

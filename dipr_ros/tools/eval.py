@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "sim:lidar:N[:SEED] / sim:rgbd:N[:SEED]")
     p.add_argument("--preset", choices=PRESETS, help="preset for every pair (default: by benchmark)")
     p.add_argument("--matcher", choices=("fpfh", "learned"), help="matcher override")
-    p.add_argument("--weights", help="checkpoint for --matcher learned")
+    p.add_argument("--weights", help="checkpoint for --matcher learned (default: the one shipped for the preset)")
     p.add_argument("--max-iterations", type=int, help="max local iterations (0-8)")
     p.add_argument("--no-classifier", action="store_true", help="run every local stage")
     p.add_argument("--node-selection", choices=("dbscan", "random", "average"), help="refined nodes ablation")

@@ -16,7 +16,8 @@ from .base import CloudFeatures, Matcher, Nodes
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
 # checkpoints shipped with the package, per pipeline preset (trained by the commands in weights/README.md)
-SHIPPED_WEIGHTS = {"kitti": "kitti_small_sim.pt"}
+SHIPPED_WEIGHTS = {"kitti": "kitti_small_sim.pt", "3dmatch": "3dmatch_small_sim.pt",
+                   "3dlomatch": "3dmatch_small_sim.pt"}
 
 
 def default_weights(preset: str) -> Path | None:
