@@ -16,17 +16,9 @@ from dipr_ros.network import DIPRNetwork
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.datasets import Augmentation, SimulatedPairs
 from dipr_ros.network.train import PairLoss, TrainConfig, Trainer, _matched_points, export_weights, model_card
-from test_network_model import PIPELINE_OVERRIDES, VOXEL, tiny_network_config
+from test_network_model import PIPELINE_OVERRIDES, VOXEL, one_thread, tiny_network_config  # noqa: F401
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

@@ -98,6 +98,14 @@ def test_core_imports_without_rclpy():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_learned_matcher_without_weights_is_refused(pairs_json, capsys):
+def test_learned_matcher_uses_the_shipped_weights_or_refuses(pairs_json, capsys, monkeypatch, tmp_path):
+    import dipr_ros.core.matchers.learned as learned
+    if learned.default_weights("kitti") is not None:  # the shipped checkpoint registers the sim pairs
+        out = tmp_path / "learned.json"
+        assert dipr_eval.main([str(pairs_json), "--matcher", "learned", "--json", str(out)]) == 0
+        rows = json.loads(out.read_text())["pairs"]
+        assert len(rows) == 2 and all(r["success"] for r in rows)
+    monkeypatch.setattr(learned, "SHIPPED_WEIGHTS", {})  # a preset without shipped weights
+    capsys.readouterr()
     assert dipr_eval.main([str(pairs_json), "--matcher", "learned"]) == 2
     assert "trained weights" in capsys.readouterr().err

@@ -30,38 +30,23 @@ def architecture_string() -> str:
     return f"{ARCHITECTURE} v{VERSION}"
 
 
-def _check_plain(value, key: str = "metadata"):
-    if value is None or isinstance(value, (bool, int, float, str)):
+def _check_plain(value, key: str = "metadata", state: bool = False):
+    """Plain values only (str, int, float, bool, None, lists, str-keyed dicts); with `state`
+    (optimizer / scheduler state) also tensors and int keys. Raises TypeError naming the key."""
+    if value is None or isinstance(value, (bool, int, float, str)) or (state and isinstance(value, torch.Tensor)):
         return
     if isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
-            _check_plain(v, f"{key}[{i}]")
+            _check_plain(v, f"{key}[{i}]", state)
         return
     if isinstance(value, dict):
         for k, v in value.items():
-            if not isinstance(k, str):
-                raise TypeError(f"{key}: keys must be strings, got {k!r}")
-            _check_plain(v, f"{key}.{k}")
+            if not isinstance(k, (str, int) if state else str):
+                raise TypeError(f"{key}: keys must be {'str or int' if state else 'strings'}, got {k!r}")
+            _check_plain(v, f"{key}.{k}", state)
         return
     raise TypeError(f"{key}: {type(value).__name__} is not a plain value (str, int, float, bool, None, "
-                    f"list, dict); checkpoints hold no pickled objects")
-
-
-def _check_state(value, key: str = "training_state"):
-    """Tensors and plain values only (optimizer / scheduler state dicts have int keys)."""
-    if isinstance(value, torch.Tensor) or value is None or isinstance(value, (bool, int, float, str)):
-        return
-    if isinstance(value, (list, tuple)):
-        for i, v in enumerate(value):
-            _check_state(v, f"{key}[{i}]")
-        return
-    if isinstance(value, dict):
-        for k, v in value.items():
-            if not isinstance(k, (str, int)):
-                raise TypeError(f"{key}: keys must be str or int, got {k!r}")
-            _check_state(v, f"{key}.{k}")
-        return
-    raise TypeError(f"{key}: {type(value).__name__} is neither a tensor nor a plain value")
+                    f"list, dict{', tensor' if state else ''}); checkpoints hold no pickled objects")
 
 
 def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dict | None = None,
@@ -71,7 +56,7 @@ def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dic
     metadata = dict(metadata or {})
     _check_plain(metadata)
     if training_state is not None:
-        _check_state(training_state)
+        _check_plain(training_state, "training_state", state=True)
     state = {k: v.detach().cpu().clone() for k, v in network.state_dict().items()}
     payload = {
         "format": FORMAT,
