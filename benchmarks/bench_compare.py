@@ -28,7 +28,6 @@ import datetime
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from dipr_ros.tools.reporting import write_json  # noqa: E402  (json / pathlib only)
+from dipr_ros.tools.reporting import rss_mib, write_json  # noqa: E402  (json / pathlib only)
 
 BASE_METHOD = "dipr_fpfh"
 PAIR_METHODS = ("dipr_fpfh", "dipr_learned", "small_gicp", "kiss_icp", "o3d_ransac", "o3d_ransac_icp")
@@ -66,33 +65,6 @@ ABLATION_GROUPS = ("iterations", "classifier", "refined_nodes", "learned")
 
 # =============================================================================================
 # small helpers (both sides)
-
-def current_rss_mib() -> float:
-    """Resident set size of this process now (MiB), from /proc; 0 where unavailable."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return float(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return 0.0
-
-
-def peak_rss_mib() -> float:
-    """Peak resident set size of this process so far (MiB): VmHWM of /proc/self/status.
-
-    Not ru_maxrss: on Linux that survives fork + exec (the kernel keeps the larger of the old and
-    the new address space's peak), so a worker started by a 270 MiB parent would report at least
-    270 MiB whatever it did. VmHWM belongs to the worker's own address space. ru_maxrss is the
-    fallback where /proc is missing."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return float(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
 
 def percentile(values, q: float):
     """q-th percentile of the finite values, None when there are none."""
@@ -271,7 +243,7 @@ def worker_pairs(job: dict) -> dict:
     set_threads(job)
     run = make_adapter(job)
     pairs = load_pairs_npz(job["npz"])
-    base = current_rss_mib()
+    base = rss_mib()
     if pairs and job.get("warmup", True):
         timed_call(run, pairs[0][1], pairs[0][2])
     rows = [dict(id=pid, **timed_call(run, s, t)) for pid, s, t in pairs]
@@ -313,7 +285,7 @@ def worker_odometry(job: dict) -> dict:
     step = odometry_stepper(job)
     with np.load(job["npz"]) as z:
         scans = [z[f"scan_{i}"] for i in range(int(z["count"]))]
-    base = current_rss_mib()
+    base = rss_mib()
     poses, times, registered = [], [], []
     for points in scans:
         t0 = time.perf_counter()
@@ -388,7 +360,7 @@ def worker_main(job_path: str, out_path: str) -> int:
     job = json.loads(Path(job_path).read_text())
     t0 = time.perf_counter()
     out = WORKERS[job["task"]](job)
-    out["peak_rss_mib"] = peak_rss_mib()
+    out["peak_rss_mib"] = rss_mib(peak=True)
     out["wall_s"] = time.perf_counter() - t0
     Path(out_path).write_text(json.dumps(out))
     return 0

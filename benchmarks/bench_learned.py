@@ -17,6 +17,7 @@ import datetime
 import json
 import platform
 import subprocess
+from collections import Counter
 import sys
 import time
 from pathlib import Path
@@ -29,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from dipr_ros.core.evaluation import evaluate, preset_for_benchmark  # noqa: E402
 from dipr_ros.tools.datasets import read_pairs, read_samples  # noqa: E402
 from dipr_ros.tools.eval import evaluate_samples  # noqa: E402
-from dipr_ros.tools.reporting import write_json  # noqa: E402
+from dipr_ros.tools.reporting import rss_mib, write_json  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 
@@ -67,7 +68,7 @@ def side_by_side(groups: dict, weights: dict) -> dict:
             out[name][matcher] = {"n": len(rows), "rr": len(ok) / len(rows), "median_rre_deg": med("rre_deg"),
                                   "median_rte_m": med("rte_m"), "median_rmse_m": med("rmse_m"),
                                   "median_time_s": float(np.median(times)) if times else None,
-                                  "exit_stages": _count(r["exit_stage"] for r in rows),
+                                  "exit_stages": dict(Counter(r["exit_stage"] for r in rows)),
                                   "pairs": [{k: r.get(k) for k in ("id", "success", "rre_deg", "rte_m", "rmse_m",
                                                                    "time_s", "exit_stage")} for r in rows]}
             s = out[name][matcher]
@@ -78,25 +79,8 @@ def side_by_side(groups: dict, weights: dict) -> dict:
     return out
 
 
-def _count(items) -> dict:
-    out: dict = {}
-    for x in items:
-        out[x] = out.get(x, 0) + 1
-    return out
-
-
 # ---------------------------------------------------------------------------------------------
 # part 2: network configurations, one subprocess each
-
-def _status_mib(key: str) -> float:
-    """VmRSS / VmHWM of this process (MiB). ru_maxrss is not used: after fork + exec it can report
-    the parent's peak."""
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith(key + ":"):
-                return int(line.split()[1]) / 1024.0
-    raise RuntimeError(f"{key} not in /proc/self/status")
-
 
 def worker(spec: dict) -> dict:
     """Register spec['samples'] with spec['weights'] in this process; times, RR, memory."""
@@ -107,7 +91,7 @@ def worker(spec: dict) -> dict:
     for s in spec["samples"]:
         samples.extend(read_samples(s) if s.startswith("sim:") else read_pairs(s))
     pipe = DiprPipeline(spec["preset"], {"matcher.name": "learned", "matcher.weights": spec["weights"]})
-    base = _status_mib("VmRSS")  # loaded: imports, data, network
+    base = rss_mib()  # loaded: imports, data, network
     pipe.register(samples[0].source, samples[0].target)  # warm-up (counts towards the peak)
     rows = []
     for s in samples:
@@ -121,7 +105,7 @@ def worker(spec: dict) -> dict:
         rows.append({"dataset": s.dataset, "id": s.id, "time_s": float(np.median(times)), "success": m["success"],
                      "rre_deg": m["rre_deg"], "rte_m": m["rte_m"], "rmse_m": m["rmse_m"], "exit": res.exit_stage,
                      "stage_times": {k: v for k, v in res.timings.items()}})
-    peak = _status_mib("VmHWM")
+    peak = rss_mib(peak=True)
     return {"rows": rows, "rss_loaded_mib": base, "peak_rss_mib": peak, "working_mib": peak - base,
             "pyramid_levels": pipe.cfg.pyramid.num_levels, "local_iterations": pipe.cfg.pipeline.max_local_iterations}
 

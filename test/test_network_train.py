@@ -62,6 +62,11 @@ def test_epochs_checkpoints_and_resume(tmp_path, data):
     net, meta = ckpt.load_checkpoint(w)
     assert meta["note"] == "test" and meta["epoch"] == 3
     assert meta["commands"] == ["train 2"] and meta["command"] == "train 3"  # both segments recorded
+    half = export_weights(res2.last, tmp_path / "h.pt", half=True)  # the shipped size
+    net_h, meta_h = ckpt.load_checkpoint(half)
+    assert meta_h["stored_parameters"] == "float16" and half.stat().st_size < 0.75 * w.stat().st_size
+    for (name, a), b in zip(net.named_parameters(), net_h.parameters()):
+        assert b.dtype == torch.float32 and torch.allclose(a, b, rtol=1e-3, atol=1e-4), name
     card = model_card(w)
     assert "| 3 | " in card and "earlier segment: `train 2`" in card and "val RR" in card
     with pytest.raises(ValueError, match="weights only"):

@@ -50,14 +50,18 @@ def _check_plain(value, key: str = "metadata", state: bool = False):
 
 
 def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dict | None = None,
-                    training_state: dict | None = None) -> Path:
+                    training_state: dict | None = None, half: bool = False) -> Path:
     """Write weights, config and plain `metadata` (epoch, dataset, metrics, ...) to `path`;
-    `training_state` (optimizer / scheduler state, tensors allowed) is kept for resuming."""
+    `training_state` (optimizer / scheduler state, tensors allowed) is kept for resuming. `half`
+    stores the learned parameters as float16 (half the file; loading casts them back to float32;
+    buffers such as the kernel points stay float32)."""
     metadata = dict(metadata or {})
     _check_plain(metadata)
     if training_state is not None:
         _check_plain(training_state, "training_state", state=True)
-    state = {k: v.detach().cpu().clone() for k, v in network.state_dict().items()}
+    params = {name for name, _ in network.named_parameters()}
+    state = {k: (v.detach().cpu().half() if half and k in params and v.is_floating_point()
+                 else v.detach().cpu().clone()) for k, v in network.state_dict().items()}
     payload = {
         "format": FORMAT,
         "architecture": ARCHITECTURE,

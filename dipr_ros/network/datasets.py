@@ -191,9 +191,8 @@ def read_fragment(path: Path) -> np.ndarray:
         raise DatasetError(f"{path}: fragment file missing")
     if path.suffix == ".pth":
         import torch
-        import numpy as _np
-        allowed = [_np.ndarray, _np.dtype, getattr(_np, "_core", _np.core).multiarray._reconstruct]
-        allowed += [type(_np.dtype(t)) for t in ("float32", "float64")]
+        allowed = [np.ndarray, np.dtype, getattr(np, "_core", np.core).multiarray._reconstruct]
+        allowed += [type(np.dtype(t)) for t in ("float32", "float64")]
         try:
             with torch.serialization.safe_globals(allowed):
                 arr = torch.load(path, map_location="cpu", weights_only=True)

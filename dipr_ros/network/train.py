@@ -346,12 +346,13 @@ def _epoch_line(e: dict) -> str:
     return line
 
 
-def export_weights(src: str | Path, dst: str | Path, extra: dict | None = None) -> Path:
-    """Weights-only copy of a training checkpoint (no optimizer state) with merged metadata."""
+def export_weights(src: str | Path, dst: str | Path, extra: dict | None = None, half: bool = False) -> Path:
+    """Weights-only copy of a training checkpoint (no optimizer state) with merged metadata;
+    `half`: parameters stored as float16 (the shipped size)."""
     from .checkpoint import load_checkpoint
     net, meta = load_checkpoint(src)
-    meta = {**meta, **(extra or {})}
-    return save_checkpoint(dst, net, meta)
+    meta = {**meta, **(extra or {}), "stored_parameters": "float16" if half else "float32"}
+    return save_checkpoint(dst, net, meta, half=half)
 
 
 def model_card(path: str | Path, title: str = "") -> str:

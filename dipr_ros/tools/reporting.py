@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import resource
 import sys
 import time
 from pathlib import Path
@@ -17,6 +18,21 @@ def write_json(path: str | Path, data, announce: bool = True) -> Path:
     if announce:
         print(f"wrote {path}")
     return path
+
+
+def rss_mib(peak: bool = False) -> float:
+    """Resident set size of this process (MiB) from /proc/self/status: VmRSS now, or with `peak`
+    VmHWM, the peak so far. Not ru_maxrss: on Linux that survives fork + exec (the kernel keeps
+    the larger of the old and the new address space's peak), so a worker started by a 270 MiB
+    parent reports at least 270 MiB. Where /proc is missing: 0, or ru_maxrss for the peak."""
+    key = "VmHWM:" if peak else "VmRSS:"
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(key):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0 if peak else 0.0
 
 
 class Progress:

@@ -14,11 +14,10 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
-from ..core.config import PRESETS, load_config
+from ..core.config import PRESETS, _dotted_to_nested, _merge, load_config
 from ..core.errors import DiprError
 from ..core.pipeline import resolve_device
+from .eval import ablation_overrides
 
 DATA_KINDS = ("sim", "kitti", "3dmatch")
 DEFAULT_NETWORK = {"kitti": "kitti", "3dmatch": "3dmatch", "3dlomatch": "3dmatch"}
@@ -52,41 +51,22 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     ap.add_argument("--init", help="initialise the weights from this checkpoint")
     ap.add_argument("--export", help="write the best weights-only checkpoint here at the end")
+    ap.add_argument("--export-half", action="store_true", help="store the exported parameters as float16")
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
 
 def _split_overrides(items) -> tuple[dict, dict, dict]:
-    net, train, pipe = {}, {}, {}
-    for item in items:
-        if "=" not in item:
-            raise DiprError(f"--set {item!r}: expected KEY=VALUE")
-        key, value = item.split("=", 1)
-        value = yaml.safe_load(value)
-        if key.startswith("network."):
-            net[key[len("network."):]] = value
-        elif key.startswith("train."):
-            train[key[len("train."):]] = value
+    """--set KEY=VALUE items -> (network.*, train.*, pipeline) dotted overrides."""
+    parts: tuple[dict, dict, dict] = ({}, {}, {})
+    for key, value in ablation_overrides(extra=items).items():
+        for i, prefix in enumerate(("network.", "train.")):
+            if key.startswith(prefix):
+                parts[i][key[len(prefix):]] = value
+                break
         else:
-            pipe[key] = value
-    return net, train, pipe
-
-
-def _nested(dotted: dict) -> dict:
-    out: dict = {}
-    for key, value in dotted.items():
-        node = out
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
-    return out
-
-
-def _merge(base: dict, upd: dict) -> dict:
-    for k, v in upd.items():
-        base[k] = _merge(dict(base.get(k, {})), v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
-    return base
+            parts[2][key] = value
+    return parts
 
 
 def load_data(args, cfg):
@@ -131,7 +111,7 @@ def main(argv=None) -> int:
     try:
         net_ov, train_ov, pipe_ov = _split_overrides(args.set)
         net_name = args.network or DEFAULT_NETWORK[args.preset]
-        net_dict = _merge(network_preset(net_name).to_dict(), _nested(net_ov))
+        net_dict = _merge(network_preset(net_name).to_dict(), _dotted_to_nested(net_ov))
         net_cfg = NetworkConfig.from_dict(net_dict)
         base = load_config(args.preset)
         cfg = load_config(args.preset, {**pipeline_overrides(net_cfg, base), "matcher.name": "fpfh", **pipe_ov})
@@ -155,7 +135,7 @@ def main(argv=None) -> int:
         meta = {"command": "dipr_train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])),
                 "data": args.data, "network_preset": net_name, "train_pairs": len(train_set),
                 "val_pairs": len(val_set), "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                "pipeline_overrides": cfg_overrides_plain(pipeline_overrides(net_cfg, base))}
+                "pipeline_overrides": pipeline_overrides(net_cfg, base)}
         kind = train_set[0].kind if len(train_set) else "lidar"
         trainer = Trainer(net, cfg, tcfg, train_set, val_set, args.out, device, augmentation_for(kind), meta,
                           progress=False if args.no_progress else None)
@@ -167,17 +147,12 @@ def main(argv=None) -> int:
         result = trainer.run()
         if args.export and trainer.rank == 0:
             src = result.best or result.last
-            path = export_weights(src, args.export, {"exported_from": str(src)})
+            path = export_weights(src, args.export, {"exported_from": str(src)}, half=args.export_half)
             trainer.log(f"exported {src} -> {path} ({path.stat().st_size / 1e6:.1f} MB)")
     except (DiprError, ValueError, OSError) as exc:
         print(f"dipr_train: error: {exc}", file=sys.stderr)
         return 2
     return 0
-
-
-def cfg_overrides_plain(ov: dict) -> dict:
-    """Overrides as plain JSON-able values (lists stay lists)."""
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in ov.items()}
 
 
 if __name__ == "__main__":
