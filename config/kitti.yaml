@@ -51,10 +51,39 @@ icp:
   max_iterations: 30
   normal_radius: 1.0
   convergence: 1.0e-5
+prior:                       # a predicted transform (odometry: constant velocity) restricts coarse matching
+  num_correspondences: 128
+  node_radius: 12.0             # m: node pairs farther apart under the prediction are not matched
+  min_score: 150              # SC score the restricted stage needs (else: the global stage runs)
+  max_translation: 0.5         # m from the prediction
+  max_rotation_deg: 2.0        # deg from the prediction
+odometry:
+  keyframe_policy: distance
+  keyframe_distance: 1.0       # m
+  keyframe_angle_deg: 10.0     # deg
+  motion_prior: true
+  local_map:                   # refinement against the last keyframes (point-to-plane ICP)
+    enabled: true
+    voxel_size: 0.6             # m: one map point and normal per voxel
+    map_level: 1                # pyramid level of keyframe points put into the map
+    source_level: 2             # pyramid level of scan points registered to the map
+    normal_radius: 1.2
+    max_range: 100.0            # m from the sensor
+    max_keyframes: 20
+    max_points: 300000
+    max_iterations: 15
+    convergence: 1.0e-3
+    initial_threshold: 0.9      # m, until the DIPR-to-map deviations are known
+    min_threshold: 0.1
+    max_correction: 0.5         # m: a larger correction of the DIPR estimate is rejected
+    max_correction_deg: 2.0
+    min_overlap: 0.3
+    deskew: true
 pipeline:
   max_local_iterations: 2
   refine: none
   device: cpu
+  threads: 1                 # CPU threads of torch and KD-tree queries (0 = all cores)
   seed: 0
   min_inliers: 6
   min_points: 32

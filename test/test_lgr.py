@@ -133,10 +133,11 @@ def test_lgr_recovers_transform_with_half_outliers():
 
 
 def test_lgr_float32():
+    """float32 points: the correspondences stay float32, the transform is estimated in float64."""
     p = _patch_problem(seed=1)
     res = _run(p, LGRConfig(topk=2, score_threshold=0.05, acceptance_radius=0.1), torch.float32)
-    T = res.transform.double().numpy()
-    assert res.transform.dtype == torch.float32
+    T = res.transform.numpy()
+    assert res.transform.dtype == torch.float64 and res.ref_corr_points.dtype == torch.float32
     assert relative_rotation_error(T, p["T_gt"]) < 0.3
     assert relative_translation_error(T, p["T_gt"]) < 0.02
 
@@ -200,3 +201,37 @@ def test_lgr_respects_masks():
     d = cKDTree(allowed).query(ref_pts)[0]
     assert (d < 1e-12).all()
     assert len(ref_pts) == int(((S > 0.05)).sum())
+
+
+# ---------------------------------------------------------------------------------------------
+# sparse building blocks
+
+def test_inlier_counts_equal_brute_force():
+    from dipr_ros.core.lgr import inlier_counts
+    rng = np.random.default_rng(7)
+    src = rng.uniform(-30, 30, size=(500, 3))
+    hyps = np.stack([random_transform(rng, max_translation=2.0) for _ in range(20)])
+    hyps[0] = np.eye(4)
+    ref = src + rng.normal(scale=0.5, size=src.shape)  # identity is roughly right
+    got = inlier_counts(_t(hyps), _t(src), _t(ref), 0.6 ** 2).numpy()
+    moved = np.einsum("hij,nj->hni", hyps[:, :3, :3], src) + hyps[:, None, :3, 3]
+    exp = (((moved - ref[None]) ** 2).sum(-1) < 0.36).sum(1)
+    np.testing.assert_array_equal(got, exp)
+    assert got[0] > 100
+
+
+def test_patch_hypotheses_equal_dense_weighted_fits():
+    from dipr_ros.core.geometry import weighted_procrustes
+    from dipr_ros.core.lgr import patch_correspondences, patch_hypotheses
+    p = _patch_problem(seed=6)
+    m = _t(p["masks"], torch.bool)
+    cfg = LGRConfig(topk=2, score_threshold=0.05)
+    corr = patch_correspondences(_t(p["ref"]), _t(p["src"]), m, m, _t(p["S"]), cfg)
+    hyps = patch_hypotheses(corr, 3).numpy()
+    counts = np.bincount(corr.patch.numpy(), minlength=len(p["S"]))
+    good = np.nonzero(counts >= 3)[0]
+    assert len(hyps) == len(good) > 0
+    for h, c in zip(hyps, good):
+        sel = corr.patch == int(c)
+        exp = weighted_procrustes(corr.src[sel], corr.ref[sel], corr.scores[sel]).numpy()
+        np.testing.assert_allclose(h, exp, atol=1e-9)

@@ -225,3 +225,43 @@ def test_dual_softmax_peaks_on_identical_descriptors():
     # ref i matches src j where perm[j] == i
     np.testing.assert_array_equal(out.argmax(1), np.argsort(perm))
     assert out.max(1).min() > 0.9
+
+
+# ---------------------------------------------------------------------------------------------
+# motion prior and patch groups
+
+def test_prior_pair_mask_and_restricted_coarse_matching():
+    from dipr_ros.core.matching import prior_pair_mask
+    rng = np.random.default_rng(8)
+    ref_nodes = rng.uniform(-50, 50, size=(40, 3))
+    T = np.eye(4)
+    T[:3, 3] = [3.0, -1.0, 0.0]
+    src_nodes = ref_nodes - T[:3, 3]  # T moves each source node onto its reference node
+    allowed = prior_pair_mask(_t(ref_nodes), _t(src_nodes), _t(T), 1.0).numpy()
+    d = np.linalg.norm(ref_nodes[:, None] - (src_nodes + T[:3, 3])[None], axis=-1)
+    np.testing.assert_array_equal(allowed, d < 1.0)
+    assert allowed.diagonal().all()
+    feats = _unit_rows(rng, 40, 16)
+    ones = torch.ones(40, dtype=torch.bool)
+    # descriptors alone prefer the wrong pairs; the prior leaves only the right ones
+    ri, si, _ = coarse_matching(_t(feats), _t(feats[::-1].copy()), ones, ones, 10, 0.1, True,
+                                _t(allowed, torch.bool))
+    assert len(ri) == min(10, int(allowed.sum())) and allowed[ri.numpy(), si.numpy()].all()
+    none = torch.zeros(40, 40, dtype=torch.bool)
+    assert len(coarse_matching(_t(feats), _t(feats), ones, ones, 10, 0.1, True, none)[0]) == 0
+
+
+def test_group_patch_pairs_covers_every_pair_once():
+    from dipr_ros.core.matching import group_patch_pairs
+    rng = np.random.default_rng(9)
+    ref_sizes = torch.as_tensor(rng.integers(0, 65, size=300))
+    src_sizes = torch.as_tensor(rng.integers(0, 65, size=300))
+    groups = group_patch_pairs(ref_sizes, src_sizes, 64)
+    seen = torch.cat([g.pairs for g in groups]).sort().values
+    assert torch.equal(seen, torch.arange(300))
+    for g in groups:
+        assert (ref_sizes[g.pairs] <= g.ref_size).all() and (src_sizes[g.pairs] <= g.src_size).all()
+        assert g.ref_size in (8, 16, 32, 64) and g.src_size in (8, 16, 32, 64)
+        assert (ref_sizes[g.pairs] > g.ref_size // 2).all() or g.ref_size == 8
+    small = group_patch_pairs(torch.tensor([3, 12]), torch.tensor([5, 2]), 12)  # K below a bucket
+    assert sorted((g.ref_size, g.src_size) for g in small) == [(8, 8), (12, 8)]

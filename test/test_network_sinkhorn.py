@@ -67,3 +67,38 @@ def test_empty_patch_is_finite():
     cm = torch.tensor([[True] * 4, [True, False, False, False]])
     out = LearnableSinkhorn(20)(s, rm, cm)
     assert not torch.isnan(out).any()
+
+
+@pytest.mark.parametrize("scale", [1.0, 5.0, 100.0])
+def test_inference_exp_domain_matches_log_domain(scale):
+    """Without gradients the iterations run in the exp domain (log domain when the spread of the
+    scores is too large for float32 exp): the same log-assignment either way."""
+    torch.manual_seed(2)
+    c, k, l = 5, 8, 6
+    scores = scale * torch.randn(c, k, l)
+    rm, cm = _masks(c, k, [8, 6, 4, 2, 0]), _masks(c, l, [6, 6, 3, 1, 2])
+    sk = LearnableSinkhorn(50)
+    with torch.no_grad():
+        fast = sk(scores, rm, cm)
+    slow = sk(scores, rm, cm).detach()  # gradients enabled: log domain
+    finite = torch.isfinite(slow)
+    assert torch.equal(finite, torch.isfinite(fast))
+    assert torch.allclose(fast[finite], slow[finite], atol=1e-3)
+    uses_exp = sk._exp_domain(*_prepared(sk, scores, rm, cm)) is not None
+    assert uses_exp == (scale < 10.0)
+
+
+def _prepared(sk, scores, rm, cm):
+    """The augmented scores, validity and marginals LearnableSinkhorn.forward iterates on."""
+    c, k, l = scores.shape
+    one = torch.ones(c, 1, dtype=torch.bool)
+    rows, cols = torch.cat([rm, one], 1), torch.cat([cm, one], 1)
+    valid = rows[:, :, None] & cols[:, None, :]
+    a = sk.alpha.detach()
+    z = torch.cat([scores, a.expand(c, k, 1)], 2)
+    z = torch.cat([z, a.expand(c, 1, l + 1)], 1).masked_fill(~valid, -1e12)
+    nr, nc = rm.sum(1).float(), cm.sum(1).float()
+    norm = -torch.log((nr + nc).clamp(min=1.0))
+    log_mu = torch.cat([norm[:, None].expand(c, k), (torch.log(nc.clamp(min=1e-12)) + norm)[:, None]], 1)
+    log_nu = torch.cat([norm[:, None].expand(c, l), (torch.log(nr.clamp(min=1e-12)) + norm)[:, None]], 1)
+    return z, valid, log_mu.masked_fill(~rows, -1e12), log_nu.masked_fill(~cols, -1e12)

@@ -60,3 +60,75 @@ def test_bad_scan_keeps_state_and_reset(drive, pipe):
 def test_invalid_policy(pipe):
     with pytest.raises(ConfigError, match="keyframe_policy"):
         ScanOdometry(pipe, keyframe_policy="sometimes")
+
+
+# -- the motion prior and prepared scans ---------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def drive10():
+    return lidar_drive(seed=5, num_scans=12, speed_mps=10.0, rate_hz=10.0)  # 1 m steps
+
+
+def _run(pipe, scans, stamps, **kw):
+    odo = ScanOdometry(pipe, **kw)  # a keyframe every metre
+    return odo, [odo.step(s, stamp=t) for s, t in zip(scans, stamps)]
+
+
+def test_constant_velocity_prior_is_used_and_accurate(drive10, pipe):
+    scans, stamps = drive10["scans"][:8], [0.1 * k for k in range(8)]
+    _, ups = _run(pipe, scans, stamps)
+    assert ups[1].predicted is None and ups[1].result.prior == ""  # no velocity yet
+    exits = [u.result.exit_stage for u in ups[2:]]
+    assert exits.count("prior") >= 5, exits
+    for k, u in enumerate(ups):
+        assert u.registered
+        assert np.linalg.norm(u.pose[:3, 3] - _gt(drive10, k)[:3, 3]) < 0.5
+    _, off = _run(pipe, scans, stamps, motion_prior=False)
+    assert all(u.result is None or u.result.prior == "" for u in off)
+
+
+def test_a_jump_is_not_accepted_through_the_prior(drive10, pipe):
+    """Scan 10 arrives where scan 5 was expected: the prediction is 5 m off, the full pipeline runs."""
+    order = [0, 1, 2, 3, 4, 10]
+    _, ups = _run(pipe, [drive10["scans"][k] for k in order], [0.1 * k for k in range(len(order))])
+    last = ups[-1]
+    assert last.result.prior.startswith("rejected: ") and last.result.exit_stage != "prior"
+    assert np.linalg.norm(last.pose[:3, 3] - _gt(drive10, 10)[:3, 3]) < 0.5
+
+
+def test_dropped_scans_are_bridged_by_the_stamps(drive10, pipe):
+    order = [0, 1, 2, 6, 7]  # three scans lost: the prediction extrapolates over 0.4 s
+    _, ups = _run(pipe, [drive10["scans"][k] for k in order], [0.1 * k for k in order])
+    # the prediction, relative to the keyframe (scan 2), extrapolates the last step over 0.4 s
+    kf_pose = ups[2].pose
+    expected = inverse_transform(kf_pose) @ _gt(drive10, 6)
+    assert np.linalg.norm(ups[3].predicted[:3, 3] - expected[:3, 3]) < 1.0
+    assert all(u.registered for u in ups)
+    assert np.linalg.norm(ups[-1].pose[:3, 3] - _gt(drive10, 7)[:3, 3]) < 0.5
+
+
+def test_prepared_scans_give_identical_odometry(drive10, pipe):
+    scans, stamps = drive10["scans"][:5], [0.1 * k for k in range(5)]
+    _, raw = _run(pipe, scans, stamps)
+    odo = ScanOdometry(pipe)
+    prepared = [odo.step(odo.prepare(s), stamp=t) for s, t in zip(scans, stamps)]
+    for a, b in zip(raw, prepared):
+        np.testing.assert_array_equal(a.pose, b.pose)
+    # a scan prepared by a pipeline with other settings is prepared again, not rejected
+    other = DiprPipeline("kitti", {"pyramid.voxel_size": 0.4})
+    odo2 = ScanOdometry(pipe)
+    ups = [odo2.step(other.prepare(s), stamp=t) for s, t in zip(scans, stamps)]
+    for a, b in zip(raw, ups):
+        np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def test_configure_validates_and_keeps_the_trajectory(drive10, pipe):
+    odo, _ = _run(pipe, drive10["scans"][:2], [0.0, 0.1])
+    pose = odo.pose.copy()
+    odo.configure(keyframe_distance=5.0)
+    assert odo.config.keyframe_distance == 5.0 and odo.config.keyframe_policy == "distance"
+    np.testing.assert_array_equal(odo.pose, pose)
+    with pytest.raises(ConfigError, match="odometry.keyframe_distance"):
+        odo.configure(keyframe_distance=-1.0)
+    with pytest.raises(ConfigError, match="unknown odometry setting"):
+        odo.configure(speed=3)

@@ -215,3 +215,53 @@ def test_real_dev_pairs(dataset):
             assert m["rre_deg"] < 1.0 and m["rte_m"] < 0.5, (s.id, m)
         else:
             assert m["rmse_m"] < 0.2, (s.id, m)
+
+
+# -- motion prior and cancellation ----------------------------------------------------------------
+
+def _offset(T, angle_deg, translation_m, seed=0):
+    from conftest import perturbation
+    return T @ perturbation(angle_deg, translation_m, seed)
+
+
+def test_prior_near_the_truth_is_accepted(kitti_pipe, sim_pair):
+    T = sim_pair["T_target_source"]
+    res = kitti_pipe.register(sim_pair["source"], sim_pair["target"], prior=_offset(T, 0.5, 0.2))
+    assert res.success and res.exit_stage == "prior" and res.prior == "accepted"
+    assert res.stop_reason == "prior_accepted" and res.stages_run == 0
+    assert [s.name for s in res.stages] == ["prior"] and res.stages[0].accepted
+    assert res.stages[0].num_node_correspondences <= kitti_pipe.cfg.prior.num_correspondences
+    m = evaluate(res.transform, T, "KITTI")
+    assert m["rre_deg"] < 1.5 and m["rte_m"] < 0.5, m
+
+
+def test_wrong_prior_falls_back_to_the_full_pipeline(kitti_pipe, sim_pair):
+    T = sim_pair["T_target_source"]
+    plain = kitti_pipe.register(sim_pair["source"], sim_pair["target"])
+    res = kitti_pipe.register(sim_pair["source"], sim_pair["target"], prior=_offset(T, 20.0, 5.0))
+    assert res.prior.startswith("rejected: ") and res.stages[0].name == "prior"
+    assert not res.stages[0].accepted and res.exit_stage == plain.exit_stage
+    np.testing.assert_array_equal(res.transform, plain.transform)  # the same global pipeline ran
+    assert res.stages_run == plain.stages_run and "prior" in res.timings
+
+
+def test_cancel_between_stages(kitti_pipe, sim_pair):
+    from dipr_ros.core.errors import Cancelled
+
+    class SetAfter:
+        def __init__(self, n):
+            self.calls, self.n = 0, n
+
+        def is_set(self):
+            self.calls += 1
+            return self.calls > self.n
+
+    with pytest.raises(Cancelled):
+        kitti_pipe.register(sim_pair["source"], sim_pair["target"], cancel=SetAfter(0))
+    late = SetAfter(2)  # passes the checks before the global stage, stops before a local one
+    with pytest.raises(Cancelled):
+        DiprPipeline("kitti", {"classifier.enabled": False}).register(
+            sim_pair["source"], sim_pair["target"], cancel=late)
+    assert late.calls == 3
+    never = SetAfter(10 ** 6)
+    assert kitti_pipe.register(sim_pair["source"], sim_pair["target"], cancel=never).success

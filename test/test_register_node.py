@@ -161,7 +161,8 @@ def test_consecutive_mode_drive(ros_context, drive):
         assert len(path.poses) == 4 and path.header.frame_id == "odom_test"
         assert [stamp_key(p.header.stamp) for p in path.poses] == keys[-4:]
         stages = [d[2]["exit_stage"] for d in diags]
-        assert stages[0] == "none" and all(s == "global" or s.startswith("local_") for s in stages[1:])
+        assert stages[0] == "none"
+        assert all(s in ("prior", "global") or s.startswith("local_") for s in stages[1:])
         assert all(d[1].level[0] in (OK, WARN) for d in diags)
         lat = [float(d[2]["latency_s"]) for d in diags[1:]]
         print(f"\nconsecutive drive, {len(scans)} scans over "
@@ -387,4 +388,4 @@ def test_live_demo_runs_over_dds(tmp_path):
     report = json.loads(out.read_text())
     s = report["summary"]
     assert s["poses"] == 3 and s["success"] and s["final_error_m"] < 0.5
-    assert set(s["exit_stages"]) <= {"global", "local_1", "local_2"}
+    assert set(s["exit_stages"]) <= {"prior", "global", "local_1", "local_2"}

@@ -15,6 +15,7 @@ import yaml
 from .errors import ConfigError
 
 PRESETS = ("kitti", "3dmatch", "3dlomatch")
+KEYFRAME_POLICIES = ("distance", "angle", "always")
 
 
 def _f(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
@@ -110,11 +111,61 @@ class ICPConfig:
 
 
 @dataclass
+class PriorConfig:
+    """A motion prior (predicted T_target_source) restricting coarse matching, gated by a check."""
+    num_correspondences: int = _f(128, lo=1, hi=4096, doc="node correspondences under a prior")
+    node_radius: float = _f(12.0, lo=0.0, lo_open=True,
+                            doc="node pairs farther apart than this under the prior are not matched (m)")
+    min_score: float = _f(150.0, doc="SC score the prior stage needs to be accepted")
+    max_translation: float = _f(0.5, lo=0.0, lo_open=True,
+                                doc="largest accepted distance from the prediction (m)")
+    max_rotation_deg: float = _f(2.0, lo=0.0, lo_open=True,
+                                 doc="largest accepted rotation from the prediction (deg)")
+
+
+@dataclass
+class LocalMapConfig:
+    """Consecutive mode: refinement of each DIPR estimate against a map of the last keyframes."""
+    enabled: bool = _f(True, doc="point-to-plane ICP against the local map after DIPR")
+    voxel_size: float = _f(0.6, lo=0.0, lo_open=True, doc="map voxel: one point and normal each (m)")
+    map_level: int = _f(1, lo=0, hi=7, doc="pyramid level of the keyframe points put in the map")
+    source_level: int = _f(2, lo=0, hi=7, doc="pyramid level of the scan points registered to the map")
+    normal_radius: float = _f(1.2, lo=0.0, lo_open=True, doc="normal estimation radius of map points (m)")
+    max_range: float = _f(100.0, lo=0.0, lo_open=True, doc="map points farther from the sensor are dropped (m)")
+    max_keyframes: int = _f(20, lo=1, hi=100000, doc="points inserted more keyframes ago are dropped")
+    max_points: int = _f(300000, lo=100, doc="map size bound (the oldest points go first)")
+    max_iterations: int = _f(15, lo=1, hi=500, doc="Gauss-Newton iterations")
+    convergence: float = _f(1e-3, lo=0.0, lo_open=True, doc="stop when the update is below this")
+    initial_threshold: float = _f(0.9, lo=0.0, lo_open=True,
+                                  doc="correspondence distance until deviations are known (m)")
+    min_threshold: float = _f(0.1, lo=0.0, lo_open=True, doc="lower bound of the adaptive distance (m)")
+    max_correction: float = _f(0.5, lo=0.0, lo_open=True,
+                               doc="a refinement moving the DIPR estimate more is rejected (m)")
+    max_correction_deg: float = _f(2.0, lo=0.0, lo_open=True,
+                                   doc="a refinement turning the DIPR estimate more is rejected (deg)")
+    min_overlap: float = _f(0.3, lo=0.0, hi=1.0, doc="fraction of scan points that need a map neighbour")
+    deskew: bool = _f(True, doc="deskew scans with per-point time by the constant velocity")
+
+
+@dataclass
+class OdometryConfig:
+    """Consecutive mode: scan-to-keyframe odometry."""
+    keyframe_policy: str = _f("distance", choices=KEYFRAME_POLICIES,
+                              doc="new keyframe when moved / turned enough (distance), turned "
+                                  "(angle), or every registered scan (always)")
+    keyframe_distance: float = _f(1.0, lo=0.0, hi=1000.0, doc="keyframe distance (m)")
+    keyframe_angle_deg: float = _f(10.0, lo=0.0, hi=180.0, doc="keyframe angle (deg)")
+    motion_prior: bool = _f(True, doc="constant-velocity prediction as a gated prior")
+    local_map: LocalMapConfig = field(default_factory=LocalMapConfig)
+
+
+@dataclass
 class PipelineConfig:
     """Dynamic iteration and run-time options."""
     max_local_iterations: int = _f(2, lo=0, hi=8, doc="local stages after the global one")
     refine: str = _f("none", choices=("none", "icp"), doc="final refinement")
     device: str = _f("cpu", choices=("cpu", "cuda", "auto"), doc="torch device for dense stages")
+    threads: int = _f(1, lo=0, hi=1024, doc="CPU threads of torch and KD-tree queries (0 = all cores)")
     seed: int = _f(0, lo=0, doc="seed of every random choice")
     min_inliers: int = _f(6, lo=3, doc="fewer inliers in the kept stage = failed")
     min_points: int = _f(32, lo=4, doc="fewer fine points in a cloud = input error")
@@ -133,6 +184,8 @@ class DiprConfig:
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
     refined_nodes: RefinedNodesConfig = field(default_factory=RefinedNodesConfig)
     icp: ICPConfig = field(default_factory=ICPConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def to_dict(self) -> dict:

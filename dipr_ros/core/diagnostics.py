@@ -35,6 +35,7 @@ def diagnose(result: Result | None, *, error: str | None = None, min_inliers_war
     values["exit_stage"] = result.exit_stage
     values["stages_run"] = str(result.stages_run)
     values["stop_reason"] = result.stop_reason
+    values["prior"] = result.prior or "none"
     for s in result.stages:
         values[f"{s.name}.sc_score"] = f"{s.score:.1f}"
         values[f"{s.name}.node_correspondences"] = str(s.num_node_correspondences)

@@ -11,3 +11,7 @@ class ConfigError(DiprError, ValueError):
 
 class InputError(DiprError, ValueError):
     """A point cloud given to the core is unusable (empty, non-finite, wrong shape, too small)."""
+
+
+class Cancelled(DiprError):
+    """`register` was asked to stop (its `cancel` event was set) and abandoned the job."""

@@ -6,6 +6,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from . import threads
+
 
 def make_transform(rotation, translation) -> np.ndarray:
     """4x4 float64 transform from a (3, 3) rotation and a (3,) translation."""
@@ -119,7 +121,7 @@ def overlap_mask(source: np.ndarray, target: np.ndarray, T_gt: np.ndarray,
                  radius: float = 0.0375) -> np.ndarray:
     """Source points whose nearest target point after GT alignment is within `radius`: (N,) bool."""
     dist, _ = cKDTree(target).query(apply_transform(source, T_gt), k=1, distance_upper_bound=radius,
-                                    workers=-1)
+                                    workers=threads.workers())
     return np.isfinite(dist)
 
 

@@ -1,5 +1,9 @@
 """Local-to-Global Registration: patch hypotheses by weighted Procrustes, the one with the most
-global inliers, then re-weighted global Procrustes steps. No RANSAC."""
+global inliers, then re-weighted global Procrustes steps. No RANSAC.
+
+Works on the sparse list of point correspondences of all patch pairs (`Correspondences`); the
+transform estimation runs in float64 whatever the dtype of the points.
+"""
 
 from __future__ import annotations
 
@@ -8,13 +12,47 @@ from dataclasses import dataclass
 import torch
 
 from .config import LGRConfig
-from .geometry import transform_torch, weighted_procrustes
+from .geometry import weighted_procrustes
+
+PRESCORE_CORRESPONDENCES = 2048  # hypotheses are first counted on this many correspondences
+RESCORE_HYPOTHESES = 16  # the best ones of those are counted on all of them
+
+
+@dataclass
+class Correspondences:
+    """Point correspondences of C patch pairs (tensors on the pipeline device)."""
+    ref: torch.Tensor  # (L, 3) target points
+    src: torch.Tensor  # (L, 3) source points
+    scores: torch.Tensor  # (L,) match scores in [0, 1]
+    patch: torch.Tensor  # (L,) long, patch pair each correspondence came from
+    num_patches: int  # C
+
+    @classmethod
+    def empty(cls, like: torch.Tensor, num_patches: int = 0) -> "Correspondences":
+        z = like.new_zeros((0, 3))
+        return cls(z, z.clone(), like.new_zeros(0), torch.zeros(0, dtype=torch.long, device=like.device),
+                   num_patches)
+
+    @classmethod
+    def cat(cls, parts: list["Correspondences"], like: torch.Tensor, num_patches: int) -> "Correspondences":
+        """Concatenation of several groups' correspondences, in (patch, row, column) order."""
+        if not parts:
+            return cls.empty(like, num_patches)
+        return cls(torch.cat([p.ref for p in parts]), torch.cat([p.src for p in parts]),
+                   torch.cat([p.scores for p in parts]), torch.cat([p.patch for p in parts]), num_patches)
+
+    def take(self, index: torch.Tensor) -> "Correspondences":
+        return Correspondences(self.ref[index], self.src[index], self.scores[index], self.patch[index],
+                               self.num_patches)
+
+    def __len__(self) -> int:
+        return int(self.scores.shape[0])
 
 
 @dataclass
 class LGRResult:
     """Output of one LGR run (tensors on the pipeline device)."""
-    transform: torch.Tensor  # (4, 4) T_ref_src
+    transform: torch.Tensor  # (4, 4) float64 T_ref_src
     ref_corr_points: torch.Tensor  # (L, 3)
     src_corr_points: torch.Tensor  # (L, 3)
     corr_scores: torch.Tensor  # (L,)
@@ -32,7 +70,7 @@ def mutual_topk_correspondences(score_mat: torch.Tensor, ref_masks: torch.Tensor
                                 src_masks: torch.Tensor, topk: int, threshold: float) -> torch.Tensor:
     """Mutual top-k entries above `threshold` of each patch-pair score matrix.
 
-    score_mat (C, K, K), ref_masks / src_masks (C, K) -> corr mask (C, K, K) bool.
+    score_mat (C, K, L), ref_masks (C, K), src_masks (C, L) -> corr mask (C, K, L) bool.
     """
     c, kr, ks = score_mat.shape
     k_row, k_col = min(topk, ks), min(topk, kr)
@@ -44,80 +82,111 @@ def mutual_topk_correspondences(score_mat: torch.Tensor, ref_masks: torch.Tensor
     return row_top & col_top & valid & (score_mat > threshold)
 
 
-def _patch_procrustes(ref_pts, src_pts, weights, eps=1e-8):
-    """Weighted rigid fit per patch pair from a dense weight matrix.
+def patch_correspondences(ref_pts: torch.Tensor, src_pts: torch.Tensor, ref_masks: torch.Tensor,
+                          src_masks: torch.Tensor, score_mat: torch.Tensor, cfg: LGRConfig,
+                          patch_ids: torch.Tensor | None = None) -> Correspondences:
+    """Mutual top-k point correspondences of C patch pairs.
 
-    ref_pts (C, K, 3), src_pts (C, K, 3), weights (C, K, K) over (ref i, src j) -> (C, 4, 4).
+    ref_pts (C, K, 3), src_pts (C, L, 3), masks (C, K) / (C, L), score_mat (C, K, L);
+    patch_ids (C,) numbers the pairs (default 0..C-1).
     """
-    w_sum = weights.sum(dim=(1, 2)).clamp(min=eps)  # (C,)
-    w_ref = weights.sum(dim=2) / w_sum[:, None]  # (C, K)
-    w_src = weights.sum(dim=1) / w_sum[:, None]  # (C, K)
-    ref_c = (ref_pts * w_ref[..., None]).sum(1)  # (C, 3)
-    src_c = (src_pts * w_src[..., None]).sum(1)  # (C, 3)
-    # H = sum_ij w_ij (src_j - src_c)(ref_i - ref_c)^T
-    H = src_pts.transpose(1, 2) @ (weights.transpose(1, 2) / w_sum[:, None, None]) @ ref_pts
-    H = H - src_c[:, :, None] * ref_c[:, None, :]
+    corr = mutual_topk_correspondences(score_mat, ref_masks, src_masks, cfg.topk,
+                                       cfg.score_threshold)  # (C, K, L)
+    b, i, j = torch.nonzero(corr, as_tuple=True)
+    patch = b if patch_ids is None else patch_ids[b]
+    return Correspondences(ref_pts[b, i], src_pts[b, j], score_mat[b, i, j], patch, len(score_mat))
+
+
+def patch_hypotheses(corr: Correspondences, min_correspondences: int) -> torch.Tensor:
+    """Weighted rigid fit (H, 4, 4) float64 of every patch pair with enough correspondences,
+    in patch order."""
+    dev = corr.scores.device
+    c = corr.num_patches
+    per_patch = torch.bincount(corr.patch, minlength=c)  # (C,)
+    good = per_patch >= min_correspondences
+    w = corr.scores.double()  # (L,)
+    ref, src = corr.ref.double(), corr.src.double()
+    w_sum = torch.zeros(c, dtype=torch.float64, device=dev).index_add_(0, corr.patch, w).clamp(min=1e-8)
+    ref_c = torch.zeros(c, 3, dtype=torch.float64, device=dev).index_add_(0, corr.patch, ref * w[:, None])
+    src_c = torch.zeros(c, 3, dtype=torch.float64, device=dev).index_add_(0, corr.patch, src * w[:, None])
+    outer = (src[:, :, None] * ref[:, None, :] * w[:, None, None]).reshape(-1, 9)  # (L, 9)
+    H = torch.zeros(c, 9, dtype=torch.float64, device=dev).index_add_(0, corr.patch, outer).view(c, 3, 3)
+    ref_c, src_c, H, w_sum = ref_c[good], src_c[good], H[good], w_sum[good]
+    ref_c, src_c = ref_c / w_sum[:, None], src_c / w_sum[:, None]
+    H = H / w_sum[:, None, None] - src_c[:, :, None] * ref_c[:, None, :]  # sum_l w (s - s_c)(r - r_c)^T
+    return _rigid_from_cross_covariance(H, src_c, ref_c)
+
+
+def _rigid_from_cross_covariance(H: torch.Tensor, src_c: torch.Tensor, ref_c: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) proper rigid transforms from cross-covariances H (B, 3, 3) and centroids (B, 3)."""
     U, _, Vh = torch.linalg.svd(H)
     V = Vh.transpose(1, 2)
     d = torch.sign(torch.linalg.det(V @ U.transpose(1, 2)))
     d = torch.where(d == 0, torch.ones_like(d), d)
     D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=1))
     R = V @ D @ U.transpose(1, 2)
-    T = torch.eye(4, dtype=ref_pts.dtype, device=ref_pts.device).repeat(len(ref_pts), 1, 1)
+    T = torch.eye(4, dtype=H.dtype, device=H.device).repeat(len(H), 1, 1)
     T[:, :3, :3] = R
     T[:, :3, 3] = ref_c - (R @ src_c[:, :, None])[:, :, 0]
     return T
 
 
-def _inlier_counts(hyps, src, ref, r2, chunk):
-    """Correspondences within sqrt(r2) under each of H transforms: (H,)."""
-    counts = []
-    for start in range(0, len(hyps), chunk):
-        h = hyps[start:start + chunk]
-        res = transform_torch(src[None].expand(len(h), -1, -1), h) - ref[None]
-        counts.append(((res ** 2).sum(-1) < r2).sum(dim=1))
-    return torch.cat(counts)
+def inlier_counts(hyps: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: float) -> torch.Tensor:
+    """Correspondences within sqrt(r2) under each of H transforms (H, 4, 4): (H,), one matrix product.
+
+    |R s + t - r|^2 = |s|^2 + |r|^2 + |t|^2 + 2 (R^T t).s - 2 vec(R).vec(r s^T) - 2 t.r
+    """
+    R, t = hyps[:, :3, :3], hyps[:, :3, 3]  # (H, 3, 3), (H, 3)
+    s, r = src.double(), ref.double()  # (L, 3)
+    coeff = torch.cat([-2.0 * R.reshape(-1, 9), 2.0 * (R.transpose(1, 2) @ t[:, :, None])[:, :, 0],
+                       -2.0 * t, (t * t).sum(1, keepdim=True)], dim=1)  # (H, 16)
+    terms = torch.cat([(r[:, :, None] * s[:, None, :]).reshape(-1, 9), s, r,
+                       torch.ones_like(s[:, :1])], dim=1)  # (L, 16)
+    d2 = coeff @ terms.T + ((s * s).sum(1) + (r * r).sum(1))[None]  # (H, L)
+    return (d2 < r2).sum(dim=1)
+
+
+def _residual_inliers(T: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: float) -> torch.Tensor:
+    return ((src @ T[:3, :3].T + T[:3, 3] - ref) ** 2).sum(-1) < r2
+
+
+def register_correspondences(corr: Correspondences, cfg: LGRConfig,
+                             prescore: int = PRESCORE_CORRESPONDENCES,
+                             rescore: int = RESCORE_HYPOTHESES) -> LGRResult:
+    """LGR over the correspondences of C patch pairs."""
+    dev = corr.scores.device
+    eye = torch.eye(4, dtype=torch.float64, device=dev)
+    # 1. one hypothesis per patch pair with enough correspondences
+    hyps = patch_hypotheses(corr, cfg.min_local_correspondences)  # (H, 4, 4)
+    if len(hyps) == 0:
+        return LGRResult(eye, corr.ref, corr.src, corr.scores,
+                         torch.zeros(len(corr), dtype=torch.bool, device=dev), 0, False)
+    # 2. the hypothesis with the most global inliers (preemptive: all hypotheses on an evenly
+    #    strided subset, the best few on everything)
+    r2 = cfg.acceptance_radius ** 2
+    src, ref = corr.src.double(), corr.ref.double()
+    stride = max(1, len(corr) // prescore)
+    counts = inlier_counts(hyps, src[::stride], ref[::stride], r2)
+    if stride > 1:
+        top = counts.topk(min(rescore, len(hyps))).indices
+        T = hyps[top[int(inlier_counts(hyps[top], src, ref, r2).argmax())]]
+    else:
+        T = hyps[int(counts.argmax())]
+    # 3. re-weighted global Procrustes on the inliers
+    inliers = _residual_inliers(T, src, ref, r2)
+    w = corr.scores.double()
+    for _ in range(cfg.num_refinement_steps):
+        if int(inliers.sum()) < 3:
+            break
+        T = weighted_procrustes(src, ref, w * inliers)
+        inliers = _residual_inliers(T, src, ref, r2)
+    return LGRResult(T, corr.ref, corr.src, corr.scores, inliers, len(hyps), True)
 
 
 def local_to_global_registration(ref_knn_points: torch.Tensor, src_knn_points: torch.Tensor,
                                  ref_knn_masks: torch.Tensor, src_knn_masks: torch.Tensor,
-                                 score_mat: torch.Tensor, cfg: LGRConfig,
-                                 max_hypotheses_chunk: int = 64, prescore_correspondences: int = 2048,
-                                 rescore_hypotheses: int = 16) -> LGRResult:
-    """LGR over C patch pairs.
-
-    ref_knn_points / src_knn_points (C, K, 3), masks (C, K), score_mat (C, K, K) in [0, 1].
-    """
-    device, dtype = ref_knn_points.device, ref_knn_points.dtype
-    corr = mutual_topk_correspondences(score_mat, ref_knn_masks, src_knn_masks, cfg.topk,
-                                       cfg.score_threshold)  # (C, K, K)
-    b, i, j = torch.nonzero(corr, as_tuple=True)
-    ref_corr = ref_knn_points[b, i]  # (L, 3)
-    src_corr = src_knn_points[b, j]  # (L, 3)
-    scores = score_mat[b, i, j]  # (L,)
-    per_patch = corr.sum(dim=(1, 2))  # (C,)
-    good = per_patch >= cfg.min_local_correspondences
-    eye = torch.eye(4, dtype=dtype, device=device)
-    if not bool(good.any()):
-        return LGRResult(eye, ref_corr, src_corr, scores,
-                         torch.zeros(len(scores), dtype=torch.bool, device=device), 0, False)
-    weights = (score_mat * corr)[good]
-    hyps = _patch_procrustes(ref_knn_points[good], src_knn_points[good], weights)  # (H, 4, 4)
-    r2 = cfg.acceptance_radius ** 2
-    # preemptive scoring: all hypotheses on an evenly strided subset, the best few on everything
-    stride = max(1, len(scores) // prescore_correspondences)
-    counts = _inlier_counts(hyps, src_corr[::stride], ref_corr[::stride], r2, max_hypotheses_chunk)
-    if stride > 1:
-        top = counts.topk(min(rescore_hypotheses, len(hyps))).indices
-        full = _inlier_counts(hyps[top], src_corr, ref_corr, r2, max_hypotheses_chunk)
-        best = hyps[top[int(full.argmax())]]
-    else:
-        best = hyps[int(counts.argmax())]
-    T = best
-    inliers = ((transform_torch(src_corr, T) - ref_corr) ** 2).sum(-1) < r2
-    for _ in range(cfg.num_refinement_steps):
-        if int(inliers.sum()) < 3:
-            break
-        T = weighted_procrustes(src_corr, ref_corr, scores * inliers)
-        inliers = ((transform_torch(src_corr, T) - ref_corr) ** 2).sum(-1) < r2
-    return LGRResult(T, ref_corr, src_corr, scores, inliers, len(hyps), True)
+                                 score_mat: torch.Tensor, cfg: LGRConfig) -> LGRResult:
+    """LGR over C dense patch pairs: points (C, K, 3) / (C, L, 3), masks, scores (C, K, L)."""
+    corr = patch_correspondences(ref_knn_points, src_knn_points, ref_knn_masks, src_knn_masks,
+                                 score_mat, cfg)
+    return register_correspondences(corr, cfg)

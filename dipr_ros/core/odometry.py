@@ -1,16 +1,25 @@
-"""Scan-to-keyframe LiDAR odometry on top of the pipeline (the node's and the replay's front-end)."""
+"""Scan-to-keyframe LiDAR odometry on top of the pipeline (the node's and the replay's front-end).
+
+Each scan is prepared once (`DiprPipeline.prepare`): as the source of its own registration and,
+when it becomes the keyframe, as the target of the next ones. A constant-velocity prediction is
+passed to `register` as a gated prior; when its check fails the full global pipeline runs, so
+dropped scans and jumps are still bridged.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
+from .config import KEYFRAME_POLICIES, OdometryConfig, from_dict
 from .errors import ConfigError, InputError
-from .geometry import relative_rotation_error
-from .pipeline import DiprPipeline, Result
-
-KEYFRAME_POLICIES = ("distance", "angle", "always")
+from .geometry import inverse_transform, relative_rotation_error
+from .local_map import LocalMap, Refinement
+from .motion import ConstantVelocity
+from .ops import estimate_normals
+from .pipeline import DiprPipeline, PreparedCloud, Result
 
 
 @dataclass
@@ -22,6 +31,8 @@ class OdometryUpdate:
     registered: bool  # a transform was found and applied
     keyframe: bool  # this scan became the new keyframe
     index: int  # scan counter, 0-based
+    predicted: np.ndarray | None = None  # (4, 4) keyframe_T_sensor the motion model expected
+    refinement: Refinement | None = None  # the local map refinement of the DIPR estimate
 
 
 class ScanOdometry:
@@ -30,56 +41,110 @@ class ScanOdometry:
     Keyframe policy: 'always' (every registered scan), 'distance' (moved >= keyframe_distance m or
     turned >= keyframe_angle_deg from the keyframe), 'angle' (turned >= keyframe_angle_deg).
     A failed registration keeps the previous pose (constant position) and the keyframe.
+    `config` defaults to the pipeline's `odometry` section; keyword arguments override its fields.
     """
 
-    def __init__(self, pipeline: DiprPipeline, keyframe_policy: str = "distance",
-                 keyframe_distance: float = 1.0, keyframe_angle_deg: float = 10.0):
-        if keyframe_policy not in KEYFRAME_POLICIES:
-            raise ConfigError(f"keyframe_policy: {keyframe_policy!r} is not one of "
-                              f"{list(KEYFRAME_POLICIES)}")
-        if keyframe_distance < 0 or keyframe_angle_deg < 0:
-            raise ConfigError("keyframe_distance and keyframe_angle_deg must be >= 0")
+    def __init__(self, pipeline: DiprPipeline, config: OdometryConfig | None = None, **overrides):
         self.pipeline = pipeline
-        self.policy = keyframe_policy
-        self.keyframe_distance = keyframe_distance
-        self.keyframe_angle_deg = keyframe_angle_deg
+        self.configure(config or pipeline.cfg.odometry, **overrides)
         self.reset()
+
+    def configure(self, config: OdometryConfig | None = None, **overrides) -> None:
+        """New odometry settings (validated; the trajectory is kept)."""
+        base = dataclasses.asdict(config or self.config)
+        unknown = sorted(set(overrides) - set(base))
+        if unknown:
+            raise ConfigError(f"unknown odometry setting '{unknown[0]}'; known: {sorted(base)}")
+        self.config = from_dict(OdometryConfig, {**base, **overrides}, "odometry.")
+        if hasattr(self, "map"):
+            self.map.cfg = self.config.local_map
 
     def reset(self) -> None:
         """Forget the keyframe and the trajectory (the next scan starts at identity)."""
-        self._keyframe: np.ndarray | None = None
+        self._keyframe: PreparedCloud | None = None
         self._keyframe_pose = np.eye(4)
         self.pose = np.eye(4)
         self.count = 0
+        self.motion = ConstantVelocity()
+        self.map = LocalMap(self.config.local_map)
+
+    def set_pipeline(self, pipeline: DiprPipeline) -> None:
+        """Register with another pipeline from now on (the keyframe is re-prepared if needed)."""
+        self.pipeline = pipeline
+        if self._keyframe is not None and self._keyframe.key != pipeline.key:
+            self._keyframe = pipeline.prepare(self._keyframe.points, "keyframe")
+
+    def prepare(self, points) -> PreparedCloud:
+        """A scan prepared for `step` (lets a caller prepare the next scan ahead, e.g. in a thread)."""
+        return self.pipeline.prepare(points, "scan")
 
     def _is_new_keyframe(self, rel: np.ndarray) -> bool:
-        if self.policy == "always":
+        c = self.config
+        if c.keyframe_policy == "always":
             return True
-        angle = relative_rotation_error(rel, np.eye(4))
-        if angle >= self.keyframe_angle_deg:
+        if relative_rotation_error(rel, np.eye(4)) >= c.keyframe_angle_deg:
             return True
-        return self.policy == "distance" and float(np.linalg.norm(rel[:3, 3])) >= self.keyframe_distance
+        return c.keyframe_policy == "distance" and float(np.linalg.norm(rel[:3, 3])) >= c.keyframe_distance
 
-    def step(self, points: np.ndarray) -> OdometryUpdate:
-        """Process one scan (N, 3) in the sensor frame. InputError leaves the state unchanged."""
+    def _map_points(self, scan: PreparedCloud) -> tuple[np.ndarray, np.ndarray]:
+        """The keyframe points new to the local map (sensor frame) with their normals."""
+        c = self.config.local_map
+        level = min(c.map_level, scan.pyramid.num_levels - 1)
+        pts = scan.pyramid.points[level]
+        new = pts[self.map.missing(pts, self.pose)]
+        normals, valid = estimate_normals(pts, scan.pyramid.tree(level), new, c.normal_radius)
+        return new[valid], normals[valid]
+
+    def _set_keyframe(self, scan: PreparedCloud) -> None:
+        self._keyframe = scan
+        self._keyframe_pose = self.pose.copy()
+        if self.config.local_map.enabled:
+            self.map.insert(*self._map_points(scan), self.pose)
+
+    def _refine(self, scan: PreparedCloud, pose: np.ndarray) -> Refinement | None:
+        c = self.config.local_map
+        if not c.enabled:
+            return None
+        level = min(c.source_level, scan.pyramid.num_levels - 1)
+        return self.map.refine(scan.pyramid.points[level], pose)
+
+    def _prediction(self, stamp: float) -> np.ndarray | None:
+        """keyframe_T_sensor expected at `stamp` under constant velocity, or None."""
+        if not self.config.motion_prior:
+            return None
+        pose = self.motion.predict(stamp)
+        return None if pose is None else inverse_transform(self._keyframe_pose) @ pose
+
+    def step(self, scan, stamp: float | None = None, cancel=None) -> OdometryUpdate:
+        """Process one scan: (N, 3) points in the sensor frame, or `prepare(points)`.
+
+        `stamp` (s) times the motion model (default: the scan counter). InputError leaves the
+        state unchanged.
+        """
         index = self.count
-        if self._keyframe is None:
-            # validate through the pipeline's own checks before accepting a first keyframe
-            self.pipeline.check_cloud(points, "scan")
-            self._keyframe = np.asarray(points)
+        stamp = float(index if stamp is None else stamp)
+        if not isinstance(scan, PreparedCloud):
+            scan = self.prepare(scan)
+        elif scan.key != self.pipeline.key:  # prepared before a pipeline change
+            scan = self.prepare(scan.points)
+        if self._keyframe is None:  # the first scan defines the odometry frame
+            self._set_keyframe(scan)
             self.count += 1
+            self.motion.update(stamp, self.pose)
             return OdometryUpdate(self.pose.copy(), None, None, True, True, index)
-        result = self.pipeline.register(points, self._keyframe)
+        predicted = self._prediction(stamp)
+        result = self.pipeline.register(scan, self._keyframe, prior=predicted, cancel=cancel)
         self.count += 1
         if not result.success:
-            return OdometryUpdate(self.pose.copy(), None, result, False, False, index)
-        rel = result.transform
-        self.pose = self._keyframe_pose @ rel
+            return OdometryUpdate(self.pose.copy(), None, result, False, False, index, predicted)
+        refinement = self._refine(scan, self._keyframe_pose @ result.transform)
+        self.pose = self._keyframe_pose @ result.transform if refinement is None else refinement.transform
+        rel = inverse_transform(self._keyframe_pose) @ self.pose
+        self.motion.update(stamp, self.pose)
         new_kf = self._is_new_keyframe(rel)
         if new_kf:
-            self._keyframe = np.asarray(points)
-            self._keyframe_pose = self.pose.copy()
-        return OdometryUpdate(self.pose.copy(), rel, result, True, new_kf, index)
+            self._set_keyframe(scan)
+        return OdometryUpdate(self.pose.copy(), rel, result, True, new_kf, index, predicted, refinement)
 
 
 __all__ = ["KEYFRAME_POLICIES", "InputError", "OdometryUpdate", "ScanOdometry"]

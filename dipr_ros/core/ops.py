@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import threads
 from .errors import InputError
 
 
@@ -36,7 +37,10 @@ def validate_points(points, name: str = "points", min_points: int = 1) -> np.nda
 def finite_points(points: np.ndarray) -> np.ndarray:
     """Rows of an (N, 3) array whose coordinates are all finite."""
     points = np.asarray(points)
-    return points[np.isfinite(points).all(axis=1)]
+    finite = np.isfinite(points)
+    if finite.all():  # the common case: one fast whole-array reduction, no copy
+        return points
+    return points[finite.all(axis=1)]
 
 
 def voxel_grid(points: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -48,10 +52,10 @@ def voxel_grid(points: np.ndarray, voxel_size: float) -> np.ndarray:
         raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
     if len(points) == 0:
         return np.zeros((0, 3), dtype=np.float64)
-    coords = np.floor(points / voxel_size).astype(np.int64)  # (N, 3)
-    coords -= coords.min(axis=0)
-    dims = coords.max(axis=0) + 1
-    keys = (coords[:, 0] * dims[1] + coords[:, 1]) * dims[2] + coords[:, 2]  # (N,)
+    # per column: reductions along axis 0 of an (N, 3) array are several times slower
+    cols = [np.floor(points[:, d] / voxel_size).astype(np.int64) for d in range(3)]  # 3 x (N,)
+    cols = [c - c.min() for c in cols]
+    keys = (cols[0] * (int(cols[1].max()) + 1) + cols[1]) * (int(cols[2].max()) + 1) + cols[2]
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     out = np.empty((len(counts), 3), dtype=np.float64)
     for d in range(3):
@@ -72,7 +76,7 @@ def radius_neighbors(tree: cKDTree, queries: np.ndarray, radius: float, limit: i
     if n == 0 or len(queries) == 0:
         return np.full((len(queries), limit), n, dtype=np.int64)
     k = min(limit, n)
-    _, idx = tree.query(queries, k=k, distance_upper_bound=radius, workers=-1)
+    _, idx = tree.query(queries, k=k, distance_upper_bound=radius, workers=threads.workers())
     idx = np.asarray(idx, dtype=np.int64).reshape(len(queries), k)
     if k < limit:
         idx = np.concatenate([idx, np.full((len(queries), limit - k), n, dtype=np.int64)], axis=1)
@@ -82,7 +86,7 @@ def radius_neighbors(tree: cKDTree, queries: np.ndarray, radius: float, limit: i
 def knn(tree: cKDTree, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """k nearest support points of each query: distances (M, k) and indices (M, k)."""
     k_eff = min(k, tree.n)
-    dist, idx = tree.query(queries, k=k_eff, workers=-1)
+    dist, idx = tree.query(queries, k=k_eff, workers=threads.workers())
     return (np.asarray(dist, dtype=np.float64).reshape(len(queries), k_eff),
             np.asarray(idx, dtype=np.int64).reshape(len(queries), k_eff))
 
@@ -95,17 +99,11 @@ def estimate_normals(support: np.ndarray, tree: cKDTree, queries: np.ndarray, ra
     those normals are set to the direction to the viewpoint).
     """
     idx = radius_neighbors(tree, queries, radius, max_neighbors)  # (M, K)
-    n = len(support)
-    mask = idx < n  # (M, K)
-    padded = np.concatenate([support, np.zeros((1, 3))], axis=0)
-    nb = padded[idx]  # (M, K, 3)
+    mask = idx < len(support)  # (M, K)
     cnt = mask.sum(axis=1)  # (M,)
-    safe = np.maximum(cnt, 1)[:, None]
-    mean = (nb * mask[..., None]).sum(axis=1) / safe  # (M, 3)
-    centred = (nb - mean[:, None, :]) * mask[..., None]  # (M, K, 3)
-    cov = np.einsum("mki,mkj->mij", centred, centred) / safe[..., None]  # (M, 3, 3)
+    cov = neighbourhood_covariances(support, idx, mask, cnt)  # (M, 3, 3)
     _, vecs = np.linalg.eigh(cov)
-    normals = vecs[:, :, 0]  # eigenvector of the smallest eigenvalue, (M, 3)
+    normals = np.ascontiguousarray(vecs[:, :, 0])  # eigenvector of the smallest eigenvalue, (M, 3)
     to_view = np.asarray(viewpoint, dtype=np.float64)[None, :] - queries  # (M, 3)
     flip = (normals * to_view).sum(axis=1) < 0
     normals[flip] *= -1.0
@@ -115,3 +113,17 @@ def estimate_normals(support: np.ndarray, tree: cKDTree, queries: np.ndarray, ra
         norm = np.linalg.norm(fallback, axis=1, keepdims=True)
         normals[~valid] = np.where(norm > 0, fallback / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
     return normals, valid
+
+
+def neighbourhood_covariances(support: np.ndarray, idx: np.ndarray, mask: np.ndarray,
+                              cnt: np.ndarray) -> np.ndarray:
+    """Covariance (M, 3, 3) of each query's neighbours: support (N, 3), padded idx / mask (M, K)."""
+    safe = np.maximum(cnt, 1).astype(np.float64)  # (M,)
+    coords = [np.where(mask, np.append(support[:, d], 0.0)[idx], 0.0) for d in range(3)]  # 3 x (M, K)
+    means = [c.sum(axis=1) / safe for c in coords]  # 3 x (M,)
+    centred = [np.where(mask, c - m[:, None], 0.0) for c, m in zip(coords, means)]  # 3 x (M, K)
+    cov = np.empty((len(idx), 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cov[:, a, b] = cov[:, b, a] = (centred[a] * centred[b]).sum(axis=1) / safe
+    return cov

@@ -1,43 +1,29 @@
-"""The dynamic-iteration pipeline: global stage, SC Classifier, local stages on Refined Nodes."""
+"""The dynamic-iteration pipeline: (prior stage,) global stage, SC Classifier, local stages on
+Refined Nodes, acceptance, optional ICP."""
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from . import threads
 from .config import DiprConfig, load_config
-from .errors import InputError
-from .geometry import is_rigid
-from .lgr import LGRResult, local_to_global_registration
+from .errors import Cancelled, InputError
+from .geometry import is_rigid, relative_rotation_error, relative_translation_error
+from .lgr import LGRResult
 from .matchers import CloudFeatures, Matcher, Nodes, make_matcher
 from .matchers.learned import adapt_config
-from .matching import coarse_matching, point_to_node_partition
-from .ops import as_points, finite_points
-from .pyramid import Pyramid
+from .matching import prior_pair_mask
+from .prepared import PreparedCloud, make_nodes, prepare_cloud, settings_key
+from .refine import point_to_plane_icp
 from .refined_nodes import refine_nodes
 from .sc_classifier import SCClassifier
+from .stages import BasicMatchingModule, Stage, StageRecord, StopReason, stage_record
 
-
-@dataclass
-class StageRecord:
-    """What one stage did."""
-    name: str  # "global", "local_1", ...
-    score: float  # exit metric (SC by default)
-    num_nodes: tuple  # (target, source) coarse nodes
-    num_node_correspondences: int
-    num_correspondences: int
-    num_inliers: int
-    num_hypotheses: int
-    time_s: float
-    valid: bool
-    accepted: bool = False  # its transform is the one returned
-    info: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+PRIOR_STAGE = "prior"
 
 
 @dataclass
@@ -45,25 +31,27 @@ class Result:
     """Registration of source into target: p_target = R p_source + t."""
     transform: np.ndarray  # (4, 4) float64 T_target_source
     success: bool  # False: no trustworthy transform (see failure_reason); transform is then identity
-    exit_stage: str  # stage whose transform is returned, or "failed"
-    stop_reason: str  # why the loop ended
-    stages: list  # [StageRecord]
-    timings: dict  # seconds: pyramid, features, per stage, refine, total
+    exit_stage: str  # stage whose transform is returned ("prior", "global", "local_i"), or "failed"
+    stop_reason: str  # why the loop ended (a StopReason value)
+    stages: list  # [StageRecord], the prior stage first when one ran
+    timings: dict  # seconds: pyramid, features (spent in this call), per stage, refine, total
     num_points: dict  # input / finite / fine / nodes counts per cloud
     correspondences: dict  # numpy: target (L, 3), source (L, 3), scores (L,), inliers (L,)
     failure_reason: str = ""
     refined: bool = False
+    prior: str = ""  # "" (none given), "accepted" or "rejected: <why>" (the global stage ran)
 
     @property
     def stages_run(self) -> int:
-        return len(self.stages)
+        """DIPR stages run (global and local; the prior stage is not counted)."""
+        return sum(s.name != PRIOR_STAGE for s in self.stages)
 
     def to_dict(self, with_correspondences: bool = False) -> dict:
         d = {"transform": self.transform.tolist(), "success": self.success,
              "exit_stage": self.exit_stage, "stop_reason": self.stop_reason,
              "stages_run": self.stages_run, "stages": [s.to_dict() for s in self.stages],
              "timings": self.timings, "num_points": self.num_points,
-             "failure_reason": self.failure_reason, "refined": self.refined}
+             "failure_reason": self.failure_reason, "refined": self.refined, "prior": self.prior}
         if with_correspondences:
             d["correspondences"] = {k: v.tolist() for k, v in self.correspondences.items()}
         return d
@@ -78,8 +66,20 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def _check_cancel(cancel) -> None:
+    if cancel is not None and cancel.is_set():
+        raise Cancelled("registration cancelled")
+
+
+def _prefixed(prefix: str, counts: dict) -> dict:
+    return {f"{prefix}_{k}": v for k, v in counts.items()}
+
+
 class DiprPipeline:
-    """Holds a config and a matcher; `register` runs the dynamic iteration on one pair."""
+    """Holds a config and a matcher; `register` runs the dynamic iteration on one pair.
+
+    Constructing one applies its thread policy (pipeline.threads) to the process.
+    """
 
     def __init__(self, config: DiprConfig | str | dict = "kitti", overrides: dict | None = None,
                  matcher: Matcher | None = None):
@@ -87,191 +87,217 @@ class DiprPipeline:
         self.cfg = load_config(config, overrides)
         if matcher is None:
             self.cfg = adapt_config(self.cfg, overrides)
+        threads.apply(self.cfg.pipeline.threads)
         self.device = resolve_device(self.cfg.pipeline.device)
         self.matcher = matcher if matcher is not None else make_matcher(self.cfg, self.device)
         self.classifier = SCClassifier(self.cfg.classifier)
+        self.key = settings_key(self.cfg, self.device)
 
-    # -- helpers -------------------------------------------------------------------------------
-    def _sync(self):
+    @property
+    def matching(self) -> BasicMatchingModule:
+        """The Basic Matching Module around the current matcher."""
+        return BasicMatchingModule(self.cfg, self.matcher)
+
+    # -- building blocks (also used by the training loop) -------------------------------------
+    def _sync(self) -> None:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
 
-    def _prepare(self, points, name: str, rng: np.random.Generator, counts: dict) -> Pyramid:
-        arr = as_points(points, name)
-        counts[f"{name}_input"] = len(arr)
-        arr = finite_points(arr)
-        counts[f"{name}_finite"] = len(arr)
-        if len(arr) == 0:
-            raise InputError(f"{name}: no finite points (input had {counts[f'{name}_input']} rows)")
-        cap = self.cfg.pyramid.max_points
-        if cap and len(arr) > cap:
-            arr = arr[np.sort(rng.choice(len(arr), size=cap, replace=False))]
-        pyr = Pyramid(arr, self.cfg.pyramid)
-        fine = len(pyr.points[self.cfg.pyramid.fine_level])
-        counts[f"{name}_fine"] = fine
-        counts[f"{name}_nodes"] = len(pyr.points[-1])
-        if fine < self.cfg.pipeline.min_points:
-            raise InputError(f"{name}: {fine} points at pyramid level {self.cfg.pyramid.fine_level} "
-                             f"(voxel {pyr.voxel_size(self.cfg.pyramid.fine_level):.3g} m) from "
-                             f"{len(arr)} finite input points; at least "
-                             f"{self.cfg.pipeline.min_points} needed (pipeline.min_points). The "
-                             f"cloud is too small or too sparse for preset '{self.cfg.name}'.")
-        if len(pyr.points[-1]) < 2:
-            raise InputError(f"{name}: the cloud spans fewer than 2 coarse nodes "
-                             f"(voxel {pyr.voxel_size(pyr.num_levels - 1):.3g} m); it is too "
-                             f"small in extent for preset '{self.cfg.name}'")
-        return pyr
+    @torch.inference_mode()
+    def prepare(self, points, name: str = "cloud") -> PreparedCloud:
+        """`points` (N, 3) made ready to be registered (as source or target) any number of times.
+
+        Raises InputError for an unusable cloud.
+        """
+        return prepare_cloud(points, name, self.cfg, self.matcher, self.key, self._sync)
+
+    def check_cloud(self, points, name: str = "points") -> None:
+        """Raise InputError when `points` cannot be registered with this configuration."""
+        self.prepare(points, name)
 
     def make_nodes(self, cloud: CloudFeatures, points: torch.Tensor, fine_index=None) -> Nodes:
         """Nodes at `points` (M, 3) with their patches of the cloud's fine points."""
-        masks, knn_idx, knn_masks = point_to_node_partition(cloud.fine_points, points,
-                                                            self.cfg.matching.points_per_patch)
-        return Nodes(points, fine_index, masks, knn_idx, knn_masks)
+        return make_nodes(cloud, points, self.cfg.matching.points_per_patch, fine_index)
 
     def run_stage(self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes,
                   src_nodes: Nodes) -> LGRResult:
         """One Basic Matching Module pass (node encoding, coarse + point matching, LGR)."""
-        m = self.cfg.matching
-        ref_f, src_f = self.matcher.encode_nodes(stage, ref, src, ref_nodes, src_nodes)
-        ref_idx, src_idx, _ = coarse_matching(ref_f, src_f, ref_nodes.node_masks, src_nodes.node_masks,
-                                              m.num_correspondences,
-                                              self.matcher.coarse_temperature(stage),
-                                              m.dual_normalization)
-        pad = lambda x: torch.cat([x, x.new_zeros(1, x.shape[1])])  # noqa: E731
-        ref_knn = ref_nodes.knn_indices[ref_idx]  # (C, K)
-        src_knn = src_nodes.knn_indices[src_idx]
-        ref_masks, src_masks = ref_nodes.knn_masks[ref_idx], src_nodes.knn_masks[src_idx]
-        ref_pts, src_pts = pad(ref.fine_points)[ref_knn], pad(src.fine_points)[src_knn]  # (C, K, 3)
-        scores = self.matcher.patch_scores(stage, pad(ref.fine_feats)[ref_knn],
-                                           pad(src.fine_feats)[src_knn], ref_masks, src_masks)
-        result = local_to_global_registration(ref_pts, src_pts, ref_masks, src_masks, scores, self.cfg.lgr)
-        result.num_node_correspondences = len(ref_idx)
-        return result
-
-    def _record(self, name, result: LGRResult, score, ref_nodes, src_nodes, t0) -> StageRecord:
-        self._sync()
-        return StageRecord(name=name, score=float(score),
-                           num_nodes=(int(ref_nodes.points.shape[0]), int(src_nodes.points.shape[0])),
-                           num_node_correspondences=result.num_node_correspondences,
-                           num_correspondences=int(len(result.corr_scores)),
-                           num_inliers=result.num_inliers, num_hypotheses=result.num_hypotheses,
-                           time_s=time.perf_counter() - t0, valid=result.valid)
-
-    def check_cloud(self, points, name: str = "points") -> None:
-        """Raise InputError when `points` cannot be registered with this configuration."""
-        self._prepare(points, name, np.random.default_rng(self.cfg.pipeline.seed), {})
+        return self.matching(stage, ref, src, ref_nodes, src_nodes)
 
     # -- main entry ----------------------------------------------------------------------------
     @torch.inference_mode()
-    def register(self, source, target) -> Result:
-        """T_target_source for (N, 3) source and (M, 3) target clouds (metres).
+    def register(self, source, target, prior: np.ndarray | None = None, cancel=None) -> Result:
+        """T_target_source of a source (N, 3) and a target (M, 3) cloud (metres) or PreparedClouds.
 
-        Raises InputError for unusable clouds; returns success=False when no trustworthy
-        transform was found.
+        `prior` (4, 4): a predicted T_target_source (e.g. constant velocity, wheel odometry); the
+        stage it restricts is kept only when it passes its check, else the global pipeline runs.
+        `cancel`: an object with is_set() (threading.Event); when set, the call raises Cancelled
+        between stages. Raises InputError for unusable clouds; returns success=False when no
+        trustworthy transform was found.
         """
-        cfg = self.cfg
-        rng = np.random.default_rng(cfg.pipeline.seed)
-        torch.manual_seed(cfg.pipeline.seed)
-        timings: dict = {}
-        counts: dict = {}
         t_start = time.perf_counter()
-        ref_pyr = self._prepare(target, "target", rng, counts)
-        src_pyr = self._prepare(source, "source", rng, counts)
-        timings["pyramid"] = time.perf_counter() - t_start
-        for name, pyr in (("target", ref_pyr), ("source", src_pyr)):
-            reason = self._degenerate(pyr)
-            if reason:
-                timings["total"] = time.perf_counter() - t_start
-                return Result(transform=np.eye(4), success=False, exit_stage="failed",
-                              stop_reason="degenerate_input", stages=[], timings=timings,
-                              num_points=counts, correspondences=_empty_correspondences(),
-                              failure_reason=f"{name}: {reason}")
-        t = time.perf_counter()
-        ref, src = self.matcher.describe(ref_pyr), self.matcher.describe(src_pyr)
-        self._sync()
-        timings["features"] = time.perf_counter() - t
+        timings = {"pyramid": 0.0, "features": 0.0}
+        # 1. both clouds prepared (a PreparedCloud is used as it is)
+        ref = self._prepared(target, "target", timings)
+        _check_cancel(cancel)
+        src = self._prepared(source, "source", timings)
+        counts = {**_prefixed("target", ref.counts), **_prefixed("source", src.counts)}
+        for name, cloud in (("target", ref), ("source", src)):
+            if cloud.degenerate:
+                return self._failed_input(f"{name}: {cloud.degenerate}", timings, counts, t_start)
+        stages: list[Stage] = []
+        # 2. with a prior: the stage it restricts, kept when it passes the check
+        prior_note = ""
+        if prior is not None:
+            _check_cancel(cancel)
+            stage = self._prior_stage(ref, src, prior)
+            stages.append(stage)
+            why = self._prior_check(stage, prior)
+            if not why:
+                return self._finish(ref, src, stages, stage, StopReason.PRIOR_ACCEPTED, timings,
+                                    counts, t_start, "accepted")
+            prior_note = f"rejected: {why}"
+        # 3. the global stage, and the SC Classifier's early exit
+        _check_cancel(cancel)
+        kept = self._global_stage(ref, src)
+        stages.append(kept)
+        if not kept.lgr.valid:
+            stop = StopReason.NO_HYPOTHESIS
+        elif self.classifier.exit_after_global(kept.score):
+            stop = StopReason.GLOBAL_THRESHOLD
+        else:  # 4. local stages on Refined Nodes
+            kept, stop = self._local_stages(ref, src, kept, stages, cancel)
+        # 5. acceptance, optional ICP, result
+        return self._finish(ref, src, stages, kept, stop, timings, counts, t_start, prior_note)
 
-        stages: list[StageRecord] = []
-        results: list[LGRResult] = []
+    # -- steps ---------------------------------------------------------------------------------
+    def _prepared(self, cloud, name: str, timings: dict) -> PreparedCloud:
+        if isinstance(cloud, PreparedCloud):
+            if cloud.key != self.key:
+                raise InputError(f"{name}: prepared by a pipeline with other pyramid / matcher "
+                                 f"settings; prepare it with this pipeline")
+            return cloud
+        prepared = self.prepare(cloud, name)
+        for k in ("pyramid", "features"):
+            timings[k] += prepared.timings.get(k, 0.0)
+        timings["features"] += prepared.timings.get("nodes", 0.0)
+        return prepared
+
+    def _prior_stage(self, ref: PreparedCloud, src: PreparedCloud, prior) -> Stage:
+        """The global nodes matched only where the prior puts them near each other."""
         t = time.perf_counter()
-        ref_nodes, src_nodes = self.make_nodes(ref, ref.node_points), self.make_nodes(src, src.node_points)
-        res = self.run_stage(0, ref, src, ref_nodes, src_nodes)
-        score = self.classifier.score(res)
-        stages.append(self._record("global", res, score, ref_nodes, src_nodes, t))
-        results.append(res)
-        kept = 0
-        n_global = (len(ref.node_points), len(src.node_points))
-        stop_reason = "max_iterations"
-        if not res.valid:
-            stop_reason = "no_hypothesis"
-        elif self.classifier.exit_after_global(score):
-            stop_reason = "global_threshold"
-        else:
-            for it in range(1, cfg.pipeline.max_local_iterations + 1):
-                prev = results[kept]
-                if prev.num_inliers < 2:
-                    stop_reason = "too_few_correspondences"
-                    break
-                t = time.perf_counter()
-                inl = prev.inlier_masks
-                ref_rn = refine_nodes(prev.ref_corr_points[inl].cpu().numpy().astype(np.float64),
-                                      prev.corr_scores[inl].cpu().numpy(), ref_pyr.points[cfg.pyramid.fine_level],
-                                      n_global[0], it, cfg.refined_nodes, rng)
-                src_rn = refine_nodes(prev.src_corr_points[inl].cpu().numpy().astype(np.float64),
-                                      prev.corr_scores[inl].cpu().numpy(), src_pyr.points[cfg.pyramid.fine_level],
-                                      n_global[1], it, cfg.refined_nodes, rng)
-                if min(len(ref_rn.indices), len(src_rn.indices)) < cfg.refined_nodes.min_nodes:
-                    stop_reason = "too_few_refined_nodes"
-                    break
-                ri = torch.from_numpy(ref_rn.indices).to(self.device)
-                si = torch.from_numpy(src_rn.indices).to(self.device)
-                ref_nodes = self.make_nodes(ref, ref.fine_points[ri], ri)
-                src_nodes = self.make_nodes(src, src.fine_points[si], si)
-                res = self.run_stage(it, ref, src, ref_nodes, src_nodes)
-                score = self.classifier.score(res)
-                rec = self._record(f"local_{it}", res, score, ref_nodes, src_nodes, t)
-                rec.info = {"clusters": [ref_rn.num_clusters, src_rn.num_clusters],
-                            "eps": [ref_rn.eps, src_rn.eps], "min_pts": [ref_rn.min_pts, src_rn.min_pts],
-                            "radius": [ref_rn.radius, src_rn.radius]}
-                stages.append(rec)
-                results.append(res)
-                if not res.valid or self.classifier.stop_local(it, stages[kept].score, score):
-                    stop_reason = "no_hypothesis" if not res.valid else "local_threshold"
-                    break
-                kept = it
+        T = torch.as_tensor(np.asarray(prior, dtype=np.float64), device=self.device)
+        allowed = prior_pair_mask(ref.nodes.points.double(), src.nodes.points.double(), T,
+                                  self.cfg.prior.node_radius)
+        lgr = self.matching(0, ref.features, src.features, ref.nodes, src.nodes,
+                            self.cfg.prior.num_correspondences, allowed)
+        score = self.classifier.score(lgr)
+        self._sync()
+        return Stage(ref.nodes, src.nodes, lgr,
+                     stage_record(PRIOR_STAGE, lgr, score, ref.nodes, src.nodes, t))
+
+    def _prior_check(self, stage: Stage, prior) -> str:
+        """Why the prior stage's transform is not to be trusted, or ''."""
+        p = self.cfg.prior
+        if not stage.lgr.valid:
+            return "no hypothesis"
+        if stage.score < p.min_score:
+            return f"SC score {stage.score:.0f} < prior.min_score {p.min_score:g}"
+        T = stage.lgr.transform.double().cpu().numpy()
+        prior = np.asarray(prior, dtype=np.float64)
+        dt, dr = relative_translation_error(T, prior), relative_rotation_error(T, prior)
+        if dt > p.max_translation or dr > p.max_rotation_deg:
+            return (f"{dt:.2f} m / {dr:.2f} deg from the prediction (limits {p.max_translation:g} m / "
+                    f"{p.max_rotation_deg:g} deg)")
+        ok, why = self._judge(stage.lgr, T)
+        return "" if ok else why
+
+    def _global_stage(self, ref: PreparedCloud, src: PreparedCloud) -> Stage:
+        t = time.perf_counter()
+        lgr = self.matching(0, ref.features, src.features, ref.nodes, src.nodes)
+        score = self.classifier.score(lgr)
+        self._sync()
+        return Stage(ref.nodes, src.nodes, lgr, stage_record("global", lgr, score, ref.nodes, src.nodes, t))
+
+    def _local_stages(self, ref: PreparedCloud, src: PreparedCloud, kept: Stage, stages: list,
+                      cancel) -> tuple[Stage, StopReason]:
+        """Local stages on the Refined Nodes of the stage kept so far, until the classifier stops."""
+        rng = np.random.default_rng(self.cfg.pipeline.seed)
+        for it in range(1, self.cfg.pipeline.max_local_iterations + 1):
+            _check_cancel(cancel)
+            if kept.lgr.num_inliers < 2:
+                return kept, StopReason.TOO_FEW_CORRESPONDENCES
+            t = time.perf_counter()
+            nodes = self._refined_nodes(it, kept.lgr, ref, src, rng)
+            if nodes is None:
+                return kept, StopReason.TOO_FEW_REFINED_NODES
+            ref_nodes, src_nodes, info = nodes
+            lgr = self.matching(it, ref.features, src.features, ref_nodes, src_nodes)
+            score = self.classifier.score(lgr)
+            self._sync()
+            stage = Stage(ref_nodes, src_nodes, lgr,
+                          stage_record(f"local_{it}", lgr, score, ref_nodes, src_nodes, t, info))
+            stages.append(stage)
+            if not lgr.valid:
+                return kept, StopReason.NO_HYPOTHESIS
+            if self.classifier.stop_local(it, kept.score, score):
+                return kept, StopReason.LOCAL_THRESHOLD
+            kept = stage
+        return kept, StopReason.MAX_ITERATIONS
+
+    def _refined_nodes(self, it: int, prev: LGRResult, ref: PreparedCloud, src: PreparedCloud, rng):
+        """Refined Nodes of both clouds from the previous stage's inliers, or None when too few."""
+        cfg, fine = self.cfg, self.cfg.pyramid.fine_level
+        inl = prev.inlier_masks
+        scores = prev.corr_scores[inl].cpu().numpy()
+        out = []
+        for cloud, matched in ((ref, prev.ref_corr_points), (src, prev.src_corr_points)):
+            out.append(refine_nodes(matched[inl].cpu().numpy().astype(np.float64), scores,
+                                    cloud.pyramid.points[fine], len(cloud.features.node_points), it,
+                                    cfg.refined_nodes, rng))
+        ref_rn, src_rn = out
+        if min(len(ref_rn.indices), len(src_rn.indices)) < cfg.refined_nodes.min_nodes:
+            return None
+        nodes = []
+        for cloud, rn in ((ref, ref_rn), (src, src_rn)):
+            idx = torch.from_numpy(rn.indices).to(self.device)
+            nodes.append(self.make_nodes(cloud.features, cloud.features.fine_points[idx], idx))
+        info = {"clusters": [ref_rn.num_clusters, src_rn.num_clusters], "eps": [ref_rn.eps, src_rn.eps],
+                "min_pts": [ref_rn.min_pts, src_rn.min_pts], "radius": [ref_rn.radius, src_rn.radius]}
+        return nodes[0], nodes[1], info
+
+    def _finish(self, ref: PreparedCloud, src: PreparedCloud, stages: list, kept: Stage,
+                stop: StopReason, timings: dict, counts: dict, t_start: float, prior_note: str) -> Result:
+        """Acceptance of the kept stage, optional ICP, and the Result."""
+        cfg = self.cfg
         for s in stages:
-            timings[s.name] = s.time_s
-        stages[kept].accepted = True
-        best = results[kept]
+            timings[s.record.name] = s.record.time_s
+        kept.record.accepted = True
+        best = kept.lgr
         T = best.transform.double().cpu().numpy()
         corr = {"target": best.ref_corr_points.cpu().numpy(), "source": best.src_corr_points.cpu().numpy(),
                 "scores": best.corr_scores.cpu().numpy(), "inliers": best.inlier_masks.cpu().numpy()}
         success, reason = self._judge(best, T)
         refined = False
         if success and cfg.pipeline.refine == "icp":
-            from .refine import point_to_plane_icp
             t = time.perf_counter()
-            T = point_to_plane_icp(src_pyr.points[0], ref_pyr.points[0], T, cfg.icp)
+            T = point_to_plane_icp(src.icp_points(cfg.icp), ref.icp_target(cfg.icp), T, cfg.icp,
+                                   source_voxelised=True)
             timings["refine"] = time.perf_counter() - t
             refined = True
         timings["total"] = time.perf_counter() - t_start
         if not success:
             T = np.eye(4)
-        return Result(transform=T, success=success, exit_stage=stages[kept].name if success else "failed",
-                      stop_reason=stop_reason, stages=stages, timings=timings, num_points=counts,
-                      correspondences=corr, failure_reason=reason, refined=refined)
+        return Result(transform=T, success=success, exit_stage=kept.record.name if success else "failed",
+                      stop_reason=stop.value, stages=[s.record for s in stages], timings=timings,
+                      num_points=counts, correspondences=corr, failure_reason=reason, refined=refined,
+                      prior=prior_note)
 
-    def _degenerate(self, pyr: Pyramid) -> str:
-        """Why the fine level cannot constrain a rigid transform (all on one plane / line), or ''."""
-        fine = pyr.points[self.cfg.pyramid.fine_level]
-        sv = np.sqrt(np.clip(np.linalg.eigvalsh(np.cov(fine.T)), 0.0, None))  # ascending std devs
-        tol = 0.25 * pyr.voxel_size(self.cfg.pyramid.fine_level)
-        if sv[1] < tol:
-            return f"degenerate geometry: the points lie (nearly) on a line (std {sv[1]:.3g} m across)"
-        if sv[0] < tol:
-            return (f"degenerate geometry: the points lie (nearly) on one plane (std {sv[0]:.3g} m "
-                    f"off it); no rigid transform can be trusted")
-        return ""
+    def _failed_input(self, reason: str, timings: dict, counts: dict, t_start: float) -> Result:
+        timings["total"] = time.perf_counter() - t_start
+        return Result(transform=np.eye(4), success=False, exit_stage="failed",
+                      stop_reason=StopReason.DEGENERATE_INPUT.value, stages=[], timings=timings,
+                      num_points=counts, correspondences=_empty_correspondences(), failure_reason=reason)
 
     def _judge(self, best: LGRResult, T: np.ndarray) -> tuple[bool, str]:
         """Is the kept stage's transform trustworthy? (enough inliers, spread in 3D, rigid)."""
@@ -301,3 +327,7 @@ def register(source, target, config: DiprConfig | str | dict = "kitti",
              overrides: dict | None = None) -> Result:
     """One-shot `DiprPipeline(config, overrides).register(source, target)`."""
     return DiprPipeline(config, overrides).register(source, target)
+
+
+__all__ = ["DiprPipeline", "PreparedCloud", "Result", "StageRecord", "StopReason", "register",
+           "resolve_device"]

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import threads
 from .config import ICPConfig
 from .geometry import apply_transform, make_transform
 from .ops import estimate_normals, voxel_grid
@@ -20,27 +23,44 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
 
 
-def point_to_plane_icp(source: np.ndarray, target: np.ndarray, T_init: np.ndarray,
-                       cfg: ICPConfig) -> np.ndarray:
-    """T_target_source refined by Gauss-Newton point-to-plane ICP (Huber-weighted).
+@dataclass
+class IcpTarget:
+    """What ICP needs of its target, built once per target cloud and reusable."""
+    points: np.ndarray  # (M, 3) voxelised target
+    tree: cKDTree
+    normals: np.ndarray  # (M, 3)
+    valid: np.ndarray  # (M,) bool, normal estimated from >= 3 neighbours
 
-    source (N, 3), target (M, 3), T_init (4, 4). Returns T_init when too few pairs are found.
-    """
-    src = voxel_grid(source, cfg.voxel_size)
+
+def icp_target(target: np.ndarray, cfg: ICPConfig) -> IcpTarget:
+    """The voxelised target with its KD-tree and normals."""
     tgt = voxel_grid(target, cfg.voxel_size)
     tree = cKDTree(tgt)
     normals, valid = estimate_normals(tgt, tree, tgt, cfg.normal_radius)
+    return IcpTarget(tgt, tree, normals, valid)
+
+
+def point_to_plane_icp(source: np.ndarray, target: np.ndarray | IcpTarget, T_init: np.ndarray,
+                       cfg: ICPConfig, source_voxelised: bool = False) -> np.ndarray:
+    """T_target_source refined by Gauss-Newton point-to-plane ICP (Huber-weighted).
+
+    source (N, 3), target (M, 3) or its cached `IcpTarget`, T_init (4, 4). Returns T_init when too
+    few pairs are found.
+    """
+    src = source if source_voxelised else voxel_grid(source, cfg.voxel_size)
+    tgt = target if isinstance(target, IcpTarget) else icp_target(target, cfg)
+    tree, normals, valid = tgt.tree, tgt.normals, tgt.valid
     T = T_init.copy()
     huber = cfg.max_correspondence_distance / 3.0
     for _ in range(cfg.max_iterations):
         moved = apply_transform(src, T)  # (N, 3)
         dist, idx = tree.query(moved, k=1, distance_upper_bound=cfg.max_correspondence_distance,
-                               workers=-1)
+                               workers=threads.workers())
         ok = np.isfinite(dist)
         ok[ok] &= valid[idx[ok]]
         if ok.sum() < 6:
             return T_init
-        p, q, n = moved[ok], tgt[idx[ok]], normals[idx[ok]]
+        p, q, n = moved[ok], tgt.points[idx[ok]], normals[idx[ok]]
         r = ((p - q) * n).sum(1)  # (L,)
         J = np.concatenate([np.cross(p, n), n], axis=1)  # (L, 6)
         w = np.where(np.abs(r) <= huber, 1.0, huber / np.maximum(np.abs(r), 1e-12))

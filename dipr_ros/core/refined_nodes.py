@@ -10,6 +10,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from . import threads
 from .config import RefinedNodesConfig
 
 
@@ -41,7 +42,7 @@ def weighted_dbscan(points: np.ndarray, weights: np.ndarray, eps: float, min_pts
     if n == 0:
         return np.zeros(0, dtype=np.int64)
     tree = tree if tree is not None else cKDTree(points)
-    nbrs = tree.query_ball_point(points, r=eps * weights, workers=-1)
+    nbrs = tree.query_ball_point(points, r=eps * weights, workers=threads.workers())
     counts = np.fromiter((len(x) for x in nbrs), dtype=np.int64, count=n)  # includes the point
     core = counts >= min_pts
     rows = np.repeat(np.arange(n), counts)
@@ -106,7 +107,7 @@ def augment(fine_points: np.ndarray, centroids: np.ndarray, num_nodes: int, radi
     then keeping the nearest ones.
     """
     num_nodes = min(num_nodes, len(fine_points))
-    dist, _ = cKDTree(centroids).query(fine_points, k=1, workers=-1)  # (N_f,)
+    dist, _ = cKDTree(centroids).query(fine_points, k=1, workers=threads.workers())  # (N_f,)
     order = np.argsort(dist, kind="stable")[:num_nodes]
     reach = float(dist[order[-1]]) if num_nodes else 0.0
     steps = 0 if reach <= radius else int(np.ceil(np.log(reach / radius) / np.log(growth)))

@@ -1,4 +1,10 @@
-"""Learnable log-domain Sinkhorn with a dustbin row and column (optimal transport point matching)."""
+"""Learnable Sinkhorn with a dustbin row and column (optimal transport point matching).
+
+Training runs the iterations in the log domain (stable gradients). Inference runs them in the exp
+domain (two batched matrix-vector products per iteration instead of two log-sum-exps over every
+entry) and falls back to the log domain when the scores span more than float32's exp can hold or
+the result is not finite.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ import torch
 import torch.nn as nn
 
 _BIG = 1e12  # finite stand-in for infinity inside the iterations (no NaN on empty rows)
+_EXP_RANGE = 60.0  # largest score spread per matrix the exp domain runs with (exp(-60) ~ 1e-26)
 
 
 class LearnableSinkhorn(nn.Module):
@@ -52,10 +59,37 @@ class LearnableSinkhorn(nn.Module):
         log_mu = log_mu.masked_fill(~rows, -_BIG)  # (C, K+1)
         log_nu = log_nu.masked_fill(~cols, -_BIG)  # (C, L+1)
 
+        if not torch.is_grad_enabled():
+            out = self._exp_domain(z, valid, log_mu, log_nu)
+            if out is not None:
+                return (out - norm[:, None, None]).masked_fill(~valid, float("-inf"))
+        u, v = self._log_domain(z, log_mu, log_nu)
+        out = z + u[:, :, None] + v[:, None, :] - norm[:, None, None]
+        return out.masked_fill(~valid, float("-inf"))
+
+    def _log_domain(self, z, log_mu, log_nu):
+        """Scaling vectors (C, K+1), (C, L+1) in the log domain."""
         u = torch.zeros_like(log_mu)
         v = torch.zeros_like(log_nu)
         for _ in range(self.num_iterations):
             u = log_mu - torch.logsumexp(z + v[:, None, :], dim=2)  # (C, K+1)
             v = log_nu - torch.logsumexp(z + u[:, :, None], dim=1)  # (C, L+1)
-        out = z + u[:, :, None] + v[:, None, :] - norm[:, None, None]
-        return out.masked_fill(~valid, float("-inf"))
+        return u, v
+
+    def _exp_domain(self, z, valid, log_mu, log_nu):
+        """z + log u + log v (C, K+1, L+1) from exp-domain iterations, or None when unsafe."""
+        zv = z.masked_fill(~valid, float("-inf"))
+        top = zv.amax(dim=(1, 2), keepdim=True)  # (C, 1, 1)
+        low = z.masked_fill(~valid, float("inf")).amin(dim=(1, 2), keepdim=True)
+        if bool(((top - low) > _EXP_RANGE).any()):
+            return None
+        K = torch.exp(zv - top)  # (C, K+1, L+1), 0 where invalid
+        mu, nu = log_mu.exp(), log_nu.exp()  # 0 where invalid
+        v = torch.ones_like(nu)
+        for _ in range(self.num_iterations):
+            u = mu / (K @ v[:, :, None])[:, :, 0].clamp(min=1e-30)  # (C, K+1)
+            v = nu / (K.transpose(1, 2) @ u[:, :, None])[:, :, 0].clamp(min=1e-30)  # (C, L+1)
+        out = (zv - top) + torch.log(u)[:, :, None] + torch.log(v)[:, None, :]  # u carries exp(top)
+        if not bool(torch.isfinite(out[valid]).all()):
+            return None
+        return out

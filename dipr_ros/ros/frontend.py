@@ -1,9 +1,12 @@
 """What register_node's worker does with one job, without ROS: decode the PointCloud2 message(s),
-run the odometry step (consecutive mode) or the registration (pair mode), and diagnose it.
+prepare the cloud(s), run the odometry step (consecutive mode) or the registration (pair mode), and
+diagnose it.
 
-The algorithms are the core's (`ScanOdometry`, `DiprPipeline`, `diagnose`); this module only
-routes a job through them and turns every failure into an ERROR diagnosis, so that one bad
-message never stops the node.
+A job runs in two phases so that a caller can overlap them across two threads: `prepare(job)`
+(decode + `DiprPipeline.prepare`: pyramid, descriptors, nodes) and `finish(prepared)`
+(registration, diagnosis). `process(job)` runs both. The algorithms are the core's
+(`ScanOdometry`, `DiprPipeline`, `diagnose`); this module only routes a job through them and turns
+every failure into an ERROR diagnosis, so that one bad message never stops the node.
 """
 
 from __future__ import annotations
@@ -13,11 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.diagnostics import OK, Diagnosis, diagnose
-from ..core.errors import DiprError
+from ..core.diagnostics import ERROR, OK, Diagnosis, diagnose
+from ..core.errors import Cancelled, DiprError
 from ..core.geometry import inverse_transform
 from ..core.odometry import ScanOdometry
-from ..core.pipeline import DiprPipeline
+from ..core.pipeline import DiprPipeline, PreparedCloud
 from ..io.pointcloud2 import CloudDecodeError, DecodedCloud, decode
 from .jobs import Job
 
@@ -32,7 +35,19 @@ class Outcome:
     child_frame_id: str = ""  # the sensor (source) frame
     twist: tuple | None = None  # (linear (3,), angular (3,)) in the child frame, consecutive mode
     keyframe: bool = False
-    timings: dict = field(default_factory=dict)  # decode_s, processing_s
+    timings: dict = field(default_factory=dict)  # decode_s, prepare_s, register_s, processing_s
+    result: object = None  # the core Result (None for the first scan / bad input)
+
+
+@dataclass
+class PreparedJob:
+    """A job after its first phase: decoded and prepared clouds, or the outcome of a failure."""
+    job: Job
+    cloud: DecodedCloud | None = None  # the scan / the source
+    scan: PreparedCloud | None = None
+    target: tuple | None = None  # pair mode: (DecodedCloud, PreparedCloud) of the target
+    failed: Outcome | None = None
+    timings: dict = field(default_factory=dict)
 
 
 def decode_points(msg, what: str = "") -> DecodedCloud:
@@ -57,6 +72,14 @@ def twist_between(pose_a: np.ndarray, pose_b: np.ndarray, dt: float) -> tuple | 
     return rel[:3, 3] / dt, Rotation.from_matrix(rel[:3, :3]).as_rotvec() / dt
 
 
+def _failure(job: Job, exc: Exception) -> Outcome:
+    """The ERROR outcome of an exception raised while working on `job`."""
+    if isinstance(exc, (CloudDecodeError, DiprError)):  # bad input: named by the decoder / core
+        return Outcome(job, diagnose(None, error=str(exc)))
+    return Outcome(job, Diagnosis(ERROR, f"internal error: {type(exc).__name__}: {exc}",
+                                  {"exit_stage": "failed", "stages_run": "0"}))
+
+
 class Frontend:
     """Shared part: diagnosis settings, error handling, timing."""
 
@@ -74,22 +97,54 @@ class Frontend:
         return diagnose(result, min_inliers_warn=self.min_inliers_warn,
                         late_stage_warn=self.late_stage_warn, extra=extra)
 
-    def process(self, job: Job) -> Outcome:
-        """Run one job; never raises (failures become ERROR diagnoses)."""
+    def process(self, job: Job, cancel=None) -> Outcome:
+        """Run one job (both phases); never raises (failures become ERROR diagnoses)."""
+        return self.finish(self.prepare(job), cancel)
+
+    def prepare(self, job: Job) -> PreparedJob:
+        """Phase 1: decode and prepare the job's cloud(s); never raises."""
         t0 = time.perf_counter()
-        timings: dict = {}
+        prepared = PreparedJob(job)
         try:
-            out = self._process(job, timings)
-        except (CloudDecodeError, DiprError) as exc:  # bad input: named by the decoder / core
-            out = Outcome(job, diagnose(None, error=str(exc)))
+            self._prepare(prepared)
         except Exception as exc:  # noqa: BLE001 - keep the node alive, say what happened
-            out = Outcome(job, Diagnosis(2, f"internal error: {type(exc).__name__}: {exc}",
-                                         {"exit_stage": "failed", "stages_run": "0"}))
-        timings["processing_s"] = time.perf_counter() - t0
+            prepared.failed = _failure(job, exc)
+        prepared.timings["prepare_total_s"] = time.perf_counter() - t0
+        return prepared
+
+    def finish(self, prepared: PreparedJob, cancel=None) -> Outcome:
+        """Phase 2: register and diagnose a prepared job; never raises, except `Cancelled`."""
+        t0 = time.perf_counter()
+        timings = dict(prepared.timings)
+        out = prepared.failed
+        if out is None:
+            try:
+                out = self._finish(prepared, cancel)
+            except Cancelled:
+                raise
+            except Exception as exc:  # noqa: BLE001 - keep the node alive, say what happened
+                out = _failure(prepared.job, exc)
+        timings["register_s"] = time.perf_counter() - t0
+        timings["processing_s"] = timings.pop("prepare_total_s", 0.0) + timings["register_s"]
         out.timings = timings
         return out
 
-    def _process(self, job: Job, timings: dict) -> Outcome:  # pragma: no cover - abstract
+    def _decode(self, prepared: PreparedJob, msg, what: str = "") -> DecodedCloud:
+        t = time.perf_counter()
+        cloud = decode_points(msg, what)
+        prepared.timings["decode_s"] = prepared.timings.get("decode_s", 0.0) + time.perf_counter() - t
+        return cloud
+
+    def _prepare_points(self, prepared: PreparedJob, points, name: str) -> PreparedCloud:
+        t = time.perf_counter()
+        cloud = self.pipeline.prepare(points, name)
+        prepared.timings["prepare_s"] = prepared.timings.get("prepare_s", 0.0) + time.perf_counter() - t
+        return cloud
+
+    def _prepare(self, prepared: PreparedJob) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _finish(self, prepared: PreparedJob, cancel) -> Outcome:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -98,39 +153,52 @@ class ConsecutiveFrontend(Frontend):
 
     mode = "consecutive"
 
-    def __init__(self, pipeline: DiprPipeline, keyframe_policy: str = "distance",
-                 keyframe_distance: float = 1.0, keyframe_angle_deg: float = 10.0,
+    def __init__(self, pipeline: DiprPipeline, keyframe_policy: str | None = None,
+                 keyframe_distance: float | None = None, keyframe_angle_deg: float | None = None,
                  odom_frame: str = "odom", sensor_frame: str = "", **kwargs):
         super().__init__(pipeline, **kwargs)
-        self.odometry = ScanOdometry(pipeline, keyframe_policy, keyframe_distance,
-                                     keyframe_angle_deg)
+        self.odometry = ScanOdometry(pipeline)
+        self.configure(keyframe_policy, keyframe_distance, keyframe_angle_deg)
         self.odom_frame = odom_frame
         self.sensor_frame = sensor_frame
+        self.counters = {"prior_accepted": 0, "prior_rejected": 0, "no_prior": 0}
         self._last: tuple | None = None  # (stamp, pose) of the last published pose
 
     def set_pipeline(self, pipeline: DiprPipeline) -> None:
         super().set_pipeline(pipeline)
-        self.odometry.pipeline = pipeline
+        self.odometry.set_pipeline(pipeline)
 
-    def configure(self, keyframe_policy: str, keyframe_distance: float,
-                  keyframe_angle_deg: float) -> None:
-        """New keyframe rules (values validated by the caller)."""
-        self.odometry.policy = keyframe_policy
-        self.odometry.keyframe_distance = float(keyframe_distance)
-        self.odometry.keyframe_angle_deg = float(keyframe_angle_deg)
+    def configure(self, keyframe_policy: str | None = None, keyframe_distance: float | None = None,
+                  keyframe_angle_deg: float | None = None) -> None:
+        """New keyframe rules (None keeps a value; validated by ScanOdometry)."""
+        given = {"keyframe_policy": keyframe_policy, "keyframe_distance": keyframe_distance,
+                 "keyframe_angle_deg": keyframe_angle_deg}
+        self.odometry.configure(**{k: (float(v) if k != "keyframe_policy" else v)
+                                   for k, v in given.items() if v is not None})
 
     def reset(self) -> None:
         """Forget the trajectory: the next scan becomes the first keyframe at identity."""
         self.odometry.reset()
         self._last = None
 
-    def _process(self, job: Job, timings: dict) -> Outcome:
-        t = time.perf_counter()
-        cloud = decode_points(job.msg)
-        timings["decode_s"] = time.perf_counter() - t
-        upd = self.odometry.step(cloud.points)
+    def _prepare(self, prepared: PreparedJob) -> None:
+        prepared.cloud = self._decode(prepared, prepared.job.msg)
+        prepared.scan = self._prepare_points(prepared, prepared.cloud.points, "scan")
+
+    def _count(self, result) -> None:
+        if result is None:
+            return
+        key = ("no_prior" if not result.prior else
+               "prior_accepted" if result.prior == "accepted" else "prior_rejected")
+        self.counters[key] += 1
+
+    def _finish(self, prepared: PreparedJob, cancel) -> Outcome:
+        job, cloud = prepared.job, prepared.cloud
+        upd = self.odometry.step(prepared.scan, stamp=job.stamp, cancel=cancel)
+        self._count(upd.result)
         extra = {"scan_index": upd.index, "keyframe": str(upd.keyframe).lower(),
                  "points.decoded": len(cloud.points), "points.invalid": cloud.num_invalid}
+        extra.update({f"odometry.{k}": v for k, v in self.counters.items()})
         child = self.sensor_frame or job.frame_id
         if upd.result is None:  # the first scan: it defines the odom frame
             values = {"exit_stage": "none", "stages_run": "0", "stop_reason": "first_scan"}
@@ -139,40 +207,52 @@ class ConsecutiveFrontend(Frontend):
         else:
             diag = self._diagnose(upd.result, extra)
         if not upd.registered:
-            return Outcome(job, diag, None, self.odom_frame, child)
+            return Outcome(job, diag, None, self.odom_frame, child, result=upd.result)
         twist = None
         if self._last is not None:
             twist = twist_between(self._last[1], upd.pose, job.stamp - self._last[0])
         self._last = (job.stamp, upd.pose)
-        return Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe)
+        return Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe, result=upd.result)
 
 
 class PairFrontend(Frontend):
-    """T_target_source of a source / target pair (the target's decode is cached)."""
+    """T_target_source of a source / target pair (the target's decode and preparation are cached:
+    a latest_target map is described once)."""
 
     mode = "pair"
 
     def __init__(self, pipeline: DiprPipeline, **kwargs):
         super().__init__(pipeline, **kwargs)
-        self._target_msg = None  # the message whose decode is cached (kept alive: no id reuse)
-        self._target_cloud: DecodedCloud | None = None
+        self._target_msg = None  # the message whose target is cached (kept alive: no id reuse)
+        self._target: tuple | None = None  # (DecodedCloud, PreparedCloud)
 
-    def _target(self, msg) -> DecodedCloud:
-        if msg is not self._target_msg:
-            self._target_msg, self._target_cloud = None, None
-            cloud = decode_points(msg, "target cloud")
-            self._target_msg, self._target_cloud = msg, cloud
-        return self._target_cloud
+    def _prepared_target(self, prepared: PreparedJob) -> tuple:
+        msg = prepared.job.target_msg
+        cached = self._target
+        if msg is not self._target_msg or cached is None or cached[1].key != self.pipeline.key:
+            self._target_msg, self._target = None, None
+            cloud = self._decode(prepared, msg, "target cloud")
+            self._target = (cloud, self._prepare_points(prepared, cloud.points, "target"))
+            self._target_msg = msg
+        return self._target
 
-    def _process(self, job: Job, timings: dict) -> Outcome:
-        t = time.perf_counter()
-        src = decode_points(job.msg, "source cloud")
-        tgt = self._target(job.target_msg)
-        timings["decode_s"] = time.perf_counter() - t
-        res = self.pipeline.register(src.points, tgt.points)
+    def _prepare(self, prepared: PreparedJob) -> None:
+        prepared.cloud = self._decode(prepared, prepared.job.msg, "source cloud")
+        prepared.scan = self._prepare_points(prepared, prepared.cloud.points, "source")
+        prepared.target = self._prepared_target(prepared)
+
+    def _finish(self, prepared: PreparedJob, cancel) -> Outcome:
+        job, src = prepared.job, prepared.cloud
+        tgt, tgt_prepared = prepared.target
+        source = prepared.scan
+        if source.key != self.pipeline.key:  # the pipeline changed after phase 1
+            source = self.pipeline.prepare(source.points, "source")
+        if tgt_prepared.key != self.pipeline.key:
+            tgt_prepared = self.pipeline.prepare(tgt_prepared.points, "target")
+        res = self.pipeline.register(source, tgt_prepared, cancel=cancel)
         extra = {"target_stamp": job.target_stamp_str, "target_frame_id": job.target_frame_id,
                  "points.source_decoded": len(src.points), "points.source_invalid": src.num_invalid,
                  "points.target_decoded": len(tgt.points), "points.target_invalid": tgt.num_invalid}
         diag = self._diagnose(res, extra)
         return Outcome(job, diag, res.transform if res.success else None, job.target_frame_id,
-                       job.frame_id)
+                       job.frame_id, result=res)

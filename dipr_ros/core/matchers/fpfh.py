@@ -1,14 +1,18 @@
-"""Fast Point Feature Histograms (Rusu et al., ICRA 2009), vectorised (torch, float32, CPU).
+"""Fast Point Feature Histograms (Rusu et al., ICRA 2009) of a cloud's points over itself.
 
 Queries may differ from the search surface (like PCL's setSearchSurface): the SPFH of a query is
-computed from its surface neighbours, and its FPFH adds the distance-weighted SPFH of those
-neighbours. Pair features use the Darboux frame of PCL's `computePairFeatures`.
+the histogram of its pair features with its surface neighbours, and its FPFH adds the
+distance-weighted SPFH of those neighbours. Pair features use the Darboux frame of PCL's
+`computePairFeatures`. Computed on the sparse list of neighbour pairs (no padding), coordinates as
+separate float32 columns, histograms by bincount, the weighted sum as a sparse product.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-import torch
+from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 from ..ops import radius_neighbors
@@ -17,52 +21,86 @@ NUM_BINS = 11
 DIM = 3 * NUM_BINS  # 33
 
 
-def _pair_features(ps, ns, pt, nt):
-    """Pair features (f1 in [-pi, pi], f2, f3 in [-1, 1]) and distances of point pairs.
+def _soa(a: np.ndarray) -> list[np.ndarray]:
+    """(N, 3) -> three contiguous float32 (N,) columns."""
+    return [np.ascontiguousarray(a[:, d], dtype=np.float32) for d in range(3)]
 
-    ps, ns: (M, 1, 3) source points / normals; pt, nt: (M, K, 3) target points / normals.
-    Returns four (M, K) tensors.
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def neighbour_pairs(tree: cKDTree, queries: np.ndarray, radius: float,
+                    max_neighbors: int) -> tuple[np.ndarray, np.ndarray]:
+    """(query, surface point) index pairs, up to `max_neighbors` per query within `radius`."""
+    idx = radius_neighbors(tree, queries, radius, max_neighbors)  # (M, K) padded with N
+    rows, cols = np.nonzero(idx < tree.n)
+    return rows, idx[rows, cols]  # (E,), (E,)
+
+
+def pair_features(ps, ns, pt, nt):
+    """Pair features of E point pairs, each side given as three float32 (E,) columns.
+
+    Returns f1 in [-pi, pi], f2, f3 in [-1, 1] and the distance, each (E,) float32.
     """
-    d = pt - ps  # (M, K, 3)
-    dist = d.norm(dim=-1)  # (M, K)
-    d = d / dist.clamp(min=1e-12)[..., None]
-    a1 = (ns * d).sum(-1)
-    a2 = (nt * d).sum(-1)
+    d = [b - a for a, b in zip(ps, pt)]  # 3 x (E,)
+    dist = np.sqrt(_dot(d, d))
+    inv = 1.0 / np.maximum(dist, np.float32(1e-12))
+    d = [c * inv for c in d]
+    a1, a2 = _dot(ns, d), _dot(nt, d)
     # the point whose normal makes the smaller angle with the connecting line is the source
-    swap = (a1.abs() < a2.abs())[..., None]  # (M, K, 1)
-    ns_b, nt_b = ns.expand_as(nt), nt
-    u = torch.where(swap, nt_b, ns_b)
-    t = torch.where(swap, ns_b, nt_b)
-    d = torch.where(swap, -d, d)
-    f3 = torch.where(swap[..., 0], -a2, a1)
-    v = torch.linalg.cross(d, u)
-    v = v / v.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-    w = torch.linalg.cross(u, v)
-    f2 = (v * t).sum(-1)
-    f1 = torch.atan2((w * t).sum(-1), (u * t).sum(-1))
+    swap = np.abs(a1) < np.abs(a2)
+    u = [np.where(swap, b, a) for a, b in zip(ns, nt)]
+    t = [np.where(swap, a, b) for a, b in zip(ns, nt)]
+    d = [np.where(swap, -c, c) for c in d]
+    f3 = np.where(swap, -a2, a1)
+    v = _cross(d, u)
+    inv_v = 1.0 / np.maximum(np.sqrt(_dot(v, v)), np.float32(1e-12))
+    v = [c * inv_v for c in v]
+    w = _cross(u, v)
+    f2 = _dot(v, t)
+    f1 = np.arctan2(_dot(w, t), _dot(u, t))
     return f1, f2, f3, dist
 
 
-def _histograms(f1, f2, f3, mask) -> torch.Tensor:
-    """Per-row 3 x 11-bin histograms (percent) of masked pair features (M, K) -> (M, 33)."""
-    m = f1.shape[0]
-    b1 = ((f1 + np.pi) * (NUM_BINS / (2 * np.pi))).long().clamp(0, NUM_BINS - 1)
-    b2 = ((f2 + 1.0) * (0.5 * NUM_BINS)).long().clamp(0, NUM_BINS - 1)
-    b3 = ((f3 + 1.0) * (0.5 * NUM_BINS)).long().clamp(0, NUM_BINS - 1)
-    rows = torch.arange(m)[:, None] * DIM
-    weights = mask.float().flatten()
-    hist = torch.zeros(m * DIM)
-    for offset, b in ((0, b1), (NUM_BINS, b2), (2 * NUM_BINS, b3)):
-        hist += torch.bincount((rows + offset + b).flatten(), weights=weights, minlength=m * DIM)
-    hist = hist.view(m, DIM)
-    return hist * (100.0 / mask.sum(dim=1).clamp(min=1)[:, None])
+def _bins(f1, f2, f3) -> list[np.ndarray]:
+    b1 = ((f1 + np.float32(np.pi)) * np.float32(NUM_BINS / (2 * np.pi))).astype(np.int64)
+    b2 = ((f2 + np.float32(1.0)) * np.float32(0.5 * NUM_BINS)).astype(np.int64)
+    b3 = ((f3 + np.float32(1.0)) * np.float32(0.5 * NUM_BINS)).astype(np.int64)
+    return [np.clip(b, 0, NUM_BINS - 1) for b in (b1, b2, b3)]
 
 
-def _spfh(points, normals, surface_p, surface_n, idx, n_surface):
-    """SPFH (M, 33) of points (M, 3) against their padded surface neighbours idx (M, K)."""
-    f1, f2, f3, dist = _pair_features(points[:, None], normals[:, None], surface_p[idx], surface_n[idx])
-    mask = (idx < n_surface) & (dist > 1e-6)  # padding and the point itself carry no pair
-    return _histograms(f1, f2, f3, mask), dist, mask
+@dataclass
+class SPFH:
+    """Simplified point feature histograms of M queries and the pairs they came from."""
+    hist: np.ndarray  # (M, 33) float32, each 11-bin histogram in percent
+    query: np.ndarray  # (E,) query index of each pair
+    surface: np.ndarray  # (E,) surface index of each pair
+    dist: np.ndarray  # (E,) float32 pair distance
+    counts: np.ndarray  # (M,) pairs per query
+
+
+def spfh(queries: np.ndarray, query_normals: np.ndarray, surface: list, surface_normals: list,
+         tree: cKDTree, radius: float, max_neighbors: int) -> SPFH:
+    """SPFH of `queries` (M, 3) against float32 surface columns (3 x (N,)) within `radius`."""
+    m = len(queries)
+    q, j = neighbour_pairs(tree, queries, radius, max_neighbors)
+    qp, qn = _soa(queries), _soa(query_normals)
+    f1, f2, f3, dist = pair_features([c[q] for c in qp], [c[q] for c in qn],
+                                     [c[j] for c in surface], [c[j] for c in surface_normals])
+    keep = dist > 1e-6  # the point itself (and duplicates) carry no pair
+    q, j, dist = q[keep], j[keep], dist[keep]
+    counts = np.bincount(q, minlength=m)
+    hist = np.zeros(m * DIM, dtype=np.float64)
+    for offset, b in zip((0, NUM_BINS, 2 * NUM_BINS), _bins(f1[keep], f2[keep], f3[keep])):
+        hist += np.bincount(q * DIM + offset + b, minlength=m * DIM)
+    hist = hist.reshape(m, DIM).astype(np.float32)
+    hist *= (np.float32(100.0) / np.maximum(counts, 1).astype(np.float32))[:, None]
+    return SPFH(hist, q, j, dist, counts)
 
 
 def fpfh(queries: np.ndarray, query_normals: np.ndarray, surface: np.ndarray,
@@ -71,30 +109,22 @@ def fpfh(queries: np.ndarray, query_normals: np.ndarray, surface: np.ndarray,
     """FPFH descriptors (M, 33) float32 of `queries` over a search `surface` within `radius`.
 
     queries (M, 3), query_normals (M, 3), surface (N, 3), surface_normals (N, 3). Each of the three
-    histograms sums to 100. `queries_are_surface` skips the second neighbour search.
+    histograms sums to 100. `queries_are_surface` reuses the queries' SPFH for the surface.
     """
     tree = surface_tree if surface_tree is not None else cKDTree(surface)
-    n = len(surface)
-    pad = torch.zeros(1, 3)
-    sp = torch.cat([torch.from_numpy(surface).float(), pad])  # (N + 1, 3)
-    sn = torch.cat([torch.from_numpy(surface_normals).float(), pad])
-    q_idx_np = radius_neighbors(tree, queries, radius, max_neighbors)  # (M, K)
-    q_idx = torch.from_numpy(q_idx_np)
+    sp, sn = _soa(surface), _soa(surface_normals)
+    own = spfh(queries, query_normals, sp, sn, tree, radius, max_neighbors)
     if queries_are_surface:
-        own, dist, mask = _spfh(sp[:n], sn[:n], sp, sn, q_idx, n)
-        spfh_surface = torch.cat([own, torch.zeros(1, DIM)])
-    else:
-        qp = torch.from_numpy(queries).float()
-        qn = torch.from_numpy(query_normals).float()
-        own, dist, mask = _spfh(qp, qn, sp, sn, q_idx, n)
-        needed = np.unique(q_idx_np[q_idx_np < n])
-        s_idx = torch.from_numpy(radius_neighbors(tree, surface[needed], radius, max_neighbors))
-        needed_t = torch.from_numpy(needed)
-        spfh_needed, _, _ = _spfh(sp[needed_t], sn[needed_t], sp, sn, s_idx, n)
-        spfh_surface = torch.zeros(n + 1, DIM)
-        spfh_surface[needed_t] = spfh_needed
-    w = torch.where(mask, 1.0 / dist.clamp(min=1e-6), torch.zeros_like(dist))  # (M, K)
-    agg = torch.einsum("mk,mkd->md", w, spfh_surface[q_idx]) / mask.sum(1).clamp(min=1)[:, None]
-    out = (own + agg).view(-1, 3, NUM_BINS)
-    out = out * (100.0 / out.sum(-1, keepdim=True).clamp(min=1e-12))
-    return out.view(-1, DIM).numpy()
+        neighbours, columns = own.hist, own.surface
+    else:  # the SPFH of every surface point that is some query's neighbour
+        needed = np.unique(own.surface)
+        neighbours = spfh(surface[needed], surface_normals[needed], sp, sn, tree, radius,
+                          max_neighbors).hist
+        columns = np.searchsorted(needed, own.surface)
+    weights = (1.0 / np.maximum(own.dist, np.float32(1e-6))
+               / np.maximum(own.counts, 1)[own.query].astype(np.float32))  # (E,)
+    indptr = np.concatenate([[0], np.cumsum(own.counts)])  # pairs are grouped by query
+    spread = csr_matrix((weights, columns, indptr), shape=(len(queries), len(neighbours)))
+    out = (own.hist + spread @ neighbours).reshape(-1, 3, NUM_BINS)
+    out *= np.float32(100.0) / np.maximum(out.sum(axis=2, keepdims=True), np.float32(1e-12))
+    return out.reshape(-1, DIM)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from ..config import DiprConfig
@@ -16,9 +17,14 @@ def _unit(x: torch.Tensor) -> torch.Tensor:
     return x / x.norm(dim=-1, keepdim=True).clamp(min=1e-12)
 
 
-def hellinger(hist: torch.Tensor) -> torch.Tensor:
-    """Unit Hellinger embedding of non-negative histograms: sqrt, then L2-normalise."""
-    return _unit(hist.clamp(min=0).sqrt())
+def hellinger(hist: np.ndarray) -> np.ndarray:
+    """Unit Hellinger embedding (N, D) float32 of non-negative histograms: sqrt, then L2-normalise.
+
+    NumPy's correctly rounded sqrt: the same bits in every process and with any thread count.
+    """
+    h = np.sqrt(np.maximum(np.asarray(hist, dtype=np.float32), np.float32(0.0)))
+    norm = np.sqrt((h * h).sum(axis=1, keepdims=True))
+    return h / np.maximum(norm, np.float32(1e-12))
 
 
 class FPFHMatcher(Matcher):
@@ -40,7 +46,7 @@ class FPFHMatcher(Matcher):
         fine_normals, _ = estimate_normals(support, n_tree, fine, self.fcfg.normal_radius)
         desc = fpfh(fine, fine_normals, fine, fine_normals, self.fcfg.feature_radius,
                     self.fcfg.max_neighbors, pyramid.tree(fine_level), queries_are_surface=True)
-        feats = hellinger(torch.from_numpy(desc))  # (N_f, 33)
+        feats = torch.from_numpy(hellinger(desc))  # (N_f, 33)
         dev = self.device
         return CloudFeatures(
             pyramid=pyramid,

@@ -1,0 +1,181 @@
+"""Local map refinement for consecutive mode: the last keyframes merged into a voxel map in the
+odometry frame (one point and its normal per voxel, bounded in range, age and size), and a robust
+point-to-plane ICP of each scan against it, seeded by the DIPR estimate and checked before use."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import threads
+from .config import LocalMapConfig
+from .geometry import apply_transform, inverse_transform, relative_rotation_error, relative_translation_error
+from .motion import se3_exp
+
+_OFFSET = 1 << 20  # voxel coordinates are packed in 21 bits each (+- 2^20 voxels)
+
+
+def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """One int64 key per point naming its voxel (exact within +- 2^20 voxels of the origin)."""
+    ijk = np.floor(points / voxel_size).astype(np.int64) + _OFFSET  # (N, 3)
+    np.clip(ijk, 0, (1 << 21) - 1, out=ijk)
+    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+
+
+@dataclass
+class Refinement:
+    """What the scan-to-map ICP did."""
+    transform: np.ndarray  # (4, 4) odom_T_sensor: refined when accepted, else the initial one
+    accepted: bool
+    reason: str  # why it was rejected, or ''
+    residual: float  # RMS point-to-plane residual of the inliers (m)
+    overlap: float  # fraction of source points with a map correspondence within the threshold
+    iterations: int
+    threshold: float  # correspondence distance used (m)
+    correction: tuple  # (m, deg) between the initial and the refined transform
+    time_s: float
+
+    def values(self) -> dict:
+        """Diagnostic key / values."""
+        return {"refine_accepted": str(self.accepted).lower(), "refine_reason": self.reason or "-",
+                "refine_residual_m": f"{self.residual:.4f}", "refine_overlap": f"{self.overlap:.3f}",
+                "refine_iterations": str(self.iterations), "refine_threshold_m": f"{self.threshold:.3f}",
+                "refine_correction_m": f"{self.correction[0]:.4f}",
+                "refine_correction_deg": f"{self.correction[1]:.4f}", "time.map_refine_s": f"{self.time_s:.4f}"}
+
+
+class LocalMap:
+    """Voxel map of recent keyframes in the odometry frame, with a KD-tree for point-to-plane ICP."""
+
+    def __init__(self, cfg: LocalMapConfig):
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        """An empty map and the initial correspondence threshold."""
+        self.points = np.zeros((0, 3))  # (M, 3) odom frame
+        self.normals = np.zeros((0, 3))  # (M, 3)
+        self.keys = np.zeros(0, dtype=np.int64)  # (M,) voxel keys, sorted
+        self.born = np.zeros(0, dtype=np.int64)  # (M,) keyframe counter at insertion
+        self.keyframes = 0
+        self._tree: cKDTree | None = None
+        self._deviations: list[float] = []  # model deviations seen (adaptive threshold)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    # -- the map -------------------------------------------------------------------------------
+    def missing(self, points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """(N,) bool: the first of `points` (sensor frame, seen from `pose`) in each voxel the map
+        does not hold yet (what `insert` would add)."""
+        keys = voxel_keys(apply_transform(points, pose), self.cfg.voxel_size)
+        _, first = np.unique(keys, return_index=True)
+        out = np.zeros(len(points), dtype=bool)
+        out[first[~np.isin(keys[first], self.keys, assume_unique=True)]] = True
+        return out
+
+    def insert(self, points: np.ndarray, normals: np.ndarray, pose: np.ndarray) -> None:
+        """Add a keyframe: points / normals (N, 3) in the sensor frame seen from `pose` (odom_T_sensor).
+
+        Only voxels not yet in the map are filled; then points beyond max_range of the sensor,
+        older than max_keyframes, or beyond max_points (oldest first) are dropped.
+        """
+        self.keyframes += 1
+        pts = apply_transform(points, pose)
+        nrm = normals @ pose[:3, :3].T
+        keys = voxel_keys(pts, self.cfg.voxel_size)
+        keys, first = np.unique(keys, return_index=True)  # one point per new voxel
+        new = ~np.isin(keys, self.keys, assume_unique=True)
+        keep = first[new]
+        self.points = np.concatenate([self.points, pts[keep]])
+        self.normals = np.concatenate([self.normals, nrm[keep]])
+        self.keys = np.concatenate([self.keys, keys[new]])
+        self.born = np.concatenate([self.born, np.full(len(keep), self.keyframes)])
+        self._prune(pose[:3, 3])
+        self._tree = cKDTree(self.points) if len(self.points) else None
+
+    def _prune(self, sensor: np.ndarray) -> None:
+        c = self.cfg
+        keep = ((self.keyframes - self.born) < c.max_keyframes) & \
+            (((self.points - sensor) ** 2).sum(1) <= c.max_range ** 2)
+        if keep.sum() > c.max_points:  # the newest points survive
+            order = np.argsort(-self.born[keep], kind="stable")[:c.max_points]
+            idx = np.nonzero(keep)[0][np.sort(order)]
+            keep = np.zeros(len(keep), dtype=bool)
+            keep[idx] = True
+        self.points, self.normals = self.points[keep], self.normals[keep]
+        self.keys, self.born = self.keys[keep], self.born[keep]
+
+    # -- refinement ----------------------------------------------------------------------------
+    def threshold(self) -> float:
+        """Correspondence distance: 3 sigma of the model deviations seen, bounded below."""
+        c = self.cfg
+        if not self._deviations:
+            return c.initial_threshold
+        sigma = float(np.sqrt(np.mean(np.square(self._deviations))))
+        return max(3.0 * sigma, c.min_threshold)
+
+    def _deviation(self, a: np.ndarray, b: np.ndarray) -> float:
+        """How far apart two poses put the map's points (KISS-ICP's model error)."""
+        delta = inverse_transform(a) @ b
+        theta = np.radians(relative_rotation_error(delta, np.eye(4)))
+        return float(np.linalg.norm(delta[:3, 3]) + 2.0 * self.cfg.max_range * np.sin(theta / 2.0))
+
+    def refine(self, source: np.ndarray, initial: np.ndarray) -> Refinement:
+        """Point-to-plane ICP (Geman-McClure weights) of `source` (N, 3, sensor frame) from
+        `initial` (odom_T_sensor), accepted only when it is consistent and well supported."""
+        t0 = time.perf_counter()
+        c = self.cfg
+        thr = self.threshold()
+        if self._tree is None or len(source) < 6:
+            return Refinement(initial, False, "empty map", 0.0, 0.0, 0, thr, (0.0, 0.0),
+                              time.perf_counter() - t0)
+        T, its = initial.copy(), 0
+        kernel = thr / 3.0
+        for its in range(1, c.max_iterations + 1):
+            moved = apply_transform(source, T)
+            dist, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
+            ok = np.isfinite(dist)
+            if ok.sum() < 6:
+                break
+            p, q, n = moved[ok], self.points[idx[ok]], self.normals[idx[ok]]
+            r = ((p - q) * n).sum(1)  # (L,) point-to-plane residuals
+            J = np.concatenate([np.cross(p, n), n], axis=1)  # (L, 6) d r / d (omega, v)
+            w = kernel ** 2 / (kernel + r * r) ** 2  # Geman-McClure
+            H = J.T @ (J * w[:, None])
+            g = J.T @ (w * r)
+            try:
+                delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+            except np.linalg.LinAlgError:
+                break
+            T = se3_exp(np.r_[delta[3:], delta[:3]]) @ T
+            if np.linalg.norm(delta) < c.convergence:
+                break
+        return self._checked(source, initial, T, thr, its, t0)
+
+    def _checked(self, source, initial, T, thr, its, t0) -> Refinement:
+        """The refinement with its residual / overlap, accepted or rejected by the configured bounds."""
+        c = self.cfg
+        moved = apply_transform(source, T)
+        dist, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
+        ok = np.isfinite(dist)
+        overlap = float(ok.mean())
+        r = ((moved[ok] - self.points[idx[ok]]) * self.normals[idx[ok]]).sum(1)
+        residual = float(np.sqrt(np.mean(r * r))) if len(r) else float("inf")
+        corr = (relative_translation_error(T, initial), relative_rotation_error(T, initial))
+        reason = ""
+        if overlap < c.min_overlap:
+            reason = f"overlap {overlap:.2f} < {c.min_overlap:g}"
+        elif corr[0] > c.max_correction or corr[1] > c.max_correction_deg:
+            reason = (f"moved the estimate by {corr[0]:.2f} m / {corr[1]:.2f} deg (limits "
+                      f"{c.max_correction:g} m / {c.max_correction_deg:g} deg)")
+        elif not residual <= thr / 2.0:
+            reason = f"residual {residual:.3f} m > {thr / 2.0:.3f} m"
+        accepted = not reason
+        if accepted:
+            self._deviations = (self._deviations + [self._deviation(initial, T)])[-100:]
+        return Refinement(T if accepted else initial, accepted, reason, residual, overlap, its, thr, corr,
+                          time.perf_counter() - t0)
