@@ -51,8 +51,14 @@ icp:
   max_iterations: 30
   normal_radius: 1.0
   convergence: 1.0e-5
+acceptance:                  # a result must pass these to be a success (calibrated: benchmarks/bench_acceptance.py)
+  min_inlier_ratio: 0.0
+  min_sc_fraction: 0.0
+  min_overlap: 0.0
+  overlap_radius: 1.2
+  min_constraint: 0.0
 prior:                       # a predicted transform (odometry: constant velocity) restricts coarse matching
-  num_correspondences: 128
+  num_correspondences: 64     # the local map refines the estimate: 64 node pairs suffice (RPE equal, 128 costs +15 %)
   node_radius: 12.0             # m: node pairs farther apart under the prediction are not matched
   min_score: 150              # SC score the restricted stage needs (else: the global stage runs)
   max_translation: 0.5         # m from the prediction
@@ -62,6 +68,9 @@ odometry:
   keyframe_distance: 1.0       # m
   keyframe_angle_deg: 10.0     # deg
   motion_prior: true
+  deskew: true                 # scans with per-point time, by the constant velocity
+  max_speed: 70.0              # m/s: a faster step is retried with the full pipeline, then rejected
+  max_turn_rate_deg: 180.0      # deg/s, likewise
   local_map:                   # refinement against the last keyframes (point-to-plane ICP)
     enabled: true
     voxel_size: 0.6             # m: one map point and normal per voxel
@@ -77,8 +86,7 @@ odometry:
     min_threshold: 0.1
     max_correction: 0.5         # m: a larger correction of the DIPR estimate is rejected
     max_correction_deg: 2.0
-    min_overlap: 0.3
-    deskew: true
+    min_overlap: 0.0
 pipeline:
   max_local_iterations: 2
   refine: none
@@ -87,3 +95,5 @@ pipeline:
   seed: 0
   min_inliers: 6
   min_points: 32
+  max_extent: 2000.0           # m across: wider clouds are rejected (units?)
+  max_memory_mb: 4096.0       # working memory bound of one call

@@ -204,3 +204,16 @@ def test_isolated_query_gives_finite_descriptor():
     nrm = np.tile([0, 0, 1.0], (4, 1))
     d = fpfh(np.array([[50.0, 50, 50]]), np.array([[0, 0, 1.0]]), pts, nrm, 0.5, 8)
     assert d.shape == (1, 33) and np.isfinite(d).all()
+
+
+def test_blocks_of_queries_give_the_same_descriptors(cloud, monkeypatch):
+    import dipr_ros.core.matchers.fpfh as mod
+    pts, normals, _, desc = cloud
+    monkeypatch.setattr(mod, "QUERY_CHUNK", 97)  # many blocks, the last one partial
+    np.testing.assert_array_equal(fpfh(pts, normals, pts, normals, RADIUS, MAX_NB, queries_are_surface=True),
+                                  desc)
+    sub = np.arange(0, len(pts), 3)
+    monkeypatch.setattr(mod, "QUERY_CHUNK", 1 << 15)
+    whole = fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB)
+    monkeypatch.setattr(mod, "QUERY_CHUNK", 50)
+    np.testing.assert_array_equal(fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB), whole)

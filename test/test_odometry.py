@@ -132,3 +132,18 @@ def test_configure_validates_and_keeps_the_trajectory(drive10, pipe):
         odo.configure(keyframe_distance=-1.0)
     with pytest.raises(ConfigError, match="unknown odometry setting"):
         odo.configure(speed=3)
+
+
+def test_a_step_beyond_the_motion_limits_is_rejected(drive10, pipe):
+    """10 m/s for 0.1 s steps; with max_speed 5 m/s every step is retried, then reported failed."""
+    scans, stamps = drive10["scans"][:3], [0.0, 0.1, 0.2]
+    odo, ups = _run(pipe, scans, stamps, max_speed=5.0)
+    for u in ups[1:]:
+        assert not u.registered and "faster than odometry.max_speed 5 m/s" in u.rejected
+        assert u.result.success  # the registration itself was fine
+        np.testing.assert_array_equal(u.pose, np.eye(4))  # the trajectory holds at the keyframe
+    assert odo.count == 3
+    _, ok = _run(pipe, scans, stamps)  # within the default limits
+    assert all(u.registered and not u.rejected for u in ok)
+    _, untimed = _run(pipe, scans, [None] * 3, max_speed=5.0)  # no stamps: no rates, no limits
+    assert all(u.registered for u in untimed)

@@ -14,7 +14,7 @@ from cloud_variants import (FLOAT32, FLOAT64, UINT8, UINT16, Field, base_points,
                             malformed_variants)
 from dipr_ros.core.diagnostics import ERROR, OK, Diagnosis  # noqa: E402
 from dipr_ros.core.geometry import make_transform, rotation_about_z  # noqa: E402
-from dipr_ros.io.pointcloud2 import CloudDecodeError, decode, encode  # noqa: E402
+from dipr_ros.io.pointcloud2 import UINT32, CloudDecodeError, decode, encode  # noqa: E402
 from dipr_ros.ros import messages as m  # noqa: E402
 from dipr_ros.ros import settings  # noqa: E402
 from dipr_ros.ros.frontend import ConsecutiveFrontend, PairFrontend, decode_points, twist_between  # noqa: E402
@@ -316,3 +316,19 @@ def test_help_and_bad_arguments(capsys):
     assert "usage: register_node" in text and "keyframe_policy" in text and "--params-file" in text
     assert main(["register_node", "--bogus"]) == 2
     assert "unexpected arguments" in capsys.readouterr().err
+
+
+def test_decode_time_units_are_seconds_from_the_stamp():
+    """uint32 nanosecond offsets (Ouster `t`) and absolute float64 times (`timestamp`)."""
+    n = 200
+    pts = base_points(n)
+    fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32),
+              Field("t", 12, UINT32)]
+    ns = np.linspace(0, 99_000_000, n).astype(np.uint32)
+    msg = _msg(layout(dict(_xyz_columns(pts), t=ns), fields, point_step=16))
+    np.testing.assert_allclose(decode(msg).time, ns * 1e-9)
+    stamp = 1_700_000_000.25
+    fields = fields[:3] + [Field("timestamp", 16, FLOAT64)]
+    absolute = stamp + np.linspace(-0.1, 0.0, n)
+    msg = _msg(layout(dict(_xyz_columns(pts), timestamp=absolute), fields, point_step=24), stamp=stamp)
+    np.testing.assert_allclose(decode(msg).time, np.linspace(-0.1, 0.0, n), atol=1e-6)

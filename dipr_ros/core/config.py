@@ -111,9 +111,22 @@ class ICPConfig:
 
 
 @dataclass
+class AcceptanceConfig:
+    """Checks a registration must pass to be reported as a success (calibrated per preset)."""
+    min_inlier_ratio: float = _f(0.0, lo=0.0, hi=1.0, doc="inliers / correspondences of the kept stage")
+    min_sc_fraction: float = _f(0.0, lo=0.0, hi=1.0,
+                                doc="SC score of the kept stage / fine points of the smaller cloud")
+    min_overlap: float = _f(0.0, lo=0.0, hi=1.0,
+                            doc="fraction of source fine points near a target one after alignment")
+    overlap_radius: float = _f(1.2, lo=0.0, lo_open=True, doc="distance of an overlapping point (m)")
+    min_constraint: float = _f(0.0, lo=0.0, hi=1.0,
+                               doc="weakest / strongest translational constraint of the overlap")
+
+
+@dataclass
 class PriorConfig:
     """A motion prior (predicted T_target_source) restricting coarse matching, gated by a check."""
-    num_correspondences: int = _f(128, lo=1, hi=4096, doc="node correspondences under a prior")
+    num_correspondences: int = _f(64, lo=1, hi=4096, doc="node correspondences under a prior")
     node_radius: float = _f(12.0, lo=0.0, lo_open=True,
                             doc="node pairs farther apart than this under the prior are not matched (m)")
     min_score: float = _f(150.0, doc="SC score the prior stage needs to be accepted")
@@ -144,7 +157,6 @@ class LocalMapConfig:
     max_correction_deg: float = _f(2.0, lo=0.0, lo_open=True,
                                    doc="a refinement turning the DIPR estimate more is rejected (deg)")
     min_overlap: float = _f(0.3, lo=0.0, hi=1.0, doc="fraction of scan points that need a map neighbour")
-    deskew: bool = _f(True, doc="deskew scans with per-point time by the constant velocity")
 
 
 @dataclass
@@ -156,6 +168,11 @@ class OdometryConfig:
     keyframe_distance: float = _f(1.0, lo=0.0, hi=1000.0, doc="keyframe distance (m)")
     keyframe_angle_deg: float = _f(10.0, lo=0.0, hi=180.0, doc="keyframe angle (deg)")
     motion_prior: bool = _f(True, doc="constant-velocity prediction as a gated prior")
+    deskew: bool = _f(True, doc="deskew scans that carry per-point time by the constant velocity")
+    max_speed: float = _f(70.0, lo=0.0, lo_open=True,
+                          doc="a step implying a faster motion is retried, then rejected (m/s)")
+    max_turn_rate_deg: float = _f(180.0, lo=0.0, lo_open=True,
+                                  doc="a step implying a faster turn is retried, then rejected (deg/s)")
     local_map: LocalMapConfig = field(default_factory=LocalMapConfig)
 
 
@@ -169,6 +186,9 @@ class PipelineConfig:
     seed: int = _f(0, lo=0, doc="seed of every random choice")
     min_inliers: int = _f(6, lo=3, doc="fewer inliers in the kept stage = failed")
     min_points: int = _f(32, lo=4, doc="fewer fine points in a cloud = input error")
+    max_extent: float = _f(2000.0, lo=0.0, lo_open=True,
+                           doc="a cloud wider than this (m) is an input error (wrong units?)")
+    max_memory_mb: float = _f(4096.0, lo=1.0, doc="bound on the working memory one call may need (MiB)")
 
 
 @dataclass
@@ -184,6 +204,7 @@ class DiprConfig:
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
     refined_nodes: RefinedNodesConfig = field(default_factory=RefinedNodesConfig)
     icp: ICPConfig = field(default_factory=ICPConfig)
+    acceptance: AcceptanceConfig = field(default_factory=AcceptanceConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)

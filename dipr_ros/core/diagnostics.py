@@ -47,10 +47,12 @@ def diagnose(result: Result | None, *, error: str | None = None, min_inliers_war
         values[f"time.{k}_s"] = f"{v:.4f}"
     for k, v in result.num_points.items():
         values[f"points.{k}"] = str(v)
+    if result.acceptance is not None:
+        values.update(result.acceptance.values())
     values.update({k: str(v) for k, v in (extra or {}).items()})
     if not result.success:
         return Diagnosis(ERROR, f"registration failed: {result.failure_reason}", values)
-    reasons = []
+    reasons = list(result.warnings)
     if result.stages_run > late_stage_warn:
         reasons.append(f"exited late ({result.exit_stage}, {result.stages_run} stages run)")
     if kept is not None and kept.num_inliers < min_inliers_warn:

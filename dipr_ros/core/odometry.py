@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import KEYFRAME_POLICIES, OdometryConfig, from_dict
+from .deskew import deskew
 from .errors import ConfigError, InputError
 from .geometry import inverse_transform, relative_rotation_error
 from .local_map import LocalMap, Refinement
@@ -33,6 +34,7 @@ class OdometryUpdate:
     index: int  # scan counter, 0-based
     predicted: np.ndarray | None = None  # (4, 4) keyframe_T_sensor the motion model expected
     refinement: Refinement | None = None  # the local map refinement of the DIPR estimate
+    rejected: str = ""  # why a registered step was not used (beyond the motion limits)
 
 
 class ScanOdometry:
@@ -65,6 +67,7 @@ class ScanOdometry:
         self._keyframe_pose = np.eye(4)
         self.pose = np.eye(4)
         self.count = 0
+        self._last: tuple | None = None  # (stamp, pose) of the last registered scan
         self.motion = ConstantVelocity()
         self.map = LocalMap(self.config.local_map)
 
@@ -74,8 +77,15 @@ class ScanOdometry:
         if self._keyframe is not None and self._keyframe.key != pipeline.key:
             self._keyframe = pipeline.prepare(self._keyframe.points, "keyframe")
 
-    def prepare(self, points) -> PreparedCloud:
-        """A scan prepared for `step` (lets a caller prepare the next scan ahead, e.g. in a thread)."""
+    def prepare(self, points, times: np.ndarray | None = None) -> PreparedCloud:
+        """A scan prepared for `step` (lets a caller prepare the next scan ahead, e.g. in a thread).
+
+        `times` (N,): seconds of each point after the scan's stamp; with odometry.deskew the points
+        are moved to the stamp by the current constant velocity.
+        """
+        velocity = self.motion.velocity() if times is not None and self.config.deskew else None
+        if velocity is not None:
+            points = deskew(points, times, velocity[0])
         return self.pipeline.prepare(points, "scan")
 
     def _is_new_keyframe(self, rel: np.ndarray) -> bool:
@@ -90,10 +100,10 @@ class ScanOdometry:
         """The keyframe points new to the local map (sensor frame) with their normals."""
         c = self.config.local_map
         level = min(c.map_level, scan.pyramid.num_levels - 1)
-        pts = scan.pyramid.points[level]
-        new = pts[self.map.missing(pts, self.pose)]
+        pts = scan.pyramid.points[level]  # centred
+        new = pts[self.map.missing(pts + scan.origin, self.pose)]
         normals, valid = estimate_normals(pts, scan.pyramid.tree(level), new, c.normal_radius)
-        return new[valid], normals[valid]
+        return new[valid] + scan.origin, normals[valid]
 
     def _set_keyframe(self, scan: PreparedCloud) -> None:
         self._keyframe = scan
@@ -106,7 +116,7 @@ class ScanOdometry:
         if not c.enabled:
             return None
         level = min(c.source_level, scan.pyramid.num_levels - 1)
-        return self.map.refine(scan.pyramid.points[level], pose)
+        return self.map.refine(scan.level_points(level), pose)
 
     def _prediction(self, stamp: float) -> np.ndarray | None:
         """keyframe_T_sensor expected at `stamp` under constant velocity, or None."""
@@ -115,36 +125,69 @@ class ScanOdometry:
         pose = self.motion.predict(stamp)
         return None if pose is None else inverse_transform(self._keyframe_pose) @ pose
 
-    def step(self, scan, stamp: float | None = None, cancel=None) -> OdometryUpdate:
-        """Process one scan: (N, 3) points in the sensor frame, or `prepare(points)`.
+    def step(self, scan, stamp: float | None = None, cancel=None,
+             times: np.ndarray | None = None) -> OdometryUpdate:
+        """Process one scan: (N, 3) points in the sensor frame (with per-point `times`, see
+        `prepare`), or `prepare(points)`.
 
-        `stamp` (s) times the motion model (default: the scan counter). InputError leaves the
-        state unchanged.
+        `stamp` (s) times the motion model and the speed / turn-rate limits (default: the scan
+        counter, then no limits). InputError leaves the state unchanged.
         """
         index = self.count
+        timed = stamp is not None
         stamp = float(index if stamp is None else stamp)
         if not isinstance(scan, PreparedCloud):
-            scan = self.prepare(scan)
+            scan = self.prepare(scan, times)
         elif scan.key != self.pipeline.key:  # prepared before a pipeline change
             scan = self.prepare(scan.points)
         if self._keyframe is None:  # the first scan defines the odometry frame
             self._set_keyframe(scan)
             self.count += 1
             self.motion.update(stamp, self.pose)
+            self._last = (stamp, self.pose.copy())
             return OdometryUpdate(self.pose.copy(), None, None, True, True, index)
+        # 1. DIPR against the keyframe, with the constant-velocity prediction as a gated prior
         predicted = self._prediction(stamp)
         result = self.pipeline.register(scan, self._keyframe, prior=predicted, cancel=cancel)
         self.count += 1
         if not result.success:
             return OdometryUpdate(self.pose.copy(), None, result, False, False, index, predicted)
+        # 2. a step beyond the motion limits: once more without the prior, then rejected
+        why = self._implausible(result.transform, stamp) if timed else ""
+        if why and result.prior == "accepted":
+            result = self.pipeline.register(scan, self._keyframe, cancel=cancel)
+            why = self._implausible(result.transform, stamp) if result.success else result.failure_reason
+        if why:
+            return OdometryUpdate(self.pose.copy(), None, result, False, False, index, predicted,
+                                  rejected=why)
+        # 3. refinement against the local map, then the keyframe rule
         refinement = self._refine(scan, self._keyframe_pose @ result.transform)
         self.pose = self._keyframe_pose @ result.transform if refinement is None else refinement.transform
         rel = inverse_transform(self._keyframe_pose) @ self.pose
         self.motion.update(stamp, self.pose)
+        self._last = (stamp, self.pose.copy())
         new_kf = self._is_new_keyframe(rel)
         if new_kf:
             self._set_keyframe(scan)
         return OdometryUpdate(self.pose.copy(), rel, result, True, new_kf, index, predicted, refinement)
+
+    def _implausible(self, keyframe_T_scan: np.ndarray, stamp: float) -> str:
+        """Why the step from the last registered scan to this one is faster than the limits, or ''."""
+        last_stamp, last_pose = self._last
+        dt = stamp - last_stamp
+        if not dt > 0:
+            return ""
+        step = inverse_transform(last_pose) @ self._keyframe_pose @ keyframe_T_scan
+        speed = float(np.linalg.norm(step[:3, 3])) / dt
+        turn = relative_rotation_error(step, np.eye(4)) / dt
+        c = self.config
+        if speed > c.max_speed:
+            return (f"step of {speed * dt:.2f} m in {dt:.3f} s ({speed:.1f} m/s) is faster than "
+                    f"odometry.max_speed {c.max_speed:g} m/s")
+        if turn > c.max_turn_rate_deg:
+            return (f"turn of {turn * dt:.1f} deg in {dt:.3f} s ({turn:.0f} deg/s) is faster than "
+                    f"odometry.max_turn_rate_deg {c.max_turn_rate_deg:g} deg/s")
+        return ""
 
 
 __all__ = ["KEYFRAME_POLICIES", "InputError", "OdometryUpdate", "ScanOdometry"]

@@ -4,12 +4,13 @@ Refined Nodes, acceptance, optional ICP."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
 
 from . import threads
+from .acceptance import Acceptance, check, measure
 from .config import DiprConfig, load_config
 from .errors import Cancelled, InputError
 from .geometry import is_rigid, relative_rotation_error, relative_translation_error
@@ -17,10 +18,10 @@ from .lgr import LGRResult
 from .matchers import CloudFeatures, Matcher, Nodes, make_matcher
 from .matchers.learned import adapt_config
 from .matching import prior_pair_mask
-from .prepared import PreparedCloud, make_nodes, prepare_cloud, settings_key
+from .prepared import MIB, PreparedCloud, check_memory, make_nodes, prepare_cloud, settings_key
 from .refine import point_to_plane_icp
 from .refined_nodes import refine_nodes
-from .sc_classifier import SCClassifier
+from .sc_classifier import SCClassifier, sc_metric
 from .stages import BasicMatchingModule, Stage, StageRecord, StopReason, stage_record
 
 PRIOR_STAGE = "prior"
@@ -40,6 +41,8 @@ class Result:
     failure_reason: str = ""
     refined: bool = False
     prior: str = ""  # "" (none given), "accepted" or "rejected: <why>" (the global stage ran)
+    warnings: list = field(default_factory=list)  # e.g. float32 input too coarse far from the origin
+    acceptance: Acceptance | None = None  # the measures behind `success` (None: no stage ran)
 
     @property
     def stages_run(self) -> int:
@@ -51,7 +54,9 @@ class Result:
              "exit_stage": self.exit_stage, "stop_reason": self.stop_reason,
              "stages_run": self.stages_run, "stages": [s.to_dict() for s in self.stages],
              "timings": self.timings, "num_points": self.num_points,
-             "failure_reason": self.failure_reason, "refined": self.refined, "prior": self.prior}
+             "failure_reason": self.failure_reason, "refined": self.refined, "prior": self.prior,
+             "warnings": list(self.warnings),
+             "acceptance": None if self.acceptance is None else asdict(self.acceptance)}
         if with_correspondences:
             d["correspondences"] = {k: v.tolist() for k, v in self.correspondences.items()}
         return d
@@ -73,6 +78,12 @@ def _check_cancel(cancel) -> None:
 
 def _prefixed(prefix: str, counts: dict) -> dict:
     return {f"{prefix}_{k}": v for k, v in counts.items()}
+
+
+def _shift(offset: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = offset
+    return T
 
 
 class DiprPipeline:
@@ -144,15 +155,18 @@ class DiprPipeline:
         counts = {**_prefixed("target", ref.counts), **_prefixed("source", src.counts)}
         for name, cloud in (("target", ref), ("source", src)):
             if cloud.degenerate:
-                return self._failed_input(f"{name}: {cloud.degenerate}", timings, counts, t_start)
+                return self._failed_input(f"{name}: {cloud.degenerate}", timings, counts, t_start,
+                                          ref.warnings + src.warnings)
+        check_memory(self._matching_mib(ref, src), "matching these clouds", "source/target", self.cfg)
         stages: list[Stage] = []
         # 2. with a prior: the stage it restricts, kept when it passes the check
         prior_note = ""
         if prior is not None:
             _check_cancel(cancel)
+            prior = _shift(-ref.origin) @ np.asarray(prior, dtype=np.float64) @ _shift(src.origin)
             stage = self._prior_stage(ref, src, prior)
             stages.append(stage)
-            why = self._prior_check(stage, prior)
+            why = self._prior_check(stage, prior, ref, src)
             if not why:
                 return self._finish(ref, src, stages, stage, StopReason.PRIOR_ACCEPTED, timings,
                                     counts, t_start, "accepted")
@@ -171,6 +185,15 @@ class DiprPipeline:
         return self._finish(ref, src, stages, kept, stop, timings, counts, t_start, prior_note)
 
     # -- steps ---------------------------------------------------------------------------------
+    def _matching_mib(self, ref: PreparedCloud, src: PreparedCloud) -> float:
+        """Working memory (MiB) of coarse matching and the patch pairs of one stage."""
+        if ref.nodes is None or src.nodes is None:
+            return 0.0
+        m, n = len(ref.nodes.points), len(src.nodes.points)
+        k = self.cfg.matching.points_per_patch
+        pairs = max(self.cfg.matching.num_correspondences, self.cfg.prior.num_correspondences)
+        return (m * n * 4 * 8 + pairs * k * k * 4 * 12) / MIB
+
     def _prepared(self, cloud, name: str, timings: dict) -> PreparedCloud:
         if isinstance(cloud, PreparedCloud):
             if cloud.key != self.key:
@@ -196,7 +219,7 @@ class DiprPipeline:
         return Stage(ref.nodes, src.nodes, lgr,
                      stage_record(PRIOR_STAGE, lgr, score, ref.nodes, src.nodes, t))
 
-    def _prior_check(self, stage: Stage, prior) -> str:
+    def _prior_check(self, stage: Stage, prior, ref: PreparedCloud, src: PreparedCloud) -> str:
         """Why the prior stage's transform is not to be trusted, or ''."""
         p = self.cfg.prior
         if not stage.lgr.valid:
@@ -209,8 +232,8 @@ class DiprPipeline:
         if dt > p.max_translation or dr > p.max_rotation_deg:
             return (f"{dt:.2f} m / {dr:.2f} deg from the prediction (limits {p.max_translation:g} m / "
                     f"{p.max_rotation_deg:g} deg)")
-        ok, why = self._judge(stage.lgr, T)
-        return "" if ok else why
+        _, why, _ = self._accept(stage, T, ref, src)
+        return why
 
     def _global_stage(self, ref: PreparedCloud, src: PreparedCloud) -> Stage:
         t = time.perf_counter()
@@ -274,10 +297,11 @@ class DiprPipeline:
             timings[s.record.name] = s.record.time_s
         kept.record.accepted = True
         best = kept.lgr
-        T = best.transform.double().cpu().numpy()
-        corr = {"target": best.ref_corr_points.cpu().numpy(), "source": best.src_corr_points.cpu().numpy(),
+        T = best.transform.double().cpu().numpy()  # between the centred clouds
+        corr = {"target": best.ref_corr_points.cpu().numpy().astype(np.float64) + ref.origin,
+                "source": best.src_corr_points.cpu().numpy().astype(np.float64) + src.origin,
                 "scores": best.corr_scores.cpu().numpy(), "inliers": best.inlier_masks.cpu().numpy()}
-        success, reason = self._judge(best, T)
+        success, reason, acceptance = self._accept(kept, T, ref, src)
         refined = False
         if success and cfg.pipeline.refine == "icp":
             t = time.perf_counter()
@@ -286,18 +310,33 @@ class DiprPipeline:
             timings["refine"] = time.perf_counter() - t
             refined = True
         timings["total"] = time.perf_counter() - t_start
-        if not success:
-            T = np.eye(4)
+        T = _shift(ref.origin) @ T @ _shift(-src.origin) if success else np.eye(4)
         return Result(transform=T, success=success, exit_stage=kept.record.name if success else "failed",
                       stop_reason=stop.value, stages=[s.record for s in stages], timings=timings,
                       num_points=counts, correspondences=corr, failure_reason=reason, refined=refined,
-                      prior=prior_note)
+                      prior=prior_note, warnings=ref.warnings + src.warnings, acceptance=acceptance)
 
-    def _failed_input(self, reason: str, timings: dict, counts: dict, t_start: float) -> Result:
+    def _failed_input(self, reason: str, timings: dict, counts: dict, t_start: float,
+                      warnings: list) -> Result:
         timings["total"] = time.perf_counter() - t_start
         return Result(transform=np.eye(4), success=False, exit_stage="failed",
                       stop_reason=StopReason.DEGENERATE_INPUT.value, stages=[], timings=timings,
-                      num_points=counts, correspondences=_empty_correspondences(), failure_reason=reason)
+                      num_points=counts, correspondences=_empty_correspondences(), failure_reason=reason,
+                      warnings=warnings)
+
+    def _accept(self, stage: Stage, T: np.ndarray, ref: PreparedCloud,
+                src: PreparedCloud) -> tuple[bool, str, Acceptance | None]:
+        """(success, failure reason, measures) of a stage's transform T (centred clouds)."""
+        ok, why = self._judge(stage.lgr, T)
+        if not stage.lgr.valid:
+            return ok, why, None
+        fine = self.cfg.pyramid.fine_level
+        sc = stage.score if self.cfg.classifier.metric == "sc" else sc_metric(stage.lgr, self.cfg.classifier)
+        acc = measure(stage.lgr, sc, T, ref.pyramid.points[fine], ref.pyramid.tree(fine),
+                      ref.fine_normals(self.cfg), src.pyramid.points[fine], self.cfg.acceptance)
+        if ok:
+            why = check(acc, self.cfg.acceptance)
+        return not why, why, acc
 
     def _judge(self, best: LGRResult, T: np.ndarray) -> tuple[bool, str]:
         """Is the kept stage's transform trustworthy? (enough inliers, spread in 3D, rigid)."""

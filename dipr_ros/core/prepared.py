@@ -14,8 +14,9 @@ import torch
 from .config import DiprConfig, ICPConfig
 from .errors import InputError
 from .matchers import CloudFeatures, Matcher, Nodes
+from .matchers.fpfh import DIM, QUERY_CHUNK
 from .matching import point_to_node_partition
-from .ops import as_points, finite_points, voxel_grid
+from .ops import as_points, estimate_normals, finite_points, voxel_grid
 from .pyramid import Pyramid
 from .refine import IcpTarget, icp_target
 
@@ -28,8 +29,12 @@ def settings_key(cfg: DiprConfig, device: torch.device) -> tuple:
 
 @dataclass
 class PreparedCloud:
-    """One cloud ready to be registered, as source or target, any number of times."""
+    """One cloud ready to be registered, as source or target, any number of times.
+
+    Everything but `points` is in centred coordinates: the cloud's frame shifted by -`origin`.
+    """
     points: np.ndarray  # (N, 3) float64 finite input points (after the pyramid.max_points cap)
+    origin: np.ndarray  # (3,) float64 offset subtracted from the points before anything else
     pyramid: Pyramid
     features: CloudFeatures  # fine points and descriptors, coarse nodes (pipeline device)
     nodes: Nodes  # the coarse nodes with their patches of fine points
@@ -37,7 +42,24 @@ class PreparedCloud:
     degenerate: str  # why the cloud cannot constrain a rigid transform, or ''
     timings: dict  # seconds spent preparing: pyramid, features, nodes
     key: tuple  # settings_key of the pipeline that prepared it
-    _icp: dict = field(default_factory=dict, repr=False)  # ICP voxels / target per ICP setting
+    warnings: list = field(default_factory=list)  # what the caller should know (e.g. float32 input)
+    _icp: dict = field(default_factory=dict, repr=False)  # cached: ICP voxels / targets, normals
+
+    def fine_normals(self, cfg: DiprConfig) -> np.ndarray:
+        """(N_f, 3) normals of the fine points (the matcher's, else estimated once and cached)."""
+        if "fine_normals" not in self._icp:
+            given = self.features.extra.get("fine_normals") if self.features is not None else None
+            if given is None:
+                f, level = cfg.matcher.fpfh, cfg.matcher.fpfh.normal_level
+                given, _ = estimate_normals(self.pyramid.points[level], self.pyramid.tree(level),
+                                            self.pyramid.points[cfg.pyramid.fine_level], f.normal_radius,
+                                            viewpoint=self.pyramid.viewpoint)
+            self._icp["fine_normals"] = given
+        return self._icp["fine_normals"]
+
+    def level_points(self, level: int) -> np.ndarray:
+        """Points of pyramid `level` in the cloud's own frame (float64)."""
+        return self.pyramid.points[level] + self.origin
 
     def icp_points(self, cfg: ICPConfig) -> np.ndarray:
         """Level-0 points voxelised for ICP (cached per voxel size)."""
@@ -54,6 +76,58 @@ class PreparedCloud:
         return self._icp[key]
 
 
+MIB = float(1 << 20)
+
+
+def float32_warning(dtype, points: np.ndarray, name: str, cfg: DiprConfig) -> str:
+    """A warning when float32 input is too coarse where it lies (far from the origin), or ''."""
+    if dtype != np.float32 or not len(points):
+        return ""
+    reach = max(float(np.abs(points[:, d]).max()) for d in range(3))
+    resolution = float(np.spacing(np.float32(reach)))
+    if resolution <= 0.01 * cfg.pyramid.voxel_size:
+        return ""
+    return (f"{name}: float32 coordinates up to {reach:.3g} m have a resolution of {resolution:.3g} m "
+            f"(> 1 % of the {cfg.pyramid.voxel_size:g} m voxel); pass float64 points, or points in a "
+            f"local frame")
+
+
+CENTRE_RESOLUTION = 1e-4  # clouds whose float32 resolution is coarser (in voxels) are centred
+
+
+def cloud_origin(points: np.ndarray, cfg: DiprConfig) -> np.ndarray:
+    """The offset (3,) the cloud is centred by before the float32 stages.
+
+    Zero for a cloud that float32 resolves to CENTRE_RESOLUTION voxels where it lies (sensor
+    frames: nothing changes); otherwise (georeferenced, map frames) its mean, rounded down to a
+    multiple of the coarsest voxel so that the pyramid keeps the voxel grid of the cloud's frame.
+    """
+    reach = max(float(np.abs(points[:, d]).max()) for d in range(3))
+    if float(np.spacing(np.float32(reach))) <= CENTRE_RESOLUTION * cfg.pyramid.voxel_size:
+        return np.zeros(3)
+    coarsest = cfg.pyramid.voxel_size * 2.0 ** (cfg.pyramid.num_levels - 1)
+    mean = np.array([points[:, d].mean() for d in range(3)])
+    return np.floor(mean / coarsest) * coarsest
+
+
+def check_extent(points: np.ndarray, name: str, cfg: DiprConfig) -> None:
+    """InputError when the cloud is wider than pipeline.max_extent (usually a unit problem)."""
+    span = max(float(points[:, d].max() - points[:, d].min()) for d in range(3))
+    limit = cfg.pipeline.max_extent
+    if span > limit:
+        hint = " (millimetres? divide by 1000)" if span / 1000.0 <= limit else ""
+        raise InputError(f"{name}: the cloud spans {span:.4g} m, more than pipeline.max_extent = "
+                         f"{limit:g} m for preset '{cfg.name}'; are the points in metres{hint}?")
+
+
+def check_memory(need_mib: float, what: str, name: str, cfg: DiprConfig) -> None:
+    """InputError when a step would need more working memory than pipeline.max_memory_mb."""
+    if need_mib > cfg.pipeline.max_memory_mb:
+        raise InputError(f"{name}: {what} would need about {need_mib:.0f} MiB, more than "
+                         f"pipeline.max_memory_mb = {cfg.pipeline.max_memory_mb:g}; the cloud is too large "
+                         f"or too dense for preset '{cfg.name}' (subsample it, or set pyramid.max_points)")
+
+
 def clean_points(points, name: str, cfg: DiprConfig, counts: dict) -> np.ndarray:
     """Finite float64 (N, 3) points, randomly capped at pyramid.max_points; InputError if none."""
     arr = as_points(points, name)
@@ -66,12 +140,16 @@ def clean_points(points, name: str, cfg: DiprConfig, counts: dict) -> np.ndarray
     if cap and len(arr) > cap:
         rng = np.random.default_rng(cfg.pipeline.seed)
         arr = arr[np.sort(rng.choice(len(arr), size=cap, replace=False))]
+    check_extent(arr, name, cfg)
+    check_memory(len(arr) * 200 / MIB, f"the pyramid of {len(arr)} points", name, cfg)
     return arr
 
 
-def build_pyramid(points: np.ndarray, name: str, cfg: DiprConfig, counts: dict) -> Pyramid:
-    """The Deeper Sampling pyramid, or InputError when it is too small for the preset."""
-    pyr = Pyramid(points, cfg.pyramid)
+def build_pyramid(points: np.ndarray, origin: np.ndarray, name: str, cfg: DiprConfig,
+                  counts: dict) -> Pyramid:
+    """The Deeper Sampling pyramid of the centred points, or InputError when it is too small (or
+    too large) for the preset."""
+    pyr = Pyramid(points - origin, cfg.pyramid, origin)
     fine = len(pyr.points[cfg.pyramid.fine_level])
     counts["fine"] = fine
     counts["nodes"] = len(pyr.points[-1])
@@ -85,6 +163,10 @@ def build_pyramid(points: np.ndarray, name: str, cfg: DiprConfig, counts: dict) 
         raise InputError(f"{name}: the cloud spans fewer than 2 coarse nodes "
                          f"(voxel {pyr.voxel_size(pyr.num_levels - 1):.3g} m); it is too "
                          f"small in extent for preset '{cfg.name}'")
+    nb = cfg.matcher.fpfh.max_neighbors
+    chunk = min(fine, QUERY_CHUNK) * nb * 160  # pair features of one block of queries
+    kept = fine * (nb * 24 + DIM * 4 * 4 + cfg.matching.points_per_patch * 16)  # pairs, descriptors
+    check_memory((chunk + kept) / MIB, f"describing {fine} fine points", name, cfg)
     return pyr
 
 
@@ -110,18 +192,21 @@ def make_nodes(cloud: CloudFeatures, points: torch.Tensor, points_per_patch: int
 
 def prepare_cloud(points, name: str, cfg: DiprConfig, matcher: Matcher, key: tuple,
                   sync=lambda: None) -> PreparedCloud:
-    """Steps: clean points -> pyramid -> degeneracy -> descriptors -> coarse nodes and patches."""
+    """Steps: clean, centred points -> pyramid -> degeneracy -> descriptors -> coarse nodes."""
     counts: dict = {}
     timings: dict = {}
     t = time.perf_counter()
-    # 1. finite points, capped
+    # 1. finite points, capped, of a plausible extent; centred in float64
     arr = clean_points(points, name, cfg, counts)
+    warning = float32_warning(np.asarray(points).dtype, arr, name, cfg)
+    origin = cloud_origin(arr, cfg)
     # 2. Deeper Sampling pyramid
-    pyr = build_pyramid(arr, name, cfg, counts)
+    pyr = build_pyramid(arr, origin, name, cfg, counts)
     reason = degeneracy(pyr, cfg.pyramid.fine_level)
     timings["pyramid"] = time.perf_counter() - t
+    warnings = [warning] if warning else []
     if reason:  # nothing to describe: register() reports the failure
-        return PreparedCloud(arr, pyr, None, None, counts, reason, timings, key)
+        return PreparedCloud(arr, origin, pyr, None, None, counts, reason, timings, key, warnings)
     # 3. descriptors of the fine points (and the matcher's node features)
     t = time.perf_counter()
     feats = matcher.describe(pyr)
@@ -131,4 +216,4 @@ def prepare_cloud(points, name: str, cfg: DiprConfig, matcher: Matcher, key: tup
     t = time.perf_counter()
     nodes = make_nodes(feats, feats.node_points, cfg.matching.points_per_patch)
     timings["nodes"] = time.perf_counter() - t
-    return PreparedCloud(arr, pyr, feats, nodes, counts, "", timings, key)
+    return PreparedCloud(arr, origin, pyr, feats, nodes, counts, "", timings, key, warnings)

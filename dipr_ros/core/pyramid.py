@@ -19,8 +19,10 @@ class Pyramid:
     Index arrays are computed on first use.
     """
 
-    def __init__(self, points: np.ndarray, cfg: PyramidConfig):
+    def __init__(self, points: np.ndarray, cfg: PyramidConfig, origin: np.ndarray | None = None):
+        """`points` (N, 3) in a frame whose origin is at `origin` (3,) of the cloud's own frame."""
         self.cfg = cfg
+        self.origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         self.points: list[np.ndarray] = []  # [(N_l, 3)] float64
         cur = points
         for level in range(cfg.num_levels):
@@ -31,6 +33,11 @@ class Pyramid:
     @property
     def num_levels(self) -> int:
         return self.cfg.num_levels
+
+    @property
+    def viewpoint(self) -> np.ndarray:
+        """The sensor (the cloud frame's origin) in the pyramid's coordinates: normals face it."""
+        return -self.origin
 
     def voxel_size(self, level: int) -> float:
         """Voxel edge (m) of `level`."""

@@ -48,7 +48,7 @@ class DecodedCloud:
     """Finite xyz points of a message plus optional per-point channels."""
     points: np.ndarray  # (N, 3) float32, finite rows only
     intensity: np.ndarray | None = None  # (N,) float32
-    time: np.ndarray | None = None  # (N,) float32 seconds relative to the sweep, when present
+    time: np.ndarray | None = None  # (N,) float64 seconds relative to the header stamp, when present
     num_total: int = 0  # height * width
     num_invalid: int = 0  # rows dropped for NaN / Inf coordinates
     extra: dict = field(default_factory=dict)
@@ -86,6 +86,29 @@ def _as_bytes(data) -> np.ndarray:
             return np.asarray(data, dtype=np.uint8).reshape(-1)
         except (TypeError, ValueError) as exc:
             raise CloudDecodeError(f"data is not a byte buffer ({type(data).__name__})") from exc
+
+
+def _stamp_seconds(msg) -> float | None:
+    stamp = getattr(getattr(msg, "header", None), "stamp", None)
+    if stamp is None:
+        return None
+    sec = getattr(stamp, "sec", None)
+    return None if sec is None else float(sec) + 1e-9 * float(getattr(stamp, "nanosec", 0))
+
+
+def point_times(raw: np.ndarray, stamp: float | None) -> np.ndarray:
+    """Per-point times (N,) float64 in seconds relative to the header stamp.
+
+    Integer fields are nanosecond offsets (Ouster `t`, Livox / Hesai `offset_time`); float fields
+    are seconds, relative (Velodyne `time`) or absolute (`timestamp`, > 1e6 s: made relative to
+    the stamp).
+    """
+    t = raw.astype(np.float64)
+    if np.issubdtype(raw.dtype, np.integer):
+        return t * 1e-9
+    if stamp is not None and len(t) and np.abs(t).max() > 1e6:
+        return t - stamp
+    return t
 
 
 def decode(msg, intensity_fields=("intensity", "reflectivity", "i")) -> DecodedCloud:
@@ -142,7 +165,7 @@ def decode(msg, intensity_fields=("intensity", "reflectivity", "i")) -> DecodedC
             break
     for name in TIME_FIELDS:
         if name in dtype.names and dtype.fields[name][0].shape == ():
-            out.time = arr[name][valid].astype(np.float32)
+            out.time = point_times(arr[name][valid], _stamp_seconds(msg))
             break
     return out
 

@@ -182,8 +182,10 @@ class ConsecutiveFrontend(Frontend):
         self._last = None
 
     def _prepare(self, prepared: PreparedJob) -> None:
-        prepared.cloud = self._decode(prepared, prepared.job.msg)
-        prepared.scan = self._prepare_points(prepared, prepared.cloud.points, "scan")
+        cloud = prepared.cloud = self._decode(prepared, prepared.job.msg)
+        t = time.perf_counter()
+        prepared.scan = self.odometry.prepare(cloud.points, cloud.time)
+        prepared.timings["prepare_s"] = time.perf_counter() - t
 
     def _count(self, result) -> None:
         if result is None:
@@ -199,6 +201,8 @@ class ConsecutiveFrontend(Frontend):
         extra = {"scan_index": upd.index, "keyframe": str(upd.keyframe).lower(),
                  "points.decoded": len(cloud.points), "points.invalid": cloud.num_invalid}
         extra.update({f"odometry.{k}": v for k, v in self.counters.items()})
+        if upd.refinement is not None:
+            extra.update(upd.refinement.values())
         child = self.sensor_frame or job.frame_id
         if upd.result is None:  # the first scan: it defines the odom frame
             values = {"exit_stage": "none", "stages_run": "0", "stop_reason": "first_scan"}
@@ -206,6 +210,8 @@ class ConsecutiveFrontend(Frontend):
             diag = Diagnosis(OK, "first scan: keyframe set, pose = identity", values)
         else:
             diag = self._diagnose(upd.result, extra)
+        if upd.rejected:  # registered, but not a plausible step: the trajectory holds
+            diag = Diagnosis(ERROR, f"step rejected: {upd.rejected}", {**diag.values, "exit_stage": "failed"})
         if not upd.registered:
             return Outcome(job, diag, None, self.odom_frame, child, result=upd.result)
         twist = None

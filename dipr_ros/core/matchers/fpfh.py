@@ -84,9 +84,25 @@ class SPFH:
     counts: np.ndarray  # (M,) pairs per query
 
 
+QUERY_CHUNK = 32768  # queries whose pair features are computed at once (bounds the peak memory)
+
+
 def spfh(queries: np.ndarray, query_normals: np.ndarray, surface: list, surface_normals: list,
          tree: cKDTree, radius: float, max_neighbors: int) -> SPFH:
     """SPFH of `queries` (M, 3) against float32 surface columns (3 x (N,)) within `radius`."""
+    parts = [_spfh_block(queries[a:a + QUERY_CHUNK], query_normals[a:a + QUERY_CHUNK], surface,
+                         surface_normals, tree, radius, max_neighbors, a)
+             for a in range(0, len(queries), QUERY_CHUNK)] or [_empty_block()]
+    return SPFH(*(np.concatenate(x) for x in zip(*parts)))
+
+
+def _empty_block():
+    return (np.zeros((0, DIM), np.float32), np.zeros(0, np.int64), np.zeros(0, np.int64),
+            np.zeros(0, np.float32), np.zeros(0, np.int64))
+
+
+def _spfh_block(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, start):
+    """SPFH fields of one block of queries; query indices offset by `start`."""
     m = len(queries)
     q, j = neighbour_pairs(tree, queries, radius, max_neighbors)
     qp, qn = _soa(queries), _soa(query_normals)
@@ -100,7 +116,7 @@ def spfh(queries: np.ndarray, query_normals: np.ndarray, surface: list, surface_
         hist += np.bincount(q * DIM + offset + b, minlength=m * DIM)
     hist = hist.reshape(m, DIM).astype(np.float32)
     hist *= (np.float32(100.0) / np.maximum(counts, 1).astype(np.float32))[:, None]
-    return SPFH(hist, q, j, dist, counts)
+    return hist, q + start, j, dist, counts
 
 
 def fpfh(queries: np.ndarray, query_normals: np.ndarray, surface: np.ndarray,

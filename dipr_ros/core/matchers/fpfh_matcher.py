@@ -43,7 +43,8 @@ class FPFHMatcher(Matcher):
         support = pyramid.points[normal_level]
         fine = pyramid.points[fine_level]
         n_tree = pyramid.tree(normal_level)
-        fine_normals, _ = estimate_normals(support, n_tree, fine, self.fcfg.normal_radius)
+        fine_normals, _ = estimate_normals(support, n_tree, fine, self.fcfg.normal_radius,
+                                           viewpoint=pyramid.viewpoint)
         desc = fpfh(fine, fine_normals, fine, fine_normals, self.fcfg.feature_radius,
                     self.fcfg.max_neighbors, pyramid.tree(fine_level), queries_are_surface=True)
         feats = torch.from_numpy(hellinger(desc))  # (N_f, 33)
@@ -53,6 +54,7 @@ class FPFHMatcher(Matcher):
             fine_points=torch.from_numpy(fine).float().to(dev),
             fine_feats=feats.to(dev),
             node_points=torch.from_numpy(pyramid.points[-1]).float().to(dev),
+            extra={"fine_normals": fine_normals},
         )
 
     def _pooled(self, cloud: CloudFeatures, nodes: Nodes) -> torch.Tensor:
