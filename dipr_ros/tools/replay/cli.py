@@ -1,0 +1,148 @@
+"""dipr_replay: register the point clouds of a rosbag2 offline (as fast as the CPU allows).
+
+Reads a bag (sqlite3 or mcap, any ROS 2 distro's metadata, or a bare .db3 / .mcap file) with
+`rosbags`, runs each cloud through register_node's own ROS-free frontend (dipr_ros.ros.frontend:
+ScanOdometry over DiprPipeline in consecutive mode, DiprPipeline on PairMatcher pairs in pair
+mode) with the node's parameters, and writes into the output folder:
+
+  poses_tum.txt, poses_kitti.txt (+ poses_times.txt)  estimated poses, TUM and KITTI (evo)
+  gt_tum.txt, gt_kitti.txt                            ground truth at the same stamps (--gt-topic)
+  bag/                                                rosbag2: /pose, /odometry, /diagnostics
+                                                      (what register_node publishes)
+  pairs.jsonl                                         one JSON row per registration
+  summary.json                                        counts, rate, exit stages, stage times,
+                                                      metrics (RRE/RTE, RR, ATE, RPE), problems
+  trajectory.png                                      when matplotlib is installed
+
+Outputs are written as the replay goes; a damaged bag is processed as far as it is readable and
+Ctrl-C (or SIGTERM) finalises everything written so far.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from ...core.config import PRESETS
+from ...core.errors import DiprError
+from ...core.odometry import KEYFRAME_POLICIES
+from ...io import trajectory as traj
+from ...io.bag_writer import STORAGES
+from ...io.sync import PAIR_POLICIES
+from ..eval import ablation_overrides
+from .engine import Replay
+from .options import MODES, ReplayOptions
+from .outputs import write_json_atomic
+from .table import format_table
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(ReplayOptions)}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = _DEFAULTS
+    p = argparse.ArgumentParser(
+        prog="dipr_replay", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__.split("\n\n")[0].split(": ", 1)[1].strip(),
+        epilog="Outputs:" + __doc__.split("folder:")[1].split("Outputs are")[0].rstrip() +
+               "\n\nExit status: 0 complete, 1 finished with problems (damaged bag, nothing to "
+               "register), 2 unusable arguments / bag / topic, 130 interrupted (outputs kept).")
+    p.add_argument("bag", type=Path, help="rosbag2 folder (metadata.yaml) or a .db3 / .mcap file")
+    p.add_argument("--topic", required=True, help="sensor_msgs/PointCloud2 topic to register")
+    p.add_argument("--target-topic", help="pair mode: the PointCloud2 topic registered into")
+    p.add_argument("--mode", choices=MODES, default=d["mode"],
+                   help="consecutive: scan-to-keyframe odometry on --topic (default); pair: "
+                        "each --topic cloud into the --target-topic cloud matched by stamp")
+    p.add_argument("--preset", default=d["preset"],
+                   help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default kitti)")
+    p.add_argument("--matcher", choices=("fpfh",), help="matcher override")
+    p.add_argument("--max-iterations", type=int, help="max local iterations (0-8)")
+    p.add_argument("--no-classifier", action="store_true", help="run every local stage")
+    p.add_argument("--refine", choices=("none", "icp"), help="final refinement")
+    p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="torch device")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any config override, e.g. --set lgr.topk=3 (repeatable)")
+    p.add_argument("--gt-topic", help="ground truth: PoseStamped, PoseWithCovarianceStamped, "
+                   "Odometry or TransformStamped (world_T_sensor); adds RRE/RTE, RR, ATE, RPE")
+    p.add_argument("--gt-max-dt", type=float, default=d["gt_max_dt"],
+                   help="GT nearer than this (s) is used as is, else interpolated (default 0.01)")
+    p.add_argument("--gt-max-gap", type=float, default=d["gt_max_gap"],
+                   help="interpolate GT only between samples at most this far apart (s, default 1)")
+    p.add_argument("--ate-align", choices=traj.ALIGNMENTS, default=d["ate_align"],
+                   help="ATE alignment: se3 (Horn/Umeyama, default), sim3, origin, none")
+    p.add_argument("--out", type=Path, help="output folder (default ./dipr_replay_<bag name>)")
+    p.add_argument("--overwrite", action="store_true", help="replace outputs already in --out")
+    p.add_argument("--storage", choices=STORAGES, default=d["storage"],
+                   help="storage of the output bag (default sqlite3)")
+    p.add_argument("--keyframe-policy", choices=KEYFRAME_POLICIES, default=d["keyframe_policy"])
+    p.add_argument("--keyframe-distance", type=float, default=d["keyframe_distance"],
+                   help="m (default 1.0)")
+    p.add_argument("--keyframe-angle", type=float, default=d["keyframe_angle_deg"],
+                   help="deg (default 10)")
+    p.add_argument("--sync-slop", type=float, default=d["sync_slop"],
+                   help="pair mode: s (default 0.05)")
+    p.add_argument("--pair-policy", choices=PAIR_POLICIES, default=d["pair_policy"])
+    p.add_argument("--sync-buffer", type=int, default=d["sync_buffer"],
+                   help="pair mode: unmatched clouds kept per side (default 10)")
+    p.add_argument("--odom-frame", default=d["odom_frame"],
+                   help="frame of the output poses (consecutive)")
+    p.add_argument("--sensor-frame", default=d["sensor_frame"],
+                   help="child frame of the odometry ('' = the cloud's frame_id)")
+    p.add_argument("--min-inliers-warn", type=int, default=d["min_inliers_warn"],
+                   help="diagnostics: WARN below this many inliers (default 30)")
+    p.add_argument("--late-stage-warn", type=int, default=d["late_stage_warn"],
+                   help="diagnostics: WARN when more stages ran (default 2)")
+    p.add_argument("--node-name", default=d["node_name"],
+                   help="node name in the diagnostic status name 'dipr_ros: NAME' "
+                        "(default register_node, as the node in the root namespace)")
+    p.add_argument("--pose-topic", default=d["pose_topic"])
+    p.add_argument("--odom-topic", default=d["odom_topic"])
+    p.add_argument("--diagnostics-topic", default=d["diagnostics_topic"])
+    p.add_argument("--max-scans", type=int, default=d["max_scans"],
+                   help="stop after N --topic clouds")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
+    p.add_argument("--no-plot", action="store_true", help="no trajectory.png")
+    p.add_argument("--json", type=Path, help="also write the summary here")
+    return p
+
+
+def options_from_args(args) -> ReplayOptions:
+    """ReplayOptions of parsed command-line arguments."""
+    ov = ablation_overrides(args.matcher, args.max_iterations, args.no_classifier, None,
+                            args.refine, args.device, args.set)
+    out = args.out or Path.cwd() / f"dipr_replay_{args.bag.resolve().name or 'bag'}"
+    progress = False if args.no_progress else (True if args.progress else None)
+    return ReplayOptions(
+        bag=args.bag, topic=args.topic, out=out, target_topic=args.target_topic, mode=args.mode,
+        preset=args.preset, overrides=ov, gt_topic=args.gt_topic, storage=args.storage,
+        keyframe_policy=args.keyframe_policy, keyframe_distance=args.keyframe_distance,
+        keyframe_angle_deg=args.keyframe_angle, sync_slop=args.sync_slop,
+        pair_policy=args.pair_policy, sync_buffer=args.sync_buffer, odom_frame=args.odom_frame,
+        sensor_frame=args.sensor_frame, min_inliers_warn=args.min_inliers_warn,
+        late_stage_warn=args.late_stage_warn, node_name=args.node_name, pose_topic=args.pose_topic,
+        odom_topic=args.odom_topic, diagnostics_topic=args.diagnostics_topic,
+        gt_max_dt=args.gt_max_dt, gt_max_gap=args.gt_max_gap, ate_align=args.ate_align,
+        max_scans=args.max_scans,
+        progress=progress, plot=not args.no_plot, overwrite=args.overwrite)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        opts = options_from_args(args)
+        summary = Replay(opts).run()
+    except KeyboardInterrupt:
+        print("dipr_replay: interrupted before any output was written", file=sys.stderr)
+        return 130
+    except (DiprError, ValueError, OSError) as exc:
+        print(f"dipr_replay: error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(summary))
+    print(f"wrote {opts.out}/ (summary.json, poses_tum.txt, poses_kitti.txt, bag/ ...)")
+    if args.json:
+        write_json_atomic(args.json, summary)
+    if summary["status"] == "interrupted":
+        return 130
+    return 0 if summary["status"] == "complete" else 1
