@@ -37,11 +37,13 @@ def _raw_messages(path):
 def test_message_class_and_qos():
     assert play.message_class(bagio.CLOUD_TYPE).__name__ == "PointCloud2"
     assert play.message_class(bagio.CLOCK).__name__ == "Clock"
-    with pytest.raises(DiprError, match="not installed for rclpy .no Python module vendor_msgs.msg"):
+    with pytest.raises(DiprError, match="vendor_msgs/msg/Scan: vendor_msgs is not one of the ROS 2 "
+                                        "Jazzy message packages dipr_play publishes"):
         play.message_class("vendor_msgs/msg/Scan")
-    with pytest.raises(DiprError, match="has no Nope"):
+    with pytest.raises(DiprError, match="module sensor_msgs.msg has no Nope"):
         play.message_class("sensor_msgs/msg/Nope")
-    with pytest.raises(DiprError, match="expected 'package/msg/Name'"):
+    with pytest.raises(DiprError, match="'PointCloud2' is not a ROS 2 type name: expected "
+                                        "'package/msg/Name'"):
         play.message_class("PointCloud2")
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
@@ -122,11 +124,63 @@ def test_play_skips_unknown_types_and_corrupt_messages(drive_bag, tmp_path):
         w.write(c, 2000, b"\x00\x01\x00\x00\xff\xff\xff\x7f garbage")
     stats = play.Player(play.PlayOptions(bag=tmp_path / "b", rate=100.0, clock=False)).run()
     assert stats.published == {CLOUD: 3} and stats.skipped == {CLOUD: 1}
-    assert any("/vendor skipped: message type vendor_msgs/msg/Scan is not installed" in p
-               for p in stats.problems)
+    assert any("/vendor skipped: message type vendor_msgs/msg/Scan: vendor_msgs is not one of "
+               "the ROS 2 Jazzy message packages" in p for p in stats.problems)
     assert any("is corrupt, not published" in p for p in stats.problems)
     text = play.format_stats(stats, play.PlayOptions(bag=tmp_path / "b"))
     assert "1 corrupt skipped" in text and "problem:" in text
+
+
+HOSTILE_TYPES = {"/zen": "this/msg/X", "/pwn": "pwnmod/msg/X", "/join": "os/path/join"}
+
+
+def _hostile_bag(path, marker):
+    """A bag whose types name Python modules (this: prints the Zen of Python; pwnmod: a module in
+    the bag folder that writes `marker`; os.path.join: a function), and one std_msgs/String."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    ts = bagio.typestore()
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        for topic, typ in HOSTILE_TYPES.items():
+            c = w.add_connection(topic, typ, msgdef="int32 x", rihs01="RIHS01_" + "0" * 64)
+            w.write(c, 10, b"\x00\x01\x00\x00\x05\x00\x00\x00")
+        c = w.add_connection("/ok", "std_msgs/msg/String", typestore=ts)
+        w.write(c, 20, ts.serialize_cdr(ts.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String"))
+    (path / "pwnmod.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\n")
+
+
+def test_message_class_imports_no_module_a_bag_names(tmp_path, monkeypatch):
+    marker = tmp_path / "marker"
+    _hostile_bag(tmp_path / "b", marker)
+    monkeypatch.syspath_prepend(str(tmp_path / "b"))
+    before = set(sys.modules)
+    for typ, why in (("this/msg/X", "this is not one of the ROS 2 Jazzy message packages"),
+                     ("pwnmod/msg/X", "pwnmod is not one of the ROS 2 Jazzy message packages"),
+                     ("os/path/join", "'os/path/join' is not a ROS 2 type name")):
+        with pytest.raises(DiprError, match=why):
+            play.message_class(typ)
+    assert not {"this", "pwnmod"} & (set(sys.modules) - before) and not marker.exists()
+
+
+def test_play_skips_types_that_name_python_modules(tmp_path):
+    """Played from the bag folder (where pwnmod.py is importable): no module runs, no traceback;
+    the String is published and each other topic is reported in one line."""
+    marker = tmp_path / "marker"
+    _hostile_bag(tmp_path / "b", marker)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, "-m", "dipr_ros.tools.play", ".", "--rate", "100",
+                           "--no-clock", "--linger", "0"], cwd=tmp_path / "b", env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert not marker.exists()
+    assert "Beautiful is better than ugly" not in proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr and proc.returncode == 1, proc.stdout + proc.stderr
+    assert "published 1 messages" in proc.stdout
+    problems = [line for line in proc.stdout.splitlines() if line.startswith("problem: ")]
+    assert "problem: topic /zen skipped: message type this/msg/X: this is not one of the ROS 2 " \
+        "Jazzy message packages dipr_play publishes (action_msgs, " in proc.stdout
+    assert "problem: topic /pwn skipped: message type pwnmod/msg/X: pwnmod is not one of" in proc.stdout
+    assert "problem: topic /join skipped: message type 'os/path/join' is not a ROS 2 type name: " \
+        "expected 'package/msg/Name' of letters, digits and '_'" in proc.stdout
+    assert len(problems) == 4  # the three above and the reader's note on /join's definition
 
 
 def test_play_errors(drive_bag, tmp_path, capsys):

@@ -3,14 +3,14 @@
 A stand-in for `ros2 bag play --clock` that needs only rclpy and `rosbags`: the bag (sqlite3 or
 mcap, any ROS 2 distro's metadata, or a bare .db3 / .mcap file) is read with `rosbags`, each
 message is checked by deserialising it into its rclpy type (looked up from the recorded message
-type) and published as its recorded CDR bytes, at the recorded receive times scaled by --rate.
+type among the Jazzy message packages of `rclpy_types`; other topics are skipped) and published
+as its recorded CDR bytes, at the recorded receive times scaled by --rate.
 /clock (rosgraph_msgs/Clock) carries the bag time, so a node with use_sim_time=true runs on it.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import signal
 import sys
@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..core.errors import DiprError
-from ..io import bag as bagio
+from ..io.bag_reader import BagReader
+from .rclpy_types import message_class
 
 
 @dataclass
@@ -55,23 +56,6 @@ class PlayStats:
 
     def total(self) -> int:
         return sum(self.published.values())
-
-
-def message_class(msgtype: str):
-    """The rclpy message class of 'pkg/msg/Name'; DiprError saying what is missing otherwise."""
-    parts = msgtype.split("/")
-    if len(parts) != 3:
-        raise DiprError(f"message type {msgtype!r}: expected 'package/msg/Name'")
-    pkg, kind, name = parts
-    try:
-        module = importlib.import_module(f"{pkg}.{kind}")
-    except ImportError:
-        raise DiprError(f"message type {msgtype} is not installed for rclpy (no Python module "
-                        f"{pkg}.{kind}); install its interface package to publish it") from None
-    cls = getattr(module, name, None)
-    if cls is None:
-        raise DiprError(f"message type {msgtype}: module {pkg}.{kind} has no {name}")
-    return cls
 
 
 def use_large_data_profile() -> str | None:
@@ -128,7 +112,7 @@ class Player:
         self._stop = False
         self._last_clock = None
 
-    def _select(self, reader: bagio.BagReader) -> dict:
+    def _select(self, reader: BagReader) -> dict:
         topics = list(reader.topics)
         if self.o.topics:
             missing = [t for t in self.o.topics if t not in reader.topics]
@@ -152,7 +136,7 @@ class Player:
         import rclpy
         from rclpy.serialization import deserialize_message
         o = self.o
-        reader = bagio.BagReader(o.bag)
+        reader = BagReader(o.bag)
         with reader:
             classes = self._select(reader)
             if o.large_data_profile:
