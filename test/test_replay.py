@@ -423,7 +423,7 @@ class _FakePyplot:
 
     def subplots(self, *a, **k):
         fig = self._Obj()
-        fig.savefig = lambda path, **k: Path(path).write_bytes(b"\x89PNG fake")
+        fig.savefig = lambda f, **k: f.write(b"\x89PNG fake")  # a file object, as matplotlib takes
         return fig, self._Obj()
 
     def close(self, *a):

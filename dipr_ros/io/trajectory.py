@@ -13,7 +13,6 @@ nanoseconds (written exactly).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -22,6 +21,7 @@ import numpy as np
 
 from ..core.geometry import (inverse_transform, quaternion_to_rotation, relative_rotation_error,
                              rotation_to_quaternion)
+from .output_files import LineFile, OutputError, cannot_write
 
 
 class TrajectoryFormatError(ValueError):
@@ -72,17 +72,25 @@ def kitti_line(pose: np.ndarray) -> str:
 
 
 class TrajectoryWriter:
-    """Appends poses to TUM and/or KITTI files line by line, flushing each line.
+    """Appends poses to TUM and/or KITTI files line by line, each line on disk at once.
 
     The KITTI stamps go to `kitti_times` (one stamp per line, like KITTI's times.txt). Files are
-    created (truncated) on construction; `close` is idempotent.
+    created (truncated) on construction, never through a symbolic link; a pose that cannot be
+    written to every file is removed from all of them again (OutputError naming the file), so
+    that the files keep the poses written before. `close` is idempotent.
     """
 
     def __init__(self, tum: str | Path | None = None, kitti: str | Path | None = None,
                  kitti_times: str | Path | None = None, fsync: bool = False):
         self.paths = {k: Path(v) for k, v in (("tum", tum), ("kitti", kitti),
                                                ("kitti_times", kitti_times)) if v is not None}
-        self._files = {k: open(p, "w", encoding="ascii") for k, p in self.paths.items()}
+        self._files: dict[str, LineFile] = {}
+        try:
+            for k, p in self.paths.items():
+                self._files[k] = LineFile(p, encoding="ascii", fsync=fsync)
+        except OutputError:
+            self.close()
+            raise
         self.count = 0
         self.fsync = fsync
 
@@ -90,17 +98,21 @@ class TrajectoryWriter:
         """Write one pose to every file."""
         lines = {"tum": lambda: tum_line(stamp, pose), "kitti": lambda: kitti_line(pose),
                  "kitti_times": lambda: format_stamp(stamp)}
+        done = []
         for key, f in self._files.items():
-            f.write(lines[key]() + "\n")
-            f.flush()
-            if self.fsync:
-                os.fsync(f.fileno())
+            try:
+                f.write_line(lines[key]())
+            except OSError as exc:
+                for g in done:
+                    g.undo_last()
+                raise OutputError(cannot_write(f.path, exc, f"the {self.count} pose(s) written "
+                                                            f"before are kept")) from None
+            done.append(f)
         self.count += 1
 
     def close(self) -> None:
         for f in self._files.values():
-            if not f.closed:
-                f.close()
+            f.close()
 
     def __enter__(self) -> "TrajectoryWriter":
         return self

@@ -30,6 +30,7 @@ from ...core.errors import DiprError
 from ...core.odometry import KEYFRAME_POLICIES
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
+from ...io.output_files import OutputError
 from ...io.sync import PAIR_POLICIES
 from ..eval import ablation_overrides
 from .engine import Replay
@@ -47,7 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0].split(": ", 1)[1].strip(),
         epilog="Outputs:" + __doc__.split("folder:")[1].split("Outputs are")[0].rstrip() +
                "\n\nExit status: 0 complete, 1 finished with problems (damaged bag, nothing to "
-               "register), 2 unusable arguments / bag / topic, 130 interrupted (outputs kept).")
+               "register), 2 unusable arguments / bag / topic / output folder, or an output that "
+               "could not be written (full disk: the outputs keep what was written before, "
+               "summary.json says failed), 130 interrupted (outputs kept).")
     p.add_argument("bag", type=Path, help="rosbag2 folder (metadata.yaml) or a .db3 / .mcap file")
     p.add_argument("--topic", required=True, help="sensor_msgs/PointCloud2 topic to register")
     p.add_argument("--target-topic", help="pair mode: the PointCloud2 topic registered into")
@@ -142,7 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(summary))
     print(f"wrote {opts.out}/ (summary.json, poses_tum.txt, poses_kitti.txt, bag/ ...)")
     if args.json:
-        write_json_atomic(args.json, summary)
+        try:
+            write_json_atomic(args.json, summary)
+        except OutputError as exc:
+            print(f"dipr_replay: error: --json {exc}", file=sys.stderr)
+            return 2
     if summary["status"] == "interrupted":
         return 130
     return 0 if summary["status"] == "complete" else 1

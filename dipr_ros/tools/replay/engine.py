@@ -17,6 +17,7 @@ from ...core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from ...core.pipeline import DiprPipeline, Result
 from ...io.bag_messages import pose_of
 from ...io.bag_reader import BagReader
+from ...io.output_files import OutputError
 from ...io.ros_types import CLOUD_TYPE, POSE_TYPES, BagError, stamp_to_ns
 from ...io.sync import PairMatcher
 from ..reporting import Progress
@@ -84,6 +85,7 @@ class Replay:
         self.gt: list[tuple[int, np.ndarray]] = []
         self.poses: list[tuple[int, np.ndarray]] = []  # (stamp ns, pose) as written
         self.status = "running"
+        self.failure: str | None = None  # the first output that could not be written
         self.wall_s = 0.0
         self.bag_span_ns = [None, None]
         self._last_summary = 0.0
@@ -117,6 +119,8 @@ class Replay:
                 self.status = "interrupted" if self._stop else "complete"
             except KeyboardInterrupt:
                 self.status = "interrupted"
+            except OutputError as exc:
+                self._fail(exc)
             except Exception as exc:  # noqa: BLE001 - finalise what was written, then re-raise
                 self.status, error = "error", exc
                 self.problems.append(f"replay stopped by an error: {type(exc).__name__}: {exc}")
@@ -137,7 +141,23 @@ class Replay:
                             signal.signal(sig, old)
             if error is not None:
                 raise error
+            if self.failure is not None:
+                raise OutputError(self._failure_line())
         return summary
+
+    def _fail(self, exc: OutputError) -> None:
+        """An output could not be written: the replay has failed (the first reason is kept)."""
+        self.problems.append(f"output failed: {exc}")
+        if self.failure is None:
+            self.failure = str(exc)
+            if self.status != "error":
+                self.status = "failed"
+
+    def _failure_line(self) -> str:
+        said = "summary.json says failed" if self.summary_written else \
+            f"summary.json could not be written either ({self.summary_error})"
+        return (f"{self.failure}; stopped after {self.counts['clouds']} cloud(s), the outputs "
+                f"in {self.o.out} keep what was written before and {said}")
 
     def _install_signal_handlers(self) -> dict:
         """SIGINT / SIGTERM: stop after the current scan (a second one stops at once). A flag
@@ -369,41 +389,67 @@ class Replay:
 
     # -- end ------------------------------------------------------------------------------------
     def _finalise(self) -> dict:
+        """Close every output, then the ground truth files, the metrics and summary.json: each
+        step whatever happened before it."""
         if self.o.mode == "pair":
             self.counts["unpaired_sources"] = len(self.matcher.sources)
             self.counts["unpaired_targets"] = len(self.matcher.targets)
-        self.problems.extend(self.outputs.close())
-        if self.status in ("interrupted", "error") or self.o.max_scans:
+        for exc in self.outputs.close():
+            self._fail(exc)
+        if self.status in ("interrupted", "error", "failed") or self.o.max_scans:
             self._read_ahead_gt(self.reader)
         gt = gt_metrics(self.o, self.rows, self.poses, self.gt, self.benchmark) \
             if self.o.gt_topic else None
         metrics = gt.metrics if gt is not None else None
         if gt is not None and gt.gt_stamps is not None:
-            self.outputs.write_gt(gt.gt_stamps, gt.gt_poses)
+            self._guarded(self.outputs.write_gt, gt.gt_stamps, gt.gt_poses)
         if metrics is not None:  # the rows again, now with their RRE / RTE
-            self.outputs.rewrite_rows(self.rows)
+            self._guarded(self.outputs.rewrite_rows, self.rows)
         if self.status == "complete" and self.reader.damaged:
             self.status = "partial"
         if self.counts["clouds"] == 0 and self.status == "complete":
             self.status = "empty"
+        summary = self._final_summary(metrics, gt.plot_data if gt is not None else None)
+        self.summary_written, self.summary_error = True, ""
+        try:
+            self.outputs.write_final_summary(summary)
+        except OutputError as exc:
+            self.summary_written, self.summary_error = False, str(exc)
+            self._fail(exc)
+            summary["status"] = self.status
+        return summary
+
+    def _guarded(self, write, *args) -> None:
+        """write(*args); an OutputError fails the replay but not the finalisation."""
+        try:
+            write(*args)
+        except OutputError as exc:
+            self._fail(exc)
+
+    def _final_summary(self, metrics, plot_data) -> dict:
         summary = build_summary(self, metrics)
-        summary["plot"] = self._plot(gt.plot_data if gt is not None else None)
+        summary["plot"] = self._plot(plot_data)
         if summary["plot"]:
             summary["outputs"]["plot"] = summary["plot"]
-        if metrics is not None and self.outputs.has_gt():
+        if metrics is not None and self.outputs.gt_written:
             summary["outputs"].update({"gt_tum": "gt_tum.txt", "gt_kitti": "gt_kitti.txt"})
-        self.outputs.write_summary(summary)
+        if self.failure is not None:
+            summary["failure"] = self.failure
         return summary
 
     def _plot(self, plot_data) -> str | None:
         if not self.o.plot or not self.poses:
             return None
-        problem = plot_trajectory(self.outputs.path(PLOT_FILE), self.poses, plot_data,
-                                  self.o.ate_align, f"{self.o.bag.name}: {self.o.topic}")
-        if problem:
-            self.problems.append(problem)
-            return None
-        return PLOT_FILE
+        png, problem = plot_trajectory(self.poses, plot_data, self.o.ate_align,
+                                       f"{self.o.bag.name}: {self.o.topic}")
+        if png is not None:
+            try:
+                self.outputs.write_png(PLOT_FILE, png)
+                return PLOT_FILE
+            except OutputError as exc:
+                problem = f"no trajectory plot: {exc}"
+        self.problems.append(problem)
+        return None
 
 
 def replay(opts: ReplayOptions, hooks: dict | None = None) -> dict:

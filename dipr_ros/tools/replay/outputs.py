@@ -1,10 +1,13 @@
 """The output folder of a replay and the writers in it: poses (TUM, KITTI), the output bag
-(/pose, /odometry, /diagnostics), pairs.jsonl, ground truth, summary.json."""
+(/pose, /odometry, /diagnostics), pairs.jsonl, ground truth, summary.json, the plot.
+
+Every file is created inside --out under its own name, never through a symbolic link (a link
+where an output goes is refused); a write that fails raises OutputError naming the file, and
+what was written before stays readable."""
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -13,12 +16,15 @@ import numpy as np
 from ...core.errors import DiprError
 from ...io import trajectory as traj
 from ...io.bag_messages import diagnostic_array, odometry, pose_stamped
+from ...io.bag_reader import BagReader
 from ...io.bag_writer import BagWriter
+from ...io.output_files import LineFile, OutputError, OutputFolder, cannot_write, write_atomic
 from ...io.ros_types import DIAGNOSTIC_ARRAY, ODOMETRY, POSE_STAMPED
 
 BAG_DIR = "bag"
-OUTPUT_FILES = ("poses_tum.txt", "poses_kitti.txt", "poses_times.txt", "gt_tum.txt",
-                "gt_kitti.txt", "pairs.jsonl", "summary.json", "trajectory.png")
+POSE_FILES = ("poses_tum.txt", "poses_kitti.txt", "poses_times.txt")
+GT_FILES = ("gt_tum.txt", "gt_kitti.txt")
+OUTPUT_FILES = POSE_FILES + GT_FILES + ("pairs.jsonl", "summary.json", "trajectory.png")
 
 
 def json_default(o):
@@ -33,17 +39,18 @@ def json_default(o):
 
 
 def write_json_atomic(path: Path, data) -> None:
-    """`data` as indented JSON, replacing `path` in one step."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=json_default))
-    os.replace(tmp, path)
+    """`data` as indented JSON, replacing `path` in one step (OutputError when it cannot)."""
+    write_atomic(path, json.dumps(data, indent=1, default=json_default))
 
 
-def prepare_out(out: Path, overwrite: bool) -> None:
-    """Create `out`; DiprError when it holds replay outputs already (removed with `overwrite`)."""
+def prepare_out(folder: OutputFolder, overwrite: bool) -> None:
+    """Create the folder; DiprError when an output name there is a symbolic link, or when it
+    holds replay outputs already (removed with `overwrite`)."""
+    out = folder.root
     if out.exists() and not out.is_dir():
         raise DiprError(f"--out {out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    folder.create()
+    folder.refuse_links(OUTPUT_FILES + (BAG_DIR,))
     existing = [n for n in OUTPUT_FILES + (BAG_DIR,) if (out / n).exists()]
     if existing:
         if not overwrite:
@@ -59,70 +66,116 @@ class ReplayOutputs:
 
     def __init__(self, opts):
         self.o = opts
-        self.out = opts.out
-        prepare_out(self.out, opts.overwrite)
-        self.traj_writer = traj.TrajectoryWriter(self.out / "poses_tum.txt",
-                                                 self.out / "poses_kitti.txt",
-                                                 self.out / "poses_times.txt")
-        self.bag_writer = BagWriter(self.out / BAG_DIR, opts.storage)
+        self.folder = OutputFolder(opts.out)
+        prepare_out(self.folder, opts.overwrite)
+        self.traj_writer = traj.TrajectoryWriter(*(self.folder.path(n) for n in POSE_FILES))
+        self.bag_writer = BagWriter(self.folder.path(BAG_DIR), opts.storage)
         self.bag_writer.add_topic(opts.pose_topic, POSE_STAMPED)
         if opts.mode == "consecutive":  # as the node: odometry in consecutive mode only
             self.bag_writer.add_topic(opts.odom_topic, ODOMETRY)
         self.bag_writer.add_topic(opts.diagnostics_topic, DIAGNOSTIC_ARRAY)
-        self.rows_file = open(self.out / "pairs.jsonl", "w", encoding="utf-8")
-
-    def path(self, name: str) -> Path:
-        """Where output `name` goes."""
-        return self.out / name
+        self.rows_file = LineFile(self.folder.path("pairs.jsonl"))
+        self.gt_written = False
+        self.bag_failed = False  # a write to the bag failed: it is checked when closed
 
     def write_pose(self, bag_t: int, stamp: int, frame: str, child: str, T: np.ndarray,
                    twist=None) -> None:
         """A pose as published: TUM / KITTI lines, /pose and (consecutive mode) /odometry."""
         self.traj_writer.add(int(stamp), T)
-        self.bag_writer.write(self.o.pose_topic, bag_t, pose_stamped(stamp, frame, T))
+        self._bag_write(self.o.pose_topic, bag_t, pose_stamped(stamp, frame, T))
         if self.o.mode == "consecutive":
             lin, ang = twist if twist is not None else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-            self.bag_writer.write(self.o.odom_topic, bag_t,
-                                  odometry(stamp, frame, child, T, lin, ang))
+            self._bag_write(self.o.odom_topic, bag_t, odometry(stamp, frame, child, T, lin, ang))
 
     def write_diagnostics(self, bag_t: int, stamp: int, statuses: list) -> None:
         """A DiagnosticArray of (level, name, message, hardware_id, values) on /diagnostics."""
-        self.bag_writer.write(self.o.diagnostics_topic, bag_t, diagnostic_array(stamp, statuses))
+        self._bag_write(self.o.diagnostics_topic, bag_t, diagnostic_array(stamp, statuses))
 
     def write_row(self, row: dict) -> None:
         """One line of pairs.jsonl."""
-        self.rows_file.write(json.dumps(row, default=json_default) + "\n")
-        self.rows_file.flush()
+        try:
+            self.rows_file.write_line(json.dumps(row, default=json_default))
+        except OSError as exc:
+            raise OutputError(cannot_write(self.rows_file.path, exc, f"the {self.rows_file.lines} "
+                                                                     f"row(s) before are kept")) \
+                from None
 
     def flush(self) -> None:
         """Commit what the output bag holds so far."""
-        self.bag_writer.flush()
+        self._bag_do(self.bag_writer.flush)
 
     def write_summary(self, summary: dict) -> None:
         """summary.json, replaced in one step."""
-        write_json_atomic(self.out / "summary.json", summary)
+        write_json_atomic(self.folder.path("summary.json"), summary)
 
-    def close(self) -> list[str]:
-        """Close the trajectory files, the bag and pairs.jsonl; the problems of doing so."""
-        problems = []
-        for closer in (self.traj_writer.close, self.bag_writer.close, self.rows_file.close):
+    def write_final_summary(self, summary: dict) -> None:
+        """summary.json at the end: in full or, when that does not fit (a full disk), without
+        its pair rows (pairs.jsonl holds them); OutputError when neither can be written."""
+        try:
+            self.write_summary(summary)
+        except OutputError as exc:
+            note = f"summary.json holds no pair rows (see pairs.jsonl): {exc}"
+            self.write_summary({**summary, "pairs": [], "problems": summary["problems"] + [note]})
+
+    def write_png(self, name: str, data: bytes) -> None:
+        """A whole binary file (the plot)."""
+        self.folder.write_atomic(name, data)
+
+    def close(self) -> list[OutputError]:
+        """Close the trajectory files, the bag and pairs.jsonl; the errors of doing so. A bag
+        that could not be written or closed is kept only when it reads back intact."""
+        errors = []
+        for closer in (self.traj_writer.close, self._close_bag, self.rows_file.close):
             try:
                 closer()
-            except Exception as exc:  # noqa: BLE001 - keep finalising the other outputs
-                problems.append(f"closing an output failed: {exc}")
-        return problems
+            except OutputError as exc:  # keep finalising the other outputs
+                errors.append(exc)
+        if self.bag_failed:
+            note = self._keep_bag_if_readable()
+            if note:
+                errors.append(OutputError(note))
+        return errors
 
     def rewrite_rows(self, rows: list[dict]) -> None:
         """pairs.jsonl again, replaced in one step (the rows now carry their metrics)."""
-        tmp = self.out / "pairs.jsonl.tmp"
-        tmp.write_text("".join(json.dumps(r, default=json_default) + "\n" for r in rows))
-        os.replace(tmp, self.out / "pairs.jsonl")
+        self.folder.write_atomic("pairs.jsonl", "".join(json.dumps(r, default=json_default) + "\n"
+                                                        for r in rows))
 
     def write_gt(self, stamps: list, poses) -> None:
         """gt_tum.txt and gt_kitti.txt."""
-        traj.write_tum(self.out / "gt_tum.txt", stamps, poses)
-        traj.write_kitti(self.out / "gt_kitti.txt", poses)
+        tum, kitti = (self.folder.path(n) for n in GT_FILES)
+        traj.write_tum(tum, stamps, poses)
+        traj.write_kitti(kitti, poses)
+        self.gt_written = True
 
-    def has_gt(self) -> bool:
-        """Whether gt_tum.txt was written."""
-        return (self.out / "gt_tum.txt").exists()
+    # -- the bag ------------------------------------------------------------------------------
+    def _bag_write(self, topic: str, bag_t: int, msg) -> None:
+        self._bag_do(self.bag_writer.write, topic, bag_t, msg)
+
+    def _bag_do(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except OutputError:
+            self.bag_failed = True
+            raise
+
+    def _close_bag(self) -> None:
+        self._bag_do(self.bag_writer.close)
+
+    def _keep_bag_if_readable(self) -> str:
+        """Remove the bag unless it reads back undamaged with every message its metadata
+        counts; '' or what was done."""
+        path = self.bag_writer.path
+        try:
+            with BagReader(path) as reader:
+                read = sum(1 for _ in reader.messages())
+                if not reader.damaged and read == reader.message_count:
+                    return ""
+        except DiprError:
+            pass
+        try:
+            shutil.rmtree(path)
+        except OSError as exc:
+            return (f"{path}: the unfinished bag did not read back complete and could not be "
+                    f"removed ({exc.strerror or exc})")
+        return f"{path}: the unfinished bag did not read back complete and has been removed"

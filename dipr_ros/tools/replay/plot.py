@@ -3,20 +3,23 @@
 
 from __future__ import annotations
 
+import io
+
 from ...io import trajectory as traj
 
 PLOT_FILE = "trajectory.png"
 
 
-def plot_trajectory(target, poses: list, plot_data: tuple | None, align: str, title: str) -> str:
-    """Save the x-y plot of `poses` [(stamp, pose)] (with `plot_data` from the ground-truth
-    metrics: both trajectories, aligned) to `target`; '' or the reason there is no plot."""
+def plot_trajectory(poses: list, plot_data: tuple | None, align: str,
+                    title: str) -> tuple[bytes | None, str]:
+    """(PNG, '') of the x-y plot of `poses` [(stamp, pose)] (with `plot_data` from the
+    ground-truth metrics: both trajectories, aligned), or (None, why there is no plot)."""
     try:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        return "no trajectory plot: matplotlib is not installed"
+        return None, "no trajectory plot: matplotlib is not installed"
     try:
         fig, ax = plt.subplots(figsize=(6, 6))
         est = traj.relative_to_first([T for _, T in poses])
@@ -32,8 +35,9 @@ def plot_trajectory(target, poses: list, plot_data: tuple | None, align: str, ti
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend()
         ax.set_title(title)
-        fig.savefig(target, dpi=100)
+        png = io.BytesIO()
+        fig.savefig(png, format="png", dpi=100)
         plt.close(fig)
-        return ""
+        return png.getvalue(), ""
     except Exception as exc:  # noqa: BLE001 - a plot must never lose the other outputs
-        return f"no trajectory plot: {exc}"
+        return None, f"no trajectory plot: {exc}"
