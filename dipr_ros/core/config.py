@@ -15,6 +15,7 @@ import yaml
 from .errors import ConfigError
 
 PRESETS = ("kitti", "3dmatch", "3dlomatch")
+INT64_MAX = 2 ** 63 - 1  # integers go to numpy / torch as int64: none may be larger
 
 
 def _f(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
@@ -71,7 +72,9 @@ class LGRConfig:
     topk: int = _f(2, lo=1, hi=16, doc="mutual top-k inside each patch pair")
     score_threshold: float = _f(0.05, lo=0.0, hi=1.0, doc="minimum point-match score")
     acceptance_radius: float = _f(0.6, lo=0.0, lo_open=True, doc="inlier radius (m)")
-    min_local_correspondences: int = _f(3, lo=3, doc="correspondences for a patch hypothesis")
+    min_local_correspondences: int = _f(3, lo=3, hi=8192,
+                                        doc="correspondences for a patch hypothesis (at most "
+                                            "points_per_patch x topk)")
     num_refinement_steps: int = _f(5, lo=0, hi=50, doc="re-weighted global Procrustes steps")
 
 
@@ -96,7 +99,7 @@ class RefinedNodesConfig:
     augment_radius: float = _f(0.25, lo=0.0, lo_open=True, doc="initial augmentation radius (m)")
     augment_growth: float = _f(1.1, lo=1.0, lo_open=True, doc="radius growth per step")
     max_nodes: int = _f(256, lo=1, hi=4096, doc="cap on refined nodes")
-    min_nodes: int = _f(5, lo=1, doc="stop the local loop below this many nodes")
+    min_nodes: int = _f(5, lo=1, hi=4096, doc="stop the local loop below this many nodes")
 
 
 @dataclass
@@ -115,7 +118,7 @@ class PipelineConfig:
     max_local_iterations: int = _f(2, lo=0, hi=8, doc="local stages after the global one")
     refine: str = _f("none", choices=("none", "icp"), doc="final refinement")
     device: str = _f("cpu", choices=("cpu", "cuda", "auto"), doc="torch device for dense stages")
-    seed: int = _f(0, lo=0, doc="seed of every random choice")
+    seed: int = _f(0, lo=0, hi=INT64_MAX, doc="seed of every random choice")
     min_inliers: int = _f(6, lo=3, doc="fewer inliers in the kept stage = failed")
     min_points: int = _f(32, lo=4, doc="fewer fine points in a cloud = input error")
 
@@ -198,6 +201,8 @@ def _check_value(key: str, value, f: dataclasses.Field, typ):
     if meta.get("choices") and value not in meta["choices"]:
         raise ConfigError(f"{key}: {value!r} is not one of {list(meta['choices'])}")
     lo, hi = meta.get("lo"), meta.get("hi")
+    if typ is int and hi is None:
+        hi = INT64_MAX
     if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
         op = ">" if meta.get("lo_open") else ">="
         raise ConfigError(f"{key}: {value!r} is out of range, expected {op} {lo}"

@@ -17,8 +17,8 @@ from ..core.config import PRESETS
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate
 from ..core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
+from ..core.overrides import overrides_from_switches
 from ..core.pipeline import DiprPipeline
-from .eval import ablation_overrides
 from .reporting import write_json
 
 
@@ -97,8 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.scans < 2 or args.step < 1:
         p.error("--scans must be >= 2 and --step >= 1")
     try:
-        ov = ablation_overrides(max_iterations=args.max_iterations, no_classifier=args.no_classifier,
-                                refine=args.refine)
+        ov = overrides_from_switches(max_iterations=args.max_iterations,
+                                     no_classifier=args.no_classifier, refine=args.refine)
         report = run_drive(args.scans, args.seed, args.preset, ov, args.step, args.speed)
     except DiprError as exc:
         print(f"dipr_demo: error: {exc}", file=sys.stderr)

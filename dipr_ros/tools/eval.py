@@ -12,36 +12,14 @@ import numpy as np
 from ..core.config import PRESETS
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate, preset_for_benchmark
+from ..core.overrides import overrides_from_switches
 from ..core.pipeline import DiprPipeline
 from .datasets import PairSample, read_samples
 from .reporting import write_json
 
 
-def ablation_overrides(matcher: str | None = None, max_iterations: int | None = None,
-                       no_classifier: bool = False, node_selection: str | None = None,
-                       refine: str | None = None, device: str | None = None,
-                       extra: Iterable[str] = ()) -> dict:
-    """Dotted config overrides of the command-line switches (extra: 'key=yaml-value')."""
-    import yaml
-    ov: dict = {}
-    if matcher:
-        ov["matcher.name"] = matcher
-    if max_iterations is not None:
-        ov["pipeline.max_local_iterations"] = max_iterations
-    if no_classifier:
-        ov["classifier.enabled"] = False
-    if node_selection:
-        ov["refined_nodes.method"] = node_selection
-    if refine:
-        ov["pipeline.refine"] = refine
-    if device:
-        ov["pipeline.device"] = device
-    for item in extra:
-        if "=" not in item:
-            raise DiprError(f"--set {item!r}: expected KEY=VALUE, e.g. lgr.topk=3")
-        key, value = item.split("=", 1)
-        ov[key.strip()] = yaml.safe_load(value)
-    return ov
+# the former name of overrides_from_switches (register_node's settings use it)
+ablation_overrides = overrides_from_switches
 
 
 def evaluate_samples(samples: Iterable[PairSample], preset: str | None = None,
@@ -141,8 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        ov = ablation_overrides(args.matcher, args.max_iterations, args.no_classifier,
-                                args.node_selection, args.refine, args.device, args.set)
+        ov = overrides_from_switches(args.matcher, args.max_iterations, args.no_classifier,
+                                     args.node_selection, args.refine, args.device, args.set,
+                                     source="--set")
         if args.weights:
             ov["matcher.weights"] = args.weights
         samples = [s for spec in args.pairs for s in read_samples(spec)]

@@ -16,8 +16,8 @@ from pathlib import Path
 
 from ..core.config import PRESETS, _dotted_to_nested, _merge, load_config
 from ..core.errors import DiprError
+from ..core.overrides import parse_overrides
 from ..core.pipeline import resolve_device
-from .eval import ablation_overrides
 
 DATA_KINDS = ("sim", "kitti", "3dmatch")
 DEFAULT_NETWORK = {"kitti": "kitti", "3dmatch": "3dmatch", "3dlomatch": "3dmatch"}
@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _split_overrides(items) -> tuple[dict, dict, dict]:
     """--set KEY=VALUE items -> (network.*, train.*, pipeline) dotted overrides."""
     parts: tuple[dict, dict, dict] = ({}, {}, {})
-    for key, value in ablation_overrides(extra=items).items():
+    for key, value in parse_overrides(items, "--set").items():
         for i, prefix in enumerate(("network.", "train.")):
             if key.startswith(prefix):
                 parts[i][key[len(prefix):]] = value

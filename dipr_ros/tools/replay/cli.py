@@ -28,11 +28,11 @@ from pathlib import Path
 from ...core.config import PRESETS
 from ...core.errors import DiprError
 from ...core.odometry import KEYFRAME_POLICIES
+from ...core.overrides import overrides_from_switches
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
 from ...io.output_files import OutputError
 from ...io.sync import PAIR_POLICIES
-from ..eval import ablation_overrides
 from .engine import Replay
 from .options import MODES, ReplayOptions
 from .outputs import write_json_atomic
@@ -113,8 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def options_from_args(args) -> ReplayOptions:
     """ReplayOptions of parsed command-line arguments."""
-    ov = ablation_overrides(args.matcher, args.max_iterations, args.no_classifier, None,
-                            args.refine, args.device, args.set)
+    ov = overrides_from_switches(args.matcher, args.max_iterations, args.no_classifier, None,
+                                 args.refine, args.device, args.set, source="--set")
     out = args.out or Path.cwd() / f"dipr_replay_{args.bag.resolve().name or 'bag'}"
     progress = False if args.no_progress else (True if args.progress else None)
     return ReplayOptions(
