@@ -8,6 +8,7 @@ import os
 import secrets
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable
 
 from ..core.errors import DiprError
 
@@ -57,19 +58,48 @@ def open_new(path: Path, mode: str = "w", encoding: str | None = "utf-8"):
 def write_atomic(path: str | os.PathLike, data: str | bytes) -> Path:
     """Write `data` to a new file next to `path` and rename it over `path` (a link there is
     replaced, never followed); on an error `path` keeps its previous content."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    return write_atomic_with(path, lambda f: f.write(raw))
+
+
+def write_atomic_with(path: str | os.PathLike, write: Callable) -> Path:
+    """write_atomic of what write(binary file) writes, e.g. torch.save: an OSError of the file
+    is raised as OutputError even when `write` reports it as another exception."""
     path = Path(path)
     kept = "its previous content is kept" if path.exists() else "nothing was written"
-    raw = data.encode("utf-8") if isinstance(data, str) else data
     with writing(path, kept):
         fd, tmp = _new_temp(path)
         try:
             with os.fdopen(fd, "wb") as f:
-                f.write(raw)
+                sink = _Sink(f)
+                try:
+                    write(sink)
+                except Exception:
+                    if sink.error is not None:
+                        raise sink.error from None
+                    raise
             os.replace(tmp, path)
         except BaseException:
             _remove_quietly(tmp)
             raise
     return path
+
+
+class _Sink:
+    """A binary file that remembers the OSError of a write that failed."""
+
+    def __init__(self, f):
+        self.f, self.error = f, None
+
+    def write(self, data) -> int:
+        try:
+            return self.f.write(data)
+        except OSError as exc:
+            self.error = exc
+            raise
+
+    def flush(self) -> None:
+        self.f.flush()
 
 
 def _new_temp(path: Path) -> tuple[int, Path]:
@@ -92,16 +122,18 @@ def _remove_quietly(path) -> None:
 
 
 class LineFile:
-    """A new text file written a whole line at a time (each line on disk when `write_line`
-    returns): a line that cannot be written is cut off again, so that the file always ends with
-    a complete line."""
+    """A text file written a whole line at a time (each line on disk when `write_line` returns):
+    a line that cannot be written is cut off again, so that the file always ends with a
+    complete line. New (truncated), or with `append` continued."""
 
-    def __init__(self, path: str | os.PathLike, encoding: str = "utf-8", fsync: bool = False):
+    def __init__(self, path: str | os.PathLike, encoding: str = "utf-8", fsync: bool = False,
+                 append: bool = False):
         self.path = refuse_link(Path(path))
         self.encoding, self.fsync = encoding, fsync
+        flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | (0 if append else os.O_TRUNC)
         with writing(self.path):
-            self._fd = no_follow(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND)
-        self.size = 0  # bytes of complete lines
+            self._fd = no_follow(self.path, flags)
+            self.size = os.fstat(self._fd).st_size  # bytes of complete lines
         self.lines = 0
         self._last = 0  # size of the last line
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 
 from ..core.errors import ConfigError, DiprError
+from ..io.output_files import write_atomic_with, writing
 from .config import NetworkConfig
 from .kpconv import kernel_points_checksum
 from .model import DIPRNetwork
@@ -54,7 +55,8 @@ def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dic
     """Write weights, config and plain `metadata` (epoch, dataset, metrics, ...) to `path`;
     `training_state` (optimizer / scheduler state, tensors allowed) is kept for resuming. `half`
     stores the learned parameters as float16 (half the file; loading casts them back to float32;
-    buffers such as the kernel points stay float32)."""
+    buffers such as the kernel points stay float32). The file is replaced in one step, never
+    through a link; OutputError (naming it, the previous file kept) when it cannot be written."""
     metadata = dict(metadata or {})
     _check_plain(metadata)
     if training_state is not None:
@@ -75,11 +77,9 @@ def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dic
     if training_state is not None:
         payload["training_state"] = training_state
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-    return path
+    with writing(path.parent):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    return write_atomic_with(path, lambda f: torch.save(payload, f))
 
 
 def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:

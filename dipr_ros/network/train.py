@@ -25,9 +25,10 @@ from ..core.matchers.learned import LearnedMatcher
 from ..core.pipeline import DiprPipeline
 from ..core.pyramid import Pyramid
 from ..core.refined_nodes import refine_nodes
+from ..io.output_files import LineFile, OutputError, cannot_write
 from ..sim.pairs import derive_seed
 from ..tools.datasets import PairSample
-from .checkpoint import read_checkpoint, save_checkpoint
+from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from .datasets import Augmentation, augment_pair
 from .losses import stage_loss
 from .model import DIPRNetwork
@@ -223,6 +224,7 @@ class Trainer:
         self.epoch = 0
         self.history: list[dict] = []
         self.best_rr = -1.0
+        self._saved_epoch: int | None = None  # the epoch last.pt holds
 
     # -- checkpoints -----------------------------------------------------------------------------
     def _meta(self) -> dict:
@@ -237,16 +239,28 @@ class Trainer:
         return save_checkpoint(self.out_dir / name, self.network, self._meta(), state)
 
     def resume(self, path: str | Path) -> None:
-        """Continue from a checkpoint written by `save` (weights, optimizer, schedule, history)."""
+        """Continue from a checkpoint written by `save` (weights, optimizer, schedule, history);
+        CheckpointError in one line when it holds no usable training state for this run."""
         data = read_checkpoint(path, map_location=self.device)
         state = data.get("training_state")
         if state is None:
             raise ValueError(f"{path}: holds weights only (no optimizer / schedule state); it can "
                              f"initialise a network but not resume a run")
-        self.network.load_state_dict(data["state_dict"], strict=True)
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scheduler.load_state_dict(state["scheduler"])
+        _check_training_state(path, state)
+        try:
+            self.network.load_state_dict(data["state_dict"], strict=True)
+        except (RuntimeError, KeyError) as exc:
+            raise CheckpointError(f"{path}: its weights do not fit the network being trained "
+                                  f"({_first_line(exc)}); {_SAME_RUN}") from None
+        try:
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+        except (ValueError, KeyError, TypeError, RuntimeError) as exc:
+            raise CheckpointError(f"{path}: its training_state does not fit this run's optimizer "
+                                  f"and schedule ({type(exc).__name__}: {_first_line(exc)}); "
+                                  f"{_SAME_RUN}") from None
         self.epoch = int(state["epoch"])
+        self._saved_epoch = self.epoch
         self.best_rr = float(state.get("best_rr", -1.0))
         old = data.get("metadata", {})
         self.history = list(old.get("history", []))
@@ -323,16 +337,75 @@ class Trainer:
             self.history.append(entry)
             if self.rank == 0:
                 self.log(_epoch_line(entry))
-                with open(log_path, "a") as fh:
-                    fh.write(json.dumps(entry) + "\n")
-                self.save("last.pt")
-                if val is not None and val["rr"] >= self.best_rr:
-                    self.best_rr = val["rr"]
-                    best = self.save("best.pt", with_state=False)
+                best = self._write_epoch(entry, val, log_path) or best
             if self.world > 1:
                 import torch.distributed as dist
                 dist.barrier()
         return TrainResult(self.out_dir, self.out_dir / "last.pt", best, self.history)
+
+    def _write_epoch(self, entry: dict, val: dict | None, log_path: Path) -> Path | None:
+        """The epoch's line in train_log.jsonl, last.pt and (a best validation RR) best.pt; the
+        new best.pt or None. When one cannot be written: OutputError saying what was kept (the
+        log line of an epoch whose last.pt failed is taken back, so that the two agree)."""
+        try:
+            log = LineFile(log_path, append=True)
+            try:
+                self._log_line(log, entry)
+                try:
+                    self.save("last.pt")
+                except OutputError:
+                    log.undo_last()
+                    raise
+            finally:
+                log.close()
+            self._saved_epoch = self.epoch
+            if val is not None and val["rr"] >= self.best_rr:
+                self.best_rr = val["rr"]
+                return self.save("best.pt", with_state=False)
+            return None
+        except OutputError as exc:
+            raise OutputError(f"{exc}; training stopped after epoch {self.epoch}: {self._kept()}") \
+                from None
+
+    @staticmethod
+    def _log_line(log: LineFile, entry: dict) -> None:
+        try:
+            log.write_line(json.dumps(entry))
+        except OSError as exc:
+            raise OutputError(cannot_write(log.path, exc)) from None
+
+    def _kept(self) -> str:
+        """What the output folder still holds after a failed write."""
+        if self._saved_epoch is None:
+            return "no checkpoint of this run was written"
+        return (f"{self.out_dir / 'last.pt'} and train_log.jsonl hold epoch {self._saved_epoch} "
+                f"(continue with --resume)")
+
+
+_SAME_RUN = "resume with the --preset, --network and --set options the run was started with"
+_STATE_KEYS = {"optimizer": dict, "scheduler": dict, "epoch": int}
+
+
+def _check_training_state(path, state) -> None:
+    """CheckpointError naming the key when `state` is not the training state `save` writes."""
+    expected = (f"the {', '.join(repr(k) for k in _STATE_KEYS)} that dipr_train writes into "
+                f"last.pt")
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: training_state is {type(state).__name__}, expected a "
+                              f"mapping of {expected}")
+    for key, typ in _STATE_KEYS.items():
+        if key not in state:
+            raise CheckpointError(f"{path}: training_state lacks '{key}' (expected {expected}); "
+                                  f"it cannot resume a run")
+        if isinstance(state[key], bool) or not isinstance(state[key], typ):
+            raise CheckpointError(f"{path}: training_state '{key}' is "
+                                  f"{type(state[key]).__name__}, expected {typ.__name__} "
+                                  f"(as dipr_train writes into last.pt)")
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0].strip() if lines else type(exc).__name__
 
 
 def _epoch_line(e: dict) -> str:

@@ -100,11 +100,11 @@ def main(argv: list[str] | None = None) -> int:
         ov = overrides_from_switches(max_iterations=args.max_iterations,
                                      no_classifier=args.no_classifier, refine=args.refine)
         report = run_drive(args.scans, args.seed, args.preset, ov, args.step, args.speed)
+        if args.json:
+            write_json(args.json, report)
     except DiprError as exc:
         print(f"dipr_demo: error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        write_json(args.json, report)
     return 0
 
 

@@ -126,12 +126,12 @@ def main(argv: list[str] | None = None) -> int:
             ov["matcher.weights"] = args.weights
         samples = [s for spec in args.pairs for s in read_samples(spec)]
         report = evaluate_samples(samples, args.preset, ov, args.repeat)
+        print(format_table(report))
+        if args.json:
+            write_json(args.json, report)
     except (DiprError, ValueError, OSError) as exc:
         print(f"dipr_eval: error: {exc}", file=sys.stderr)
         return 2
-    print(format_table(report))
-    if args.json:
-        write_json(args.json, report)
     return 0
 
 

@@ -11,10 +11,13 @@ from pathlib import Path
 
 
 def write_json(path: str | Path, data, announce: bool = True) -> Path:
-    """Write `data` as indented JSON (creating parent folders) and say where."""
+    """Write `data` as indented JSON (creating parent folders, replacing the file in one step,
+    never through a link; OutputError naming it when that fails) and say where."""
+    # imported here: benchmark workers import this module and must not load torch with it
+    from ..io.output_files import OutputFolder, write_atomic
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1))
+    OutputFolder(path.parent).create()
+    write_atomic(path, json.dumps(data, indent=1))
     if announce:
         print(f"wrote {path}")
     return path
