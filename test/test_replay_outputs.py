@@ -20,6 +20,7 @@ from dipr_ros.io import trajectory as traj
 from dipr_ros.io.output_files import LineFile
 from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import replay
+from test_output_files import victim  # noqa: F401 (fixture)
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 FAST = ["--max-iterations", "0", "--no-progress", "--no-plot"]
@@ -36,13 +37,6 @@ def _run(argv, capsys):
     rc = replay.main([str(a) for a in argv] + FAST)
     cap = capsys.readouterr()
     return rc, cap.out, cap.err
-
-
-@pytest.fixture
-def victim(tmp_path):
-    path = tmp_path / "outside.txt"
-    path.write_text("keep me")
-    return path
 
 
 def test_old_temporary_names_planted_as_links_are_not_written_through(bag, tmp_path, victim,

@@ -287,11 +287,15 @@ class Replay:
         if hook is not None:
             hook(index, row)
 
-    def _consecutive(self, m, index: int, job) -> None:
+    def _process(self, job):
+        """(the frontend's outcome of `job`, the pipeline's Result or None when none ran)."""
         self.counts["jobs"] += 1
         self.recorder.last = None
         out = self.frontend.process(job)
-        res = self.recorder.last
+        return out, self.recorder.last
+
+    def _consecutive(self, m, index: int, job) -> None:
+        out, res = self._process(job)
         stamp = stamp_to_ns(job.msg.header.stamp) or m.timestamp
         if res is None and out.transform is None:  # undecodable / unusable scan
             self._bad_cloud(m, index, stamp, job.frame_id, out.diagnosis)
@@ -318,10 +322,7 @@ class Replay:
         job = Job("pair", s_msg, s_job.stamp, s_job.stamp_str, s_job.frame_id, target_msg=t_msg,
                   target_stamp=t_job.stamp, target_stamp_str=t_job.stamp_str,
                   target_frame_id=t_job.frame_id)
-        self.counts["jobs"] += 1
-        self.recorder.last = None
-        out = self.frontend.process(job)
-        res = self.recorder.last
+        out, res = self._process(job)
         s_stamp = stamp_to_ns(s_msg.header.stamp) or s_bag_t
         t_stamp = stamp_to_ns(t_msg.header.stamp) or s_bag_t
         if res is None:
