@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dipr_ros.io import trajectory as traj
-from dipr_ros.io.output_files import LineFile, OutputError, OutputFolder, open_new, write_atomic
+from dipr_ros.io.output_files import LineFile, OutputError, OutputFolder, write_atomic
 
 
 @contextmanager
@@ -41,8 +41,6 @@ def test_links_are_refused(victim, tmp_path):
     with pytest.raises(OutputError, match=f"{out}/poses_tum.txt is a symbolic link \\(to {victim}\\); "
                                           "refusing to write through it: remove it or choose "
                                           "another output folder"):
-        OutputFolder(out).open("poses_tum.txt")
-    with pytest.raises(OutputError, match="is a symbolic link"):
         LineFile(out / "poses_tum.txt")
     with pytest.raises(OutputError, match="is a symbolic link"):
         OutputFolder(out).refuse_links(["summary.json", "poses_tum.txt"])
@@ -98,7 +96,7 @@ def test_atomic_write_that_fails_keeps_the_previous_content(tmp_path):
         write_atomic(tmp_path / "new.json", "n" * 1000)
 
 
-def test_open_new_names_the_file(tmp_path):
+def test_a_file_that_cannot_be_created_is_named(tmp_path):
     with pytest.raises(OutputError, match=f"{tmp_path}/no/such.txt: cannot write "
                                           r"\(No such file or directory\)"):
-        open_new(tmp_path / "no" / "such.txt")
+        LineFile(tmp_path / "no" / "such.txt")

@@ -80,7 +80,7 @@ def _fail_line_after(monkeypatch, file_name: str, lines: int, error: OSError) ->
 
 def test_disk_full_while_writing_poses(bag, tmp_path, capsys, monkeypatch):
     """The third pose cannot be written: exit 2 with one line; the outputs hold scans 0 and 1
-    (2 poses, 1 pair, a readable bag) and summary.json says failed."""
+    (2 poses, 1 pair, their diagnostics in a readable bag) and summary.json says failed."""
     _fail_line_after(monkeypatch, "poses_tum.txt", 2, OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
     out = tmp_path / "o"
     rc, stdout, err = _run([bag, "--topic", CLOUD, "--gt-topic", GT, "--out", out], capsys)
@@ -96,8 +96,9 @@ def test_disk_full_while_writing_poses(bag, tmp_path, capsys, monkeypatch):
     assert len(traj.read_tum(out / "poses_tum.txt")) == len(traj.read_kitti(out / "poses_kitti.txt")) == 2
     assert len(traj.read_tum(out / "gt_tum.txt")) == 2
     assert [json.loads(line)["index"] for line in (out / "pairs.jsonl").read_text().splitlines()] == [1]
-    with bagio.BagReader(out / "bag") as r:
-        assert not r.damaged and r.topics["/pose"].count == 2
+    with bagio.BagReader(out / "bag") as r:  # the third pose reached the bag before its TUM line
+        assert not r.damaged and r.topics["/pose"].count == 3
+        assert r.topics["/diagnostics"].count == 2
 
 
 def test_disk_full_in_the_bag_that_then_cannot_be_closed(bag, tmp_path, capsys, monkeypatch):
@@ -128,7 +129,8 @@ def test_disk_full_in_the_bag_that_then_cannot_be_closed(bag, tmp_path, capsys, 
     assert f"output failed: {out}/bag: the unfinished bag did not read back complete and has " \
            f"been removed" in s["problems"]
     assert not (out / "bag").exists()
-    assert len(traj.read_tum(out / "poses_tum.txt")) == 2
+    # scan 1's /odometry was the message that failed: its pose is in no file, scan 0's in all
+    assert len(traj.read_tum(out / "poses_tum.txt")) == s["counts"]["poses"] == 1
 
 
 def test_summary_that_does_not_fit_is_written_without_its_rows(bag, tmp_path, capsys,

@@ -45,14 +45,8 @@ def refuse_link(path: Path) -> Path:
 
 
 def no_follow(path, flags: int) -> int:
-    """An `opener` for open(): the file descriptor of `path`, never following a link there."""
+    """os.open(path, flags) that never follows a symbolic link at `path`."""
     return os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
-
-
-def open_new(path: Path, mode: str = "w", encoding: str | None = "utf-8"):
-    """open(path, mode) refusing a symbolic link at `path`; errors as OutputError."""
-    with writing(refuse_link(Path(path))):
-        return open(path, mode, encoding=None if "b" in mode else encoding, opener=no_follow)
 
 
 def write_atomic(path: str | os.PathLike, data: str | bytes) -> Path:
@@ -167,10 +161,6 @@ class LineFile:
         except OSError:
             pass
 
-    @property
-    def closed(self) -> bool:
-        return self._fd < 0
-
     def close(self) -> None:
         """Close the file (idempotent)."""
         if self._fd >= 0:
@@ -202,10 +192,6 @@ class OutputFolder:
         """OutputError for the first of `names` that is a symbolic link in the folder."""
         for name in names:
             refuse_link(self.path(name))
-
-    def open(self, name: str, mode: str = "w", encoding: str | None = "utf-8"):
-        """A file of the folder opened with `mode`, never through a link."""
-        return open_new(self.path(name), mode, encoding)
 
     def write_atomic(self, name: str, data: str | bytes) -> Path:
         """A whole file of the folder replaced in one step."""

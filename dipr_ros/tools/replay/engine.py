@@ -36,8 +36,8 @@ class _RecordingPipeline:
         self.pipeline = pipeline
         self.last: Result | None = None
 
-    def register(self, source, target) -> Result:
-        self.last = self.pipeline.register(source, target)
+    def register(self, source, target, **kwargs) -> Result:
+        self.last = self.pipeline.register(source, target, **kwargs)
         return self.last
 
     def __getattr__(self, name):

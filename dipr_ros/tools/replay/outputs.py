@@ -69,23 +69,33 @@ class ReplayOutputs:
         self.folder = OutputFolder(opts.out)
         prepare_out(self.folder, opts.overwrite)
         self.traj_writer = traj.TrajectoryWriter(*(self.folder.path(n) for n in POSE_FILES))
-        self.bag_writer = BagWriter(self.folder.path(BAG_DIR), opts.storage)
-        self.bag_writer.add_topic(opts.pose_topic, POSE_STAMPED)
-        if opts.mode == "consecutive":  # as the node: odometry in consecutive mode only
-            self.bag_writer.add_topic(opts.odom_topic, ODOMETRY)
-        self.bag_writer.add_topic(opts.diagnostics_topic, DIAGNOSTIC_ARRAY)
-        self.rows_file = LineFile(self.folder.path("pairs.jsonl"))
+        try:
+            self.bag_writer = self._open_bag(opts)
+            self.rows_file = LineFile(self.folder.path("pairs.jsonl"))
+        except BaseException:
+            self.traj_writer.close()
+            raise
         self.gt_written = False
         self.bag_failed = False  # a write to the bag failed: it is checked when closed
 
+    def _open_bag(self, opts) -> BagWriter:
+        """The output bag with register_node's topics (odometry in consecutive mode only)."""
+        writer = BagWriter(self.folder.path(BAG_DIR), opts.storage)
+        writer.add_topic(opts.pose_topic, POSE_STAMPED)
+        if opts.mode == "consecutive":
+            writer.add_topic(opts.odom_topic, ODOMETRY)
+        writer.add_topic(opts.diagnostics_topic, DIAGNOSTIC_ARRAY)
+        return writer
+
     def write_pose(self, bag_t: int, stamp: int, frame: str, child: str, T: np.ndarray,
                    twist=None) -> None:
-        """A pose as published: TUM / KITTI lines, /pose and (consecutive mode) /odometry."""
-        self.traj_writer.add(int(stamp), T)
+        """A pose as published: /pose and (consecutive mode) /odometry, then the TUM / KITTI
+        lines (which hold the poses that were written whole)."""
         self._bag_write(self.o.pose_topic, bag_t, pose_stamped(stamp, frame, T))
         if self.o.mode == "consecutive":
             lin, ang = twist if twist is not None else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             self._bag_write(self.o.odom_topic, bag_t, odometry(stamp, frame, child, T, lin, ang))
+        self.traj_writer.add(int(stamp), T)
 
     def write_diagnostics(self, bag_t: int, stamp: int, statuses: list) -> None:
         """A DiagnosticArray of (level, name, message, hardware_id, values) on /diagnostics."""
