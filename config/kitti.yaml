@@ -53,10 +53,10 @@ icp:
   convergence: 1.0e-5
 acceptance:                  # a result must pass these to be a success (calibrated: benchmarks/bench_acceptance.py)
   min_inlier_ratio: 0.0
-  min_sc_fraction: 0.0
-  min_overlap: 0.0
-  overlap_radius: 1.2
-  min_constraint: 0.0
+  min_sc_fraction: 0.055     # SC / fine points: right results >= 0.071, wrong ones <= 0.044
+  min_overlap: 0.45          # right >= 0.71, wrong <= 0.58 (a second guard)
+  overlap_radius: 1.2        # m: the fine voxel
+  min_constraint: 0.05       # right >= 0.25; a corridor 0.002, a tunnel 0.0003
 prior:                       # a predicted transform (odometry: constant velocity) restricts coarse matching
   num_correspondences: 64     # the local map refines the estimate: 64 node pairs suffice (RPE equal, 128 costs +15 %)
   node_radius: 12.0             # m: node pairs farther apart under the prediction are not matched

@@ -5,38 +5,7 @@ import threading
 import pytest
 
 from dipr_ros.ros.jobs import DropOldestQueue
-from dipr_ros.ros.worker import PipelinedWorker, prefetched
-
-
-def test_prefetched_keeps_order_and_prepares_ahead():
-    seen = []
-    ahead = threading.Event()
-
-    def prepare(x):
-        seen.append(x)
-        if x == 1:
-            ahead.set()  # item 1 is prepared while the caller still holds item 0
-        return x * 10
-
-    gen = prefetched(range(5), prepare)
-    first = next(gen)
-    assert first == 0 and ahead.wait(10.0)
-    assert list(gen) == [10, 20, 30, 40] and seen == [0, 1, 2, 3, 4]
-
-
-def test_prefetched_reraises_in_order_and_closes():
-    def prepare(x):
-        if x == 2:
-            raise ValueError("bad item 2")
-        return x
-
-    gen = prefetched(range(5), prepare)
-    assert [next(gen), next(gen)] == [0, 1]
-    with pytest.raises(ValueError, match="bad item 2"):
-        next(gen)
-    many = prefetched(range(10 ** 6), lambda x: x)
-    assert next(many) == 0
-    many.close()  # stops the producer thread
+from dipr_ros.ros.worker import PipelinedWorker
 
 
 def _worker(overlap, finish_gate=None):

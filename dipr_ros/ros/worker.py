@@ -1,58 +1,13 @@
-"""Running a front-end's two phases on two threads (ROS-free): while job k is registered, job k + 1
-is decoded and prepared (pyramid, descriptors), so that a second core shortens the period.
-
-* `prefetched(items, prepare)`: an ordered generator for offline use (dipr_replay): nothing is
-  dropped, at most `depth` prepared items wait.
-* `PipelinedWorker`: the node's worker: takes jobs from a DropOldestQueue, prepares them on one
-  thread and finishes (registers, publishes) them on another; `overlap=False` runs both phases on
-  one thread.
-"""
+"""The node's worker (ROS-free): a front-end's two phases on two threads. Jobs come from a
+DropOldestQueue; one thread decodes and prepares job k + 1 (pyramid, descriptors) while the other
+registers and publishes job k, so that a second core shortens the period; `overlap=False` runs
+both phases on one thread."""
 
 from __future__ import annotations
 
 import queue
 import threading
-from typing import Callable, Iterable, Iterator
-
-_DONE = object()
-
-
-def prefetched(items: Iterable, prepare: Callable, depth: int = 1) -> Iterator:
-    """`prepare(item)` for each item, computed one step ahead on a background thread, in order.
-
-    Exceptions raised by `items` or `prepare` are re-raised in the caller at the same position.
-    Closing the generator early stops the thread.
-    """
-    handoff: queue.Queue = queue.Queue(maxsize=max(1, depth))
-    stop = threading.Event()
-
-    def produce():
-        try:
-            for item in items:
-                if stop.is_set():
-                    return
-                _put(handoff, ("ok", prepare(item)), stop)
-        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
-            _put(handoff, ("error", exc), stop)
-        _put(handoff, ("done", _DONE), stop)
-
-    thread = threading.Thread(target=produce, name="dipr_prefetch", daemon=True)
-    thread.start()
-    try:
-        while True:
-            kind, value = handoff.get()
-            if kind == "done":
-                return
-            if kind == "error":
-                raise value
-            yield value
-    finally:
-        stop.set()
-        while thread.is_alive():  # unblock a producer waiting on a full handoff
-            try:
-                handoff.get_nowait()
-            except queue.Empty:
-                thread.join(0.05)
+from typing import Callable
 
 
 def _put(q: queue.Queue, item, stop: threading.Event) -> None:

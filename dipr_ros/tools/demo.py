@@ -17,8 +17,8 @@ from ..core.config import PRESETS
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate
 from ..core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
-from ..core.overrides import overrides_from_switches
 from ..core.pipeline import DiprPipeline
+from .pipeline_args import add_pipeline_args, overrides_from_args
 from .reporting import write_json
 
 
@@ -89,16 +89,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speed", type=float, default=10.0, help="vehicle speed in m/s")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--preset", choices=PRESETS, default="kitti")
-    p.add_argument("--max-iterations", type=int)
-    p.add_argument("--no-classifier", action="store_true")
-    p.add_argument("--refine", choices=("none", "icp"))
     p.add_argument("--json", type=Path, help="write the per-pair report here")
+    add_pipeline_args(p, ablations=False)
     args = p.parse_args(argv)
     if args.scans < 2 or args.step < 1:
         p.error("--scans must be >= 2 and --step >= 1")
     try:
-        ov = overrides_from_switches(max_iterations=args.max_iterations,
-                                     no_classifier=args.no_classifier, refine=args.refine)
+        ov = overrides_from_args(args)
         report = run_drive(args.scans, args.seed, args.preset, ov, args.step, args.speed)
         if args.json:
             write_json(args.json, report)

@@ -12,11 +12,13 @@ import numpy as np
 from ..core.config import PRESETS
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate, preset_for_benchmark
-from ..core.overrides import overrides_from_switches
 from ..core.pipeline import DiprPipeline
 from .datasets import PairSample, read_samples
+from .pipeline_args import add_pipeline_args, overrides_from_args
 from .reporting import write_json
 
+
+from ..core.overrides import overrides_from_switches  # noqa: E402 - the alias below
 
 # the former name of overrides_from_switches (register_node's settings use it)
 ablation_overrides = overrides_from_switches
@@ -102,15 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("pairs", nargs="+", help="pairs.json files (or their folders), or simulated sets "
                    "sim:lidar:N[:SEED] / sim:rgbd:N[:SEED]")
     p.add_argument("--preset", choices=PRESETS, help="preset for every pair (default: by benchmark)")
-    p.add_argument("--matcher", choices=("fpfh", "learned"), help="matcher override")
-    p.add_argument("--weights", help="checkpoint for --matcher learned (default: the one shipped for the preset)")
-    p.add_argument("--max-iterations", type=int, help="max local iterations (0-8)")
-    p.add_argument("--no-classifier", action="store_true", help="run every local stage")
-    p.add_argument("--node-selection", choices=("dbscan", "random", "average"), help="refined nodes ablation")
-    p.add_argument("--refine", choices=("none", "icp"), help="final refinement")
-    p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="torch device")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any config override, e.g. --set lgr.topk=3 (repeatable)")
+    add_pipeline_args(p)
     p.add_argument("--repeat", type=int, default=1, help="runs per pair; the median time is reported")
     p.add_argument("--json", type=Path, help="write the report here")
     return p
@@ -119,11 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        ov = overrides_from_switches(args.matcher, args.max_iterations, args.no_classifier,
-                                     args.node_selection, args.refine, args.device, args.set,
-                                     source="--set")
-        if args.weights:
-            ov["matcher.weights"] = args.weights
+        ov = overrides_from_args(args)
         samples = [s for spec in args.pairs for s in read_samples(spec)]
         report = evaluate_samples(samples, args.preset, ov, args.repeat)
         print(format_table(report))

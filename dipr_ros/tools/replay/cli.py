@@ -28,7 +28,7 @@ from pathlib import Path
 from ...core.config import PRESETS
 from ...core.errors import DiprError
 from ...core.odometry import KEYFRAME_POLICIES
-from ...core.overrides import overrides_from_switches
+from ..pipeline_args import add_pipeline_args, overrides_from_args
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
 from ...io.output_files import OutputError
@@ -59,13 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "each --topic cloud into the --target-topic cloud matched by stamp")
     p.add_argument("--preset", default=d["preset"],
                    help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default kitti)")
-    p.add_argument("--matcher", choices=("fpfh",), help="matcher override")
-    p.add_argument("--max-iterations", type=int, help="max local iterations (0-8)")
-    p.add_argument("--no-classifier", action="store_true", help="run every local stage")
-    p.add_argument("--refine", choices=("none", "icp"), help="final refinement")
-    p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="torch device")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any config override, e.g. --set lgr.topk=3 (repeatable)")
+    add_pipeline_args(p, ablations=False)
+    p.add_argument("--no-prefetch", action="store_true",
+                   help="consecutive mode: do not prepare the next scan on a second thread")
     p.add_argument("--gt-topic", help="ground truth: PoseStamped, PoseWithCovarianceStamped, "
                    "Odometry or TransformStamped (world_T_sensor); adds RRE/RTE, RR, ATE, RPE")
     p.add_argument("--gt-max-dt", type=float, default=d["gt_max_dt"],
@@ -113,8 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def options_from_args(args) -> ReplayOptions:
     """ReplayOptions of parsed command-line arguments."""
-    ov = overrides_from_switches(args.matcher, args.max_iterations, args.no_classifier, None,
-                                 args.refine, args.device, args.set, source="--set")
+    ov = overrides_from_args(args)
     out = args.out or Path.cwd() / f"dipr_replay_{args.bag.resolve().name or 'bag'}"
     progress = False if args.no_progress else (True if args.progress else None)
     return ReplayOptions(
@@ -128,7 +123,8 @@ def options_from_args(args) -> ReplayOptions:
         odom_topic=args.odom_topic, diagnostics_topic=args.diagnostics_topic,
         gt_max_dt=args.gt_max_dt, gt_max_gap=args.gt_max_gap, ate_align=args.ate_align,
         max_scans=args.max_scans,
-        progress=progress, plot=not args.no_plot, overwrite=args.overwrite)
+        progress=progress, plot=not args.no_plot, overwrite=args.overwrite,
+        prefetch=not args.no_prefetch)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -15,6 +16,7 @@ from ...core.diagnostics import LEVEL_NAMES, diagnose
 from ...core.errors import DiprError
 from ...core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from ...core.pipeline import DiprPipeline, Result
+from ...ros.jobs import Job
 from ...io.bag_messages import pose_of
 from ...io.bag_reader import BagReader
 from ...io.output_files import OutputError
@@ -26,22 +28,6 @@ from .options import ReplayOptions, check_options
 from .outputs import ReplayOutputs
 from .plot import PLOT_FILE, plot_trajectory
 from .summary import build_summary
-
-
-class _RecordingPipeline:
-    """A DiprPipeline stand-in that keeps the last Result (the frontend passes on only the
-    diagnosis, the replay also wants the Result itself)."""
-
-    def __init__(self, pipeline: DiprPipeline):
-        self.pipeline = pipeline
-        self.last: Result | None = None
-
-    def register(self, source, target, **kwargs) -> Result:
-        self.last = self.pipeline.register(source, target, **kwargs)
-        return self.last
-
-    def __getattr__(self, name):
-        return getattr(self.pipeline, name)
 
 
 def _job(msg, bag_t: int):
@@ -179,28 +165,45 @@ class Replay:
         o = self.o
         topics = [o.topic] + ([o.target_topic] if o.target_topic else []) + \
             ([o.gt_topic] if o.gt_topic else [])
-        self.recorder = _RecordingPipeline(self.pipeline)
         diag_kw = dict(min_inliers_warn=o.min_inliers_warn, late_stage_warn=o.late_stage_warn)
         if o.mode == "consecutive":
-            self.frontend = ConsecutiveFrontend(self.recorder, o.keyframe_policy,
+            self.frontend = ConsecutiveFrontend(self.pipeline, o.keyframe_policy,
                                                 o.keyframe_distance, o.keyframe_angle_deg,
                                                 o.odom_frame, o.sensor_frame, **diag_kw)
             self._kf = None  # (index, stamp ns) of the keyframe
         else:
-            self.frontend = PairFrontend(self.recorder, **diag_kw)
+            self.frontend = PairFrontend(self.pipeline, **diag_kw)
             self.matcher = PairMatcher(o.sync_slop, o.pair_policy, o.sync_buffer)
-        for m in reader.messages(topics):
-            if self._stop:
-                break
-            lo, hi = self.bag_span_ns
-            self.bag_span_ns = [m.timestamp if lo is None else min(lo, m.timestamp),
-                                m.timestamp if hi is None else max(hi, m.timestamp)]
-            if m.topic == o.gt_topic:
-                self._on_gt(reader, m)
-                continue
-            if o.max_scans and self.counts["clouds"] >= o.max_scans and m.topic == o.topic:
-                break
-            self._on_cloud(reader, m)
+        ahead = ThreadPoolExecutor(1, "dipr_prepare") if o.mode == "consecutive" and o.prefetch else None
+        pending = None  # (message, its preparation): finished once the next scan is under way
+        clouds = 0
+        try:
+            for m in reader.messages(topics):  # the bag is read on this thread only
+                if self._stop:
+                    break
+                lo, hi = self.bag_span_ns
+                self.bag_span_ns = [m.timestamp if lo is None else min(lo, m.timestamp),
+                                    m.timestamp if hi is None else max(hi, m.timestamp)]
+                if m.topic == o.gt_topic:
+                    self._on_gt(reader, m)
+                    continue
+                if o.max_scans and clouds >= o.max_scans and m.topic == o.topic:
+                    break
+                clouds += m.topic == o.topic
+                if ahead is None:
+                    self._on_cloud(reader, m)
+                    continue
+                # consecutive mode: deserialise, decode and prepare this scan on the second thread
+                # while the previous one is registered here
+                ready = ahead.submit(self._read_scan, reader, m)
+                if pending is not None:
+                    self._on_cloud(reader, *pending)
+                pending = (m, ready)
+            if pending is not None and not self._stop:
+                self._on_cloud(reader, *pending)
+        finally:
+            if ahead is not None:
+                ahead.shutdown(wait=False, cancel_futures=True)
 
     def _read_ahead_gt(self, reader) -> None:
         """After an early stop: the ground truth recorded up to gt_max_gap after the last pose
@@ -239,7 +242,17 @@ class Replay:
         elif len(self.problems) == 200:
             self.problems.append("(further problems not listed)")
 
-    def _on_cloud(self, reader, m) -> None:
+    def _read_scan(self, reader, m):
+        """A scan's prepared job (the first phase of the frontend), or the BagError reading it."""
+        if m.topic != self.o.topic:
+            return None
+        try:
+            msg = reader.deserialize(m)
+        except BagError as exc:  # never reaches the node (DDS drops such bytes)
+            return exc
+        return self.frontend.prepare(_job(msg, m.timestamp))
+
+    def _on_cloud(self, reader, m, ready=None) -> None:
         o = self.o
         is_source = m.topic == o.topic
         if is_source:
@@ -248,22 +261,27 @@ class Replay:
         else:
             self._targets += 1
             index = self._targets - 1
+        if o.mode == "consecutive":
+            prepared = ready.result() if ready is not None else self._read_scan(reader, m)
+            if isinstance(prepared, BagError):
+                self._bad_cloud(m, index, m.timestamp, "", diagnose(None, error=str(prepared)))
+            else:
+                self._consecutive(m, index, prepared)
+            self.progress.update(self.counts["clouds"], self._note())
+            return
         try:
             msg = reader.deserialize(m)
         except BagError as exc:  # never reaches the node (DDS drops such bytes)
             self._bad_cloud(m, index, m.timestamp, "", diagnose(None, error=str(exc)))
             return
         job = _job(msg, m.timestamp)
-        if o.mode == "consecutive":
-            self._consecutive(m, index, job)
-        else:
-            item = (msg, index, m.timestamp)
-            pairs = self.matcher.add_source(job.stamp, item) if is_source else \
-                self.matcher.add_target(job.stamp, item)
-            for p in pairs:
-                self._pair(p.source, p.target)
-            if is_source:
-                self._after(index, self.rows[-1] if self.rows else {})
+        item = (msg, index, m.timestamp)
+        pairs = self.matcher.add_source(job.stamp, item) if is_source else \
+            self.matcher.add_target(job.stamp, item)
+        for p in pairs:
+            self._pair(p.source, p.target)
+        if is_source:
+            self._after(index, self.rows[-1] if self.rows else {})
         self.progress.update(self.counts["clouds"], self._note())
 
     def _bad_cloud(self, m, index: int, stamp_ns: int, frame: str, diagnosis) -> None:
@@ -288,14 +306,15 @@ class Replay:
             hook(index, row)
 
     def _process(self, job):
-        """(the frontend's outcome of `job`, the pipeline's Result or None when none ran)."""
+        """(the frontend's outcome of `job` (a Job or a PreparedJob), the pipeline's Result or None
+        when none ran)."""
         self.counts["jobs"] += 1
-        self.recorder.last = None
-        out = self.frontend.process(job)
-        return out, self.recorder.last
+        out = self.frontend.process(job) if isinstance(job, Job) else self.frontend.finish(job)
+        return out, out.result
 
-    def _consecutive(self, m, index: int, job) -> None:
-        out, res = self._process(job)
+    def _consecutive(self, m, index: int, prepared) -> None:
+        job = prepared.job
+        out, res = self._process(prepared)
         stamp = stamp_to_ns(job.msg.header.stamp) or m.timestamp
         if res is None and out.transform is None:  # undecodable / unusable scan
             self._bad_cloud(m, index, stamp, job.frame_id, out.diagnosis)
@@ -315,7 +334,6 @@ class Replay:
         self._after(index, row or {"index": index, "stamp": stamp / 1e9, "first": True})
 
     def _pair(self, src: tuple, tgt: tuple) -> None:
-        from ...ros.jobs import Job
         s_msg, s_index, s_bag_t = src
         t_msg, t_index, _ = tgt
         s_job, t_job = _job(s_msg, s_bag_t), _job(t_msg, s_bag_t)

@@ -50,6 +50,7 @@ class ReplayOptions:
     progress: bool | None = None  # None: when stderr is a terminal
     plot: bool = True
     overwrite: bool = False
+    prefetch: bool = True  # consecutive mode: read, decode and prepare the next scan on a second thread
 
 
 def check_options(o: ReplayOptions) -> None:
