@@ -1,0 +1,171 @@
+"""dipr_ros.core.covariance: the registration covariance against Monte-Carlo fits, its
+composition and frame changes (exact adjoint identities), the ROS convention."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from dipr_ros.core import covariance as cov
+
+SIGMA = 0.02  # m, correspondence noise of the Monte-Carlo fits
+
+
+def _V(phi) -> np.ndarray:
+    """SE(3) left Jacobian of rotation vector phi: Exp((rho, phi)) has translation V rho."""
+    th, K = np.linalg.norm(phi), cov.skew(phi)
+    if th < 1e-9:
+        return np.eye(3) + K / 2
+    return np.eye(3) + (1 - np.cos(th)) / th**2 * K + (th - np.sin(th)) / th**3 * K @ K
+
+
+def _exp(xi) -> np.ndarray:
+    """SE(3) exponential of (translation, rotation) xi."""
+    return _transform(xi[3:], _V(xi[3:]) @ xi[:3])
+
+
+def _log(T) -> np.ndarray:
+    phi = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    return np.concatenate([np.linalg.solve(_V(phi), T[:3, 3]), phi])
+
+
+def _transform(rotvec, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _kabsch(p, q) -> np.ndarray:
+    """Least-squares T with q ~ T p (an independent reference fit)."""
+    pc, qc = p.mean(0), q.mean(0)
+    U, _, Vt = np.linalg.svd((p - pc).T @ (q - qc))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return _transform(Rotation.from_matrix(R).as_rotvec(), qc - R @ pc)
+
+
+def _corr(p, q):
+    return {"source": p.astype(np.float32), "target": q.astype(np.float32),
+            "inliers": np.ones(len(p), bool), "scores": np.ones(len(p), np.float32)}
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    """400 fits of 150 noisy correspondences of an off-centre cloud: (T_true, fits, predicted)."""
+    rng = np.random.default_rng(0)
+    p = rng.uniform([15.0, -5.0, -1.0], [25.0, 5.0, 3.0], size=(150, 3))
+    T = _transform([0.05, -0.02, 0.6], [3.0, -1.0, 0.2])
+    fits, predicted = [], []
+    for _ in range(400):
+        q = p @ T[:3, :3].T + T[:3, 3] + rng.normal(scale=SIGMA, size=p.shape)
+        T_hat = _kabsch(p, q)
+        fits.append(T_hat)
+        predicted.append(cov.registration_covariance(T_hat, _corr(p, q)))
+    return T, fits, np.mean(predicted, axis=0)
+
+
+def _close(empirical, predicted, tol):
+    """Relative Frobenius distance of the correlation-scaled matrices (and the diagonals)."""
+    d = np.sqrt(np.diag(predicted))
+    rel = np.linalg.norm((empirical - predicted) / np.outer(d, d)) / 6.0
+    ratio = np.diag(empirical) / np.diag(predicted)
+    return rel < tol and np.all(np.abs(ratio - 1.0) < 0.25), (rel, ratio)
+
+
+def test_registration_covariance_matches_the_spread_of_fits(monte_carlo):
+    T, fits, predicted = monte_carlo
+    errors = np.array([_log(T_hat @ np.linalg.inv(T)) for T_hat in fits])  # left perturbations
+    ok, why = _close(np.cov(errors.T), predicted, 0.1)
+    assert ok, why
+
+
+def test_ros_convention_is_position_and_orientation_error(monte_carlo):
+    T, fits, predicted = monte_carlo
+    errors = np.array([np.concatenate([T_hat[:3, 3] - T[:3, 3], Rotation.from_matrix(
+        T_hat[:3, :3] @ T[:3, :3].T).as_rotvec()]) for T_hat in fits])
+    ros = cov.ros_pose_covariance(predicted, T)
+    ok, why = _close(np.cov(errors.T), ros, 0.1)
+    assert ok, why
+    # the pose is away from the origin, so a rotation about the origin also moves it: the two
+    # conventions differ
+    assert np.max(np.abs(np.diag(predicted)[:3] / np.diag(ros)[:3] - 1)) > 0.2
+
+
+def test_noise_floor_and_too_few_inliers():
+    p = np.random.default_rng(1).uniform(-5, 5, size=(50, 3))
+    exact = cov.registration_covariance(np.eye(4), _corr(p, p))
+    assert np.all(np.diag(exact) > 0)  # MIN_SIGMA_M, never "perfect"
+    assert np.sqrt(exact[0, 0]) == pytest.approx(cov.MIN_SIGMA_M / np.sqrt(50), rel=0.05)
+    c = _corr(p, p)
+    c["inliers"][2:] = False
+    np.testing.assert_array_equal(cov.registration_covariance(np.eye(4), c), cov.unknown())
+
+
+def test_points_on_a_line_leave_the_rotation_about_it_unknown():
+    x = np.linspace(-10, 10, 40)
+    p = np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1)
+    q = p + np.random.default_rng(2).normal(scale=SIGMA, size=p.shape)
+    c = cov.registration_covariance(np.eye(4), _corr(p, q))
+    var = np.diag(c)
+    assert var[3] == pytest.approx(cov.UNKNOWN_VARIANCE)  # rotation about x: no information
+    assert np.all(var[[0, 1, 2, 4, 5]] < 1e-3)
+
+
+def test_adjoint_identity():
+    rng = np.random.default_rng(3)
+    E = _transform(rng.normal(size=3), rng.normal(size=3) * 2)
+    xi = rng.normal(size=6) * 0.1
+    np.testing.assert_allclose(_exp(cov.adjoint(E) @ xi), E @ _exp(xi) @ np.linalg.inv(E),
+                               atol=1e-10)
+
+
+def test_compose_against_sampled_poses():
+    rng = np.random.default_rng(4)
+    A, B = _transform([0.1, 0.2, 1.0], [5.0, 2.0, 0.5]), _transform([0.0, 0.1, -0.4], [2.0, 0.0, 1.0])
+    La, Lb = np.diag([3e-3, 2e-3, 1e-3, 2e-3, 1e-3, 3e-3]), np.diag([1e-3, 3e-3, 2e-3, 1e-3, 2e-3, 1e-3])
+    errors = []
+    for _ in range(3000):
+        A2, B2 = _exp(La @ rng.normal(size=6)) @ A, _exp(Lb @ rng.normal(size=6)) @ B
+        errors.append(_log(A2 @ B2 @ np.linalg.inv(A @ B)))
+    predicted = cov.compose(La @ La, A, Lb @ Lb)
+    ok, why = _close(np.cov(np.array(errors).T), predicted, 0.08)
+    assert ok, why
+
+
+def test_change_frame_and_body_covariance():
+    rng = np.random.default_rng(5)
+    E, T = _transform([0.0, 0.3, 0.2], [0.5, 0.0, 1.8]), _transform([0.1, 0.0, 0.4], [4.0, 1.0, 0.0])
+    L = np.diag([2e-2, 1e-2, 3e-2, 1e-2, 2e-2, 1e-2])
+    xis = [L @ rng.normal(size=6) for _ in range(2000)]
+    base = [_log(E @ _exp(xi) @ T @ np.linalg.inv(E) @ np.linalg.inv(E @ T @ np.linalg.inv(E)))
+            for xi in xis]
+    assert _close(np.cov(np.array(base).T), cov.change_frame(L @ L, E), 0.08)[0]
+    body = [_log(np.linalg.inv(T) @ _exp(xi) @ T) for xi in xis]  # T Exp(eta) = Exp(xi) T
+    assert _close(np.cov(np.array(body).T), cov.body_covariance(L @ L, T), 0.08)[0]
+
+
+def test_twist_covariance():
+    rel, c = _transform([0, 0, 0.1], [1.0, 0, 0]), np.diag([4e-4] * 3 + [1e-4] * 3)
+    np.testing.assert_allclose(cov.twist_covariance(c, rel, 0.5),
+                               cov.body_covariance(c, rel) / 0.25)
+    np.testing.assert_array_equal(cov.twist_covariance(c, rel, 0.0), cov.unknown())
+
+
+def test_odometry_covariance_grows_with_keyframes_and_resets():
+    oc = cov.OdometryCovariance()
+    step, rel_cov = _transform([0, 0, 0.05], [1.0, 0, 0]), np.diag([1e-4] * 3 + [1e-5] * 3)
+    pose, traces = np.eye(4), []
+    for _ in range(5):
+        traces.append(np.trace(oc.update(pose, rel_cov, new_keyframe=True)[:3, :3]))
+        pose = pose @ step
+    assert all(b > a for a, b in zip(traces, traces[1:]))
+    kf = oc.keyframe.copy()
+    oc.update(pose, rel_cov * 100, new_keyframe=False)  # not a keyframe: the next one builds on kf
+    np.testing.assert_array_equal(oc.keyframe, kf)
+    oc.reset()
+    np.testing.assert_array_equal(oc.keyframe, np.zeros((6, 6)))
+    sx, sr = cov.std_devs(np.diag([4.0, 9.0, 16.0, 1.0, 0.25, 0.0]))
+    np.testing.assert_allclose(sx, [2, 3, 4])
+    np.testing.assert_allclose(sr, [1, 0.5, 0])
