@@ -5,6 +5,8 @@
 # with a decimal point (1.0, not 1): ROS rejects an integer for a double parameter.
 # Read-only parameters (mode, preset, matcher, device, overrides, queue_size, pair_policy,
 # sync_buffer) need a restart; the others can be changed with `ros2 param set` and are validated.
+# QoS of every subscription and publisher but /tf: qos_overrides.<topic>.<subscription|publisher>.
+# <reliability|history|depth>, e.g. `qos_overrides./points.subscription.reliability: reliable`.
 /**:
   ros__parameters:
     mode: consecutive            # consecutive (odometry on `points`) | pair (source_points -> target_points)
@@ -25,9 +27,15 @@
     keyframe_distance: 1.0       # m
     keyframe_angle_deg: 10.0     # deg
     odom_frame: odom
+    base_frame: ""               # REP 105 base frame, e.g. base_link; "" = the sensor frame itself
     sensor_frame: ""             # "" = the cloud's header.frame_id
+    base_to_sensor: []           # when TF has no base_frame -> sensor: [x, y, z, roll, pitch, yaw]
+    tf_timeout: 1.0              # s a scan waits for base_frame -> sensor on TF (found once)
     path_max_length: 1000
-    publish_tf: true             # only when tf2_ros is importable
+    publish_tf: true             # odom -> base frame on /tf (tf2_ros, else tf2_msgs)
+    # input stamps and shutdown
+    max_stamp_gap: 1.0           # s: larger forward jumps WARN; older than the keyframe by more resets
+    shutdown_timeout: 5.0        # s: SIGINT / SIGTERM wait at most this long for the job in progress
     # diagnostics
     min_inliers_warn: 30
     late_stage_warn: 2

@@ -157,6 +157,14 @@ def test_consecutive_mode_drive(ros_context, drive):
         np.testing.assert_allclose(pose_matrix(last), pose_matrix(c.pose_by_stamp[keys[-1]][1]))
         speed = np.linalg.norm([last.twist.twist.linear.x, last.twist.twist.linear.y])
         assert speed > 0  # 5 m between scans published (not necessarily) 0.5 s apart
+        # covariances from the registrations (core.covariance), growing along the trajectory
+        pose_var = [np.diag(np.reshape(odo[k].pose.covariance, (6, 6))) for k in keys]
+        assert np.all(pose_var[0] == 0)  # the first scan is the odom origin
+        assert all(np.all(v > 0) and np.all(v < 1.0) for v in pose_var[1:]), pose_var
+        assert pose_var[-1][:3].sum() > pose_var[1][:3].sum()
+        assert np.all(np.diag(np.reshape(last.twist.covariance, (6, 6))) > 0)
+        assert {"pose_std.xyz_m", "pose_std.rpy_deg", "clock"} <= set(diags[-1][2])
+        assert diags[-1][2]["clock"] == "system_time"
         path = c.paths[-1][1]
         assert len(path.poses) == 4 and path.header.frame_id == "odom_test"
         assert [stamp_key(p.header.stamp) for p in path.poses] == keys[-4:]
@@ -183,9 +191,9 @@ def test_consecutive_mode_drive(ros_context, drive):
     assert node.last_rc == 0, node.output()
     assert "Traceback" not in node.output()
     try:
-        import tf2_ros  # noqa: F401
+        import tf2_msgs.msg  # noqa: F401
     except ImportError:  # said once, and pose / odometry / path are published anyway
-        assert node.output().count("tf2_ros is not importable") == 1, node.output()
+        assert node.output().count("neither tf2_ros nor tf2_msgs is importable") == 1, node.output()
 
 
 def test_malformed_clouds_give_errors_and_the_node_keeps_working(ros_context, drive):
@@ -216,6 +224,8 @@ def test_malformed_clouds_give_errors_and_the_node_keeps_working(ros_context, dr
         assert len(errors) == len(variants)
         assert node.alive()
     assert node.last_rc == 0
+    error_lines = [ln for ln in node.output().splitlines() if ln.startswith("[ERROR]")]
+    assert len(error_lines) == len(variants) and "truncated data" in "\n".join(error_lines)
 
 
 # -- parameters -------------------------------------------------------------------------------------
@@ -369,7 +379,8 @@ def test_signal_while_processing_exits_0(ros_context, drive, sig):
     out = node.output()
     print(f"\n{signal.Signals(sig).name}: rc {rc} after {took:.2f} s")
     assert rc == 0, out
-    assert "worker joined" in out and "Traceback" not in out, out
+    assert "Traceback" not in out, out
+    assert "worker joined" in out or "abandoned after shutdown_timeout" in out, out
 
 
 # -- make run ---------------------------------------------------------------------------------------
@@ -388,3 +399,228 @@ def test_live_demo_runs_over_dds(tmp_path):
     s = report["summary"]
     assert s["poses"] == 3 and s["success"] and s["final_error_m"] < 0.5
     assert set(s["exit_stages"]) <= {"global", "local_1", "local_2"}
+
+
+# -- parameters applied in order (issue 11) ---------------------------------------------------------
+def test_several_parameter_changes_before_a_scan_all_apply(ros_context, drive):
+    """refine icp, then other parameters before the next scan: every change reaches the worker
+    (the last one used to replace the pending pipeline)."""
+    with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
+        assert c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))],
+                                      ANSWER_TIMEOUT) is not None
+        results = c.set_parameters({"refine": "icp", "classifier_enabled": False,
+                                    "max_local_iterations": 1, "keyframe_distance": 2.0,
+                                    "min_inliers_warn": 5})
+        assert all(ok for _, ok, _ in results), results
+        got = c.wait_diag(c.publish(c.cloud(drive["scans"][1], "velodyne")), ANSWER_TIMEOUT)
+        assert got is not None, node.output()
+        values = got[2]
+        assert "time.refine_s" in values, values  # refine icp
+        assert values["stages_run"] == "2"  # no classifier, max_local_iterations 1
+    assert node.last_rc == 0
+
+
+# -- input stamps (issue 15 item 3) -----------------------------------------------------------------
+def test_stamp_problems_are_diagnosed_and_old_scans_not_integrated(ros_context, drive):
+    scans = drive["scans"]
+    with running_node(ros_context, {"keyframe_policy": "always", "max_stamp_gap": 1.0}) as (node, c):
+        now = c.now()
+        T = now.sec + now.nanosec * 1e-9
+
+        def send(k, t, frame="velodyne", first=False):
+            """(level, message, values, stamp key) of the diagnostic for this new message."""
+            msg = c.cloud(scans[k], frame, sec_to_stamp(t))
+            key = stamp_key(msg.header.stamp)
+            if first:
+                assert c.send_until_processed([("points", msg)], ANSWER_TIMEOUT), node.output()
+            else:
+                seen = len(c.diag_by_stamp.get(key, []))
+                c.publish(msg)
+                assert c.wait_until(lambda: len(c.diag_by_stamp.get(key, [])) > seen,
+                                    ANSWER_TIMEOUT), node.output()
+            _, status, values = c.diag_by_stamp[key][-1]
+            return status.level[0], status.message, values, key
+
+        level, _, v, _ = send(0, T, first=True)
+        assert level == OK and v["exit_stage"] == "none" and "latency_s" in v
+        level, _, v, k1 = send(1, T + 0.5)
+        assert level in (OK, WARN) and v["exit_stage"] != "skipped"
+        level, msg, v, k2 = send(2, T + 0.25)  # older than the keyframe (scan 1)
+        assert level == ERROR and "went backwards by 0.250 s" in msg and "not integrated" in msg
+        assert v["input_problems"] == "backwards" and v["exit_stage"] == "skipped"
+        level, msg, v, _ = send(2, T + 0.5)  # the keyframe's stamp again
+        assert level == ERROR and "repeats the keyframe's" in msg
+        level, msg, v, _ = send(2, 0.0)
+        assert level == ERROR and "stamp is zero" in msg and v["input_problems"] == "zero"
+        assert "latency_s" not in v and v["latency_unavailable"] == "the stamp is zero"
+        level, msg, v, k5 = send(2, T + 0.75, frame="")
+        assert level == WARN and "header.frame_id is empty" in msg and v["exit_stage"] != "skipped"
+        level, msg, v, k6 = send(3, T - 100.0)  # time went back: a new trajectory
+        assert level == ERROR and "odometry reset" in msg and v["scan_index"] == "0"
+        level, msg, v, k7 = send(4, T + 1000.0)  # from the future
+        assert "gap" in v["input_problems"] and "latency_s" not in v
+        assert "ahead of the node clock" in v["latency_unavailable"] and v["clock"] == "system_time"
+        assert c.wait_until(lambda: {k1, k5, k6, k7} <= set(c.pose_by_stamp), 10.0)
+        assert k2 not in c.pose_by_stamp
+        np.testing.assert_allclose(pose_matrix(c.pose_by_stamp[k6][1]), np.eye(4), atol=1e-9)
+        assert c.wait_until(lambda: stamp_key(c.paths[-1][1].header.stamp) == k7, 10.0)
+        assert len(c.paths[-1][1].poses) == 2  # the path restarted at the reset
+    assert node.last_rc == 0
+    assert "went backwards" in node.output()  # logged (throttled)
+
+
+# -- pair mode drops (issue 11) ---------------------------------------------------------------------
+def test_pair_mode_reports_every_cloud_dropped_unpaired(ros_context, drive):
+    params = {"mode": "pair", "sync_slop": 0.05, "sync_buffer": 1}
+    with running_node(ros_context, params, PAIR_TOPICS) as (node, c):
+        now = c.now()
+        T = now.sec + now.nanosec * 1e-9
+        scan = drive["scans"][0]
+        a = c.cloud(scan, "velodyne", sec_to_stamp(T))
+        b = c.cloud(scan, "velodyne", sec_to_stamp(T + 1.0))
+        c.publish(a, "source_points")
+        got = c.send_until_processed([("source_points", b)], ANSWER_TIMEOUT,
+                                     key=stamp_key(a.header.stamp))
+        assert got is not None, node.output()
+        _, status, v = got
+        assert status.level[0] == WARN and v["exit_stage"] == "unpaired"
+        assert "dropped unpaired: no target cloud received" in status.message
+        assert v["dropped_side"] == "source" and v["stamp_gap_s"] == "none"
+        x = c.publish(c.cloud(scan, "map", sec_to_stamp(T + 1.5)), "target_points")
+        c.publish(c.cloud(scan, "map", sec_to_stamp(T + 3.0)), "target_points")
+        got = c.wait_diag(x, ANSWER_TIMEOUT)  # target x dropped: the nearest source is b
+        assert got is not None and got[1].level[0] == WARN
+        assert "target cloud" in got[1].message and "nearest source cloud 0.500 s away" in got[1].message
+        assert got[2]["stamp_gap_s"] == "0.5000" and got[2]["frame_id"] == "map"
+        pair = c.wait_diag(c.publish(c.cloud(scan, "velodyne", sec_to_stamp(T + 3.02)),
+                                     "source_points"), ANSWER_TIMEOUT)
+        assert pair is not None and pair[2]["exit_stage"] != "unpaired"
+        assert int(pair[2]["sync_drops"]) >= 2 and int(pair[2]["unpaired_drops"]) >= 2
+    assert node.last_rc == 0
+    assert "dropped unpaired" in node.output()
+
+
+# -- heartbeat (issue 11) ---------------------------------------------------------------------------
+def test_idle_node_sends_a_heartbeat_with_its_counters(ros_context, drive):
+    with running_node(ros_context) as (node, c):
+        assert c.wait_until(lambda: len(c.heartbeats) >= 3, 30.0), node.output()
+        _, status, v = c.heartbeats[-1]
+        assert status.name == c.status_name and status.level[0] == OK
+        assert v["state"] == "idle" and v["messages_received"] == "0"
+        assert {"jobs_processed", "queue_drops", "queue_depth", "input_problem_count"} <= set(v)
+        assert c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))],
+                                      ANSWER_TIMEOUT) is not None
+        n = len(c.heartbeats)
+        assert c.wait_until(lambda: len(c.heartbeats) >= n + 2, 30.0)
+        v = c.heartbeats[-1][2]
+        assert int(v["jobs_processed"]) >= 1 and "first scan" in v["last_message"]
+        gaps = np.diff([t for t, _, _ in c.heartbeats[-3:]])
+        assert np.all(gaps < 5.0), gaps  # about once a second
+    assert node.last_rc == 0
+
+
+# -- REP 105 base frame with the parameter extrinsic (issue 11) -------------------------------------
+def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
+    from dipr_ros.ros.frames import extrinsic_matrix
+    extrinsic = [1.2, 0.0, 1.8, 0.0, 0.05, 0.3]
+    E = extrinsic_matrix(extrinsic)
+    params = {"base_frame": "base_link", "base_to_sensor": extrinsic, "tf_timeout": 0.2,
+              "keyframe_policy": "always"}
+    with running_node(ros_context, params) as (node, c):
+        keys = []
+        for k in range(3):
+            msg = c.cloud(drive["scans"][k], "velodyne")
+            got = (c.send_until_processed([("points", msg)], ANSWER_TIMEOUT) if k == 0
+                   else c.wait_diag(c.publish(msg), ANSWER_TIMEOUT))
+            assert got is not None and got[1].level[0] in (OK, WARN), node.output()
+            assert got[2]["child_frame_id"] == "base_link"
+            keys.append(stamp_key(msg.header.stamp))
+        assert c.wait_until(lambda: len(c.odometry) >= 3, 10.0)
+        odo = {stamp_key(o.header.stamp): o for _, o in c.odometry}
+        for k, key in enumerate(keys):
+            assert odo[key].child_frame_id == "base_link" and odo[key].header.frame_id == "odom"
+            expected = E @ _gt(drive, k) @ inverse_transform(E)  # odom = base_link at scan 0
+            assert relative_translation_error(pose_matrix(odo[key]), expected) < 0.5
+        # another sensor frame with neither TF nor the parameter: an ERROR names what is missing
+        from rclpy.parameter import Parameter
+        empty = Parameter("base_to_sensor", Parameter.Type.DOUBLE_ARRAY, [])
+        assert all(ok for _, ok, _ in c.set_parameters({"base_to_sensor": empty}))
+        got = c.wait_diag(c.publish(c.cloud(drive["scans"][3], "lidar_2")), ANSWER_TIMEOUT)
+        assert got is not None and got[1].level[0] == ERROR
+        assert "no transform base_link -> 'lidar_2'" in got[1].message, got[1].message
+    assert node.last_rc == 0
+    assert "extrinsic base_link -> velodyne from parameter base_to_sensor" in node.output()
+
+
+# -- bounded shutdown (issue 15 item 4) -------------------------------------------------------------
+SLOW_NODE = '''
+import sys, time
+from dipr_ros.core.pipeline import DiprPipeline
+def slow_register(self, source, target, **kw):
+    print("slow registration started", flush=True)
+    time.sleep(600)
+DiprPipeline.register = slow_register
+from dipr_ros.ros.register_node import main
+sys.exit(main(["register_node"] + sys.argv[1:]))
+'''
+
+
+def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive, tmp_path):
+    import sys
+    from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
+    script = tmp_path / "slow_register_node.py"
+    script.write_text(SLOW_NODE)
+    ns = unique_namespace("slow")
+    node = NodeProcess(ns, {"shutdown_timeout": 2.0})
+    node.cmd = [sys.executable, str(script)] + node.cmd[node.cmd.index("--ros-args"):]
+    node.start()
+    client = RegistrationClient(ns, context=ros_context)
+    try:
+        assert client.wait_connected(("points",), 120.0, node=node), node.output()
+        assert client.send_until_processed([("points", client.cloud(drive["scans"][0]))],
+                                           ANSWER_TIMEOUT) is not None  # no registration yet
+        client.publish(client.cloud(drive["scans"][1]))
+        assert node.wait_for_output("slow registration started", ANSWER_TIMEOUT), node.output()
+        t = time.monotonic()
+        rc = node.stop(signal.SIGTERM, timeout=60.0)
+        took = time.monotonic() - t
+    finally:
+        client.close()
+        node.stop(signal.SIGKILL)
+    out = node.output()
+    print(f"\nSIGTERM during a 600 s job, shutdown_timeout 2 s: rc {rc} after {took:.2f} s")
+    assert rc == 0, out
+    assert took < 2.0 + 20.0, out  # the bound plus a generous margin (not 600 s)
+    assert "abandoned after shutdown_timeout = 2 s" in out and "Traceback" not in out, out
+
+
+# -- QoS overrides (issue 11) -----------------------------------------------------------------------
+def test_reliable_full_size_clouds_arrive_with_the_qos_override(ros_context):
+    """A reliable publisher of 120k-point clouds with Fast DDS defaults (no profile of ours on
+    either side): with `qos_overrides./<ns>/points.subscription.reliability: reliable` at least 9
+    of 10 arrive (best effort, measured: 0 of 10)."""
+    import os
+    import sys
+    from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")}
+    ns = unique_namespace("rel")
+    node = NodeProcess(ns, {f"qos_overrides.{ns}/points.subscription.reliability": "reliable"},
+                       env=env).start()
+    client = RegistrationClient(ns, context=ros_context)
+    try:
+        assert client.wait_until(lambda: len(client.heartbeats) > 0, 120.0), node.output()
+        pub = subprocess.run([sys.executable, str(REPO / "test" / "cloud_publisher.py"),
+                              f"{ns}/points", "--count", "10", "--points", "120000"],
+                             env=ros_env(env), capture_output=True, text=True, timeout=300,
+                             stdin=subprocess.DEVNULL)
+        assert pub.returncode == 0, pub.stdout + pub.stderr
+        n = len(client.heartbeats)
+        assert client.wait_until(lambda: len(client.heartbeats) > n + 1, 120.0)
+        received = int(client.heartbeats[-1][2]["messages_received"])
+    finally:
+        client.close()
+        rc = node.stop()
+    print(f"\nreliable 120k-point clouds, Fast DDS defaults, QoS override: {received}/10 arrived")
+    assert received >= 9, node.output()
+    assert rc == 0, node.output()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 PAIR_POLICIES = ("stamp", "latest_target")
 
@@ -25,9 +25,12 @@ class PairMatcher:
     vice versa); unmatched items wait in bounded buffers (oldest dropped, counted).
     'latest_target': every source with the newest target seen so far; a source that arrives before
     any target waits (bounded).
+    `on_drop(side, stamp, item, gap)` is called for every item dropped unpaired ("source" or
+    "target"; `gap`: seconds to the nearest stamp seen on the other side, None if none).
     """
 
-    def __init__(self, slop: float = 0.05, policy: str = "stamp", max_buffer: int = 10):
+    def __init__(self, slop: float = 0.05, policy: str = "stamp", max_buffer: int = 10,
+                 on_drop: Callable[[str, float, Any, float | None], None] | None = None):
         if policy not in PAIR_POLICIES:
             raise ValueError(f"pair_policy: {policy!r} is not one of {list(PAIR_POLICIES)}")
         if slop < 0 or max_buffer < 1:
@@ -38,12 +41,24 @@ class PairMatcher:
         self.latest_target: tuple | None = None
         self.max_buffer = max_buffer
         self.dropped = 0
+        self.on_drop = on_drop
+        self.newest = {"source": None, "target": None}  # newest stamp seen per side
 
     def _push(self, buf: deque, item: tuple) -> None:
         buf.append(item)
         while len(buf) > self.max_buffer:
-            buf.popleft()
+            stamp, dropped = buf.popleft()
             self.dropped += 1
+            if self.on_drop is not None:
+                side = "source" if buf is self.sources else "target"
+                self.on_drop(side, stamp, dropped, self.nearest_gap(side, stamp))
+
+    def nearest_gap(self, side: str, stamp: float) -> float | None:
+        """Seconds from `stamp` to the nearest stamp waiting or newest on the other side."""
+        other = self.targets if side == "source" else self.sources
+        stamps = [s for s, _ in other] + [self.newest["target" if side == "source" else "source"]]
+        gaps = [abs(s - stamp) for s in stamps if s is not None]
+        return min(gaps) if gaps else None
 
     @staticmethod
     def _take_nearest(buf: deque, stamp: float, slop: float):
@@ -60,6 +75,7 @@ class PairMatcher:
 
     def add_source(self, stamp: float, item) -> list[Pair]:
         """Offer a source; returns the pairs this completes (0 or 1)."""
+        self.newest["source"] = stamp
         if self.policy == "latest_target":
             if self.latest_target is None:
                 self._push(self.sources, (stamp, item))
@@ -73,6 +89,7 @@ class PairMatcher:
 
     def add_target(self, stamp: float, item) -> list[Pair]:
         """Offer a target; returns the pairs this completes."""
+        self.newest["target"] = stamp
         if self.policy == "latest_target":
             self.latest_target = (stamp, item)
             waiting, self.sources = list(self.sources), deque()

@@ -13,12 +13,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.diagnostics import OK, Diagnosis, diagnose
+from ..core import covariance as cov
+from ..core.diagnostics import ERROR, OK, WARN, Diagnosis, diagnose
 from ..core.errors import DiprError
 from ..core.geometry import inverse_transform
 from ..core.odometry import ScanOdometry
 from ..core.pipeline import DiprPipeline
 from ..io.pointcloud2 import CloudDecodeError, DecodedCloud, decode
+from ..io.stamps import RESET, SKIP, keyframe_rule
 from .jobs import Job
 
 
@@ -33,6 +35,8 @@ class Outcome:
     twist: tuple | None = None  # (linear (3,), angular (3,)) in the child frame, consecutive mode
     keyframe: bool = False
     timings: dict = field(default_factory=dict)  # decode_s, processing_s
+    covariance: np.ndarray | None = None  # 6x6 of transform (core.covariance "left" convention)
+    twist_covariance: np.ndarray | None = None  # 6x6 of twist, child frame
 
 
 def decode_points(msg, what: str = "") -> DecodedCloud:
@@ -100,13 +104,17 @@ class ConsecutiveFrontend(Frontend):
 
     def __init__(self, pipeline: DiprPipeline, keyframe_policy: str = "distance",
                  keyframe_distance: float = 1.0, keyframe_angle_deg: float = 10.0,
-                 odom_frame: str = "odom", sensor_frame: str = "", **kwargs):
+                 odom_frame: str = "odom", sensor_frame: str = "", max_stamp_gap: float = 0.0,
+                 **kwargs):
         super().__init__(pipeline, **kwargs)
         self.odometry = ScanOdometry(pipeline, keyframe_policy, keyframe_distance,
                                      keyframe_angle_deg)
         self.odom_frame = odom_frame
         self.sensor_frame = sensor_frame
+        self.max_stamp_gap = max_stamp_gap  # io.stamps.keyframe_rule
+        self.covariance = cov.OdometryCovariance()
         self._last: tuple | None = None  # (stamp, pose) of the last published pose
+        self._keyframe_ns: int | None = None  # the keyframe's stamp
 
     def set_pipeline(self, pipeline: DiprPipeline) -> None:
         super().set_pipeline(pipeline)
@@ -122,29 +130,54 @@ class ConsecutiveFrontend(Frontend):
     def reset(self) -> None:
         """Forget the trajectory: the next scan becomes the first keyframe at identity."""
         self.odometry.reset()
+        self.covariance.reset()
         self._last = None
+        self._keyframe_ns = None
 
     def _process(self, job: Job, timings: dict) -> Outcome:
+        child = self.sensor_frame or job.frame_id
+        rule, why = keyframe_rule(job.stamp_ns, self._keyframe_ns, self.max_stamp_gap)
+        if rule == SKIP:
+            values = {"exit_stage": "skipped", "stages_run": "0", "stop_reason": "stamp"}
+            return Outcome(job, Diagnosis(ERROR, why, values), None, self.odom_frame, child)
+        if rule == RESET:
+            self.reset()
         t = time.perf_counter()
         cloud = decode_points(job.msg)
         timings["decode_s"] = time.perf_counter() - t
         upd = self.odometry.step(cloud.points)
         extra = {"scan_index": upd.index, "keyframe": str(upd.keyframe).lower(),
                  "points.decoded": len(cloud.points), "points.invalid": cloud.num_invalid}
-        child = self.sensor_frame or job.frame_id
         if upd.result is None:  # the first scan: it defines the odom frame
             values = {"exit_stage": "none", "stages_run": "0", "stop_reason": "first_scan"}
             values.update({k: str(v) for k, v in extra.items()})
-            diag = Diagnosis(OK, "first scan: keyframe set, pose = identity", values)
+            diag = Diagnosis(WARN if rule == RESET else OK,
+                             f"{why + '; ' if rule == RESET else ''}first scan: keyframe set, "
+                             f"pose = identity", values)
         else:
             diag = self._diagnose(upd.result, extra)
         if not upd.registered:
             return Outcome(job, diag, None, self.odom_frame, child)
+        if upd.keyframe:
+            self._keyframe_ns = job.stamp_ns
         twist = None
+        dt = job.stamp - self._last[0] if self._last is not None else 0.0
         if self._last is not None:
-            twist = twist_between(self._last[1], upd.pose, job.stamp - self._last[0])
+            twist = twist_between(self._last[1], upd.pose, dt)
         self._last = (job.stamp, upd.pose)
-        return Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe)
+        out = Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe)
+        self._set_covariance(out, upd, dt)
+        return out
+
+    def _set_covariance(self, out: Outcome, upd, dt: float) -> None:
+        """The pose's and the twist's covariance (core.covariance) of a registered scan."""
+        if upd.result is None:  # the odom origin: exact; no motion seen yet
+            out.covariance, out.twist_covariance = np.zeros((6, 6)), cov.unknown()
+            return
+        rel_cov = cov.registration_covariance(upd.relative, upd.result.correspondences)
+        keyframe_pose = upd.pose @ inverse_transform(upd.relative)
+        out.covariance = self.covariance.update(keyframe_pose, rel_cov, upd.keyframe)
+        out.twist_covariance = cov.twist_covariance(rel_cov, upd.relative, dt)
 
 
 class PairFrontend(Frontend):
@@ -174,5 +207,7 @@ class PairFrontend(Frontend):
                  "points.source_decoded": len(src.points), "points.source_invalid": src.num_invalid,
                  "points.target_decoded": len(tgt.points), "points.target_invalid": tgt.num_invalid}
         diag = self._diagnose(res, extra)
-        return Outcome(job, diag, res.transform if res.success else None, job.target_frame_id,
-                       job.frame_id)
+        if not res.success:
+            return Outcome(job, diag, None, job.target_frame_id, job.frame_id)
+        return Outcome(job, diag, res.transform, job.target_frame_id, job.frame_id,
+                       covariance=cov.registration_covariance(res.transform, res.correspondences))

@@ -233,7 +233,8 @@ class RegistrationClient:
     Publishes clouds on `points` (consecutive) or `source_points` / `target_points` (pair) with
     sensor-data QoS, and collects `pose`, `odometry`, `path` and the node's /diagnostics statuses
     (filtered by status name), each with its receive time (time.monotonic()). Diagnostics and poses
-    are indexed by the input's stamp ("sec.nanosec") so that a test can wait for a given scan.
+    are indexed by the input's stamp ("sec.nanosec") so that a test can wait for a given scan;
+    the node's idle heartbeats (statuses with a `state` value) are kept apart in `heartbeats`.
     Call `rclpy.init()` first; `close()` stops the spin thread and destroys the node.
     """
 
@@ -259,6 +260,7 @@ class RegistrationClient:
         self.odometry: list = []
         self.paths: list = []
         self.diagnostics: list = []  # (t_recv, status, values)
+        self.heartbeats: list = []  # (t_recv, status, values)
         self.diag_by_stamp: dict = {}
         self.pose_by_stamp: dict = {}
         self.sent: dict = {}  # stamp key -> time.monotonic() at publish
@@ -302,6 +304,9 @@ class RegistrationClient:
                     continue
                 values = self.m.status_values(st)
                 rec = (t, st, values)
+                if "state" in values:
+                    self.heartbeats.append(rec)
+                    continue
                 self.diagnostics.append(rec)
                 self.diag_by_stamp.setdefault(values.get("stamp", ""), []).append(rec)
             self._cond.notify_all()
@@ -383,7 +388,8 @@ class RegistrationClient:
             self.node.destroy_client(cli)
 
     def set_parameters(self, values: dict, timeout: float = 10.0) -> list:
-        """Set the node's parameters one by one; [(name, successful, reason)]."""
+        """Set the node's parameters one by one (a value or an rclpy Parameter, e.g. to give
+        an empty array its type); [(name, successful, reason)]."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
         cli = self.node.create_client(SetParameters, f"{self.node_fqn}/set_parameters")
@@ -392,7 +398,8 @@ class RegistrationClient:
                 raise TimeoutError(f"{self.node_fqn}/set_parameters not available")
             out = []
             for name, value in values.items():
-                req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+                param = value if isinstance(value, Parameter) else Parameter(name, value=value)
+                req = SetParameters.Request(parameters=[param.to_parameter_msg()])
                 res = self._call(cli, req, timeout)
                 if res is None:
                     raise TimeoutError(f"set_parameters({name}) timed out")

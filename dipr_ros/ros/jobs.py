@@ -26,11 +26,18 @@ class Job:
     stamp_str: str  # the same stamp as "sec.nanosec" (exact, for matching diagnostics)
     frame_id: str
     received: float = field(default_factory=time.monotonic)  # time.monotonic() at the callback
-    input_delay: float = 0.0  # node clock at the callback - stamp (s): transport and scheduling
+    arrival_ns: int = 0  # the node clock at the callback (0: not known)
     target_msg: Any = None
     target_stamp: float | None = None
     target_stamp_str: str = ""
     target_frame_id: str = ""
+    issues: list = field(default_factory=list)  # io.stamps.StampIssue of the input message(s)
+
+    @property
+    def stamp_ns(self) -> int:
+        """The stamp as integer nanoseconds (exact, from `stamp_str`)."""
+        sec, _, nanosec = self.stamp_str.partition(".")
+        return int(sec) * 1_000_000_000 + int(nanosec or 0)
 
 
 class DropOldestQueue:

@@ -50,23 +50,27 @@ def transform_to_pose(T: np.ndarray) -> Pose:
     return p
 
 
-def pose_to_transform(pose: Pose) -> np.ndarray:
-    o, q = pose.position, pose.orientation
+def _matrix(t, q) -> np.ndarray:
+    """4x4 of a translation (x, y, z fields) and a quaternion (x, y, z, w fields)."""
     T = np.eye(4)
     T[:3, :3] = quaternion_to_rotation([q.x, q.y, q.z, q.w])
-    T[:3, 3] = [o.x, o.y, o.z]
+    T[:3, 3] = [t.x, t.y, t.z]
     return T
+
+
+def pose_to_transform(pose: Pose) -> np.ndarray:
+    return _matrix(pose.position, pose.orientation)
 
 
 def pose_stamped(T: np.ndarray, frame_id: str, stamp) -> PoseStamped:
     return PoseStamped(header=header(frame_id, stamp), pose=transform_to_pose(T))
 
 
-def odometry(T: np.ndarray, frame_id: str, child_frame_id: str, stamp, twist=None) -> Odometry:
-    """nav_msgs/Odometry: pose in `frame_id`, twist (linear, angular) in `child_frame_id`.
-
-    Covariances are left zero (not estimated).
-    """
+def odometry(T: np.ndarray, frame_id: str, child_frame_id: str, stamp, twist=None,
+             pose_covariance: np.ndarray | None = None,
+             twist_covariance: np.ndarray | None = None) -> Odometry:
+    """nav_msgs/Odometry: pose in `frame_id`, twist (linear, angular) in `child_frame_id`, with
+    6x6 covariances in the message's own convention (zero when not given)."""
     msg = Odometry(header=header(frame_id, stamp), child_frame_id=str(child_frame_id))
     msg.pose.pose = transform_to_pose(T)
     if twist is not None:
@@ -74,7 +78,17 @@ def odometry(T: np.ndarray, frame_id: str, child_frame_id: str, stamp, twist=Non
         tw = msg.twist.twist
         tw.linear.x, tw.linear.y, tw.linear.z = (float(v) for v in lin)
         tw.angular.x, tw.angular.y, tw.angular.z = (float(v) for v in ang)
+    if pose_covariance is not None:
+        msg.pose.covariance = _covariance_field(pose_covariance)
+    if twist_covariance is not None:
+        msg.twist.covariance = _covariance_field(twist_covariance)
     return msg
+
+
+def _covariance_field(cov: np.ndarray) -> np.ndarray:
+    """A float64[36] row-major field of a 6x6 matrix (symmetrised)."""
+    cov = np.asarray(cov, dtype=np.float64)
+    return ((cov + cov.T) / 2).reshape(36)
 
 
 def transform_stamped(T: np.ndarray, parent: str, child: str, stamp) -> TransformStamped:
@@ -84,6 +98,11 @@ def transform_stamped(T: np.ndarray, parent: str, child: str, stamp) -> Transfor
     tr.x, tr.y, tr.z = (float(v) for v in T[:3, 3])
     rot.x, rot.y, rot.z, rot.w = (float(v) for v in rotation_to_quaternion(T[:3, :3]))
     return msg
+
+
+def transform_to_matrix(transform) -> np.ndarray:
+    """4x4 of a geometry_msgs/Transform."""
+    return _matrix(transform.translation, transform.rotation)
 
 
 def path(poses: list, frame_id: str, stamp) -> Path:

@@ -2,11 +2,14 @@
 
 Wiring only: parameters (dipr_ros.ros.settings), subscriptions, publishers, the worker thread and
 its drop-oldest queue (dipr_ros.ros.jobs); what the worker does with a job is
-dipr_ros.ros.frontend, message conversion is dipr_ros.ros.messages, the algorithms are the core's.
+dipr_ros.ros.frontend, input stamp checks are dipr_ros.io.stamps, REP 105 frame math is
+dipr_ros.ros.frames, message conversion is dipr_ros.ros.messages, the algorithms are the core's.
+`register_node --help` imports neither rclpy's node machinery nor torch.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -18,11 +21,14 @@ usage: register_node [-h] [--ros-args ...]
 DIPR point cloud registration node (ROS 2 Jazzy).
 
   mode consecutive (default): subscribes `points` (sensor_msgs/PointCloud2), registers each scan
-    against the previous keyframe and publishes `pose` (geometry_msgs/PoseStamped, odom_frame),
-    `odometry` (nav_msgs/Odometry), `path` (nav_msgs/Path); service `~/reset` (std_srvs/Trigger).
+    against the previous keyframe and publishes odom_frame -> base_frame (REP 105) as `pose`
+    (geometry_msgs/PoseStamped), `odometry` (nav_msgs/Odometry, with covariances), `path`
+    (nav_msgs/Path) and TF; service `~/reset` (std_srvs/Trigger).
   mode pair: subscribes `source_points` and `target_points`, pairs them by stamp (sync_slop) or
     pair_policy latest_target, publishes `pose` = T_target_source (target frame, source stamp).
-  Both publish diagnostic_msgs/DiagnosticArray on /diagnostics after every scan / pair.
+  Both publish diagnostic_msgs/DiagnosticArray on /diagnostics after every scan / pair, for every
+  cloud dropped unpaired, and about once a second while idle. Every subscription and publisher
+  but /tf takes QoS overrides, e.g. -p qos_overrides./points.subscription.reliability:=reliable
 
 Parameters (-p NAME:=VALUE or --params-file FILE, see config/register_node.yaml):
 {params}
@@ -30,9 +36,12 @@ Parameters (-p NAME:=VALUE or --params-file FILE, see config/register_node.yaml)
 examples:
   ros2 run dipr_ros register_node --ros-args --params-file config/register_node.yaml \\
       -r points:=/velodyne_points
+  ros2 launch dipr_ros register_node.launch.py points_topic:=/velodyne_points base_frame:=base_link
   register_node --ros-args -p mode:=pair -p pair_policy:=latest_target \\
       -r target_points:=/map_cloud -r source_points:=/velodyne_points
 """
+
+HEARTBEAT_PERIOD_S = 1.0  # a status on /diagnostics at least this often (diagnostic_updater's)
 
 
 def usage() -> str:
@@ -53,9 +62,13 @@ try:  # the node itself needs rclpy; `register_node --help` (main) does not
     import rclpy
     from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                     SetParametersResult)
+    from rclpy.clock import Clock, ClockType
+    from rclpy.duration import Duration
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from rclpy.qos_overriding_options import QoSOverridingOptions
+    from rclpy.time import Time
     from std_srvs.srv import Trigger
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
@@ -75,66 +88,82 @@ class RegisterNode(Node):
         super().__init__(node_name, **kwargs)
         from ..core.errors import ConfigError
         from ..core.pipeline import DiprPipeline
+        from ..io.stamps import StreamChecker
         from ..io.sync import PairMatcher
         from . import frontend, messages, settings
         from .jobs import DropOldestQueue
         self._m, self._settings, self._Pipeline = messages, settings, DiprPipeline
 
-        self._values = self._declare_parameters()
+        self._values = self._declare_parameters()  # accepted (callbacks' view)
         reason = settings.validate(self._values, DiprPipeline)
         if reason:
             raise ConfigError(f"invalid parameters: {reason}")
-        v = self._values
+        v = self._applied = self._values  # applied (the worker's view)
         self.mode = v["mode"]
         pipeline = DiprPipeline(v["preset"], settings.pipeline_overrides(v))
         diag_kw = dict(min_inliers_warn=v["min_inliers_warn"], late_stage_warn=v["late_stage_warn"])
         if self.mode == "consecutive":
             self._frontend = frontend.ConsecutiveFrontend(
                 pipeline, v["keyframe_policy"], v["keyframe_distance"], v["keyframe_angle_deg"],
-                v["odom_frame"], v["sensor_frame"], **diag_kw)
+                v["odom_frame"], v["sensor_frame"], v["max_stamp_gap"], **diag_kw)
+            self._topics = ("points",)
         else:
             self._frontend = frontend.PairFrontend(pipeline, **diag_kw)
+            self._topics = ("source_points", "target_points")
         self._preset_name = pipeline.cfg.name
         self._status_name = f"dipr_ros: {self.get_fully_qualified_name().lstrip('/')}"
 
         # state shared between callbacks (executor thread) and the worker
         self._lock = threading.Lock()
-        self._pending = None  # (values, pipeline or None) for the worker to apply
+        self._pending_values = None  # the newest accepted values, for the worker to apply
+        self._pending_pipeline = None  # the newest pipeline built for them (kept until applied)
         self._reset_requested = False
         self._received = 0
         self._processed = 0
+        self._unpaired = 0
         self._queue = DropOldestQueue(v["queue_size"])
         self._path = deque(maxlen=v["path_max_length"])
         self._stop = threading.Event()
+        self._cancel = threading.Event()  # abandon the job in progress (shutdown)
+        self._busy: tuple | None = None  # (job, time.monotonic() at start) while processing
+        self._last_status = (0.0, 0, "no input yet", "")  # (monotonic, level, message, frame)
+        self._checkers = {t: StreamChecker(t, v["max_stamp_gap"]) for t in self._topics}
+        self._extrinsics: dict = {}  # sensor frame -> base_T_sensor (found once)
 
+        qos = QoSOverridingOptions.with_default_policies()
         out_qos = QoSProfile(depth=10)
-        self._pose_pub = self.create_publisher(PoseStamped, "pose", out_qos)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", out_qos)
+        self._pose_pub = self.create_publisher(PoseStamped, "pose", out_qos,
+                                               qos_overriding_options=qos)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", out_qos,
+                                               qos_overriding_options=qos)
         if self.mode == "consecutive":
-            self._odom_pub = self.create_publisher(Odometry, "odometry", out_qos)
-            self._path_pub = self.create_publisher(Path, "path", out_qos)
-            self._subs = [self.create_subscription(PointCloud2, "points", self._on_points,
-                                                   qos_profile_sensor_data)]
+            self._odom_pub = self.create_publisher(Odometry, "odometry", out_qos,
+                                                   qos_overriding_options=qos)
+            self._path_pub = self.create_publisher(Path, "path", out_qos,
+                                                   qos_overriding_options=qos)
+            callbacks = [self._on_points]
         else:
-            self._sync = PairMatcher(v["sync_slop"], v["pair_policy"], v["sync_buffer"])
-            self._subs = [
-                self.create_subscription(PointCloud2, "source_points", self._on_source,
-                                         qos_profile_sensor_data),
-                self.create_subscription(PointCloud2, "target_points", self._on_target,
-                                         qos_profile_sensor_data)]
+            self._sync = PairMatcher(v["sync_slop"], v["pair_policy"], v["sync_buffer"],
+                                     on_drop=self._on_unpaired)
+            callbacks = [self._on_source, self._on_target]
+        self._subs = [self.create_subscription(PointCloud2, t, cb, qos_profile_sensor_data,
+                                               qos_overriding_options=qos)
+                      for t, cb in zip(self._topics, callbacks)]
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
-        self._tf = None
-        self._tf_logged = False
+        self._send_tf = None
+        self._tf_buffer = None
+        self._tf_notice = False
         self._setup_tf()
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._heartbeat = self.create_timer(HEARTBEAT_PERIOD_S, self._on_heartbeat,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         self._worker = threading.Thread(target=self._work, name="dipr_worker", daemon=True)
         self._worker.start()
-        topics = (["points"] if self.mode == "consecutive" else ["source_points", "target_points"])
         self.get_logger().info(
             f"ready: mode {self.mode}, preset {self._preset_name}, matcher {v['matcher']}, "
             f"device {pipeline.device}, queue_size {v['queue_size']}; subscribed to "
-            f"{', '.join(self.resolve_topic_name(t) for t in topics)}")
+            f"{', '.join(self.resolve_topic_name(t) for t in self._topics)}")
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare_parameters(self) -> dict:
@@ -148,16 +177,23 @@ class RegisterNode(Node):
                                                              to_value=float(p.hi), step=0.0)]
             elif p.lo is not None and isinstance(p.default, int) and not isinstance(p.default, bool):
                 d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=1)]
-            default = Parameter.Type.STRING_ARRAY if p.default == [] else p.default
+            default = p.default
+            if p.default == []:
+                default = (Parameter.Type.STRING_ARRAY if p.item_type is str
+                           else Parameter.Type.DOUBLE_ARRAY)
             values[p.name] = self.declare_parameter(p.name, default, d).value
-        values["overrides"] = list(values["overrides"] or [])
+        for p in self._settings.PARAMS:
+            if isinstance(p.default, list):
+                values[p.name] = list(values[p.name] or [])
         return values
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate a change against the current values; the worker applies every accepted change
+        (merged, newest last) before its next job."""
         new = dict(self._values)
         for p in params:
             if p.name in self._settings.BY_NAME:
-                new[p.name] = list(p.value or []) if p.name == "overrides" else p.value
+                new[p.name] = list(p.value or []) if isinstance(new[p.name], list) else p.value
         changed = {k for k in new if new[k] != self._values[k]}
         built = {}
 
@@ -171,54 +207,112 @@ class RegisterNode(Node):
             return SetParametersResult(successful=False, reason=reason)
         if self.mode == "pair" and "sync_slop" in changed:
             self._sync.slop = float(new["sync_slop"])
+        for checker in self._checkers.values():
+            checker.max_gap = float(new["max_stamp_gap"])
         with self._lock:
             self._values = new
-            self._pending = (new, built.get("pipeline"))
-        if "publish_tf" in changed:
+            self._pending_values = new
+            if "pipeline" in built:
+                self._pending_pipeline = built["pipeline"]
+        if changed & {"publish_tf", "base_frame"}:
             self._setup_tf()
         if changed:
             self.get_logger().info(f"parameters changed: {sorted(changed)}")
         return SetParametersResult(successful=True)
 
     def _setup_tf(self) -> None:
-        if self.mode != "consecutive" or not self._values["publish_tf"] or self._tf is not None:
+        """The TF broadcaster (tf2_ros, else a tf2_msgs publisher) and, with a base_frame, the
+        listener that finds the base_frame -> sensor extrinsic."""
+        v = self._values
+        if self.mode != "consecutive":
             return
+        if v["publish_tf"] and self._send_tf is None:
+            self._send_tf = self._broadcaster()
+        if v["base_frame"] and self._tf_buffer is None:
+            try:
+                from tf2_ros import Buffer, TransformListener
+            except ImportError:
+                return
+            self._tf_buffer = Buffer()
+            self._tf_listener = TransformListener(self._tf_buffer, self)
+
+    def _broadcaster(self):
+        """A function that sends one TransformStamped on /tf, or None (said once)."""
         try:
             from tf2_ros import TransformBroadcaster
+            return TransformBroadcaster(self).sendTransform
         except ImportError:
-            if not self._tf_logged:
-                self._tf_logged = True
-                self.get_logger().info("tf2_ros is not importable: the odom -> sensor TF is not "
-                                       "broadcast (pose, odometry and path are published)")
-            return
-        self._tf = TransformBroadcaster(self)
+            pass
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            if not self._tf_notice:
+                self._tf_notice = True
+                self.get_logger().info("neither tf2_ros nor tf2_msgs is importable: the odom -> "
+                                       "base TF is not broadcast (pose, odometry and path are "
+                                       "published)")
+            return None
+        pub = self.create_publisher(TFMessage, "/tf", QoSProfile(depth=100))  # tf2's QoS
+        return lambda t: pub.publish(TFMessage(transforms=[t]))
 
-    # -- callbacks (never block: they only queue) ----------------------------------------------
-    def _job(self, kind: str, msg, **kw):
+    # -- callbacks (never block: they only check stamps and queue) -------------------------------
+    def _check(self, topic: str, msg) -> list:
+        """The input problems of `msg` on `topic` (logged, throttled)."""
+        from ..io.stamps import stamp_ns
+        issues = self._checkers[topic].check(stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                                             msg.header.frame_id)
+        for issue in issues:
+            self.get_logger().warning(issue.text, throttle_duration_sec=5.0)
+        return issues
+
+    def _job(self, kind: str, msg, issues: list, **kw):
         from .jobs import Job
-        stamp = self._m.stamp_to_sec(msg.header.stamp)
-        return Job(kind, msg, stamp, self._m.stamp_key(msg.header.stamp), msg.header.frame_id,
-                   input_delay=self.get_clock().now().nanoseconds * 1e-9 - stamp, **kw)
+        return Job(kind, msg, self._m.stamp_to_sec(msg.header.stamp),
+                   self._m.stamp_key(msg.header.stamp), msg.header.frame_id,
+                   arrival_ns=self.get_clock().now().nanoseconds, issues=issues, **kw)
 
     def _on_points(self, msg) -> None:
         self._received += 1
-        self._queue.put(self._job("scan", msg))
+        self._queue.put(self._job("scan", msg, self._check("points", msg)))
 
     def _on_source(self, msg) -> None:
         self._received += 1
-        for pair in self._sync.add_source(self._m.stamp_to_sec(msg.header.stamp), msg):
+        item = (msg, self._check("source_points", msg))
+        for pair in self._sync.add_source(self._m.stamp_to_sec(msg.header.stamp), item):
             self._queue_pair(pair)
 
     def _on_target(self, msg) -> None:
         self._received += 1
-        for pair in self._sync.add_target(self._m.stamp_to_sec(msg.header.stamp), msg):
+        item = (msg, self._check("target_points", msg))
+        for pair in self._sync.add_target(self._m.stamp_to_sec(msg.header.stamp), item):
             self._queue_pair(pair)
 
     def _queue_pair(self, pair) -> None:
-        self._queue.put(self._job("pair", pair.source, target_msg=pair.target,
+        (src, src_issues), (tgt, tgt_issues) = pair.source, pair.target
+        issues = src_issues + tgt_issues
+        tgt_issues.clear()  # a target's problems are reported with its first pair only
+        self._queue.put(self._job("pair", src, issues, target_msg=tgt,
                                   target_stamp=pair.target_stamp,
-                                  target_stamp_str=self._m.stamp_key(pair.target.header.stamp),
-                                  target_frame_id=pair.target.header.frame_id))
+                                  target_stamp_str=self._m.stamp_key(tgt.header.stamp),
+                                  target_frame_id=tgt.header.frame_id))
+
+    def _on_unpaired(self, side: str, stamp: float, item, gap: float | None) -> None:
+        """A WARN status (and a throttled log) for a cloud that left the pairing buffer unpaired."""
+        from ..core.diagnostics import WARN, Diagnosis
+        from ..io.stamps import with_issues
+        msg, issues = item
+        self._unpaired += 1
+        other = "target" if side == "source" else "source"
+        why = (f"nearest {other} cloud {gap:.3f} s away (sync_slop {self._sync.slop:g} s)"
+               if gap is not None else f"no {other} cloud received")
+        key = self._m.stamp_key(msg.header.stamp)
+        values = {"exit_stage": "unpaired", "stages_run": "0", "dropped_side": side,
+                  "stamp": key, "frame_id": msg.header.frame_id,
+                  "stamp_gap_s": f"{gap:.4f}" if gap is not None else "none"}
+        diag = with_issues(Diagnosis(WARN, f"{side} cloud {key} dropped unpaired: {why}", values),
+                           issues)
+        self._send_status(diag, msg.header.frame_id)
+        self.get_logger().warning(diag.message, throttle_duration_sec=5.0)
 
     def _on_reset(self, request, response):
         with self._lock:
@@ -230,24 +324,46 @@ class RegisterNode(Node):
             response.message = "pair buffers and latest target cleared"
         else:
             response.message = "odometry reset: the next scan starts a new trajectory at identity"
+        for checker in self._checkers.values():
+            checker.reset()
         response.success = True
         self.get_logger().info(response.message)
         return response
 
+    def _on_heartbeat(self) -> None:
+        """While no other status went out for a period: the node's state and counters."""
+        from ..core.diagnostics import Diagnosis
+        t_last, level, message, frame = self._last_status
+        if time.monotonic() - t_last < 0.9 * HEARTBEAT_PERIOD_S:
+            return
+        busy = self._busy
+        if busy is None:
+            state = f"idle ({self._processed} jobs processed)"
+        else:
+            state = f"busy: registering {busy[0].stamp_str} for {time.monotonic() - busy[1]:.1f} s"
+        values = {"state": "busy" if busy else "idle", "last_level": str(level),
+                  "last_message": message}
+        self._send_status(Diagnosis(level, f"{state}; last: {message}", values), frame,
+                          heartbeat=True)
+
     # -- worker ----------------------------------------------------------------------------------
     def _apply_pending(self) -> None:
         with self._lock:
-            pending, self._pending = self._pending, None
+            v, self._pending_values = self._pending_values, None
+            pipeline, self._pending_pipeline = self._pending_pipeline, None
             reset, self._reset_requested = self._reset_requested, False
         fe = self._frontend
-        if pending is not None:
-            v, pipeline = pending
-            if pipeline is not None:
-                fe.set_pipeline(pipeline)
+        if pipeline is not None:
+            fe.set_pipeline(pipeline)
+        if v is not None:
+            if any(v[k] != self._applied[k] for k in ("base_frame", "base_to_sensor")):
+                self._extrinsics.clear()
+            self._applied = v
             fe.min_inliers_warn, fe.late_stage_warn = v["min_inliers_warn"], v["late_stage_warn"]
             if self.mode == "consecutive":
                 fe.configure(v["keyframe_policy"], v["keyframe_distance"], v["keyframe_angle_deg"])
                 fe.odom_frame, fe.sensor_frame = v["odom_frame"], v["sensor_frame"]
+                fe.max_stamp_gap = v["max_stamp_gap"]
                 if self._path.maxlen != v["path_max_length"]:
                     self._path = deque(self._path, maxlen=v["path_max_length"])
         if reset and self.mode == "consecutive":
@@ -262,7 +378,11 @@ class RegisterNode(Node):
             depth = len(self._queue)
             wait_s = time.monotonic() - job.received
             self._apply_pending()
+            self._busy = (job, time.monotonic())
             outcome = self._frontend.process(job)
+            self._busy = None
+            if self._stop.is_set():
+                break  # shutting down: nothing more is published
             self._processed += 1
             try:
                 self._publish(outcome, wait_s, depth)
@@ -272,47 +392,160 @@ class RegisterNode(Node):
                 self.get_logger().error(f"publishing failed: {type(exc).__name__}: {exc}")
 
     def _publish(self, outcome, wait_s: float, depth: int) -> None:
-        m, job, v = self._m, outcome.job, self._values
-        stamp = job.msg.header.stamp
+        from ..core.diagnostics import ERROR, Diagnosis
+        from ..io.stamps import with_issues
+        job = outcome.job
+        values = {}
+        problem = ""
         if outcome.transform is not None:
-            pose = m.pose_stamped(outcome.transform, outcome.frame_id, stamp)
-            self._pose_pub.publish(pose)
             if self.mode == "consecutive":
-                self._odom_pub.publish(m.odometry(outcome.transform, outcome.frame_id,
-                                                  outcome.child_frame_id, stamp, outcome.twist))
-                self._path.append(pose)
-                self._path_pub.publish(m.path(list(self._path), outcome.frame_id, stamp))
-                if self._tf is not None and v["publish_tf"]:
-                    self._tf.sendTransform(m.transform_stamped(
-                        outcome.transform, outcome.frame_id, outcome.child_frame_id, stamp))
-        now = self.get_clock().now().nanoseconds * 1e-9
-        diag = outcome.diagnosis
-        values = diag.values
+                problem = self._publish_odometry(outcome, values)
+            else:
+                self._pose_pub.publish(self._m.pose_stamped(outcome.transform, outcome.frame_id,
+                                                            job.msg.header.stamp))
+                self._std_values(values, outcome.covariance, outcome.transform)
+        diag = with_issues(outcome.diagnosis, job.issues)
+        if problem:
+            diag = Diagnosis(ERROR, f"{problem}; {diag.message}", diag.values)
+        diag.values.update(values)
+        diag.values.update(self._timing_values(outcome, wait_s, depth))
+        if self.mode == "pair":
+            diag.values["sync_drops"] = str(self._sync.dropped)
+        self._send_status(diag, job.frame_id)
+        if diag.level >= ERROR:
+            self.get_logger().error(f"{job.frame_id} @ {job.stamp_str}: {diag.message}")
+
+    def _publish_odometry(self, outcome, values: dict) -> str:
+        """Pose, odometry, path and TF of odom -> base frame; or why they cannot be published."""
+        from ..core.covariance import ros_pose_covariance
+        from . import frames
+        m, v, stamp = self._m, self._applied, outcome.job.msg.header.stamp
+        sensor = outcome.child_frame_id
+        E, problem = self._extrinsic(sensor)
+        if E is None:
+            return problem
+        child = v["base_frame"] or sensor
+        T = frames.base_pose(outcome.transform, E)
+        pose_cov = frames.base_covariance(outcome.covariance, E)
+        pose = m.pose_stamped(T, outcome.frame_id, stamp)
+        self._pose_pub.publish(pose)
+        self._odom_pub.publish(m.odometry(
+            T, outcome.frame_id, child, stamp, frames.base_twist(outcome.twist, E),
+            None if pose_cov is None else ros_pose_covariance(pose_cov, T),
+            frames.base_covariance(outcome.twist_covariance, E)))
+        if outcome.diagnosis.values.get("scan_index") == "0":
+            self._path.clear()  # a new trajectory (first scan, ~/reset, time went back)
+        self._path.append(pose)
+        self._path_pub.publish(m.path(list(self._path), outcome.frame_id, stamp))
+        if self._send_tf is not None and v["publish_tf"] and child:
+            self._send_tf(m.transform_stamped(T, outcome.frame_id, child, stamp))
+        values["child_frame_id"] = child
+        self._std_values(values, pose_cov, T)
+        return ""
+
+    def _extrinsic(self, sensor: str):
+        """(base_T_sensor, '') for clouds in frame `sensor`: identity without a base_frame, else
+        from TF (waiting up to tf_timeout) or base_to_sensor, found once; (None, why) if neither."""
+        import numpy as np
+        from . import frames
+        v = self._applied
+        base = v["base_frame"]
+        if not base or base == sensor:
+            return np.eye(4), ""
+        if sensor in self._extrinsics:
+            return self._extrinsics[sensor], ""
+        E, why = self._lookup(base, sensor)
+        source = "TF"
+        if E is None and v["base_to_sensor"]:
+            E, source = frames.extrinsic_matrix(v["base_to_sensor"]), "parameter base_to_sensor"
+        if E is None:
+            return None, (f"pose not published: no transform {base} -> {sensor!r} ({why}); "
+                          f"publish it on TF (e.g. a static transform) or set base_to_sensor")
+        self._extrinsics[sensor] = E
+        self.get_logger().info(f"extrinsic {base} -> {sensor} from {source}: translation "
+                               f"{np.round(E[:3, 3], 4).tolist()} m")
+        return E, ""
+
+    def _lookup(self, base: str, sensor: str):
+        """(base_T_sensor from TF, '') or (None, why not)."""
+        if self._tf_buffer is None:
+            return None, "tf2_ros is not importable"
+        if not sensor:
+            return None, "the cloud has no frame_id"
+        timeout = float(self._applied["tf_timeout"])
+        if not self._tf_buffer.can_transform(base, sensor, Time(), Duration(seconds=timeout)):
+            return None, f"not on TF within tf_timeout = {timeout:g} s"
+        t = self._tf_buffer.lookup_transform(base, sensor, Time())
+        return self._m.transform_to_matrix(t.transform), ""
+
+    @staticmethod
+    def _std_values(values: dict, cov, T) -> None:
+        """The pose's standard deviations (core.covariance model) as diagnostic values."""
+        import numpy as np
+        from ..core.covariance import ros_pose_covariance, std_devs
+        if cov is None:
+            return
+        st, sr = std_devs(ros_pose_covariance(cov, T))
+        values["pose_std.xyz_m"] = " ".join(f"{x:.4f}" for x in st)
+        values["pose_std.rpy_deg"] = " ".join(f"{x:.3f}" for x in np.degrees(sr))
+
+    def _timing_values(self, outcome, wait_s: float, depth: int) -> dict:
+        """Latency (when meaningful, with its clock) and the per-job times."""
+        from ..io.stamps import delay
+        job = outcome.job
+        values = {"stamp": job.stamp_str, "frame_id": job.frame_id, "clock": self._clock_name()}
+        for key, now_ns in (("latency", self.get_clock().now().nanoseconds),
+                            ("input_delay", job.arrival_ns)):
+            d, why = delay(now_ns, job.stamp_ns)
+            values[f"{key}_s" if d is not None else f"{key}_unavailable"] = \
+                f"{d:.4f}" if d is not None else why
         values.update({
-            "mode": self.mode, "preset": self._preset_name, "matcher": v["matcher"],
-            "stamp": job.stamp_str, "frame_id": job.frame_id,
-            "latency_s": f"{now - job.stamp:.4f}",
-            "input_delay_s": f"{job.input_delay:.4f}",
             "queue_wait_s": f"{wait_s:.4f}",
             "decode_s": f"{outcome.timings.get('decode_s', 0.0):.4f}",
-            "processing_s": f"{outcome.timings.get('processing_s', 0.0):.4f}",
-            "queue_drops": str(self._queue.dropped), "queue_depth": str(depth),
-            "queue_size": str(self._queue.maxsize),
-            "messages_received": str(self._received), "jobs_queued": str(self._queue.put_count),
-            "jobs_processed": str(self._processed)})
-        if self.mode == "pair":
-            values["sync_drops"] = str(self._sync.dropped)
-        status = m.diagnostic_status(diag, self._status_name, job.frame_id)
-        self._diag_pub.publish(m.diagnostic_array([status], self.get_clock().now().to_msg()))
-        if diag.level >= 2:
-            self.get_logger().warning(f"{job.frame_id} @ {job.stamp_str}: {diag.message}")
+            "processing_s": f"{outcome.timings.get('processing_s', 0.0):.4f}"})
+        return values
 
-    def stop(self, timeout: float = 60.0) -> bool:
-        """Stop and join the worker (after the job in progress); True when it has ended."""
+    def _clock_name(self) -> str:
+        """The clock of the node's times (latency_s, input_delay_s, header stamps)."""
+        return "sim_time" if self.get_clock().ros_time_is_active else "system_time"
+
+    def _counters(self) -> dict:
+        values = {"mode": self.mode, "preset": self._preset_name,
+                  "matcher": self._values["matcher"],
+                  "queue_drops": str(self._queue.dropped), "queue_depth": str(len(self._queue)),
+                  "queue_size": str(self._queue.maxsize),
+                  "messages_received": str(self._received),
+                  "jobs_queued": str(self._queue.put_count), "jobs_processed": str(self._processed),
+                  "input_problem_count": str(sum(sum(c.counts.values())
+                                                 for c in self._checkers.values()))}
+        if self.mode == "pair":
+            values.update({"sync_drops": str(self._sync.dropped),
+                           "unpaired_drops": str(self._unpaired)})
+        return values
+
+    def _send_status(self, diag, frame_id: str, heartbeat: bool = False) -> None:
+        """Publish `diag` (with the node's counters) as this node's status on /diagnostics."""
+        values = dict(self._counters(), **diag.values)
+        diag.values = values
+        status = self._m.diagnostic_status(diag, self._status_name, frame_id)
+        self._diag_pub.publish(self._m.diagnostic_array([status], self.get_clock().now().to_msg()))
+        if not heartbeat:
+            self._last_status = (time.monotonic(), diag.level, diag.message, frame_id)
+        else:
+            self._last_status = (time.monotonic(),) + self._last_status[1:]
+
+    def stop(self, timeout: float) -> bool:
+        """Stop the worker: it abandons the job in progress (between pipeline stages where the
+        pipeline supports it) and is joined for up to `timeout` s; True when it has ended."""
         self._stop.set()
+        self._cancel.set()
         self._queue.close()
         self._worker.join(timeout)
         return not self._worker.is_alive()
+
+    @property
+    def shutdown_timeout(self) -> float:
+        return float(self._values["shutdown_timeout"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -366,14 +599,19 @@ def main(argv: list[str] | None = None) -> int:
     except ExternalShutdownException:
         pass
     finally:
-        joined = node.stop()
+        joined = node.stop(node.shutdown_timeout)
         why = signal.Signals(received[0]).name if received else "shutdown"
-        print(f"register_node: {why}: "
-              f"{'worker joined' if joined else 'the worker did not stop within 60 s'}; "
+        worker = ("worker joined" if joined else f"the job in progress was abandoned after "
+                  f"shutdown_timeout = {node.shutdown_timeout:g} s")
+        print(f"register_node: {why}: {worker}; {node._received} messages received, "
               f"{node._processed} jobs processed, {node._queue.dropped} dropped", file=sys.stderr)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+    if not joined:  # the worker (a daemon) is still computing: leave without waiting for it
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0
 
 

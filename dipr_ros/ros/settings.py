@@ -3,35 +3,42 @@ and their validation. ROS-free: the node turns each `Param` into a ParameterDesc
 
 Validation happens twice: at start (every value) and on every set (the changed values merged
 with the current ones); both return a reason instead of raising so that the node can say why.
+
+Importing this module does not import torch (`register_node --help` prints the table).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 from ..core.config import PRESETS
 from ..core.errors import DiprError
-from ..core.odometry import KEYFRAME_POLICIES
 from ..io.sync import PAIR_POLICIES
 
 MODES = ("consecutive", "pair")
 MATCHERS = ("fpfh", "learned")
 DEVICES = ("cpu", "cuda", "auto")
 REFINES = ("none", "icp")
+# = dipr_ros.core.odometry.KEYFRAME_POLICIES (test_ros_settings checks), repeated here because
+# that module imports torch
+KEYFRAME_POLICIES = ("distance", "angle", "always")
+EXTRINSIC_LENGTHS = {6: "x, y, z, roll, pitch, yaw (m, rad)", 7: "x, y, z, qx, qy, qz, qw"}
 
 
 @dataclass(frozen=True)
 class Param:
     """One declared parameter."""
     name: str
-    default: Any  # its type is the parameter's type; a list of str means STRING_ARRAY
+    default: Any  # its type is the parameter's type; a list is an array of `item_type`
     description: str
     lo: float | None = None  # inclusive range (IntegerRange / FloatingPointRange)
     hi: float | None = None
     choices: tuple | None = None  # allowed strings (checked by the set-parameters callback)
     read_only: bool = False  # a change needs a restart
     pipeline: bool = False  # a change rebuilds the DiprPipeline
+    item_type: type = str  # arrays: str (STRING_ARRAY) or float (DOUBLE_ARRAY)
 
 
 PARAMS: tuple[Param, ...] = (
@@ -67,12 +74,23 @@ PARAMS: tuple[Param, ...] = (
     Param("keyframe_distance", 1.0, "consecutive mode: keyframe distance (m)", lo=0.0, hi=1000.0),
     Param("keyframe_angle_deg", 10.0, "consecutive mode: keyframe angle (deg)", lo=0.0, hi=180.0),
     Param("odom_frame", "odom", "consecutive mode: frame_id of pose / odometry / path / TF"),
-    Param("sensor_frame", "", "consecutive mode: child frame of odometry and TF ('' = the "
-          "cloud's header.frame_id)"),
+    Param("base_frame", "", "consecutive mode: the robot's base frame (REP 105): pose, odometry "
+          "and TF are odom_frame -> base_frame ('' = the sensor frame itself)"),
+    Param("sensor_frame", "", "consecutive mode: the clouds' frame ('' = their header.frame_id)"),
+    Param("base_to_sensor", [], "consecutive mode: base_frame -> sensor frame when TF has none: "
+          "[x, y, z, roll, pitch, yaw] (m, rad) or [x, y, z, qx, qy, qz, qw] ([] = TF only)",
+          item_type=float),
+    Param("tf_timeout", 1.0, "consecutive mode: how long a scan waits for the base_frame -> "
+          "sensor transform from TF (s; found once, then cached)", lo=0.0, hi=60.0),
     Param("path_max_length", 1000, "consecutive mode: poses kept in `path` (oldest dropped)",
           lo=1, hi=1000000),
-    Param("publish_tf", True, "consecutive mode: broadcast odom_frame -> sensor frame on /tf "
-          "(only when tf2_ros is importable; otherwise logged once)"),
+    Param("publish_tf", True, "consecutive mode: broadcast odom_frame -> base frame on /tf "
+          "(with tf2_ros, else tf2_msgs; with neither, logged once)"),
+    Param("max_stamp_gap", 1.0, "input stamps: WARN when a stream's stamp jumps forward by more "
+          "than this (s); a consecutive-mode scan more than this older than its keyframe resets "
+          "the odometry (0 = neither)", lo=0.0, hi=86400.0),
+    Param("shutdown_timeout", 5.0, "SIGINT / SIGTERM: the longest wait for the job in progress "
+          "before the node exits anyway (s)", lo=0.1, hi=600.0),
     Param("min_inliers_warn", 30, "diagnostics: WARN below this many inliers in the kept stage",
           lo=0, hi=1000000),
     Param("late_stage_warn", 2, "diagnostics: WARN when more stages than this ran (exited late)",
@@ -114,16 +132,47 @@ def check_value(name: str, value) -> str:
     elif isinstance(p.default, list):
         if value is None:
             return ""
-        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-            return f"{name}: expected a list of strings, got {value!r}"
+        if not isinstance(value, (list, tuple)) or not all(_is_item(v, p.item_type) for v in value):
+            what = "strings" if p.item_type is str else "numbers"
+            return f"{name}: expected a list of {what}, got {value!r}"
     if p.choices is not None and value not in p.choices:
         return f"{name}: {value!r} is not one of {list(p.choices)}"
     if p.lo is not None and value < p.lo or p.hi is not None and value > p.hi:
         return f"{name}: {value!r} is out of range [{p.lo}, {p.hi}]"
     if name == "odom_frame" and not value.strip():
         return "odom_frame: must not be empty"
+    if name == "base_to_sensor":
+        return extrinsic_problem(value)
     if name == "preset" and value not in PRESETS and not str(value).endswith((".yaml", ".yml")):
         return f"preset: {value!r} is neither one of {list(PRESETS)} nor a .yaml path"
+    return ""
+
+
+def _is_item(value, item_type: type) -> bool:
+    if item_type is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, item_type)
+
+
+def extrinsic_problem(values) -> str:
+    """Why `values` is not a usable base_to_sensor, or '' (empty: not given)."""
+    values = list(values or [])
+    if not values:
+        return ""
+    if len(values) not in EXTRINSIC_LENGTHS:
+        expected = " or ".join(f"{n} values ({what})" for n, what in EXTRINSIC_LENGTHS.items())
+        return f"base_to_sensor: {len(values)} values given, expected {expected}"
+    if not all(math.isfinite(v) for v in values):
+        return f"base_to_sensor: {values} has a non-finite value"
+    if len(values) == 7 and math.hypot(*values[3:]) < 1e-9:
+        return f"base_to_sensor: the quaternion {values[3:]} has zero length"
+    return ""
+
+
+def cross_check(values: dict) -> str:
+    """Why these values do not fit together, or ''."""
+    if values["base_frame"] and values["base_frame"] == values["odom_frame"]:
+        return f"base_frame: {values['base_frame']!r} is also odom_frame; they must differ"
     return ""
 
 
@@ -140,6 +189,9 @@ def validate(values: dict, build_pipeline=None) -> str:
         reason = check_value(name, values[name])
         if reason:
             return reason
+    reason = cross_check(values)
+    if reason:
+        return reason
     try:
         overrides = pipeline_overrides(values)
         if build_pipeline is not None:

@@ -1,0 +1,93 @@
+"""dipr_ros.ros.settings as the one source of register_node's parameters: the README table and
+config/register_node.yaml agree with it, `register_node --help` prints it without torch, and the
+parameters added for REP 105, stamps and shutdown are validated with a reason."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from data_paths import REPO
+from dipr_ros.ros import settings
+
+NOT_OURS = {"use_sim_time"}  # declared by rclpy itself
+
+
+def _normalise(name: str, value):
+    """A value as the node sees it (empty strings in a string list are ignored)."""
+    if settings.BY_NAME[name].item_type is str and isinstance(value, list):
+        return [v for v in value if v]
+    return value
+
+
+def _readme_table() -> dict:
+    """name -> default of the README's register_node parameter table."""
+    text = (REPO / "README.md").read_text()
+    start = text.index("| parameter | default | meaning |")
+    rows = {}
+    for line in text[start:].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        names, defaults = line.split("|")[1:3]
+        names = re.findall(r"`([^`]+)`", names)
+        values = re.findall(r"`([^`]*)`", defaults)
+        assert len(names) == len(values), line
+        for n, v in zip(names, values):
+            assert n not in rows, f"{n} twice in the README table"
+            rows[n] = yaml.safe_load(v) if v != '""' else ""
+    return rows
+
+
+def test_readme_table_agrees_with_the_parameter_table():
+    rows = _readme_table()
+    assert set(rows) == set(settings.BY_NAME), set(rows) ^ set(settings.BY_NAME)
+    for name, value in rows.items():
+        assert value == settings.DEFAULTS[name], (name, value, settings.DEFAULTS[name])
+
+
+def test_params_file_agrees_with_the_parameter_table():
+    doc = yaml.safe_load((REPO / "config" / "register_node.yaml").read_text())
+    values = doc["/**"]["ros__parameters"]
+    assert set(values) - NOT_OURS == set(settings.BY_NAME), set(values) ^ set(settings.BY_NAME)
+    for name in settings.BY_NAME:
+        assert _normalise(name, values[name]) == settings.DEFAULTS[name], name
+        p = settings.BY_NAME[name]
+        if isinstance(p.default, float):  # rcl rejects an integer for a double parameter
+            assert isinstance(values[name], float), f"{name}: write {values[name]} with a '.'"
+
+
+def test_keyframe_policies_are_the_cores():
+    from dipr_ros.core.odometry import KEYFRAME_POLICIES
+    assert settings.KEYFRAME_POLICIES == KEYFRAME_POLICIES
+
+
+def test_help_does_not_import_torch():
+    code = ("import sys; from dipr_ros.ros.register_node import main; rc = main(['register_node', "
+            "'--help']); print('torch' in sys.modules, rc)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.rstrip().endswith("False 0"), proc.stdout[-300:]
+    for p in settings.PARAMS:
+        assert f"  {p.name} = " in proc.stdout, p.name
+
+
+@pytest.mark.parametrize("name,value,words", [
+    ("base_to_sensor", [0.0, 0.0, 1.0], "3 values given, expected 6 values"),
+    ("base_to_sensor", ["0", "0", "1", "0", "0", "0"], "expected a list of numbers"),
+    ("tf_timeout", -1.0, "out of range"),
+    ("max_stamp_gap", "1", "expected a number"),
+    ("shutdown_timeout", 0.0, "out of range [0.1, 600.0]"),
+])
+def test_new_parameters_rejected_with_a_reason(name, value, words):
+    assert words in settings.check_value(name, value)
+
+
+def test_base_frame_must_differ_from_odom_frame():
+    values = dict(settings.DEFAULTS, base_frame="odom")
+    assert "base_frame: 'odom' is also odom_frame" in settings.validate(values)
+    assert settings.validate(dict(settings.DEFAULTS, base_frame="base_link",
+                                  base_to_sensor=[0.5, 0, 1.8, 0, 0, 0])) == ""
