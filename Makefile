@@ -19,7 +19,7 @@ endif
 RUN_ENV := AMENT_PREFIX_PATH=$(VENV)
 TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) PYTHONHASHSEED=0
 
-.PHONY: venv run test bench clean distclean
+.PHONY: venv ros-tools run test bench clean distclean
 
 venv: $(STAMP)
 
@@ -38,6 +38,23 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 	ln -sfn $(CURDIR)/package.xml $(VENV)/share/dipr_ros/package.xml
 	rm -rf $(VENV)/share/dipr_ros/config
 	ln -sfn $(CURDIR)/config $(VENV)/share/dipr_ros/config
+	rm -rf $(VENV)/share/dipr_ros/launch
+	ln -sfn $(CURDIR)/launch $(VENV)/share/dipr_ros/launch
+	touch $@
+
+# The real ROS 2 tools a user has (ros2cli, ros2 launch, tf2_ros), which PyPI does not carry:
+# installed / built into .venv from the upstream tarballs in ../shared/vendor/ros2_jazzy (about
+# 2-3 minutes, once per .venv). Without that folder the tests that need them skip themselves.
+VENDOR := $(abspath $(CURDIR)/../shared/vendor/ros2_jazzy)
+ROS_TOOLS_STAMP := $(VENV)/.ros_tools_stamp
+
+ros-tools: venv
+	@if [ -d "$(VENDOR)" ]; then $(MAKE) --no-print-directory $(ROS_TOOLS_STAMP); else \
+		echo "ros-tools: skipped: $(VENDOR) not found, so ros2cli / ros2 launch / tf2 are not" \
+		     "installed and the tests that need them are skipped"; fi
+
+$(ROS_TOOLS_STAMP): scripts/vendor_ros_tools.sh $(wildcard $(VENDOR)/*.tar.gz) | $(STAMP)
+	bash scripts/vendor_ros_tools.sh $(VENV) $(VENDOR)
 	touch $@
 
 # The live demo: a simulated drive published to register_node (a subprocess) over loopback DDS.
@@ -45,7 +62,7 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 run: venv
 	$(RUN_ENV) $(VPY) -m dipr_ros.ros.live_demo
 
-test: venv
+test: venv ros-tools
 	$(TEST_ENV) $(VPY) -m pytest -q test
 
 # `make bench` (not part of `make test` / CI): DIPR against the registration tools users would

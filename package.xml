@@ -5,12 +5,17 @@
   <version>0.1.0</version>
   <description>
     DIPR (Efficient Point Cloud Registration via Dynamic Iteration, AAAI 2025) as a ROS 2 Jazzy
-    package: a ROS-free registration core, a LiDAR simulator and command-line tools.
+    package: a ROS-free registration core, the register_node node (with a launch file), a LiDAR
+    simulator and command-line tools.
   </description>
   <maintainer email="dipr-maintainers@example.com">DIPR maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- everything the code imports (test/test_package_layout.py checks both ways) -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
@@ -18,9 +23,16 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>tf2_ros_py</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-ruamel.yaml</exec_depend>
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-rosbags</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

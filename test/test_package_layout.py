@@ -7,10 +7,8 @@ whose basename equals the executable name, exactly one. Deselect it with `-m "no
 """
 
 import ast
-import glob
 import json
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -19,37 +17,42 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-PKG = 'dipr_ros'
+from colcon_build import CONSOLE_SCRIPTS, EXECUTABLES, PKG, REPO, SETUP, colcon_build, site_packages
 
-EXPECTED_EXEC_DEPENDS = {
-    'rclpy', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'diagnostic_msgs', 'std_msgs',
-    'std_srvs', 'python3-numpy', 'python3-scipy', 'python3-yaml',
+# The rosdep key of every top-level module the package's code imports (outside the standard
+# library). A module missing here fails test_package_xml_declares_what_the_code_imports: add it to
+# package.xml and here.
+ROSDEP_KEYS = {
+    'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces', 'builtin_interfaces': 'builtin_interfaces',
+    'ament_index_python': 'ament_index_python', 'sensor_msgs': 'sensor_msgs',
+    'geometry_msgs': 'geometry_msgs', 'nav_msgs': 'nav_msgs', 'diagnostic_msgs': 'diagnostic_msgs',
+    'std_msgs': 'std_msgs', 'std_srvs': 'std_srvs', 'rosgraph_msgs': 'rosgraph_msgs',
+    'tf2_msgs': 'tf2_msgs', 'tf2_ros': 'tf2_ros_py', 'launch': 'launch', 'launch_ros': 'launch_ros',
+    'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
+    'ruamel': 'python3-ruamel.yaml', 'torch': 'python3-torch', 'rosbags': 'python3-rosbags',
 }
-
-# What a source checkout of the package consists of; everything else (.venv, .git, build/,
-# benchmarks/, test/) stays out of the temporary workspace.
-PACKAGE_FILES = ['package.xml', 'setup.py', 'setup.cfg']
-PACKAGE_DIRS = [PKG, 'resource', 'config']
+OPTIONAL_IMPORTS = {'matplotlib'}  # used when installed (dipr_replay's plot), not a dependency
 
 
-def _setup_py_literals():
-    """Module-level literal assignments of setup.py (CONSOLE_SCRIPTS, VERSION, ...), via ast."""
-    tree = ast.parse((REPO / 'setup.py').read_text(), filename='setup.py')
-    values = {}
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 \
-                and isinstance(node.targets[0], ast.Name):
-            try:
-                values[node.targets[0].id] = ast.literal_eval(node.value)
-            except ValueError:
-                pass
-    return values
+def _imported_modules() -> dict:
+    """Top-level module -> the files of the package (and its launch files) that import it."""
+    found = {}
+    files = sorted((REPO / PKG).rglob('*.py')) + sorted((REPO / 'launch').glob('*.py'))
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            for name in names:
+                top = name.split('.')[0]
+                if top not in sys.stdlib_module_names and top != PKG:
+                    found.setdefault(top, set()).add(str(path.relative_to(REPO)))
+    return found
 
 
-SETUP = _setup_py_literals()
-CONSOLE_SCRIPTS = SETUP.get('CONSOLE_SCRIPTS', [])
-EXECUTABLES = [entry.split('=', 1)[0].strip() for entry in CONSOLE_SCRIPTS]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -65,9 +68,21 @@ def test_package_xml():
     assert root.find('maintainer') is not None and root.find('maintainer').get('email')
     assert (root.findtext('description') or '').strip()
     assert root.findtext('export/build_type') == 'ament_python'
-    exec_depends = {e.text.strip() for e in root.findall('exec_depend')}
-    assert EXPECTED_EXEC_DEPENDS <= exec_depends, EXPECTED_EXEC_DEPENDS - exec_depends
     assert 'python3-pytest' in {e.text.strip() for e in root.findall('test_depend')}
+
+
+def test_package_xml_declares_what_the_code_imports():
+    """Every import has its rosdep key in package.xml, and every key there is imported."""
+    root = ET.parse(REPO / 'package.xml').getroot()
+    declared = [e.text.strip() for e in root.findall('exec_depend')]
+    assert len(declared) == len(set(declared)), declared
+    imported = _imported_modules()
+    unknown = {m: sorted(f) for m, f in imported.items()
+               if m not in ROSDEP_KEYS and m not in OPTIONAL_IMPORTS}
+    assert not unknown, f'imports without a rosdep key (add to package.xml and ROSDEP_KEYS): {unknown}'
+    needed = {ROSDEP_KEYS[m] for m in imported if m in ROSDEP_KEYS}
+    assert needed - set(declared) == set(), f'missing in package.xml: {needed - set(declared)}'
+    assert set(declared) - needed == set(), f'declared but not imported: {set(declared) - needed}'
 
 
 def test_setup_py_console_scripts():
@@ -85,43 +100,11 @@ def test_setup_py_console_scripts():
 # ---------------------------------------------------------------------------------------------
 # colcon build + ros2 run lookup
 
-def _colcon_executable():
-    try:
-        import colcon_core  # noqa: F401
-    except ImportError:
-        pytest.skip('colcon is not importable in this Python: pip install -r requirements-dev.txt')
-    colcon = Path(sys.executable).parent / 'colcon'
-    if not colcon.is_file():
-        pytest.skip(f'colcon_core is importable but {colcon} does not exist')
-    return colcon
-
-
 @pytest.fixture(scope='module')
 def colcon_install(tmp_path_factory):
     """Build the package with colcon into <tmp>/install; returns (tmp, install_base)."""
-    colcon = _colcon_executable()
     tmp = tmp_path_factory.mktemp('colcon')
-    src = tmp / 'ws' / 'src' / PKG
-    src.mkdir(parents=True)
-    for name in PACKAGE_FILES:
-        shutil.copy2(REPO / name, src / name)
-    ignore = shutil.ignore_patterns('__pycache__', '*.pyc', '*.egg-info')
-    for name in PACKAGE_DIRS:
-        if (REPO / name).is_dir():
-            shutil.copytree(REPO / name, src / name, ignore=ignore)
-
-    env = dict(os.environ)
-    env['COLCON_HOME'] = str(tmp / 'colcon_home')  # no user defaults.yaml / mixins
-    env.pop('COLCON_DEFAULTS_FILE', None)
-    cmd = [str(colcon), '--log-base', str(tmp / 'log'), 'build',
-           '--base-paths', 'src',
-           '--build-base', str(tmp / 'build'),
-           '--install-base', str(tmp / 'install'),
-           '--event-handlers', 'console_direct+']  # full output in the failure message
-    proc = subprocess.run(cmd, cwd=tmp / 'ws', env=env, capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0, f'colcon build failed:\n{proc.stdout}\n{proc.stderr}'
-    return tmp, tmp / 'install'
+    return tmp, colcon_build(tmp)
 
 
 _LOOKUP = textwrap.dedent('''
@@ -156,12 +139,6 @@ def lookup(colcon_install):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _site_packages(install):
-    found = sorted(glob.glob(str(install / PKG / 'lib' / 'python3.*' / 'site-packages')))
-    assert len(found) == 1, f'expected one site-packages dir under {install / PKG}: {found}'
-    return found[0]
-
-
 @pytest.mark.colcon
 def test_prefix_and_share(colcon_install, lookup):
     _, install = colcon_install
@@ -171,10 +148,12 @@ def test_prefix_and_share(colcon_install, lookup):
     assert share == prefix / 'share' / PKG
     assert (share / 'package.xml').read_bytes() == (REPO / 'package.xml').read_bytes()
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PKG).is_file()
-    for yaml_file in sorted((REPO / 'config').glob('*.yaml')):
-        installed = share / 'config' / yaml_file.name
-        assert installed.is_file(), f'{yaml_file.name} not installed under {share / "config"}'
-        assert installed.read_bytes() == yaml_file.read_bytes()
+    shipped = sorted((REPO / 'config').glob('*.yaml')) + sorted((REPO / 'launch').glob('*.py'))
+    assert any(f.name == 'register_node.launch.py' for f in shipped)
+    for path in shipped:
+        installed = share / path.parent.name / path.name
+        assert installed.is_file(), f'{path.name} not installed under {installed.parent}'
+        assert installed.read_bytes() == path.read_bytes()
 
 
 @pytest.mark.colcon
@@ -191,7 +170,7 @@ def test_ros2_run_finds_executable(lookup, exe):
 @pytest.mark.parametrize('exe', EXECUTABLES)
 def test_installed_executable_help(colcon_install, exe):
     tmp, install = colcon_install
-    site = _site_packages(install)
+    site = site_packages(install)
     path = install / PKG / 'lib' / PKG / exe
     assert path.is_file(), f'{path} missing'
     env = dict(os.environ, PYTHONPATH=site, AMENT_PREFIX_PATH=str(install / PKG))
@@ -215,7 +194,7 @@ def test_shipped_weights_are_installed(colcon_install):
     shipped = sorted((REPO / PKG / 'weights').glob('*.pt'))
     if not shipped:
         pytest.skip('no checkpoint in dipr_ros/weights')
-    site = Path(_site_packages(install))
+    site = Path(site_packages(install))
     for w in shipped:
         installed = site / PKG / 'weights' / w.name
         assert installed.is_file(), f'{w.name} not installed under {installed.parent}'

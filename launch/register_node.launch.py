@@ -1,0 +1,49 @@
+"""Start register_node.
+
+    ros2 launch dipr_ros register_node.launch.py [mode:=pair] [preset:=3dmatch]
+        [params_file:=FILE] [namespace:=/robot1] [points_topic:=/velodyne_points]
+        [source_topic:=T] [target_topic:=T] [base_frame:=base_link] [use_sim_time:=true]
+
+Parameters come from `params_file` (default: the installed config/register_node.yaml); mode,
+preset, base_frame and use_sim_time, when given, override it. The *_topic arguments remap the
+node's input topics (relative names resolve in `namespace`).
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+ARGUMENTS = (  # name, default, description
+    ("mode", "", "consecutive or pair (empty: the params file's)"),
+    ("preset", "", "kitti, 3dmatch, 3dlomatch or a preset YAML path (empty: the params file's)"),
+    ("params_file", PathJoinSubstitution([FindPackageShare("dipr_ros"), "config",
+                                          "register_node.yaml"]), "parameters file"),
+    ("namespace", "", "namespace of the node and its topics"),
+    ("points_topic", "points", "consecutive mode: the input clouds"),
+    ("source_topic", "source_points", "pair mode: the clouds to register"),
+    ("target_topic", "target_points", "pair mode: the clouds to register into"),
+    ("base_frame", "", "REP 105 base frame (empty: the params file's)"),
+    ("use_sim_time", "", "true: the node's clock is /clock (empty: the params file's)"),
+)
+OVERRIDES = ("mode", "preset", "base_frame")  # string parameters set when the argument is given
+
+
+def _register_node(context):
+    arg = {name: LaunchConfiguration(name).perform(context) for name, _, _ in ARGUMENTS}
+    overrides = {name: arg[name] for name in OVERRIDES if arg[name]}
+    if arg["use_sim_time"]:
+        overrides["use_sim_time"] = arg["use_sim_time"].lower() in ("true", "1", "yes")
+    return [Node(package="dipr_ros", executable="register_node", name="register_node",
+                 namespace=arg["namespace"], output="screen",
+                 parameters=[arg["params_file"], overrides],
+                 remappings=[("points", arg["points_topic"]),
+                             ("source_points", arg["source_topic"]),
+                             ("target_points", arg["target_topic"])])]
+
+
+def generate_launch_description():
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=description)
+         for name, default, description in ARGUMENTS] + [OpaqueFunction(function=_register_node)])

@@ -1,0 +1,186 @@
+"""register_node driven with the real ROS 2 tools, as a user would: `ros2 pkg executables` and
+`ros2 launch` on a colcon install, `ros2 param set` / `load` sequences, `ros2 topic info -v` QoS,
+and a tf2_ros listener in this process looking up odom -> base_link from the node's TF while a
+static base_link -> velodyne is published here.
+
+The tools are not on PyPI: `make ros-tools` (run by `make test`) builds them into .venv from
+../shared/vendor/ros2_jazzy; without them every test here is skipped.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+ROS2 = Path(sys.executable).parent / "ros2"
+_MISSING = [m for m in ("tf2_ros", "launch_ros", "ros2cli") if importlib.util.find_spec(m) is None]
+if _MISSING or not ROS2.is_file():
+    pytest.skip(f"the ROS 2 tools are not in this venv ({', '.join(_MISSING) or ROS2} missing): "
+                f"`make ros-tools` builds them from ../shared/vendor/ros2_jazzy, and skips when "
+                f"that folder is absent", allow_module_level=True)
+
+from colcon_build import EXECUTABLES, colcon_build, installed_env  # noqa: E402
+from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, ros_context, running_node  # noqa: E402,F401
+from dipr_ros.core.diagnostics import ERROR  # noqa: E402
+from dipr_ros.core.geometry import inverse_transform, relative_translation_error  # noqa: E402
+from dipr_ros.ros.harness import RegistrationClient, pose_matrix, ros_env, unique_namespace  # noqa: E402
+from dipr_ros.ros.messages import stamp_key  # noqa: E402
+
+CLI_SPIN = "5"  # s of discovery for each `ros2 ... --no-daemon` call (generous on a busy machine)
+
+
+@pytest.fixture(scope="module")
+def drive():
+    from dipr_ros.sim import lidar_drive
+    return lidar_drive(seed=0, num_scans=4, speed_mps=10.0, rate_hz=2.0)
+
+
+@pytest.fixture(scope="module")
+def install(tmp_path_factory):
+    return colcon_build(tmp_path_factory.mktemp("colcon"))
+
+
+def ros2(*args, env=None, timeout=120) -> subprocess.CompletedProcess:
+    """`ros2 ARGS` (no daemon: nothing outlives the test)."""
+    return subprocess.run([str(ROS2), *args], env=ros_env(env), capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def _next_diag(c, msg):
+    """Publish `msg` and return the values of its (new) diagnostic."""
+    key = stamp_key(msg.header.stamp)
+    c.publish(msg)
+    assert c.wait_until(lambda: key in c.diag_by_stamp, ANSWER_TIMEOUT), key
+    return c.diag_by_stamp[key][-1][2]
+
+
+def test_ros2_pkg_executables_lists_every_console_script(install):
+    proc = ros2("pkg", "executables", "dipr_ros", env=installed_env(install))
+    assert proc.returncode == 0, proc.stderr
+    listed = sorted(line.split()[1] for line in proc.stdout.splitlines())
+    assert listed == sorted(EXECUTABLES), proc.stdout
+
+
+def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_path):
+    ns = unique_namespace("launch")
+    env = ros_env(installed_env(install))
+    env["ROS_LOG_DIR"] = str(tmp_path / "log")
+    log = open(tmp_path / "launch.out", "w+")
+    proc = subprocess.Popen([str(ROS2), "launch", "dipr_ros", "register_node.launch.py",
+                             f"namespace:={ns}", "points_topic:=cloud_in", "preset:=kitti",
+                             "base_frame:=base_link"], env=env, stdout=log,
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    client = RegistrationClient(ns, context=ros_context)
+    try:
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import PointCloud2
+        client.pubs["points"] = client.node.create_publisher(PointCloud2, "cloud_in",
+                                                             qos_profile_sensor_data)
+        assert client.wait_connected(("points",), DISCOVERY_TIMEOUT), log.read()
+        assert client.get_parameters(["base_frame", "mode"]) == {"base_frame": "base_link",
+                                                                 "mode": "consecutive"}
+        got = client.send_until_processed([("points", client.cloud(drive["scans"][0]))],
+                                          ANSWER_TIMEOUT)
+        assert got is not None
+        # base_frame reached the node: no extrinsic for it yet, said as an ERROR
+        assert got[1].level[0] == ERROR and "no transform base_link -> 'velodyne'" in got[1].message
+        proc.send_signal(signal.SIGINT)  # what Ctrl-C in the terminal does
+        rc = proc.wait(60)
+    finally:
+        client.close()
+        if proc.poll() is None:
+            proc.kill()
+    log.seek(0)
+    out = log.read()
+    assert rc == 0, out
+    assert "register_node: SIGINT: worker joined" in out and "finished cleanly" in out, out
+
+
+def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_path):
+    with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
+        fqn = c.node_fqn
+        assert c.send_until_processed([("points", c.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
+        for name, value in (("refine", "icp"), ("keyframe_distance", "2.0"),
+                            ("min_inliers_warn", "10")):
+            proc = ros2("param", "set", "--no-daemon", "--spin-time", CLI_SPIN, fqn, name, value)
+            assert proc.returncode == 0 and "Set parameter successful" in proc.stdout, \
+                proc.stdout + proc.stderr
+        bad = ros2("param", "set", "--no-daemon", "--spin-time", CLI_SPIN, fqn, "refine", "gicp")
+        assert "refine: 'gicp' is not one of ['none', 'icp']" in bad.stdout + bad.stderr
+        values = _next_diag(c, c.cloud(drive["scans"][1]))
+        assert "time.refine_s" in values, values  # refine icp survived the later sets
+        params = tmp_path / "params.yaml"
+        params.write_text(f"{fqn}:\n  ros__parameters:\n    refine: none\n"
+                          f"    classifier_enabled: false\n    max_local_iterations: 1\n")
+        proc = ros2("param", "load", "--no-daemon", "--spin-time", CLI_SPIN, fqn, str(params))
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        values = _next_diag(c, c.cloud(drive["scans"][2]))
+        assert "time.refine_s" not in values and values["stages_run"] == "2", values
+        got = ros2("param", "get", "--no-daemon", "--spin-time", CLI_SPIN, fqn, "refine")
+        assert "String value is: none" in got.stdout, got.stdout + got.stderr
+        info = ros2("topic", "info", "--no-daemon", "--spin-time", CLI_SPIN, "-v",
+                    f"{c.namespace}/points")
+        assert "Reliability: BEST_EFFORT" in info.stdout, info.stdout  # the default: sensor data
+    assert node.last_rc == 0
+
+
+def test_ros2_topic_info_shows_the_qos_overrides(ros_context):
+    ns = unique_namespace("qos")
+    # (the depth does not travel with discovery: topic info shows it as UNKNOWN)
+    params = {f"qos_overrides.{ns}/points.subscription.reliability": "reliable",
+              f"qos_overrides.{ns}/pose.publisher.reliability": "best_effort"}
+    from dipr_ros.ros.harness import NodeProcess
+    node = NodeProcess(ns, params).start()
+    try:
+        assert node.wait_for_output("ready:", DISCOVERY_TIMEOUT), node.output()
+        sub = ros2("topic", "info", "--no-daemon", "--spin-time", CLI_SPIN, "-v", f"{ns}/points")
+        assert "Reliability: RELIABLE" in sub.stdout, sub.stdout + sub.stderr
+        pub = ros2("topic", "info", "--no-daemon", "--spin-time", CLI_SPIN, "-v", f"{ns}/pose")
+        assert "Reliability: BEST_EFFORT" in pub.stdout, pub.stdout + pub.stderr
+    finally:
+        assert node.stop() == 0, node.output()
+
+
+def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
+    """base_frame base_link: the extrinsic comes from a static base_link -> velodyne on TF, and a
+    tf2_ros Buffer here (another process than the node) looks up odom -> base_link."""
+    from rclpy.duration import Duration
+    from rclpy.time import Time
+    from tf2_ros import Buffer, StaticTransformBroadcaster, TransformListener
+    from dipr_ros.ros.frames import extrinsic_matrix
+    from dipr_ros.ros.messages import transform_to_matrix
+    E = extrinsic_matrix([1.2, 0.0, 1.8, 0.0, 0.05, 0.3])
+    params = {"base_frame": "base_link", "tf_timeout": 10.0, "keyframe_policy": "always"}
+    with running_node(ros_context, params) as (node, c):
+        static = StaticTransformBroadcaster(c.node)
+        static.sendTransform(c.m.transform_stamped(E, "base_link", "velodyne", c.now()))
+        buffer = Buffer()
+        listener = TransformListener(buffer, c.node)  # noqa: F841 - keeps the subscriptions
+        keys = []
+        for k in range(3):
+            msg = c.cloud(drive["scans"][k])
+            got = (c.send_until_processed([("points", msg)], ANSWER_TIMEOUT) if k == 0
+                   else c.wait_diag(c.publish(msg), ANSWER_TIMEOUT))
+            assert got is not None and got[1].level[0] != ERROR, got and got[1].message
+            keys.append(stamp_key(msg.header.stamp))
+        assert c.wait_until(lambda: keys[-1] in c.pose_by_stamp, 10.0)
+        pose = c.pose_by_stamp[keys[-1]][1]
+        deadline = time.monotonic() + 30.0
+        while not buffer.can_transform("odom", "base_link", Time.from_msg(pose.header.stamp)):
+            assert time.monotonic() < deadline, "odom -> base_link never reached the listener"
+            time.sleep(0.1)
+        seen = transform_to_matrix(buffer.lookup_transform(
+            "odom", "base_link", Time.from_msg(pose.header.stamp), Duration(seconds=1)).transform)
+    np.testing.assert_allclose(seen, pose_matrix(pose), atol=1e-6)
+    expected = E @ inverse_transform(drive["poses"][0]) @ drive["poses"][2] @ inverse_transform(E)
+    assert relative_translation_error(seen, expected) < 0.5
+    assert "extrinsic base_link -> velodyne from TF" in node.output()
+    assert node.last_rc == 0
