@@ -33,7 +33,7 @@ class PlayOptions:
     clock_rate: float = 100.0
     delay: float = 0.0
     wait_for_subscribers: float = 0.0
-    wait_topics: list | None = None  # topics that need a subscriber (default: all played)
+    wait_topics: list | None = None  # topics that need a subscriber (default: the clouds)
     check: bool = True
     large_data_profile: bool = True
     linger: float = 1.0  # s to stay up after the last message (delivery of best-effort samples)
@@ -232,7 +232,8 @@ class Player:
         o = self.o
         period = 1.0 / o.clock_rate
         if o.wait_for_subscribers > 0:
-            watch = {t: p for t, p in pubs.items() if not o.wait_topics or t in o.wait_topics}
+            watch = {t: p for t, p in pubs.items() if t in o.wait_topics} if o.wait_topics \
+                else _cloud_publishers(pubs)
             unknown = [t for t in (o.wait_topics or []) if t not in pubs]
             if unknown:
                 raise DiprError(f"--wait-topics {unknown} are not played; played: {list(pubs)}")
@@ -313,6 +314,13 @@ class Player:
                 pass
 
 
+def _cloud_publishers(pubs: dict) -> dict:
+    """The PointCloud2 topics' publishers (what a registration node subscribes), else all: the
+    default --wait-for-subscribers set (ground-truth poses and the like often have no subscriber)."""
+    clouds = {t: p for t, p in pubs.items() if p.msg_type.__name__ == "PointCloud2"}
+    return clouds or pubs
+
+
 def format_stats(stats: PlayStats, opts: PlayOptions) -> str:
     """The end-of-play report."""
     lines = [f"published {stats.total()} messages in {stats.wall_s:.2f} s at rate {opts.rate:g}"
@@ -344,10 +352,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="/clock ticks per wall second between messages (default 100)")
     p.add_argument("--delay", type=float, default=0.0, help="wait this long (s) before playing")
     p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="TIMEOUT",
-                   help="wait up to TIMEOUT s until every topic (or each --wait-topics topic) "
-                        "has a subscriber")
+                   help="wait up to TIMEOUT s until every PointCloud2 topic (or each "
+                        "--wait-topics topic) has a subscriber")
     p.add_argument("--wait-topics", nargs="+", metavar="TOPIC",
-                   help="the topics --wait-for-subscribers waits for (default: all played)")
+                   help="the topics --wait-for-subscribers waits for (default: the PointCloud2 "
+                        "topics, or all played when there are none)")
     p.add_argument("--linger", type=float, default=1.0,
                    help="stay up this long (s) after the last message, repeating the last "
                         "/clock, so that best-effort subscribers get it (default 1)")
