@@ -169,7 +169,8 @@ def test_consecutive_mode_drive(ros_context, drive):
         assert len(path.poses) == 4 and path.header.frame_id == "odom_test"
         assert [stamp_key(p.header.stamp) for p in path.poses] == keys[-4:]
         stages = [d[2]["exit_stage"] for d in diags]
-        assert stages[0] == "none" and all(s == "global" or s.startswith("local_") for s in stages[1:])
+        assert stages[0] == "none"
+        assert all(s in ("prior", "global") or s.startswith("local_") for s in stages[1:])
         assert all(d[1].level[0] in (OK, WARN) for d in diags)
         lat = [float(d[2]["latency_s"]) for d in diags[1:]]
         print(f"\nconsecutive drive, {len(scans)} scans over "
@@ -398,7 +399,7 @@ def test_live_demo_runs_over_dds(tmp_path):
     report = json.loads(out.read_text())
     s = report["summary"]
     assert s["poses"] == 3 and s["success"] and s["final_error_m"] < 0.5
-    assert set(s["exit_stages"]) <= {"global", "local_1", "local_2"}
+    assert set(s["exit_stages"]) <= {"prior", "global", "local_1", "local_2"}
 
 
 # -- parameters applied in order (issue 11) ---------------------------------------------------------
@@ -554,24 +555,36 @@ def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
 
 # -- bounded shutdown (issue 15 item 4) -------------------------------------------------------------
 SLOW_NODE = '''
-import sys, time
+import os, sys, time
+from dipr_ros.core.errors import Cancelled
 from dipr_ros.core.pipeline import DiprPipeline
-def slow_register(self, source, target, **kw):
+def slow_register(self, source, target, cancel=None, **kw):
     print("slow registration started", flush=True)
-    time.sleep(600)
+    end = time.monotonic() + 600
+    while time.monotonic() < end:
+        if os.environ["SLOW_HONOURS_CANCEL"] == "1" and cancel is not None and cancel.is_set():
+            raise Cancelled("registration cancelled")
+        time.sleep(0.05)
 DiprPipeline.register = slow_register
 from dipr_ros.ros.register_node import main
 sys.exit(main(["register_node"] + sys.argv[1:]))
 '''
 
 
-def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive, tmp_path):
+@pytest.mark.parametrize("honours_cancel,said", [
+    (True, "worker joined"),  # the pipeline checks its cancel event between stages
+    (False, "abandoned after shutdown_timeout = 2 s"),  # a step that never returns
+], ids=["cancelled", "abandoned"])
+def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive, tmp_path,
+                                                                   honours_cancel, said):
+    import os
     import sys
     from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
     script = tmp_path / "slow_register_node.py"
     script.write_text(SLOW_NODE)
     ns = unique_namespace("slow")
-    node = NodeProcess(ns, {"shutdown_timeout": 2.0})
+    node = NodeProcess(ns, {"shutdown_timeout": 2.0},
+                       env=dict(os.environ, SLOW_HONOURS_CANCEL=str(int(honours_cancel))))
     node.cmd = [sys.executable, str(script)] + node.cmd[node.cmd.index("--ros-args"):]
     node.start()
     client = RegistrationClient(ns, context=ros_context)
@@ -588,10 +601,10 @@ def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, 
         client.close()
         node.stop(signal.SIGKILL)
     out = node.output()
-    print(f"\nSIGTERM during a 600 s job, shutdown_timeout 2 s: rc {rc} after {took:.2f} s")
+    print(f"\nSIGTERM during a 600 s job ({said}), shutdown_timeout 2 s: rc {rc} after {took:.2f} s")
     assert rc == 0, out
     assert took < 2.0 + 20.0, out  # the bound plus a generous margin (not 600 s)
-    assert "abandoned after shutdown_timeout = 2 s" in out and "Traceback" not in out, out
+    assert said in out and "Traceback" not in out, out
 
 
 # -- QoS overrides (issue 11) -----------------------------------------------------------------------

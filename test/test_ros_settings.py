@@ -60,11 +60,6 @@ def test_params_file_agrees_with_the_parameter_table():
             assert isinstance(values[name], float), f"{name}: write {values[name]} with a '.'"
 
 
-def test_keyframe_policies_are_the_cores():
-    from dipr_ros.core.odometry import KEYFRAME_POLICIES
-    assert settings.KEYFRAME_POLICIES == KEYFRAME_POLICIES
-
-
 def test_help_does_not_import_torch():
     code = ("import sys; from dipr_ros.ros.register_node import main; rc = main(['register_node', "
             "'--help']); print('torch' in sys.modules, rc)")

@@ -105,7 +105,7 @@ class RegisterNode(Node):
         if self.mode == "consecutive":
             self._frontend = frontend.ConsecutiveFrontend(
                 pipeline, v["keyframe_policy"], v["keyframe_distance"], v["keyframe_angle_deg"],
-                v["odom_frame"], v["sensor_frame"], v["max_stamp_gap"], **diag_kw)
+                v["odom_frame"], v["sensor_frame"], max_stamp_gap=v["max_stamp_gap"], **diag_kw)
             self._topics = ("points",)
         else:
             self._frontend = frontend.PairFrontend(pipeline, **diag_kw)
@@ -371,6 +371,7 @@ class RegisterNode(Node):
             self._path.clear()
 
     def _work(self) -> None:
+        from ..core.errors import Cancelled
         while not self._stop.is_set():
             job = self._queue.get(timeout=0.2)
             if job is None:
@@ -379,8 +380,12 @@ class RegisterNode(Node):
             wait_s = time.monotonic() - job.received
             self._apply_pending()
             self._busy = (job, time.monotonic())
-            outcome = self._frontend.process(job)
-            self._busy = None
+            try:
+                outcome = self._frontend.process(job, self._cancel)
+            except Cancelled:
+                break  # shutting down (stop() set the event): the job is abandoned
+            finally:
+                self._busy = None
             if self._stop.is_set():
                 break  # shutting down: nothing more is published
             self._processed += 1
@@ -535,8 +540,8 @@ class RegisterNode(Node):
             self._last_status = (time.monotonic(),) + self._last_status[1:]
 
     def stop(self, timeout: float) -> bool:
-        """Stop the worker: it abandons the job in progress (between pipeline stages where the
-        pipeline supports it) and is joined for up to `timeout` s; True when it has ended."""
+        """Stop the worker: the job in progress is cancelled (the pipeline checks between its
+        stages) and the worker joined for up to `timeout` s; True when it has ended."""
         self._stop.set()
         self._cancel.set()
         self._queue.close()

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ..core.config import PRESETS
+from ..core.config import KEYFRAME_POLICIES, PRESETS
 from ..core.errors import DiprError
 from ..io.sync import PAIR_POLICIES
 
@@ -21,9 +21,6 @@ MODES = ("consecutive", "pair")
 MATCHERS = ("fpfh", "learned")
 DEVICES = ("cpu", "cuda", "auto")
 REFINES = ("none", "icp")
-# = dipr_ros.core.odometry.KEYFRAME_POLICIES (test_ros_settings checks), repeated here because
-# that module imports torch
-KEYFRAME_POLICIES = ("distance", "angle", "always")
 EXTRINSIC_LENGTHS = {6: "x, y, z, roll, pitch, yaw (m, rad)", 7: "x, y, z, qx, qy, qz, qw"}
 
 
