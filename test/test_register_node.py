@@ -554,8 +554,8 @@ def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
 
 
 # -- bounded shutdown (issue 15 item 4) -------------------------------------------------------------
-SLOW_NODE = '''
-import os, sys, time
+SLOW_REGISTER = '''
+import os, time
 from dipr_ros.core.errors import Cancelled
 from dipr_ros.core.pipeline import DiprPipeline
 def slow_register(self, source, target, cancel=None, **kw):
@@ -566,8 +566,6 @@ def slow_register(self, source, target, cancel=None, **kw):
             raise Cancelled("registration cancelled")
         time.sleep(0.05)
 DiprPipeline.register = slow_register
-from dipr_ros.ros.register_node import main
-sys.exit(main(["register_node"] + sys.argv[1:]))
 '''
 
 
@@ -575,17 +573,13 @@ sys.exit(main(["register_node"] + sys.argv[1:]))
     (True, "worker joined"),  # the pipeline checks its cancel event between stages
     (False, "abandoned after shutdown_timeout = 2 s"),  # a step that never returns
 ], ids=["cancelled", "abandoned"])
-def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive, tmp_path,
+def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive,
                                                                    honours_cancel, said):
     import os
-    import sys
     from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
-    script = tmp_path / "slow_register_node.py"
-    script.write_text(SLOW_NODE)
     ns = unique_namespace("slow")
-    node = NodeProcess(ns, {"shutdown_timeout": 2.0},
+    node = NodeProcess(ns, {"shutdown_timeout": 2.0}, prelude=SLOW_REGISTER,
                        env=dict(os.environ, SLOW_HONOURS_CANCEL=str(int(honours_cancel))))
-    node.cmd = [sys.executable, str(script)] + node.cmd[node.cmd.index("--ros-args"):]
     node.start()
     client = RegistrationClient(ns, context=ros_context)
     try:

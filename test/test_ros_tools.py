@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +159,9 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
     from dipr_ros.ros.frames import extrinsic_matrix
     from dipr_ros.ros.messages import transform_to_matrix
     E = extrinsic_matrix([1.2, 0.0, 1.8, 0.0, 0.05, 0.3])
-    params = {"base_frame": "base_link", "tf_timeout": 10.0, "keyframe_policy": "always"}
+    odom = f"odom_{uuid.uuid4().hex[:8]}"  # /tf is global: nothing of another test's node
+    params = {"base_frame": "base_link", "tf_timeout": 10.0, "keyframe_policy": "always",
+              "odom_frame": odom}
     with running_node(ros_context, params) as (node, c):
         static = StaticTransformBroadcaster(c.node)
         static.sendTransform(c.m.transform_stamped(E, "base_link", "velodyne", c.now()))
@@ -174,13 +177,44 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
         assert c.wait_until(lambda: keys[-1] in c.pose_by_stamp, 10.0)
         pose = c.pose_by_stamp[keys[-1]][1]
         deadline = time.monotonic() + 30.0
-        while not buffer.can_transform("odom", "base_link", Time.from_msg(pose.header.stamp)):
+        while not buffer.can_transform(odom, "base_link", Time.from_msg(pose.header.stamp)):
             assert time.monotonic() < deadline, "odom -> base_link never reached the listener"
             time.sleep(0.1)
         seen = transform_to_matrix(buffer.lookup_transform(
-            "odom", "base_link", Time.from_msg(pose.header.stamp), Duration(seconds=1)).transform)
+            odom, "base_link", Time.from_msg(pose.header.stamp), Duration(seconds=1)).transform)
     np.testing.assert_allclose(seen, pose_matrix(pose), atol=1e-6)
     expected = E @ inverse_transform(drive["poses"][0]) @ drive["poses"][2] @ inverse_transform(E)
     assert relative_translation_error(seen, expected) < 0.5
     assert "extrinsic base_link -> velodyne from TF" in node.output()
     assert node.last_rc == 0
+
+
+def test_tf_through_tf2_msgs_alone(ros_context, drive):
+    """Without tf2_ros the node publishes its TF as a tf2_msgs TFMessage on /tf itself."""
+    from rclpy.qos import QoSProfile
+    from tf2_msgs.msg import TFMessage
+    from dipr_ros.ros.harness import NodeProcess
+    from dipr_ros.ros.messages import transform_to_matrix
+    ns = unique_namespace("tfmsgs")
+    odom = f"odom_{ns[1:]}"  # /tf is global: nothing of another test's node
+    node = NodeProcess(ns, {"odom_frame": odom},
+                       prelude="import sys\nsys.modules['tf2_ros'] = None  # not importable\n")
+    node.start()
+    c = RegistrationClient(ns, context=ros_context)
+    seen = []
+    c.node.create_subscription(TFMessage, "/tf", lambda m: seen.extend(
+        t for t in m.transforms if t.header.frame_id == odom), QoSProfile(depth=100))
+    try:
+        assert c.wait_connected(("points",), DISCOVERY_TIMEOUT, node=node), node.output()
+        assert c.send_until_processed([("points", c.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
+        key = c.publish(c.cloud(drive["scans"][1]))
+        assert c.wait_until(lambda: key in c.pose_by_stamp, ANSWER_TIMEOUT), node.output()
+        assert c.wait_until(lambda: any(stamp_key(t.header.stamp) == key for t in seen), 10.0)
+        tf = next(t for t in seen if stamp_key(t.header.stamp) == key)
+        assert tf.child_frame_id == "velodyne"
+        np.testing.assert_allclose(transform_to_matrix(tf.transform),
+                                   pose_matrix(c.pose_by_stamp[key][1]), atol=1e-6)
+    finally:
+        c.close()
+        assert node.stop() == 0, node.output()
+    assert "neither tf2_ros nor tf2_msgs" not in node.output()

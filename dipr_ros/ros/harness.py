@@ -120,9 +120,16 @@ def node_executable() -> list[str]:
     return [found] if found else [sys.executable, "-m", "dipr_ros.ros.register_node"]
 
 
+_MAIN = "\nimport sys\nfrom dipr_ros.ros.register_node import main\nsys.exit(main(sys.argv))\n"
+
+
 def node_command(namespace: str = "", params: dict | None = None, remaps: dict | None = None,
-                 params_file: str | None = None, node_name: str | None = None) -> list[str]:
-    cmd = node_executable() + ["--ros-args"]
+                 params_file: str | None = None, node_name: str | None = None,
+                 prelude: str | None = None) -> list[str]:
+    """The register_node command line; with `prelude`, Python code run before the node's main
+    in the same process (tests: a slow step, a module made unimportable)."""
+    exe = node_executable() if prelude is None else [sys.executable, "-c", prelude + _MAIN]
+    cmd = exe + ["--ros-args"]
     if namespace:
         cmd += ["-r", f"__ns:={namespace}"]
     if node_name:
@@ -141,9 +148,10 @@ class NodeProcess:
 
     def __init__(self, namespace: str = "", params: dict | None = None,
                  remaps: dict | None = None, params_file: str | None = None,
-                 env: dict | None = None, log_path: str | Path | None = None):
+                 env: dict | None = None, log_path: str | Path | None = None,
+                 prelude: str | None = None):
         self.namespace = namespace
-        self.cmd = node_command(namespace, params, remaps, params_file)
+        self.cmd = node_command(namespace, params, remaps, params_file, prelude=prelude)
         self.env = ros_env(env)
         self._owns_log = log_path is None  # a temporary file, removed by stop()
         if log_path is None:
