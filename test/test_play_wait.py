@@ -3,9 +3,11 @@ the cloud topic, nobody on the ground-truth topic) starts at once and exits 0.""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -25,7 +27,9 @@ def bag_with_gt(tmp_path_factory):
     return bagio.write_drive_bag(tmp_path_factory.mktemp("wait") / "bag", drive, "mcap")
 
 
-def test_wait_for_subscribers_ignores_the_ground_truth_topic(bag_with_gt):
+@contextlib.contextmanager
+def cloud_listener(topic: str):
+    """A subscriber on `topic` spinning in a thread; yields the list of messages it got."""
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import PointCloud2
     from dipr_ros.ros.harness import setup_ros_environ
@@ -34,23 +38,25 @@ def test_wait_for_subscribers_ignores_the_ground_truth_topic(bag_with_gt):
     rclpy.init(context=ctx)
     node = rclpy.create_node("test_play_wait", context=ctx)
     got = []
-    node.create_subscription(PointCloud2, CLOUD, got.append, 10)
+    node.create_subscription(PointCloud2, topic, got.append, 10)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "dipr_ros.tools.play", str(bag_with_gt.path),
-                             "--wait-for-subscribers", "60"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    spin = threading.Thread(target=ex.spin, daemon=True)
+    spin.start()
     try:
-        while proc.poll() is None:
-            ex.spin_once(timeout_sec=0.05)
-        stdout, stderr = proc.communicate(timeout=30)
+        yield got
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        ex.shutdown()
-        node.destroy_node()
+        ex.shutdown(timeout_sec=5.0)
+        spin.join(10.0)
         rclpy.shutdown(context=ctx)
-    assert proc.returncode == 0, stdout + stderr  # was 1: "no subscriber ... on [gt topic]"
-    assert "no subscriber" not in stdout + stderr
+
+
+def test_wait_for_subscribers_ignores_the_ground_truth_topic(bag_with_gt):
+    with cloud_listener(CLOUD) as got:
+        proc = subprocess.run([sys.executable, "-m", "dipr_ros.tools.play", str(bag_with_gt.path),
+                               "--wait-for-subscribers", "60"], capture_output=True, text=True,
+                              env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=180)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out  # was 1 after 60 s: "no subscriber ... on [gt topic]"
+    assert "no subscriber" not in out
     assert len(got) == 3
