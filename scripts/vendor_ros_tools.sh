@@ -34,7 +34,8 @@ for sub in launch/launch launch/launch_xml launch/launch_yaml launch_ros/launch_
 done
 
 echo "ros-tools: CMake build tools (ament / rosidl wheels)"
-command -v cmake >/dev/null && command -v g++ >/dev/null || apt-get install -y cmake g++
+command -v cmake >/dev/null && command -v g++ >/dev/null || apt-get install -y cmake g++ || \
+    { apt-get update && apt-get install -y cmake g++; }
 "${PIP[@]}" $J-ament-cmake==2.5.4 $J-ament-package==0.16.4 $J-ament-cmake-core==2.5.4 \
     $J-ament-cmake-include-directories==2.5.4 $J-ament-cmake-export-definitions==2.5.4 \
     $J-ament-cmake-export-dependencies==2.5.4 $J-ament-cmake-export-include-directories==2.5.4 \

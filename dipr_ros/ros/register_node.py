@@ -505,7 +505,7 @@ class RegisterNode(Node):
             values[f"{key}_s" if d is not None else f"{key}_unavailable"] = \
                 f"{d:.4f}" if d is not None else why
         values.update({
-            "queue_wait_s": f"{wait_s:.4f}",
+            "queue_wait_s": f"{wait_s:.4f}", "queue_depth": str(depth),  # when the job was taken
             "decode_s": f"{outcome.timings.get('decode_s', 0.0):.4f}",
             "processing_s": f"{outcome.timings.get('processing_s', 0.0):.4f}"})
         return values
