@@ -256,7 +256,7 @@ def test_validate_builds_the_pipeline_for_cross_field_rules():
                                           refine="icp", overrides=["", "lgr.topk=3"]))
     assert ov == {"matcher.name": "fpfh", "pipeline.max_local_iterations": 0,
                   "classifier.enabled": False, "pipeline.refine": "icp", "pipeline.device": "cpu",
-                  "lgr.topk": 3}
+                  "pipeline.threads": 1, "lgr.topk": 3}
     assert "pipeline.max_local_iterations" not in settings.pipeline_overrides(values)
 
 

@@ -16,12 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.diagnostics import ERROR, OK, Diagnosis, diagnose
+from ..core import covariance as cov
+from ..core.diagnostics import ERROR, OK, WARN, Diagnosis, diagnose
 from ..core.errors import Cancelled, DiprError
 from ..core.geometry import inverse_transform
 from ..core.odometry import ScanOdometry
 from ..core.pipeline import DiprPipeline, PreparedCloud
 from ..io.pointcloud2 import CloudDecodeError, DecodedCloud, decode
+from ..io.stamps import RESET, SKIP, keyframe_rule
 from .jobs import Job
 
 
@@ -37,6 +39,8 @@ class Outcome:
     keyframe: bool = False
     timings: dict = field(default_factory=dict)  # decode_s, prepare_s, register_s, processing_s
     result: object = None  # the core Result (None for the first scan / bad input)
+    covariance: np.ndarray | None = None  # 6x6 of transform (core.covariance "left" convention)
+    twist_covariance: np.ndarray | None = None  # 6x6 of twist, child frame
 
 
 @dataclass
@@ -155,14 +159,18 @@ class ConsecutiveFrontend(Frontend):
 
     def __init__(self, pipeline: DiprPipeline, keyframe_policy: str | None = None,
                  keyframe_distance: float | None = None, keyframe_angle_deg: float | None = None,
-                 odom_frame: str = "odom", sensor_frame: str = "", **kwargs):
+                 odom_frame: str = "odom", sensor_frame: str = "", max_stamp_gap: float = 0.0,
+                 **kwargs):
         super().__init__(pipeline, **kwargs)
         self.odometry = ScanOdometry(pipeline)
         self.configure(keyframe_policy, keyframe_distance, keyframe_angle_deg)
         self.odom_frame = odom_frame
         self.sensor_frame = sensor_frame
+        self.max_stamp_gap = max_stamp_gap  # io.stamps.keyframe_rule
         self.counters = {"prior_accepted": 0, "prior_rejected": 0, "no_prior": 0}
+        self.covariance = cov.OdometryCovariance()
         self._last: tuple | None = None  # (stamp, pose) of the last published pose
+        self._keyframe_ns: int | None = None  # the keyframe's stamp
 
     def set_pipeline(self, pipeline: DiprPipeline) -> None:
         super().set_pipeline(pipeline)
@@ -179,7 +187,9 @@ class ConsecutiveFrontend(Frontend):
     def reset(self) -> None:
         """Forget the trajectory: the next scan becomes the first keyframe at identity."""
         self.odometry.reset()
+        self.covariance.reset()
         self._last = None
+        self._keyframe_ns = None
 
     def _prepare(self, prepared: PreparedJob) -> None:
         cloud = prepared.cloud = self._decode(prepared, prepared.job.msg)
@@ -196,6 +206,13 @@ class ConsecutiveFrontend(Frontend):
 
     def _finish(self, prepared: PreparedJob, cancel) -> Outcome:
         job, cloud = prepared.job, prepared.cloud
+        child = self.sensor_frame or job.frame_id
+        rule, why = keyframe_rule(job.stamp_ns, self._keyframe_ns, self.max_stamp_gap)
+        if rule == SKIP:
+            values = {"exit_stage": "skipped", "stages_run": "0", "stop_reason": "stamp"}
+            return Outcome(job, Diagnosis(ERROR, why, values), None, self.odom_frame, child)
+        if rule == RESET:
+            self.reset()
         upd = self.odometry.step(prepared.scan, stamp=job.stamp, cancel=cancel)
         self._count(upd.result)
         extra = {"scan_index": upd.index, "keyframe": str(upd.keyframe).lower(),
@@ -203,22 +220,38 @@ class ConsecutiveFrontend(Frontend):
         extra.update({f"odometry.{k}": v for k, v in self.counters.items()})
         if upd.refinement is not None:
             extra.update(upd.refinement.values())
-        child = self.sensor_frame or job.frame_id
         if upd.result is None:  # the first scan: it defines the odom frame
             values = {"exit_stage": "none", "stages_run": "0", "stop_reason": "first_scan"}
             values.update({k: str(v) for k, v in extra.items()})
-            diag = Diagnosis(OK, "first scan: keyframe set, pose = identity", values)
+            diag = Diagnosis(WARN if rule == RESET else OK,
+                             f"{why + '; ' if rule == RESET else ''}first scan: keyframe set, "
+                             f"pose = identity", values)
         else:
             diag = self._diagnose(upd.result, extra)
         if upd.rejected:  # registered, but not a plausible step: the trajectory holds
             diag = Diagnosis(ERROR, f"step rejected: {upd.rejected}", {**diag.values, "exit_stage": "failed"})
         if not upd.registered:
             return Outcome(job, diag, None, self.odom_frame, child, result=upd.result)
+        if upd.keyframe:
+            self._keyframe_ns = job.stamp_ns
         twist = None
+        dt = job.stamp - self._last[0] if self._last is not None else 0.0
         if self._last is not None:
-            twist = twist_between(self._last[1], upd.pose, job.stamp - self._last[0])
+            twist = twist_between(self._last[1], upd.pose, dt)
         self._last = (job.stamp, upd.pose)
-        return Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe, result=upd.result)
+        out = Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe, result=upd.result)
+        self._set_covariance(out, upd, dt)
+        return out
+
+    def _set_covariance(self, out: Outcome, upd, dt: float) -> None:
+        """The pose's and the twist's covariance (core.covariance) of a registered scan."""
+        if upd.result is None:  # the odom origin: exact; no motion seen yet
+            out.covariance, out.twist_covariance = np.zeros((6, 6)), cov.unknown()
+            return
+        rel_cov = cov.registration_covariance(upd.result.transform, upd.result.correspondences)
+        keyframe_pose = upd.pose @ inverse_transform(upd.relative)
+        out.covariance = self.covariance.update(keyframe_pose, rel_cov, upd.keyframe)
+        out.twist_covariance = cov.twist_covariance(rel_cov, upd.relative, dt)
 
 
 class PairFrontend(Frontend):
@@ -261,4 +294,5 @@ class PairFrontend(Frontend):
                  "points.target_decoded": len(tgt.points), "points.target_invalid": tgt.num_invalid}
         diag = self._diagnose(res, extra)
         return Outcome(job, diag, res.transform if res.success else None, job.target_frame_id,
-                       job.frame_id, result=res)
+                       job.frame_id, result=res, covariance=cov.registration_covariance(
+                           res.transform, res.correspondences) if res.success else None)
