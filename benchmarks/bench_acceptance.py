@@ -161,6 +161,25 @@ def run_case(pipe: DiprPipeline, case: Case) -> dict | None:
     return row
 
 
+def preset_cases(preset: str, quick: bool) -> list[Case]:
+    """The calibration pairs of a preset (a few of each kind with `quick`)."""
+    if preset == "kitti":
+        return lidar_cases(n_sim=12 if quick else 120, n_cross=8 if quick else 160)
+    overlap = (0.3, 0.7) if preset == "3dmatch" else (0.1, 0.3)
+    return rgbd_cases(6 if quick else 60, 3 if quick else 30, 6 if quick else 170, overlap=overlap)
+
+
+def run_cases(preset: str, cases: list) -> list:
+    """Rows of every case registered with the preset and every acceptance threshold at zero."""
+    pipe = DiprPipeline(preset, ZERO)
+    rows = []
+    for k, case in enumerate(cases):
+        rows.append(run_case(pipe, case))
+        print(f"\r{preset}: {k + 1}/{len(cases)}", end="", flush=True)
+    print()
+    return rows
+
+
 def accepted(row: dict, th: dict) -> bool:
     return row.get("today", False) and all(row.get(f, 0.0) >= th.get(f, 0.0) for f in FEATURES)
 
@@ -186,7 +205,7 @@ def fit_thresholds(rows: list) -> dict:
                       if "refused" not in r and not r["right"] and r.get("today")]).reshape(-1, len(FEATURES))
     if not len(right):
         return {f: 0.0 for f in FEATURES}
-    qs = np.r_[0.0, np.linspace(0.0, 0.05, 26)[1:]]
+    qs = np.r_[np.linspace(0.0, 0.05, 11), np.linspace(0.1, 0.9, 9)]
     grids = [np.r_[0.0, np.quantile(right[:, i], qs) * 0.9] for i in range(len(FEATURES))]
     best, best_key = np.zeros(len(FEATURES)), None
     for th in itertools.product(*grids):
@@ -207,7 +226,7 @@ def table(preset: str, rows: list, configured: dict, fitted: dict) -> str:
              "|---|---|---|---|---|---|---|"]
     for name, th in (("today (inliers, collinearity, rigidity)", {}),
                      ("preset thresholds " + _fmt(configured), configured),
-                     ("fitted on this data " + _fmt(fitted), fitted)):
+                     ("fitted on this data (zero false accepts) " + _fmt(fitted), fitted)):
         s = score(rows, th)
         lines.append(f"| {name} | {s['wrong']} | {s['false_accepts']} | {s['right']} | "
                      f"{s['accepted_right']} | {s['recall']:.1%} | {s['precision']:.1%} |")
@@ -238,25 +257,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="few pairs (a smoke test)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--results-md", type=Path, default=None, help="update this RESULTS.md section")
+    ap.add_argument("--rows-from", type=Path, default=None,
+                    help="score the rows of an earlier run's JSON instead of registering again")
     args = ap.parse_args(argv)
-    n = 8 if args.quick else 1
     report = {"date": datetime.date.today().isoformat(), "machine": platform.platform(), "presets": {}}
     sections = []
+    earlier = json.loads(args.rows_from.read_text())["presets"] if args.rows_from else {}
     for preset in args.presets:
-        if preset == "kitti":
-            cases = lidar_cases(n_sim=12 if args.quick else 120, n_cross=8 if args.quick else 160)
-        elif preset == "3dmatch":
-            cases = rgbd_cases(6 if args.quick else 60, 3 if args.quick else 30, 6 if args.quick else 170)
-        else:
-            cases = rgbd_cases(6 if args.quick else 60, 3 if args.quick else 30, 6 if args.quick else 170,
-                               overlap=(0.1, 0.3))
-        pipe = DiprPipeline(preset, ZERO)
-        rows = []
-        for k, case in enumerate(cases):
-            rows.append(run_case(pipe, case))
-            print(f"\r{preset}: {k + 1}/{len(cases)}", end="", flush=True)
-        print()
-        write_json(ROOT / "benchmarks" / "results" / f"tmp_acceptance_rows_{preset}.json", rows, announce=False)
+        rows = earlier[preset]["rows"] if preset in earlier else run_cases(preset, preset_cases(preset, args.quick))
         cfg = load_config(preset).acceptance
         configured = {f: getattr(cfg, f"min_{f}") for f in FEATURES}
         fitted = fit_thresholds(rows)

@@ -53,14 +53,14 @@ icp:
   convergence: 1.0e-5
 acceptance:                  # a result must pass these to be a success (calibrated: benchmarks/bench_acceptance.py)
   min_inlier_ratio: 0.0
-  min_sc_fraction: 0.0
-  min_overlap: 0.0
-  overlap_radius: 0.1
-  min_constraint: 0.0
+  min_sc_fraction: 0.06          # SC / fine points; with min_overlap: recall 99 %, 102 of 211 wrong results still accepted (RESULTS.md)
+  min_overlap: 0.12
+  overlap_radius: 0.1          # m: the fine voxel
+  min_constraint: 0.002         # right results >= 0.0047 (planar rooms)
 prior:                       # a predicted transform (odometry: constant velocity) restricts coarse matching
   num_correspondences: 256
   node_radius: 0.6             # m: node pairs farther apart under the prediction are not matched
-  min_score: 200              # SC score the restricted stage needs (else: the global stage runs)
+  min_sc_fraction: 0.09       # SC / fine points the restricted stage needs (else: the global stage runs)
   max_translation: 0.1         # m from the prediction
   max_rotation_deg: 5.0        # deg from the prediction
 odometry:

@@ -224,8 +224,11 @@ class DiprPipeline:
         p = self.cfg.prior
         if not stage.lgr.valid:
             return "no hypothesis"
-        if stage.score < p.min_score:
-            return f"SC score {stage.score:.0f} < prior.min_score {p.min_score:g}"
+        fine = self.cfg.pyramid.fine_level
+        smaller = max(1, min(len(ref.pyramid.points[fine]), len(src.pyramid.points[fine])))
+        if stage.score / smaller < p.min_sc_fraction:
+            return (f"SC score {stage.score:.0f} ({stage.score / smaller:.3f} of the fine points) < "
+                    f"prior.min_sc_fraction {p.min_sc_fraction:g}")
         T = stage.lgr.transform.double().cpu().numpy()
         prior = np.asarray(prior, dtype=np.float64)
         dt, dr = relative_translation_error(T, prior), relative_rotation_error(T, prior)
