@@ -60,7 +60,7 @@ acceptance:                  # a result must pass these to be a success (calibra
 prior:                       # a predicted transform (odometry: constant velocity) restricts coarse matching
   num_correspondences: 64     # the local map refines the estimate: 64 node pairs suffice (RPE equal, 128 costs +15 %)
   node_radius: 12.0             # m: node pairs farther apart under the prediction are not matched
-  min_sc_fraction: 0.075       # SC / fine points the restricted stage needs (else: the global stage runs); real KITTI-raw steps score 0.15-0.27
+  min_sc_fraction: 0.065       # SC / fine points the restricted stage needs (else: the global stage runs); real KITTI-raw steps score 0.15-0.27
   max_translation: 0.5         # m from the prediction
   max_rotation_deg: 2.0        # deg from the prediction
 odometry:

@@ -132,7 +132,7 @@ class PriorConfig:
     num_correspondences: int = _f(64, lo=1, hi=4096, doc="node correspondences under a prior")
     node_radius: float = _f(12.0, lo=0.0, lo_open=True,
                             doc="node pairs farther apart than this under the prior are not matched (m)")
-    min_sc_fraction: float = _f(0.075, lo=0.0, hi=1.0,
+    min_sc_fraction: float = _f(0.065, lo=0.0, hi=1.0,
                                 doc="SC score / fine points the prior stage needs to be accepted")
     max_translation: float = _f(0.5, lo=0.0, lo_open=True,
                                 doc="largest accepted distance from the prediction (m)")
