@@ -265,3 +265,20 @@ def test_group_patch_pairs_covers_every_pair_once():
         assert (ref_sizes[g.pairs] > g.ref_size // 2).all() or g.ref_size == 8
     small = group_patch_pairs(torch.tensor([3, 12]), torch.tensor([5, 2]), 12)  # K below a bucket
     assert sorted((g.ref_size, g.src_size) for g in small) == [(8, 8), (12, 8)]
+
+
+def test_coarse_matching_in_blocks_equals_one_matrix(monkeypatch):
+    """Large node sets are scored block by block: the same correspondences (and with a prior)."""
+    import dipr_ros.core.matching as mod
+    rng = np.random.default_rng(10)
+    rf, sf = _unit_rows(rng, 300, 16), _unit_rows(rng, 200, 16)
+    rm, sm = torch.as_tensor(rng.uniform(size=300) > 0.1), torch.as_tensor(rng.uniform(size=200) > 0.1)
+    allowed = torch.as_tensor(rng.uniform(size=(300, 200)) > 0.5)
+    whole = [coarse_matching(_t(rf), _t(sf), rm, sm, 64, 0.1, dual, allowed if dual else None)
+             for dual in (True, False)]
+    monkeypatch.setattr(mod, "DENSE_ENTRIES", 1000)  # blocks of 5 rows
+    blocks = [coarse_matching(_t(rf), _t(sf), rm, sm, 64, 0.1, dual,
+                              (lambda r, c: allowed[r][:, c]) if dual else None) for dual in (True, False)]
+    for a, b in zip(whole, blocks):
+        assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+        np.testing.assert_allclose(a[2].numpy(), b[2].numpy(), rtol=1e-9)

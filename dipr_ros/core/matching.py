@@ -50,36 +50,66 @@ def prior_pair_mask(ref_nodes: torch.Tensor, src_nodes: torch.Tensor, prior: tor
     return torch.cdist(ref_nodes, moved) < radius
 
 
+DENSE_ENTRIES = 1 << 22  # node-pair matrices larger than this are scored in blocks of rows
+
+
+def _log_scores(rf: torch.Tensor, sf: torch.Tensor, temperature: float) -> torch.Tensor:
+    return -(2.0 - 2.0 * rf @ sf.T).clamp(min=0.0) / temperature  # log s_ij
+
+
 def coarse_matching(ref_feats: torch.Tensor, src_feats: torch.Tensor, ref_masks: torch.Tensor,
                     src_masks: torch.Tensor, num_correspondences: int, temperature: float = 1.0,
-                    dual_normalization: bool = True, allowed: torch.Tensor | None = None):
+                    dual_normalization: bool = True, allowed=None):
     """Top-k node correspondences from unit node descriptors.
 
     ref_feats (M, D), src_feats (N, D) L2-normalised; masks drop nodes with empty patches;
-    `allowed` (M, N) bool keeps only those pairs (e.g. `prior_pair_mask`) after the normalisation.
+    `allowed` keeps only some pairs after the normalisation: an (M, N) bool tensor, or a function
+    of (ref rows (R,), src columns (N',)) giving their (R, N') bool block (e.g. from a prior).
     s_ij = exp(-||f_i - f_j||^2 / T), dual-normalised s_ij^2 / (sum_k s_ik * sum_k s_kj) (in the log
-    domain, so small temperatures do not underflow).
+    domain, so small temperatures do not underflow). Matrices beyond DENSE_ENTRIES entries are
+    scored in blocks of rows (memory linear in the node counts).
     Returns ref_idx (C,), src_idx (C,), scores (C,) with C = min(k, valid pairs).
     """
     ref_valid = torch.nonzero(ref_masks, as_tuple=True)[0]
     src_valid = torch.nonzero(src_masks, as_tuple=True)[0]
     empty = torch.zeros(0, dtype=torch.long, device=ref_feats.device)
+    none = (empty, empty, torch.zeros(0, dtype=ref_feats.dtype, device=ref_feats.device))
     if len(ref_valid) == 0 or len(src_valid) == 0:
-        return empty, empty, torch.zeros(0, dtype=ref_feats.dtype, device=ref_feats.device)
+        return none
+    if allowed is not None and not callable(allowed):
+        dense = allowed
+        allowed = lambda rows, cols: dense[rows][:, cols]  # noqa: E731
     rf, sf = ref_feats[ref_valid], src_feats[src_valid]
-    log_s = -(2.0 - 2.0 * rf @ sf.T).clamp(min=0.0) / temperature  # (M', N') log s_ij
-    if dual_normalization:  # log of s_ij^2 / (sum_k s_ik * sum_k s_kj), stable for any T
-        log_s = 2.0 * log_s - log_s.logsumexp(dim=1, keepdim=True) - log_s.logsumexp(dim=0, keepdim=True)
-    num_pairs = log_s.numel()
-    if allowed is not None:
-        allowed = allowed[ref_valid][:, src_valid]
-        log_s = log_s.masked_fill(~allowed, float("-inf"))
-        num_pairs = int(allowed.sum())
-    k = min(num_correspondences, num_pairs)
-    if k == 0:
-        return empty, empty, torch.zeros(0, dtype=ref_feats.dtype, device=ref_feats.device)
-    top, flat = log_s.flatten().topk(k)  # ranked in the log domain: no ties from underflow
-    ncol = log_s.shape[1]
+    rows = max(1, DENSE_ENTRIES // len(src_valid))
+    blocks = [slice(a, a + rows) for a in range(0, len(ref_valid), rows)]
+    # 1. row and column log-sum-exps (the dual normalisation), block by block
+    row_lse, col_lse = [], None
+    if dual_normalization:
+        for b in blocks:
+            log_s = _log_scores(rf[b], sf, temperature)  # (R, N')
+            row_lse.append(log_s.logsumexp(dim=1, keepdim=True))
+            col = log_s.logsumexp(dim=0, keepdim=True)
+            col_lse = col if col_lse is None else torch.logaddexp(col_lse, col)
+    # 2. the best k of each block, then of all
+    tops, idx = [], []
+    for n, b in enumerate(blocks):
+        log_s = _log_scores(rf[b], sf, temperature)
+        if dual_normalization:  # log of s_ij^2 / (sum_k s_ik * sum_k s_kj), stable for any T
+            log_s = 2.0 * log_s - row_lse[n] - col_lse
+        if allowed is not None:
+            log_s = log_s.masked_fill(~allowed(ref_valid[b], src_valid), float("-inf"))
+        k = min(num_correspondences, log_s.numel())
+        top, flat = log_s.flatten().topk(k)  # ranked in the log domain: no ties from underflow
+        keep = torch.isfinite(top)
+        tops.append(top[keep])
+        idx.append(flat[keep] + b.start * len(src_valid))
+    top, flat = torch.cat(tops), torch.cat(idx)
+    if len(blocks) > 1:
+        best = top.topk(min(num_correspondences, len(top)))
+        top, flat = best.values, flat[best.indices]
+    if len(top) == 0:
+        return none
+    ncol = len(src_valid)
     return ref_valid[flat // ncol], src_valid[flat % ncol], top.exp()
 
 

@@ -17,7 +17,7 @@ from .geometry import is_rigid, relative_rotation_error, relative_translation_er
 from .lgr import LGRResult
 from .matchers import CloudFeatures, Matcher, Nodes, make_matcher
 from .matchers.learned import adapt_config
-from .matching import prior_pair_mask
+from .matching import DENSE_ENTRIES, prior_pair_mask
 from .prepared import MIB, PreparedCloud, check_memory, make_nodes, prepare_cloud, settings_key
 from .refine import point_to_plane_icp
 from .refined_nodes import refine_nodes
@@ -192,7 +192,8 @@ class DiprPipeline:
         m, n = len(ref.nodes.points), len(src.nodes.points)
         k = self.cfg.matching.points_per_patch
         pairs = max(self.cfg.matching.num_correspondences, self.cfg.prior.num_correspondences)
-        return (m * n * 4 * 8 + pairs * k * k * 4 * 12) / MIB
+        block = min(m * n, DENSE_ENTRIES)  # coarse matching works in blocks of this many pairs
+        return (block * 4 * 8 + pairs * k * k * 4 * 12) / MIB
 
     def _prepared(self, cloud, name: str, timings: dict) -> PreparedCloud:
         if isinstance(cloud, PreparedCloud):
@@ -210,8 +211,12 @@ class DiprPipeline:
         """The global nodes matched only where the prior puts them near each other."""
         t = time.perf_counter()
         T = torch.as_tensor(np.asarray(prior, dtype=np.float64), device=self.device)
-        allowed = prior_pair_mask(ref.nodes.points.double(), src.nodes.points.double(), T,
-                                  self.cfg.prior.node_radius)
+        ref_nodes, src_nodes = ref.nodes.points.double(), src.nodes.points.double()
+        radius = self.cfg.prior.node_radius
+
+        def allowed(rows, cols):  # (R, N') block of node pairs the prior puts near each other
+            return prior_pair_mask(ref_nodes[rows], src_nodes[cols], T, radius)
+
         lgr = self.matching(0, ref.features, src.features, ref.nodes, src.nodes,
                             self.cfg.prior.num_correspondences, allowed)
         score = self.classifier.score(lgr)
