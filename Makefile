@@ -19,7 +19,7 @@ endif
 RUN_ENV := AMENT_PREFIX_PATH=$(VENV)
 TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) PYTHONHASHSEED=0
 
-.PHONY: venv run test bench clean distclean
+.PHONY: venv run test bench bench-realtime clean distclean
 
 venv: $(STAMP)
 
@@ -73,6 +73,15 @@ $(ANCHORS_STAMP): requirements.txt Makefile
 
 bench: $(ANCHORS_STAMP)
 	PYTHONPATH=$(CURDIR) $(APY) benchmarks/bench_compare.py $(BENCH_ARGS)
+
+# `make bench-realtime`: the real-time front-end benchmark (DIPR consecutive mode beside KISS-ICP
+# and small_gicp, quiet and beside a CPU hog; the live node; pair mode). It runs from
+# .venv-anchors; the node part needs rclpy and runs in .venv. Extra flags:
+# make bench-realtime REALTIME_ARGS="--no-node --sim-scans 300".
+REALTIME_ARGS ?=
+
+bench-realtime: $(STAMP) $(ANCHORS_STAMP)
+	$(RUN_ENV) PYTHONPATH=$(CURDIR) $(APY) benchmarks/bench_realtime.py $(REALTIME_ARGS)
 
 clean:
 	rm -rf build install log .pytest_cache *.egg-info

@@ -251,19 +251,24 @@ def worker_pairs(job: dict) -> dict:
 
 
 def odometry_stepper(job: dict):
-    """step(points) -> (odom_T_sensor, registered) of the job's odometry method."""
+    """step(points) -> (odom_T_sensor, registered, info) of the job's odometry method.
+
+    DIPR: ScanOdometry on the job's preset with its optional config `overrides` and
+    `odometry` (ScanOdometry keyword arguments); info holds the exit stage and the keyframe flag."""
     if job["method"] == "dipr_fpfh":
         from dipr_ros.core.errors import DiprError
         from dipr_ros.core.odometry import ScanOdometry
         from dipr_ros.core.pipeline import DiprPipeline
-        odo = ScanOdometry(DiprPipeline(job["preset"]), **job.get("keyframes", {}))
+        odo = ScanOdometry(DiprPipeline(job["preset"], job.get("overrides") or None),
+                           **job.get("odometry", {}))
 
         def step(points):
             try:
                 u = odo.step(points)
-            except DiprError:
-                return odo.pose.copy(), False
-            return u.pose, u.registered
+            except DiprError as exc:
+                return odo.pose.copy(), False, {"exit_stage": "error", "error": str(exc)}
+            stage = u.result.exit_stage if u.result is not None else "first_scan"
+            return u.pose, u.registered, {"exit_stage": stage, "keyframe": u.keyframe}
         return step
     if job["method"] in ("kiss_icp", "kiss_icp_no_ground"):
         from kiss_icp.kiss_icp import KissICP
@@ -274,7 +279,7 @@ def odometry_stepper(job: dict):
         def step(points):
             points = np.asarray(points, np.float64)
             kiss.register_frame(points[points[:, 2] > z_min], no_times)
-            return np.array(kiss.last_pose), True
+            return np.array(kiss.last_pose), True, {}
         return step
     raise ValueError(f"no odometry for method {job['method']!r}")
 
@@ -289,7 +294,7 @@ def worker_odometry(job: dict) -> dict:
     poses, times, registered = [], [], []
     for points in scans:
         t0 = time.perf_counter()
-        pose, ok = step(points)
+        pose, ok, _ = step(points)
         times.append(time.perf_counter() - t0)
         poses.append(np.asarray(pose, np.float64).tolist())
         registered.append(bool(ok))
@@ -355,11 +360,12 @@ WORKERS = {"pairs": worker_pairs, "odometry": worker_odometry, "ablation": worke
            "probe": worker_probe}
 
 
-def worker_main(job_path: str, out_path: str) -> int:
-    """Entry of a worker process: read the job, run it, write the result with the peak RSS."""
+def worker_main(job_path: str, out_path: str, workers: dict | None = None) -> int:
+    """Entry of a worker process: read the job, run it (by its task, from `workers`, default
+    this script's WORKERS), write the result with the peak RSS."""
     job = json.loads(Path(job_path).read_text())
     t0 = time.perf_counter()
-    out = WORKERS[job["task"]](job)
+    out = (workers or WORKERS)[job["task"]](job)
     out["peak_rss_mib"] = rss_mib(peak=True)
     out["wall_s"] = time.perf_counter() - t0
     Path(out_path).write_text(json.dumps(out))
@@ -370,23 +376,29 @@ def worker_main(job_path: str, out_path: str) -> int:
 # parent side: running jobs
 
 class JobRunner:
-    """Runs jobs in fresh subprocesses of this interpreter, one at a time."""
+    """Runs jobs in fresh subprocesses, one at a time: `script --worker JOB OUT` (this script by
+    default) under this interpreter and with the runner's thread count, unless a call names
+    another interpreter, thread count or extra environment."""
 
-    def __init__(self, workdir: Path, threads: int, timeout: float):
+    def __init__(self, workdir: Path, threads: int, timeout: float, script: Path | None = None):
         self.workdir, self.threads, self.timeout = workdir, threads, timeout
+        self.script = Path(script or __file__).resolve()
         self.count = 0
 
-    def __call__(self, job: dict, label: str) -> dict:
+    def __call__(self, job: dict, label: str, python: str | None = None, threads: int | None = None,
+                 env: dict | None = None) -> dict:
         """The worker's result dict, or {'error': ...} when it failed or timed out."""
         self.count += 1
-        job = dict(job, threads=self.threads)
+        threads = self.threads if threads is None else threads
+        job = dict(job, threads=threads)
         job_path = self.workdir / f"job_{self.count:03d}.json"
         out_path = self.workdir / f"out_{self.count:03d}.json"
         job_path.write_text(json.dumps(job))
-        env = dict(os.environ, OMP_NUM_THREADS=str(self.threads),
+        env = dict(os.environ, OMP_NUM_THREADS=str(threads),
                    PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in
-                                              os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(job_path), str(out_path)]
+                                              os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]),
+                   **(env or {}))
+        cmd = [python or sys.executable, str(self.script), "--worker", str(job_path), str(out_path)]
         t0 = time.perf_counter()
         print(f"  {label} ...", end="", flush=True)
         try:
@@ -933,12 +945,42 @@ def md_ablations(abl: dict, variants: dict) -> list[str]:
     return lines
 
 
+# sections of RESULTS.md that other scripts write (bench_realtime.py); kept when this one rewrites it
+FOREIGN_SECTIONS = ("## Real-time front-end",)
+
+
+def markdown_section(text: str, heading: str) -> str | None:
+    """The section of `text` from the line `heading` to the next '## ' heading, or None."""
+    lines = text.splitlines()
+    if heading not in lines:
+        return None
+    start = lines.index(heading)
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+    return "\n".join(lines[start:end]).rstrip() + "\n"
+
+
+def replace_section(text: str, heading: str, section: str) -> str:
+    """`text` with its `heading` section replaced by `section` (appended when it has none)."""
+    old = markdown_section(text, heading)
+    if old is None:
+        return text.rstrip() + "\n\n" + section.rstrip() + "\n"
+    return text.replace(old, section.rstrip() + "\n", 1)
+
+
+def foreign_sections(path: Path) -> list[str]:
+    """The FOREIGN_SECTIONS present in the current file at `path`, as Markdown lines."""
+    text = path.read_text() if path.is_file() else ""
+    kept = [markdown_section(text, h) for h in FOREIGN_SECTIONS]
+    return [line for sec in kept if sec for line in sec.splitlines() + [""]]
+
+
 def write_markdown(path: Path, report: dict, plot: Path | None) -> Path:
-    """The generated RESULTS.md."""
+    """The generated RESULTS.md (the sections other scripts wrote into it are kept)."""
     m, d = report["machine"], report["datasets"]
     L = ["# Registration benchmark: DIPR and the alternatives", "",
          f"Generated by `benchmarks/bench_compare.py` on {report['date']} ({report['mode']}); "
-         f"every number below comes from that run ({report['json']}). Do not edit by hand.", "",
+         f"every number below comes from that run ({report['json']}), except in the sections that "
+         "name another script. Do not edit by hand.", "",
          f"Machine: {m['cpu_count']} CPU cores, {m['platform']}, Python {m['python']}; "
          f"{m['threads']} threads per method; load average {m['loadavg_start'][0]:.1f} at the start, "
          f"{m['loadavg_end'][0]:.1f} at the end (the machine may be shared).", "",
@@ -985,6 +1027,7 @@ def write_markdown(path: Path, report: dict, plot: Path | None) -> Path:
           "Refined Nodes are also run with the classifier off so that every local stage really runs; "
           "variants with identical resolved configs ran once and are reported under each name.", ""]
     L += md_ablations(report["ablations"], report["ablation_variants"])
+    L += foreign_sections(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
     print(f"wrote {path}")
