@@ -1095,11 +1095,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "Sampling on / off), repeatable")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sets and the drive")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="threads per method")
-    p.add_argument("--job-timeout", type=float, default=3600.0, help="seconds per subprocess")
-    p.add_argument("--out", type=Path, help="folder for the JSON, RESULTS.md and the plot "
-                   "(default: benchmarks/results/, RESULTS.md in benchmarks/)")
-    p.add_argument("--worker", nargs=2, metavar=("JOB", "OUT"), help=argparse.SUPPRESS)
+    add_run_args(p, "the JSON, RESULTS.md and the plot")
     return p
+
+
+def add_run_args(p: argparse.ArgumentParser, outputs: str) -> None:
+    """--out (a folder for `outputs`), --job-timeout and the hidden --worker of a benchmark that
+    runs its jobs in subprocesses (JobRunner)."""
+    p.add_argument("--out", type=Path, help=f"folder for {outputs} (default: benchmarks/results/, "
+                   "RESULTS.md in benchmarks/)")
+    p.add_argument("--job-timeout", type=float, default=3600.0, help="seconds per subprocess")
+    p.add_argument("--worker", nargs=2, metavar=("JOB", "OUT"), help=argparse.SUPPRESS)
 
 
 def resolve_sizes(args) -> None:

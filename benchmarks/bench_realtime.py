@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import json
 import os
 import platform
 import signal
@@ -43,9 +44,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_compare import (NO_GROUND_Z, VOXEL, JobRunner, anchor_params, fmt, gap_plan, library_versions,
-                           odometry_metrics, odometry_stepper, percentile, replace_section,
-                           score_rows, set_threads, summarize, timed_call, worker_main)
+from bench_compare import (NO_GROUND_Z, VOXEL, JobRunner, add_run_args, anchor_params, fmt,
+                           gap_plan, library_versions, odometry_metrics, odometry_stepper,
+                           percentile, replace_section, score_rows, set_threads, summarize,
+                           timed_call, worker_main)
 from dipr_ros.core.errors import DiprError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.geometry import (inverse_transform, relative_rotation_error,
@@ -344,7 +346,7 @@ def node_rows(client, ticks: list, bag_ns: dict) -> list[dict]:
     """Per processed scan: latency from its publication (the /clock tick of its bag time) to
     its pose arriving, and what the node's diagnostic says."""
     rows = []
-    for t_diag, _status, v in client.diagnostics:
+    for _t, _status, v in client.diagnostics:
         key = v.get("stamp", "")
         sent = next((t for t, ns in ticks if ns >= bag_ns.get(key, np.inf)), None)
         pose = client.pose_by_stamp.get(key)
@@ -671,7 +673,10 @@ def summarize_node(res: dict) -> dict:
         return {"error": res["error"], "hog": res.get("hog")}
     rows = res["rows"]
     last = rows[-1] if rows else {}
-    col = lambda k: [r[k] for r in rows if r[k] is not None]  # noqa: E731
+    # the first scan only initialises (exit stage none); dipr_play's /clock also sits at its
+    # bag time while waiting for subscribers, so its publish time is not known either
+    scans = [r for r in rows if r["exit_stage"] != "none"]
+    col = lambda k: [r[k] for r in scans if r[k] is not None]  # noqa: E731
     return {"published": res["published"], "received": last.get("received", 0),
             "processed": last.get("processed", 0), "queue_drops": last.get("queue_drops", 0),
             "lost_in_transport": res["published"] - last.get("received", 0), "poses": res["poses"],
@@ -727,16 +732,29 @@ def run_odometry(runner, sequences: list[dict], methods: dict, pythons: dict, ho
     return out
 
 
+def gate_groups(methods: dict) -> list[list[str]]:
+    """The DIPR variants grouped by what the gate check depends on (preset, overrides,
+    ScanOdometry arguments): variants that differ only in threads or environment share one."""
+    groups: dict = {}
+    for name, m in methods.items():
+        if m["role"] == "dipr":
+            key = json.dumps([m["job"][k] for k in ("preset", "overrides", "odometry")], sort_keys=True)
+            groups.setdefault(key, []).append(name)
+    return list(groups.values())
+
+
 def run_gate_checks(runner, sequences: list[dict], methods: dict, python: str) -> dict:
-    """{sequence: {DIPR variant: gate check}} on the sequences marked for it."""
+    """{sequence: {DIPR variant: gate check}} on the sequences marked for it; one run per group
+    of gate_groups, reported under each of its variants (with `same_as`)."""
     out: dict = {}
     for seq in (s for s in sequences if s["gate"]):
-        for name, m in methods.items():
-            if m["role"] == "dipr":
-                job = dict(m["job"], task="gate", npz=seq["npz"])
-                res = run_job(runner, job, f"{seq['name']}: gate check of {m['label']}", python,
-                              m["threads"], False, m["env"])
-                out.setdefault(seq["name"], {})[name] = res
+        for names in gate_groups(methods):
+            m = methods[names[0]]
+            job = dict(m["job"], task="gate", npz=seq["npz"])
+            res = run_job(runner, job, f"{seq['name']}: gate check of {m['label']}", python,
+                          m["threads"], False, m["env"])
+            for name in names:
+                out.setdefault(seq["name"], {})[name] = dict(res, same_as=names[0])
     return out
 
 
@@ -781,9 +799,20 @@ def run_node(runner, data: Path, python: str, hog: bool, notes: list[str]) -> di
 # =============================================================================================
 # report: Markdown
 
-def load_text(r: dict) -> str:
-    """'1.2 -> 1.9': the 1-minute load average before and after a run."""
-    return f"{r['loadavg_before'][0]:.1f} -> {r['loadavg_after'][0]:.1f}"
+def md_table(columns: list[str], rows: list[list[str]]) -> list[str]:
+    """A Markdown table (and a blank line after it)."""
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)] \
+        + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows] + [""]
+
+
+def pair_of(d: dict | None, median: str, p90: str, spec: str = ".3f") -> str:
+    """'median / p90' of two keys of d; '-' without d."""
+    return f"{fmt(d.get(median), spec)} / {fmt(d.get(p90), spec)}" if d else "-"
+
+
+def load_text(r: dict | None) -> str:
+    """'1.2 -> 1.9': the 1-minute load average before and after a run; '-' without one."""
+    return f"{r['loadavg_before'][0]:.1f} -> {r['loadavg_after'][0]:.1f}" if r else "-"
 
 
 def md_timing(report: dict) -> list[str]:
@@ -793,48 +822,48 @@ def md_timing(report: dict) -> list[str]:
         runs = report["odometry"].get(seq["name"], {})
         if not seq["hog"] or not runs:
             continue
-        L += [f"#### {seq['label']}", "",
-              "| method | frame med / p90 s quiet | with CPU hog | hog / quiet (med) | x KISS-ICP "
-              "quiet / hog | decode med s | load 1 min quiet; hog |", "|---|---|---|---|---|---|---|"]
+        rows = []
         for name, r in runs.items():
             q, h, x = r.get("quiet", {}).get("timing"), r.get("hog", {}).get("timing"), r["ratios"]
-            cell = lambda t: f"{fmt(t['frame_median_s'], '.3f')} / {fmt(t['frame_p90_s'], '.3f')}" \
-                if t else "-"  # noqa: E731
-            L.append(f"| {report['methods'][name]['label']} | {cell(q)} | {cell(h)} | "
-                     f"{fmt(x['hog_over_quiet_median'])} | {fmt(x['over_kiss_icp_quiet'])} / "
-                     f"{fmt(x['over_kiss_icp_hog'])} | {fmt(q and q['decode_median_s'], '.4f')} | "
-                     f"{load_text(q) if q else '-'}; {load_text(h) if h else '-'} |")
-        L.append("")
+            rows.append([report["methods"][name]["label"],
+                         pair_of(q, "frame_median_s", "frame_p90_s"),
+                         pair_of(h, "frame_median_s", "frame_p90_s"), fmt(x["hog_over_quiet_median"]),
+                         f"{fmt(x['over_kiss_icp_quiet'])} / {fmt(x['over_kiss_icp_hog'])}",
+                         fmt(q and q["decode_median_s"], ".4f"), f"{load_text(q)}; {load_text(h)}"])
+        L += [f"#### {seq['label']}", ""] + md_table(
+            ["method", "frame med / p90 s quiet", "with CPU hog", "hog / quiet (med)",
+             "x KISS-ICP quiet / hog", "decode med s", "load 1 min quiet; hog"], rows)
     return L
+
+
+def accuracy_row(seq: dict, label: str, a: dict) -> list[str]:
+    """One row of the accuracy table."""
+    drift = seq["name"] != "raw22"
+    jumps = Counter(j["outcome"] for j in a["jumps"])
+    return [seq["name"], label, pair_of(a, "rpe_t_median_m", "rpe_t_p90_m"),
+            pair_of(a, "rpe_r_median_deg", "rpe_r_p90_deg"),
+            fmt(a["translation_drift_pct"]) if drift else "-",
+            fmt(a["rotation_drift_deg_per_100m"]) if drift else "-", fmt(a["ate_m"]["rmse"], ".3f"),
+            f"{a['steps_ok']}/{a['steps']} ({100 * a['steps_ok'] / max(a['steps'], 1):.0f} %)",
+            f"{a['gap_steps_ok']}/{len(a['gaps'])}" if a["gaps"] else "-",
+            f"{jumps['rejected']} / {jumps['accepted, right']} / {jumps['accepted, wrong']}"
+            if a["jumps"] else "-"]
 
 
 def md_accuracy(report: dict) -> list[str]:
     """Per sequence (quiet runs): RPE, drift, ATE, steps registered, gaps, jumps."""
-    L = ["| sequence | method | RPE t med / p90 m | RPE r med / p90 deg | drift % | drift deg/100 m "
-         "| ATE m | steps ok | gap steps ok | jumps rejected / right / wrong |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+    rows, segments = [], {}
     for seq in report["sequences"]:
         for name, runs in report["odometry"].get(seq["name"], {}).items():
             a = runs.get("quiet", {}).get("accuracy")
-            if not a:
-                continue
-            drift = seq["name"] != "raw22"
-            jumps = Counter(j["outcome"] for j in a["jumps"])
-            L.append(f"| {seq['name']} | {report['methods'][name]['label']} | "
-                     f"{fmt(a['rpe_t_median_m'], '.3f')} / {fmt(a['rpe_t_p90_m'], '.3f')} | "
-                     f"{fmt(a['rpe_r_median_deg'], '.3f')} / {fmt(a['rpe_r_p90_deg'], '.3f')} | "
-                     f"{fmt(a['translation_drift_pct']) if drift else '-'} | "
-                     f"{fmt(a['rotation_drift_deg_per_100m']) if drift else '-'} | "
-                     f"{fmt(a['ate_m']['rmse'], '.3f')} | {a['steps_ok']}/{a['steps']} "
-                     f"({100 * a['steps_ok'] / max(a['steps'], 1):.0f} %) | "
-                     + (f"{a['gap_steps_ok']}/{len(a['gaps'])}" if a["gaps"] else "-") + " | "
-                     + (f"{jumps['rejected']} / {jumps['accepted, right']} / {jumps['accepted, wrong']}"
-                        if a["jumps"] else "-") + " |")
-    segments = {s["name"]: next((r["quiet"]["accuracy"]["drift_segments"] for r in
-                                 report["odometry"].get(s["name"], {}).values()
-                                 if r.get("quiet", {}).get("accuracy")), None)
-                for s in report["sequences"] if s["name"] != "raw22"}
-    return L + ["", "Drift segments: " + "; ".join(f"{k}: {v}" for k, v in segments.items() if v), ""]
+            if a:
+                rows.append(accuracy_row(seq, report["methods"][name]["label"], a))
+                segments.setdefault(seq["name"], a["drift_segments"])
+    segments.pop("raw22", None)
+    return md_table(["sequence", "method", "RPE t med / p90 m", "RPE r med / p90 deg", "drift %",
+                     "drift deg/100 m", "ATE m", "steps ok", "gap steps ok",
+                     "jumps rejected / right / wrong"], rows) \
+        + ["Drift segments: " + "; ".join(f"{k}: {v}" for k, v in segments.items()), ""]
 
 
 def md_gate(report: dict) -> list[str]:
@@ -842,7 +871,10 @@ def md_gate(report: dict) -> list[str]:
     L = []
     for seq, variants in report["gate_check"].items():
         for name, g in variants.items():
-            label = report["methods"][name]["label"]
+            if g.get("same_as", name) != name:
+                continue  # reported with the variant that ran it
+            label = " = ".join(report["methods"][n]["label"] for n, x in variants.items()
+                               if x.get("same_as", n) == name)
             if "error" in g:
                 L.append(f"- {seq}, {label}: failed ({g['error']})")
                 continue
@@ -857,92 +889,89 @@ def md_gate(report: dict) -> list[str]:
 
 def md_pair(report: dict) -> list[str]:
     """Pair mode per variant: time quiet / hog, ratio, accuracy."""
-    if not report["pair_mode"]:
-        return []
-    L = ["| variant | time med / p90 s quiet | with CPU hog | hog / quiet | RRE deg | RTE m | "
-         "setup s | load quiet; hog |", "|---|---|---|---|---|---|---|---|"]
+    rows = []
     for name, runs in report["pair_mode"].items():
         q, h = runs.get("quiet", {}), runs.get("hog", {})
-        qs, hs = q.get("summary", {}), h.get("summary", {})
-        cell = lambda s: f"{fmt(s.get('time_median_s'), '.3f')} / {fmt(s.get('time_p90_s'), '.3f')}" \
-            if s else "-"  # noqa: E731
-        L.append(f"| {PAIR_VARIANTS[name]['label']} | {cell(qs)} | {cell(hs)} | "
-                 f"{fmt(ratio(hs.get('time_median_s'), qs.get('time_median_s')))} | "
-                 f"{fmt(qs.get('rre_median_deg'))} | {fmt(qs.get('rte_median_m'), '.3f')} | "
-                 f"{fmt(q.get('setup_s'), '.3f')} | {load_text(q) if qs else '-'}; "
-                 f"{load_text(h) if hs else '-'} |")
-    return L + [""]
+        qs, hs = q.get("summary"), h.get("summary")
+        rows.append([PAIR_VARIANTS[name]["label"], pair_of(qs, "time_median_s", "time_p90_s"),
+                     pair_of(hs, "time_median_s", "time_p90_s"),
+                     fmt(ratio((hs or {}).get("time_median_s"), (qs or {}).get("time_median_s"))),
+                     fmt((qs or {}).get("rre_median_deg")), fmt((qs or {}).get("rte_median_m"), ".3f"),
+                     fmt(q.get("setup_s"), ".3f"),
+                     f"{load_text(q if qs else None)}; {load_text(h if hs else None)}"])
+    return md_table(["variant", "time med / p90 s quiet", "with CPU hog", "hog / quiet", "RRE deg",
+                     "RTE m", "setup s", "load quiet; hog"], rows) if rows else []
+
+
+def node_row(label: str, cond: str, s: dict) -> list[str]:
+    """One row of the node table."""
+    if "error" in s:
+        return [label, cond, f"failed: {s['error']}"] + [""] * 5
+    return [label, cond, f"{s['published']} / {s['received']} / {s['processed']}", s["queue_drops"],
+            pair_of(s, "latency_wall_s_median", "latency_wall_s_p90"),
+            pair_of(s, "node_latency_s_median", "node_latency_s_p90"),
+            fmt(s["processing_s_median"], ".3f"), load_text(s)]
 
 
 def md_node(report: dict) -> list[str]:
     """The live node per variant and condition: drops, latency."""
-    if not report["node"]:
-        return []
-    L = ["| node | condition | published / received / processed | queue drops | latency stamp -> "
-         "pose med / p90 s | node latency med / p90 s (sim clock) | processing med s | load |",
-         "|---|---|---|---|---|---|---|---|"]
-    for name, runs in report["node"].items():
-        for cond, s in runs.items():
-            if "error" in s:
-                L.append(f"| {NODE_VARIANTS[name]['label']} | {cond} | failed: {s['error']} |"
-                         " | | | | |")
-                continue
-            L.append(f"| {NODE_VARIANTS[name]['label']} | {cond} | {s['published']} / "
-                     f"{s['received']} / {s['processed']} | {s['queue_drops']} | "
-                     f"{fmt(s['latency_wall_s_median'], '.3f')} / {fmt(s['latency_wall_s_p90'], '.3f')} | "
-                     f"{fmt(s['node_latency_s_median'], '.3f')} / {fmt(s['node_latency_s_p90'], '.3f')} | "
-                     f"{fmt(s['processing_s_median'], '.3f')} | {load_text(s)} |")
-    return L + [""]
+    rows = [node_row(NODE_VARIANTS[name]["label"], cond, s)
+            for name, runs in report["node"].items() for cond, s in runs.items()]
+    return md_table(["node", "condition", "published / received / processed", "queue drops",
+                     "latency stamp -> pose med / p90 s", "node latency med / p90 s (sim clock)",
+                     "processing med s", "load"], rows) if rows else []
+
+
+def goal(name: str, subject: str, value, target: str, met: bool) -> list[dict]:
+    """One goal check ([] when there is no value to check)."""
+    return [] if value is None else [{"goal": name, "subject": subject, "value": value,
+                                      "target": target, "met": bool(met)}]
+
+
+def odometry_goals(subject: str, runs: dict, kiss: dict | None, timed: bool) -> list[dict]:
+    """The goals of one DIPR variant on one sequence (quiet run; time goals on timed sequences)."""
+    t, a, x = runs["quiet"]["timing"], runs["quiet"]["accuracy"], runs["ratios"]
+    out = goal("steps ok %", subject, 100 * a["steps_ok"] / max(a["steps"], 1), "100",
+               a["steps_ok"] == a["steps"])
+    if kiss:
+        out += goal("RPE t median m", subject, a["rpe_t_median_m"],
+                    f"<= KISS-ICP's {kiss['rpe_t_median_m']:.3f}",
+                    a["rpe_t_median_m"] <= kiss["rpe_t_median_m"])
+    if not timed:
+        return out
+    med, over, hog = t["frame_median_s"], x["over_kiss_icp_quiet"], x["hog_over_quiet_median"]
+    return out + goal("frame median s", subject, med, f"<= {GOALS['frame_median_s']}",
+                      med is not None and med <= GOALS["frame_median_s"]) \
+        + goal("x KISS-ICP (median)", subject, over, f"<= {GOALS['x_kiss_icp']}",
+               over is not None and over <= GOALS["x_kiss_icp"]) \
+        + goal("CPU hog / quiet (median)", subject, hog, f"<= {GOALS['hog_over_quiet']}",
+               hog is not None and hog <= GOALS["hog_over_quiet"])
 
 
 def goal_checks(report: dict) -> list[dict]:
-    """The goals of issues 10 / 14 for every DIPR variant and sequence: value, target, met."""
-    out = []
-
-    def check(goal, subject, value, target, met):
-        if value is not None:
-            out.append({"goal": goal, "subject": subject, "value": value, "target": target,
-                        "met": bool(met)})
-    timed = {s["name"] for s in report["sequences"] if s["hog"]}
+    """The goals of issues 10 / 14: every DIPR variant and sequence, the gate check, the node."""
+    out, timed = [], {s["name"] for s in report["sequences"] if s["hog"]}
     for seq, methods in report["odometry"].items():
         kiss = methods.get("kiss_icp", {}).get("quiet", {}).get("accuracy")
         for name, runs in methods.items():
-            if report["methods"][name]["role"] != "dipr" or "accuracy" not in runs.get("quiet", {}):
-                continue
-            subject, t, a = f"{seq}: {report['methods'][name]['label']}", runs["quiet"]["timing"], \
-                runs["quiet"]["accuracy"]
-            x, h = runs["ratios"]["over_kiss_icp_quiet"], runs["ratios"]["hog_over_quiet_median"]
-            if seq in timed:
-                check("frame median s", subject, t["frame_median_s"],
-                      f"<= {GOALS['frame_median_s']}", (t["frame_median_s"] or 0) <= GOALS["frame_median_s"])
-                check("x KISS-ICP (median)", subject, x, f"<= {GOALS['x_kiss_icp']}",
-                      x is not None and x <= GOALS["x_kiss_icp"])
-                check("CPU hog / quiet (median)", subject, h, f"<= {GOALS['hog_over_quiet']}",
-                      h is not None and h <= GOALS["hog_over_quiet"])
-            check("steps ok %", subject, 100 * a["steps_ok"] / max(a["steps"], 1), "100",
-                  a["steps_ok"] == a["steps"])
-            if kiss:
-                check("RPE t median m", subject, a["rpe_t_median_m"],
-                      f"<= KISS-ICP's {kiss['rpe_t_median_m']:.3f}",
-                      a["rpe_t_median_m"] <= kiss["rpe_t_median_m"])
+            if report["methods"][name]["role"] == "dipr" and "accuracy" in runs.get("quiet", {}):
+                out += odometry_goals(f"{seq}: {report['methods'][name]['label']}", runs, kiss,
+                                      seq in timed)
     for seq, variants in report["gate_check"].items():
         for name, g in variants.items():
-            check("gate violations", f"{seq}: {report['methods'][name]['label']}",
-                  g.get("violations"), "0", g.get("violations") == 0)
+            out += goal("gate violations", f"{seq}: {report['methods'][name]['label']}",
+                        g.get("violations"), "0", g.get("violations") == 0)
     for name, runs in report["node"].items():
-        q = runs.get("quiet", {})
-        check("node queue drops (quiet)", NODE_VARIANTS[name]["label"], q.get("queue_drops"), "0",
-              q.get("queue_drops") == 0)
+        drops = runs.get("quiet", {}).get("queue_drops")
+        out += goal("node queue drops (quiet)", NODE_VARIANTS[name]["label"], drops, "0", drops == 0)
     return out
 
 
 def md_goals(report: dict) -> list[str]:
     """The goal checks as a table."""
-    L = ["| goal | run | value | target | met |", "|---|---|---|---|---|"]
-    for g in report["goals"]:
-        L.append(f"| {g['goal']} | {g['subject']} | {g['value']:.3g} | {g['target']} | "
-                 f"{'yes' if g['met'] else 'NO'} |")
-    return L + [""]
+    return md_table(["goal", "run", "value", "target", "met"],
+                    [[g["goal"], g["subject"], f"{g['value']:.3g}", g["target"],
+                      "yes" if g["met"] else "NO"] for g in report["goals"]])
 
 
 def md_section(report: dict) -> str:
@@ -980,7 +1009,8 @@ def md_section(report: dict) -> str:
         L += ["### The live node (dipr_play at rate 1 from the real bag, queue_size 1, sim time)", "",
               "Latency stamp -> pose: from the /clock tick at which dipr_play publishes the scan to "
               "its pose arriving at the client (wall clock); the node's own figure is on the sim "
-              "clock, which stops when the bag ends.", ""]
+              "clock, which stops when the bag ends. Both leave out the first scan (it only "
+              "initialises).", ""]
         L += node
     L += ["### Goals (issues 10 and 14)", ""] + md_goals(report)
     pair = md_pair(report)
@@ -1021,10 +1051,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated drive")
     p.add_argument("--data", type=Path, default=Path(os.environ.get(
         "DIPR_SHARED_DATA", ROOT.parent / "shared" / "data")), help="the real data folder")
-    p.add_argument("--job-timeout", type=float, default=3600.0, help="seconds per subprocess")
-    p.add_argument("--out", type=Path, help="folder for the JSON and RESULTS.md (default: "
-                   "benchmarks/results/, RESULTS.md in benchmarks/)")
-    p.add_argument("--worker", nargs=2, metavar=("JOB", "OUT"), help=argparse.SUPPRESS)
+    add_run_args(p, "the JSON and RESULTS.md")
     return p
 
 
