@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import importlib
 import json
 import os
 import platform
@@ -103,7 +104,7 @@ GATE_TOLERANCE = (0.5, 2.0)  # m, deg: an accepted step further than this from t
 WARMUP_FRAMES = 3  # run once untimed on a throw-away instance before the timed pass
 PAIR_REPEAT = 10
 QUICK = {"sim_scans": 10, "azimuth_steps": 600, "real_scans": 3, "gaps": (3,), "jumps": (0.2,),
-         "pair_repeat": 2}
+         "pair_repeat": 1, "warmup_frames": 2}
 # which modules a worker role needs (its interpreter is the first of this one, .venv,
 # .venv-anchors that imports them); an anchor's role is its module
 ROLE_MODULES = {"dipr": ("torch",), "node": ("rclpy",)}
@@ -188,7 +189,7 @@ def worker_sequence(job: dict) -> dict:
     """One method over one sequence: a warm-up on its first frames, then the timed pass."""
     set_threads(job)
     messages = load_messages(job["npz"])
-    run_frames(make_stepper(job), messages[:WARMUP_FRAMES])
+    run_frames(make_stepper(job), messages[:job["warmup_frames"]])
     step = make_stepper(job)
     base = rss_mib()
     out = run_frames(step, messages)
@@ -396,7 +397,15 @@ WORKERS = {"sequence": worker_sequence, "gate": worker_gate, "pair": worker_pair
 # parent side: interpreters, running, the CPU hog
 
 def imports(python: str, modules) -> bool:
-    """Whether `python` (with the repo on PYTHONPATH) imports every module."""
+    """Whether `python` (with the repo on PYTHONPATH) imports every module; this interpreter is
+    asked in-process (it has loaded torch with dipr_ros already)."""
+    if python == sys.executable:
+        try:
+            for m in modules:
+                importlib.import_module(m)
+            return True
+        except Exception:  # noqa: BLE001 - ImportError, OSError (a missing .so), ...
+            return False
     code = "; ".join(f"import {m}" for m in modules) or "pass"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     try:
@@ -691,21 +700,22 @@ def summarize_node(res: dict) -> dict:
 # =============================================================================================
 # parent side: the plan
 
-def method_table(variants: list[str], anchors: list[str]) -> dict:
+def method_table(variants: list[str], anchors: list[str], warmup_frames: int) -> dict:
     """name -> (label, role, job fields, threads, env) of every method of the run."""
     out = {}
     for v in variants:
         d = DIPR_VARIANTS[v]
         out[v] = {"label": d["label"], "role": "dipr", "threads": d["threads"], "env": d.get("env") or {},
                   "job": {"method": "dipr_fpfh", "variant": v, "preset": DIPR_PRESET,
-                          "overrides": d["overrides"], "odometry": d["odometry"]}}
+                          "overrides": d["overrides"], "odometry": d["odometry"],
+                          "warmup_frames": warmup_frames}}
     from dipr_ros.core.config import load_config
     params = anchor_params("lidar", load_config(DIPR_PRESET).icp.max_correspondence_distance)
     for a in anchors:
         out[a] = {"label": ANCHORS[a]["label"], "role": ANCHORS[a]["module"], "threads": ANCHOR_THREADS,
                   "env": {},
-                  "job": {"method": a, "params": {k: params[k] for k in
-                                                  ("voxel", "icp_distance", "gicp_iterations")}}}
+                  "job": {"method": a, "warmup_frames": warmup_frames,
+                          "params": {k: params[k] for k in ("voxel", "icp_distance", "gicp_iterations")}}}
     return out
 
 
@@ -1064,6 +1074,7 @@ def resolve(args) -> dict:
             "gaps": QUICK["gaps"] if q else GAP_LENGTHS,
             "jumps": QUICK["jumps"] if q else JUMP_FRACTIONS,
             "pair_repeat": args.pair_repeat or (QUICK["pair_repeat"] if q else PAIR_REPEAT),
+            "warmup_frames": QUICK["warmup_frames"] if q else WARMUP_FRAMES,
             "hog": not (q or args.no_hog), "node": not (q or args.no_node),
             "variants": args.variants or list(DIPR_VARIANTS),
             "pair_variants": list(PAIR_VARIANTS) if args.pair_variants is None else args.pair_variants,
@@ -1084,6 +1095,51 @@ def reproduce_command(argv: list[str]) -> str:
     return " ".join(["PYTHONPATH=.", python, "benchmarks/bench_realtime.py"] + argv)
 
 
+def worker_roles(size: dict) -> list[str]:
+    """The worker roles this run needs: DIPR, the anchors' modules, the node."""
+    return ["dipr"] + sorted({ANCHORS[a]["module"] for a in size["anchors"]}) \
+        + (["node"] if size["node"] else [])
+
+
+def measure(args, size: dict, methods: dict, pythons: dict, notes: list[str]) -> dict:
+    """Every measurement of the run, one after the other: the sequences through every method,
+    the gate checks, pair mode, the node."""
+    with tempfile.TemporaryDirectory(prefix="bench_realtime_") as tmp:
+        work = Path(tmp)
+        runner = JobRunner(work, 1, args.job_timeout, script=Path(__file__))
+        print("sequences: reading the bag, simulating the drive")
+        real = real_sequence(args.data, size["real_scans"], work, notes)
+        sequences = ([real] if real else []) + sim_sequences(
+            size["sim_scans"], args.seed, size["azimuth_steps"], size["gaps"], size["jumps"], work)
+        return {
+            "sequences": [describe(s) for s in sequences],
+            "odometry": run_odometry(runner, sequences, methods, pythons, size["hog"]),
+            "gate_check": run_gate_checks(runner, sequences, methods, pythons["dipr"]),
+            "pair_mode": run_pair_mode(runner, args.data, size["pair_variants"], size["pair_repeat"],
+                                       pythons["dipr"], size["hog"], notes),
+            "node": run_node(runner, args.data, pythons["node"], size["hog"], notes)
+            if pythons.get("node") else {}}
+
+
+def settings(args, size: dict) -> dict:
+    """What the run measured with: sizes, the variant tables, the anchors, the node, the sim."""
+    return {**size, "dipr_variant_table": {v: DIPR_VARIANTS[v] for v in size["variants"]},
+            "dipr_preset": DIPR_PRESET, "anchor_table": {a: ANCHORS[a] for a in size["anchors"]},
+            "anchor_threads": ANCHOR_THREADS,
+            "pair_variant_table": {v: PAIR_VARIANTS[v] for v in size["pair_variants"]},
+            "node_params": NODE_PARAMS, "node_variant_table": NODE_VARIANTS, "sim": SIM,
+            "seed": args.seed, "gate_tolerance_m_deg": list(GATE_TOLERANCE),
+}
+
+
+def machine(pythons: dict, start: tuple) -> dict:
+    """The machine, the interpreters and its load at the start (`start`: uptime, loadavg) and now."""
+    return {"cpu_count": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "interpreters": pythons,
+            "uptime_start": start[0], "uptime_end": uptime(), "loadavg_start": list(start[1]),
+            "loadavg_end": list(os.getloadavg())}
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.worker:
@@ -1091,50 +1147,23 @@ def main(argv=None) -> int:
     size, notes = resolve(args), []
     date = str(datetime.date.today())
     json_path, md_path = output_paths(args, date)
-    up0, load0 = uptime(), os.getloadavg()
-    print(f"start: {up0}")
-    roles = ["dipr"] + sorted({ANCHORS[a]["module"] for a in size["anchors"]}) \
-        + (["node"] if size["node"] else [])
-    pythons = find_interpreters(roles, notes)
+    start = (uptime(), os.getloadavg())
+    print(f"start: {start[0]}")
+    pythons = find_interpreters(worker_roles(size), notes)
     if pythons["dipr"] is None:
         print("\n".join(notes), file=sys.stderr)
         return 2
     methods = method_table(size["variants"], [a for a in size["anchors"]
-                                              if pythons[ANCHORS[a]["module"]]])
-    with tempfile.TemporaryDirectory(prefix="bench_realtime_") as tmp:
-        work = Path(tmp)
-        runner = JobRunner(work, 1, args.job_timeout, script=Path(__file__))
-        print("sequences: reading the bag, simulating the drive")
-        real = real_sequence(args.data, size["real_scans"], work, notes)
-        sims = sim_sequences(size["sim_scans"], args.seed, size["azimuth_steps"], size["gaps"],
-                             size["jumps"], work)
-        sequences = ([real] if real else []) + sims
-        odometry = run_odometry(runner, sequences, methods, pythons, size["hog"])
-        gates = run_gate_checks(runner, sequences, methods, pythons["dipr"])
-        pair = run_pair_mode(runner, args.data, size["pair_variants"], size["pair_repeat"],
-                             pythons["dipr"], size["hog"], notes)
-        node = run_node(runner, args.data, pythons["node"], size["hog"], notes) \
-            if size["node"] and pythons.get("node") else {}
+                                              if pythons[ANCHORS[a]["module"]]], size["warmup_frames"])
+    results = measure(args, size, methods, pythons, notes)
     for n in notes:
         print(f"note: {n}")
-    report = {
-        "date": date, "mode": "quick" if args.quick else "full",
-        "command": reproduce_command(sys.argv[1:] if argv is None else list(argv)),
-        "json": os.path.relpath(json_path, md_path.parent),
-        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-                    "python": platform.python_version(), "interpreters": pythons,
-                    "uptime_start": up0, "uptime_end": uptime(), "loadavg_start": list(load0),
-                    "loadavg_end": list(os.getloadavg())},
-        "settings": {**size, "dipr_variant_table": {v: DIPR_VARIANTS[v] for v in size["variants"]},
-                     "dipr_preset": DIPR_PRESET, "anchor_table": {a: ANCHORS[a] for a in size["anchors"]},
-                     "anchor_threads": ANCHOR_THREADS,
-                     "pair_variant_table": {v: PAIR_VARIANTS[v] for v in size["pair_variants"]},
-                     "node_params": NODE_PARAMS, "node_variant_table": NODE_VARIANTS, "sim": SIM,
-                     "seed": args.seed, "gate_tolerance_m_deg": list(GATE_TOLERANCE),
-                     "warmup_frames": WARMUP_FRAMES},
-        "methods": {k: {kk: vv for kk, vv in m.items() if kk != "job"} for k, m in methods.items()},
-        "sequences": [describe(s) for s in sequences],
-        "odometry": odometry, "gate_check": gates, "pair_mode": pair, "node": node, "notes": notes}
+    report = {"date": date, "mode": "quick" if args.quick else "full",
+              "command": reproduce_command(sys.argv[1:] if argv is None else list(argv)),
+              "json": os.path.relpath(json_path, md_path.parent), "machine": machine(pythons, start),
+              "settings": settings(args, size),
+              "methods": {k: {kk: vv for kk, vv in m.items() if kk != "job"} for k, m in methods.items()},
+              **results, "notes": notes}
     report["goals"] = goal_checks(report)
     print(md_section(report))
     write_json(json_path, report)

@@ -97,7 +97,7 @@ def test_real_parts(smoke):
     raw = report["odometry"]["raw22"]["dipr_t1"]["quiet"]
     assert len(raw["frames"]) == 3 and raw["accuracy"]["steps"] == 2
     pair = report["pair_mode"]["pair_t1"]["quiet"]
-    assert pair["summary"]["n"] == 2 and pair["summary"]["rr"] == 1.0
+    assert pair["summary"]["n"] == 1 and pair["summary"]["rr"] == 1.0
 
 
 def test_replace_section_is_idempotent():
