@@ -262,9 +262,9 @@ def odometry_stepper(job: dict):
         odo = ScanOdometry(DiprPipeline(job["preset"], job.get("overrides") or None),
                            **job.get("odometry", {}))
 
-        def step(points):
+        def step(points, stamp=None):
             try:
-                u = odo.step(points)
+                u = odo.step(points, stamp=stamp)
             except DiprError as exc:
                 return odo.pose.copy(), False, {"exit_stage": "error", "error": str(exc)}
             stage = u.result.exit_stage if u.result is not None else "first_scan"
@@ -276,7 +276,7 @@ def odometry_stepper(job: dict):
         no_times = np.zeros(0)
         z_min = NO_GROUND_Z if job["method"] == "kiss_icp_no_ground" else -np.inf
 
-        def step(points):
+        def step(points, stamp=None):
             points = np.asarray(points, np.float64)
             kiss.register_frame(points[points[:, 2] > z_min], no_times)
             return np.array(kiss.last_pose), True, {}

@@ -72,8 +72,17 @@ CLOUD_TOPIC, REFERENCE_TOPIC = "/velodyne_points", "/ground_truth/velodyne_pose"
 #                     "overrides": {"runtime.threads": 1}, "odometry": {"motion_prior": True},
 #                     "env": {"OMP_WAIT_POLICY": "PASSIVE"}},
 DIPR_VARIANTS = {
-    "dipr_t1": {"label": "DIPR, 1 thread", "threads": 1, "overrides": {}, "odometry": {}, "env": {}},
-    "dipr_t2": {"label": "DIPR, 2 threads", "threads": 2, "overrides": {}, "odometry": {}, "env": {}},
+    "dipr": {"label": "DIPR defaults (1 thread, gated prior, local map)", "threads": 1,
+             "overrides": {}, "odometry": {}, "env": {}},
+    "dipr_no_map": {"label": "DIPR, no local map", "threads": 1,
+                    "overrides": {"odometry.local_map.enabled": False}, "odometry": {}, "env": {}},
+    "dipr_no_prior": {"label": "DIPR, no motion prior", "threads": 1, "overrides": {},
+                      "odometry": {"motion_prior": False}, "env": {}},
+    "dipr_pipeline": {"label": "DIPR, no prior, no map (pipeline + cached keyframe)", "threads": 1,
+                      "overrides": {"odometry.local_map.enabled": False},
+                      "odometry": {"motion_prior": False}, "env": {}},
+    "dipr_t2": {"label": "DIPR defaults, 2 threads", "threads": 2,
+                "overrides": {"pipeline.threads": 2}, "odometry": {}, "env": {}},
 }
 DIPR_PRESET = "kitti"
 # the alternatives: name -> label and the module it needs; they get every core of the machine.
@@ -88,12 +97,17 @@ ANCHOR_THREADS = os.cpu_count() or 1
 PAIR_VARIANTS = {
     "pair_t1": {"label": "register(source, target), 1 thread", "threads": 1, "overrides": {},
                 "runner": "register"},
-    "pair_t2": {"label": "register(source, target), 2 threads", "threads": 2, "overrides": {},
-                "runner": "register"},
+    "pair_cached_t1": {"label": "register(source, prepared target), 1 thread", "threads": 1,
+                       "overrides": {}, "runner": "cached_target"},
+    "pair_t2": {"label": "register(source, target), 2 threads", "threads": 2,
+                "overrides": {"pipeline.threads": 2}, "runner": "register"},
+    "pair_cached_t2": {"label": "register(source, prepared target), 2 threads", "threads": 2,
+                       "overrides": {"pipeline.threads": 2}, "runner": "cached_target"},
 }
 # the live node: name -> label and ROS parameters on top of NODE_PARAMS (e.g. a threads setting)
 NODE_PARAMS = {"mode": "consecutive", "queue_size": 1, "use_sim_time": True}
-NODE_VARIANTS = {"node": {"label": "register_node, consecutive, defaults", "params": {}}}
+NODE_VARIANTS = {"node": {"label": "register_node, consecutive, defaults (prefetch)", "params": {}},
+                 "node_no_prefetch": {"label": "register_node, prefetch off", "params": {"prefetch": False}}}
 
 SIM = {"speed_mps": 10.0, "rate_hz": 10.0}
 GAP_LENGTHS = (3, 4, 5)  # runs of dropped scans in sim_gaps (placed as bench_compare does)
@@ -115,8 +129,13 @@ ROLE_MODULES = {"dipr": ("torch",), "node": ("rclpy",)}
 
 def decode_message(cdr: np.ndarray) -> np.ndarray:
     """(N, 3) float32 finite points of one serialised (CDR) sensor_msgs/PointCloud2."""
+    return decode_stamped(cdr)[0]
+
+
+def decode_stamped(cdr: np.ndarray) -> tuple[np.ndarray, float]:
+    """The points and the header stamp (s) of one serialised sensor_msgs/PointCloud2."""
     msg = bagio.typestore().deserialize_cdr(cdr.tobytes(), bagio.CLOUD_TYPE)
-    return decode(msg).points
+    return decode(msg).points, bagio.stamp_to_ns(msg.header.stamp) * 1e-9
 
 
 def load_messages(npz: str) -> list[np.ndarray]:
@@ -135,7 +154,7 @@ class ConstantVelocityGicp:
         self.previous = None  # (cloud, kd-tree) of the last scan
         self.pose, self.velocity = np.eye(4), np.eye(4)
 
-    def __call__(self, points: np.ndarray):
+    def __call__(self, points: np.ndarray, stamp: float | None = None):
         cloud = self.gicp.preprocess_points(np.asarray(points, np.float64),
                                             downsampling_resolution=self.params["voxel"],
                                             num_threads=self.threads)
@@ -165,9 +184,9 @@ def run_frames(step, messages: list[np.ndarray]) -> dict:
     out: dict = {k: [] for k in ("poses", "registered", "info", "decode_s", "step_s", "frame_s")}
     for cdr in messages:
         t0 = time.perf_counter()
-        points = decode_message(cdr)
+        points, stamp = decode_stamped(cdr)
         t1 = time.perf_counter()
-        pose, ok, info = step(points)
+        pose, ok, info = step(points, stamp)
         t2 = time.perf_counter()
         out["poses"].append(np.asarray(pose, np.float64).tolist())
         out["registered"].append(bool(ok))
@@ -209,10 +228,10 @@ def gate_check(odometry, reference, scans, tolerance=GATE_TOLERANCE, prior=None)
     odometry, accepted by the reference). `prior(i)`, when given, is passed to the odometry's
     step of scan i as `prior=` (a motion prior from outside)."""
     keyframe, steps = None, []
-    for i, points in enumerate(scans):
+    for i, (points, stamp) in enumerate(scans):
         kwargs = {} if prior is None else {"prior": prior(i)}
         try:
-            update = odometry.step(points, **kwargs)
+            update = odometry.step(points, stamp=stamp, **kwargs)
         except DiprError as exc:
             steps.append({"index": i, "accepted": False, "error": str(exc)})
             continue
@@ -262,7 +281,7 @@ def worker_gate(job: dict) -> dict:
     """The gate check of one DIPR variant on one sequence (the preset's full pipeline as reference)."""
     from dipr_ros.core.pipeline import DiprPipeline
     set_threads(job)
-    scans = [decode_message(m) for m in load_messages(job["npz"])]
+    scans = [decode_stamped(m) for m in load_messages(job["npz"])]
     return gate_check(dipr_odometry(job), DiprPipeline(job["preset"]), scans)
 
 
@@ -270,15 +289,19 @@ def worker_gate(job: dict) -> dict:
 # worker side: pair mode and the node
 
 def register_runner(pipeline, target):
-    """Today's pair mode: every call registers against the raw target."""
+    """Every call registers against the raw target (prepared again each time)."""
     return lambda source: pipeline.register(source, target)
 
 
 # pair-mode runners: name -> factory(pipeline, target) -> register(source) -> Result. The factory
-# runs once per variant, untimed (its time is reported as setup_s): a cached-target variant
-# prepares the target there, e.g. `prepared = pipeline.prepare(target)` and
-# `return lambda source: pipeline.register(source, prepared)`.
-PAIR_RUNNERS = {"register": register_runner}
+# runs once per variant, untimed (its time is reported as setup_s).
+def cached_target_runner(pipeline, target):
+    """The target prepared once (pyramid, descriptors, nodes), every source registered into it."""
+    prepared = pipeline.prepare(target, "target")
+    return lambda source: pipeline.register(source, prepared)
+
+
+PAIR_RUNNERS = {"register": register_runner, "cached_target": cached_target_runner}
 
 
 def worker_pair(job: dict) -> dict:

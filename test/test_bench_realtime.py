@@ -24,7 +24,7 @@ def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("realtime")
     (out / "RESULTS.md").write_text(PREVIOUS)
     cmd = [sys.executable, "benchmarks/bench_realtime.py", "--quick", "--no-anchors", "--no-node",
-           "--variants", "dipr_t1", "--pair-variants", "pair_t1", "--data", str(shared_data_root()),
+           "--variants", "dipr", "--pair-variants", "pair_t1", "--data", str(shared_data_root()),
            "--out", str(out)]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -39,7 +39,7 @@ def test_settings_and_machine(smoke):
     assert "load average" in report["machine"]["uptime_end"]
     assert len(report["machine"]["loadavg_start"]) == 3
     s = report["settings"]
-    assert list(s["dipr_variant_table"]) == ["dipr_t1"] and s["hog"] is False and s["node"] is False
+    assert list(s["dipr_variant_table"]) == ["dipr"] and s["hog"] is False and s["node"] is False
     assert s["anchors"] == [] and s["gate_tolerance_m_deg"] == [0.5, 2.0]
     assert report["node"] == {}
 
@@ -55,7 +55,7 @@ def test_simulated_sequences(smoke):
 
 def test_dipr_runs(smoke):
     _, report, _ = smoke
-    run = report["odometry"]["sim"]["dipr_t1"]
+    run = report["odometry"]["sim"]["dipr"]
     assert set(run) == {"quiet", "ratios"}  # --quick: no CPU hog
     quiet = run["quiet"]
     assert len(quiet["frames"]) == 10 and quiet["threads_in_use"]["torch"] == 1
@@ -65,7 +65,7 @@ def test_dipr_runs(smoke):
     assert t["frames"] == 9 and isinstance(t["frame_median_s"], float)
     assert a["steps"] == 9 and a["steps_ok"] == 9 and a["rpe_t_median_m"] is not None
     assert a["translation_drift_pct"] is not None and a["ate_m"]["rmse"] is not None
-    gapped = report["odometry"]["sim_gaps"]["dipr_t1"]["quiet"]["accuracy"]
+    gapped = report["odometry"]["sim_gaps"]["dipr"]["quiet"]["accuracy"]
     assert len(gapped["gaps"]) == 1 and gapped["gaps"][0]["dropped"] == 3
     assert gapped["steps"] == 5  # 7 frames, the jump left out
     assert [j["outcome"] in ("rejected", "accepted, right", "accepted, wrong")
@@ -74,7 +74,7 @@ def test_dipr_runs(smoke):
 
 def test_gate_check(smoke):
     _, report, _ = smoke
-    gate = report["gate_check"]["sim_gaps"]["dipr_t1"]
+    gate = report["gate_check"]["sim_gaps"]["dipr"]
     assert gate["steps"] == 6 and len(gate["rows"]) == 6
     # plain ScanOdometry is the full pipeline itself: it can never disagree with it
     assert gate["violations"] == 0 and gate["missed"] == 0
@@ -86,7 +86,7 @@ def test_markdown_section_added_and_rest_kept(smoke):
     text = (out / "RESULTS.md").read_text()
     assert text.startswith(PREVIOUS.rstrip())
     assert text.count("## Real-time front-end") == 1 and "### Per-frame time" in text
-    assert "### Gate check" in text and "| DIPR, 1 thread |" in text
+    assert "### Gate check" in text and "| DIPR defaults (1 thread, gated prior, local map) |" in text
     assert "## Real-time front-end" in stdout  # the tables are printed too
 
 
@@ -94,7 +94,7 @@ def test_real_parts(smoke):
     _, report, _ = smoke
     if not (shared_data_root() / "rosbag_kitti_raw22" / "metadata.yaml").is_file():
         pytest.skip(f"real data not available under {shared_data_root()}")
-    raw = report["odometry"]["raw22"]["dipr_t1"]["quiet"]
+    raw = report["odometry"]["raw22"]["dipr"]["quiet"]
     assert len(raw["frames"]) == 3 and raw["accuracy"]["steps"] == 2
     pair = report["pair_mode"]["pair_t1"]["quiet"]
     assert pair["summary"]["n"] == 1 and pair["summary"]["rr"] == 1.0
