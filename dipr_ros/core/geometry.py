@@ -107,9 +107,13 @@ def transform_torch(points: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
 
 
 def relative_rotation_error(T_est: np.ndarray, T_gt: np.ndarray) -> float:
-    """RRE in degrees: arccos((trace(R_est^T R_gt) - 1) / 2)."""
-    cos = (np.trace(T_est[:3, :3].T @ T_gt[:3, :3]) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    """RRE in degrees: the angle of R_est^T R_gt, arccos((trace - 1) / 2), computed as
+    atan2(sin, cos) so that small angles stay exact (arccos near 1 turns a 1e-7 non-orthonormality
+    into ~0.03 deg)."""
+    R = np.asarray(T_est, dtype=np.float64)[:3, :3].T @ np.asarray(T_gt, dtype=np.float64)[:3, :3]
+    cos = (np.trace(R) - 1.0) / 2.0
+    sin = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return float(np.degrees(np.arctan2(sin, cos)))
 
 
 def relative_translation_error(T_est: np.ndarray, T_gt: np.ndarray) -> float:
