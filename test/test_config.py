@@ -1,7 +1,9 @@
 """dipr_ros.core.config: presets, dotted overrides, validation errors that name the key."""
 
 import dataclasses
+import json
 import re
+from pathlib import Path
 
 import pytest
 import yaml
@@ -29,20 +31,14 @@ def test_every_preset_loads_and_validates(name):
     assert isinstance(cfg, DiprConfig)
     assert cfg.name == name
     assert cfg.validate() is cfg
-    # the preset file sets every field explicitly (no silent fallback to the KITTI defaults)
-    raw = yaml.safe_load(preset_path(name).read_text())
-    full = cfg.to_dict()
 
-    def missing(defaults, given, prefix=""):
-        out = []
-        for k, v in defaults.items():
-            if k not in given:
-                out.append(prefix + k)
-            elif isinstance(v, dict):
-                out += missing(v, given[k], prefix + k + ".")
-        return out
 
-    assert missing(full, raw) == []
+@pytest.mark.parametrize("name", PRESETS)
+def test_preset_values_are_the_reference_values(name):
+    """Every value of every preset, as it loads, equals the recorded reference exactly
+    (data/preset_values.json): a change of a default or of a preset file shows up here."""
+    reference = json.loads((Path(__file__).parent / "data" / "preset_values.json").read_text())
+    assert load_config(name).to_dict() == reference[name]
 
 
 @pytest.mark.parametrize("name", PRESETS)
