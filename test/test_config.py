@@ -38,7 +38,46 @@ def test_preset_values_are_the_reference_values(name):
     """Every value of every preset, as it loads, equals the recorded reference exactly
     (data/preset_values.json): a change of a default or of a preset file shows up here."""
     reference = json.loads((Path(__file__).parent / "data" / "preset_values.json").read_text())
-    assert load_config(name).to_dict() == reference[name]
+    # as JSON text: 10 and 10.0 differ there
+    assert json.dumps(load_config(name).to_dict(), sort_keys=True) == \
+        json.dumps(reference[name], sort_keys=True)
+
+
+def test_the_defaults_are_the_kitti_preset():
+    assert DiprConfig() == load_config("kitti")
+    assert set(yaml.safe_load(preset_path("kitti").read_text())) <= {"name", "benchmark"}
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+    return out
+
+
+@pytest.mark.parametrize("name, base", [("kitti", None), ("3dmatch", None), ("3dlomatch", "3dmatch")])
+def test_preset_files_hold_only_what_differs_from_their_base(name, base):
+    raw = yaml.safe_load(preset_path(name).read_text())
+    assert raw.pop("base", None) == base
+    under = _flat((load_config(base) if base else DiprConfig()).to_dict())
+    same = [k for k, v in _flat(raw).items() if k not in ("name", "benchmark") and under[k] == v]
+    assert same == [], f"{name}.yaml repeats its base's values: {same}"
+
+
+def test_a_preset_file_overlays_its_base(tmp_path):
+    (tmp_path / "mine.yaml").write_text("base: 3dlomatch\nname: mine\nlgr:\n  topk: 5\n")
+    (tmp_path / "child.yaml").write_text("base: mine.yaml\nrefined_nodes:\n  min_pts: 2\n")
+    cfg = load_config(tmp_path / "child.yaml")
+    expected = load_config("3dlomatch", {"name": "mine", "lgr.topk": 5, "refined_nodes.min_pts": 2})
+    assert cfg == expected
+
+
+def test_a_base_chain_that_loops_is_an_error(tmp_path):
+    (tmp_path / "a.yaml").write_text("base: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\n")
+    _raises_naming("loops", tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("base: 3\n")
+    _raises_naming("base", tmp_path / "c.yaml")
 
 
 @pytest.mark.parametrize("name", PRESETS)

@@ -54,7 +54,7 @@ def test_map_stays_bounded_over_a_long_drive(scene):
 
 
 def test_refinement_recovers_a_perturbed_pose_and_is_deterministic(scene):
-    maps = [LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0)) for _ in range(2)]
+    maps = [LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_overlap=0.3)) for _ in range(2)]
     for m in maps:
         m.insert(*_with_normals(scene[0]), np.eye(4))
     truth = _pose(0.0)
@@ -72,7 +72,7 @@ def test_refinement_recovers_a_perturbed_pose_and_is_deterministic(scene):
 
 def test_a_wrong_refinement_is_rejected(scene):
     """Corrections beyond the DIPR estimate's uncertainty, or without overlap, are not used."""
-    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=2.0, max_correction=0.2))
+    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=2.0, max_correction=0.2, min_overlap=0.3))
     m.insert(*_with_normals(scene[0]), np.eye(4))
     source = voxel_grid(scene[1], 0.6)
     initial = perturbation(3.0, 0.8, seed=2)  # ICP would move it 0.8 m: more than allowed
@@ -83,11 +83,11 @@ def test_a_wrong_refinement_is_rejected(scene):
     r = m.refine(source, far)
     assert not r.accepted and r.transform is far or np.array_equal(r.transform, far)
     assert "overlap" in r.reason
-    assert not LocalMap(LocalMapConfig()).refine(source, np.eye(4)).accepted  # empty map
+    assert not LocalMap(LocalMapConfig(min_overlap=0.3)).refine(source, np.eye(4)).accepted  # empty map
 
 
 def test_threshold_adapts_to_the_corrections_seen(scene):
-    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_threshold=0.05))
+    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_threshold=0.05, min_overlap=0.3))
     m.insert(*_with_normals(scene[0]), np.eye(4))
     assert m.threshold() == 1.0
     source = voxel_grid(scene[1], 0.6)

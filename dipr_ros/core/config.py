@@ -19,7 +19,7 @@ KEYFRAME_POLICIES = ("distance", "angle", "always")
 INT64_MAX = 2 ** 63 - 1  # integers go to numpy / torch as int64: none may be larger
 
 
-def _f(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
+def setting(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
     """A dataclass field with range / choice metadata checked by `from_dict`."""
     meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc}
     if isinstance(default, list):
@@ -27,180 +27,205 @@ def _f(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
     return field(default=default, metadata=meta)
 
 
+def field_meta(cls, name: str) -> dict:
+    """The metadata (lo, hi, lo_open, choices, doc) of field `name` of dataclass `cls`."""
+    return next(f for f in dataclasses.fields(cls) if f.name == name).metadata
+
+
+# The defaults below are the `kitti` preset (config/kitti.yaml only names it): paper values unless
+# a comment says otherwise; the training-free matcher's values were chosen by measurement. The
+# other presets (config/3dmatch.yaml, config/3dlomatch.yaml) override what differs.
+
 @dataclass
 class PyramidConfig:
     """Deeper Sampling voxel pyramid."""
-    voxel_size: float = _f(0.3, lo=0.0, lo_open=True, doc="level-0 voxel (m); each level doubles it")
-    num_levels: int = _f(6, lo=3, hi=8, doc="pyramid depth (KITTI 6, 3DMatch 5)")
-    base_radius: float = _f(4.25, lo=0.0, lo_open=True, doc="neighbour radius in voxels of the level")
-    neighbor_limits: list = _f([65, 63, 70, 74, 69, 58], doc="max neighbours per level")
-    fine_level: int = _f(2, lo=0, hi=7, doc="level whose points form the patches (paper: 2)")
-    max_points: int = _f(0, lo=0, doc="random subsample of level 0 beyond this count (0 = off)")
+    voxel_size: float = setting(0.3, lo=0.0, lo_open=True,  # 6 levels: 0.3 ... 9.6 m
+                                doc="level-0 voxel (m); each level doubles it")
+    num_levels: int = setting(6, lo=3, hi=8, doc="pyramid depth (KITTI 6, 3DMatch 5)")
+    base_radius: float = setting(4.25, lo=0.0, lo_open=True, doc="neighbour radius in voxels of the level")
+    neighbor_limits: list = setting([65, 63, 70, 74, 69, 58], doc="max neighbours per level")
+    fine_level: int = setting(2, lo=0, hi=7, doc="level whose points form the patches (paper: 2)")
+    max_points: int = setting(0, lo=0, doc="random subsample of level 0 beyond this count (0 = off)")
 
 
 @dataclass
 class FPFHConfig:
     """Training-free matcher: FPFH at fine points, pooled FPFH at nodes."""
-    normal_level: int = _f(1, lo=0, hi=7, doc="pyramid level used to estimate normals")
-    normal_radius: float = _f(1.2, lo=0.0, lo_open=True, doc="normal estimation radius (m)")
-    feature_radius: float = _f(4.8, lo=0.0, lo_open=True, doc="FPFH support radius (m)")
-    max_neighbors: int = _f(64, lo=4, hi=512, doc="neighbours per FPFH histogram")
-    coarse_temperature: float = _f(0.1, lo=0.0, lo_open=True,
-                                   doc="node similarity exp(-d^2 / T) on unit descriptors")
-    fine_temperature: float = _f(0.05, lo=0.0, lo_open=True,
-                                 doc="dual-softmax temperature of patch point scores")
+    normal_level: int = setting(1, lo=0, hi=7, doc="pyramid level used to estimate normals")
+    normal_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="normal estimation radius (m)")
+    feature_radius: float = setting(4.8, lo=0.0, lo_open=True, doc="FPFH support radius (m)")
+    max_neighbors: int = setting(64, lo=4, hi=512, doc="neighbours per FPFH histogram")
+    # dual-normalised exp(-d^2 / T) on unit Hellinger-FPFH node descriptors
+    coarse_temperature: float = setting(0.03, lo=0.0, lo_open=True,
+                                        doc="node similarity exp(-d^2 / T) on unit descriptors")
+    fine_temperature: float = setting(0.01, lo=0.0, lo_open=True,
+                                      doc="dual-softmax temperature of patch point scores")
 
 
 @dataclass
 class MatcherConfig:
     """Which descriptors feed the basic matching module."""
-    name: str = _f("fpfh", choices=("fpfh", "learned"), doc="matcher (fpfh = training-free)")
-    weights: str = _f("", doc="checkpoint of the learned matcher (weights-only torch file)")
+    name: str = setting("fpfh", choices=("fpfh", "learned"), doc="matcher (fpfh = training-free)")
+    # empty = the checkpoint shipped for the preset (dipr_ros/weights)
+    weights: str = setting("", doc="checkpoint of the learned matcher (weights-only torch file)")
     fpfh: FPFHConfig = field(default_factory=FPFHConfig)
 
 
 @dataclass
 class MatchingConfig:
     """Coarse node matching and point-to-node patches."""
-    num_correspondences: int = _f(256, lo=1, hi=4096, doc="global top-k node correspondences")
-    points_per_patch: int = _f(64, lo=4, hi=512, doc="K fine points per node patch")
-    dual_normalization: bool = _f(True, doc="dual normalisation of node scores")
+    # paper 256 (learned); FPFH node matching needs more hypotheses (sim RR 99 % vs 97 %)
+    num_correspondences: int = setting(512, lo=1, hi=4096, doc="global top-k node correspondences")
+    points_per_patch: int = setting(64, lo=4, hi=512, doc="K fine points per node patch")
+    dual_normalization: bool = setting(True, doc="dual normalisation of node scores")
 
 
 @dataclass
 class LGRConfig:
     """Local-to-Global Registration."""
-    topk: int = _f(2, lo=1, hi=16, doc="mutual top-k inside each patch pair")
-    score_threshold: float = _f(0.05, lo=0.0, hi=1.0, doc="minimum point-match score")
-    acceptance_radius: float = _f(0.6, lo=0.0, lo_open=True, doc="inlier radius (m)")
-    min_local_correspondences: int = _f(3, lo=3, hi=8192,
-                                        doc="correspondences for a patch hypothesis (at most "
-                                            "points_per_patch x topk)")
-    num_refinement_steps: int = _f(5, lo=0, hi=50, doc="re-weighted global Procrustes steps")
+    topk: int = setting(2, lo=1, hi=16, doc="mutual top-k inside each patch pair")
+    score_threshold: float = setting(0.01, lo=0.0, hi=1.0, doc="minimum point-match score")
+    # paper 0.6 (learned); = the fine voxel for FPFH
+    acceptance_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="inlier radius (m)")
+    min_local_correspondences: int = setting(3, lo=3, hi=8192,
+                                             doc="correspondences for a patch hypothesis (at most "
+                                                 "points_per_patch x topk)")
+    num_refinement_steps: int = setting(5, lo=0, hi=50, doc="re-weighted global Procrustes steps")
 
 
 @dataclass
 class ClassifierConfig:
     """SC Classifier: global exit threshold N_g and local stop thresholds N_l^i."""
-    enabled: bool = _f(True, doc="early exit on; off runs every local stage")
-    metric: str = _f("sc", choices=("sc", "inlier_ratio"), doc="exit metric")
-    sc_distance: float = _f(0.05, lo=0.0, lo_open=True, doc="hard SC length tolerance (m)")
-    max_correspondences: int = _f(1000, lo=10, hi=10000, doc="cap on correspondences scored")
-    global_threshold: float = _f(30.0, doc="N_g: exit after the global stage at or above this")
-    local_thresholds: list = _f([10.0, 0.0, -10.0], doc="N_l^i: stop when the score drops more")
+    enabled: bool = setting(True, doc="early exit on; off runs every local stage")
+    metric: str = setting("sc", choices=("sc", "inlier_ratio"), doc="exit metric")
+    sc_distance: float = setting(0.3, lo=0.0, lo_open=True, doc="hard SC length tolerance (m)")
+    max_correspondences: int = setting(1000, lo=10, hi=10000, doc="cap on correspondences scored")
+    # paper 30; the authors' code 150: below it the sim pairs that failed at the global stage
+    # (SC 55-82) go on to local stages
+    global_threshold: float = setting(150.0, doc="N_g: exit after the global stage at or above this")
+    # paper {10, 0, -10}; a 4th for the 0-4 ablation
+    local_thresholds: list = setting([10, 0, -10, -20], doc="N_l^i: stop when the score drops more")
 
 
 @dataclass
 class RefinedNodesConfig:
     """Refined Nodes: adaptive DBSCAN, centroids, neighbourhood augmentation."""
-    method: str = _f("dbscan", choices=("dbscan", "random", "average"), doc="node selection")
-    eps: list = _f([3.0, 3.0, 3.0], doc="DBSCAN radius per local iteration (m)")
-    min_pts: int = _f(5, lo=1, doc="DBSCAN density threshold")
-    max_adapt_steps: int = _f(10, lo=0, hi=100, doc="bound on the adaptive eps / minPts loop")
-    augment_radius: float = _f(0.25, lo=0.0, lo_open=True, doc="initial augmentation radius (m)")
-    augment_growth: float = _f(1.1, lo=1.0, lo_open=True, doc="radius growth per step")
-    max_nodes: int = _f(256, lo=1, hi=4096, doc="cap on refined nodes")
-    min_nodes: int = _f(5, lo=1, hi=4096, doc="stop the local loop below this many nodes")
+    method: str = setting("dbscan", choices=("dbscan", "random", "average"), doc="node selection")
+    eps: list = setting([3.0, 3.0, 3.0, 3.0], doc="DBSCAN radius per local iteration (m)")
+    min_pts: int = setting(5, lo=1, doc="DBSCAN density threshold")
+    max_adapt_steps: int = setting(10, lo=0, hi=100, doc="bound on the adaptive eps / minPts loop")
+    augment_radius: float = setting(0.25, lo=0.0, lo_open=True, doc="initial augmentation radius (m)")
+    augment_growth: float = setting(1.1, lo=1.0, lo_open=True, doc="radius growth per step")
+    max_nodes: int = setting(256, lo=1, hi=4096, doc="cap on refined nodes")
+    min_nodes: int = setting(5, lo=1, hi=4096, doc="stop the local loop below this many nodes")
 
 
 @dataclass
 class ICPConfig:
     """Optional point-to-plane ICP seeded by the pipeline's transform."""
-    voxel_size: float = _f(0.3, lo=0.0, lo_open=True, doc="ICP voxel (m)")
-    max_correspondence_distance: float = _f(1.0, lo=0.0, lo_open=True, doc="max pair distance (m)")
-    max_iterations: int = _f(30, lo=1, hi=500, doc="Gauss-Newton iterations")
-    normal_radius: float = _f(1.0, lo=0.0, lo_open=True, doc="normal radius on the target (m)")
-    convergence: float = _f(1e-5, lo=0.0, lo_open=True, doc="stop when the update is below this")
+    voxel_size: float = setting(0.3, lo=0.0, lo_open=True, doc="ICP voxel (m)")
+    max_correspondence_distance: float = setting(1.0, lo=0.0, lo_open=True, doc="max pair distance (m)")
+    max_iterations: int = setting(30, lo=1, hi=500, doc="Gauss-Newton iterations")
+    normal_radius: float = setting(1.0, lo=0.0, lo_open=True, doc="normal radius on the target (m)")
+    convergence: float = setting(1e-5, lo=0.0, lo_open=True, doc="stop when the update is below this")
 
 
 @dataclass
 class AcceptanceConfig:
-    """Checks a registration must pass to be reported as a success (calibrated per preset)."""
-    min_inlier_ratio: float = _f(0.0, lo=0.0, hi=1.0, doc="inliers / correspondences of the kept stage")
-    min_sc_fraction: float = _f(0.0, lo=0.0, hi=1.0,
-                                doc="SC score of the kept stage / fine points of the smaller cloud")
-    min_overlap: float = _f(0.0, lo=0.0, hi=1.0,
-                            doc="fraction of source fine points near a target one after alignment")
-    overlap_radius: float = _f(1.2, lo=0.0, lo_open=True, doc="distance of an overlapping point (m)")
-    min_constraint: float = _f(0.0, lo=0.0, hi=1.0,
-                               doc="weakest / strongest translational constraint of the overlap")
+    """Checks a registration must pass to be reported as a success (calibrated per preset:
+    benchmarks/bench_acceptance.py)."""
+    min_inlier_ratio: float = setting(0.0, lo=0.0, hi=1.0, doc="inliers / correspondences of the kept stage")
+    # right results >= 0.071, wrong ones <= 0.044
+    min_sc_fraction: float = setting(0.055, lo=0.0, hi=1.0,
+                                     doc="SC score of the kept stage / fine points of the smaller cloud")
+    # right >= 0.71, wrong <= 0.58 (a second guard)
+    min_overlap: float = setting(0.45, lo=0.0, hi=1.0,
+                                 doc="fraction of source fine points near a target one after alignment")
+    overlap_radius: float = setting(1.2, lo=0.0, lo_open=True,  # the fine voxel
+                                    doc="distance of an overlapping point (m)")
+    # right >= 0.25; a corridor 0.002, a tunnel 0.0003
+    min_constraint: float = setting(0.05, lo=0.0, hi=1.0,
+                                    doc="weakest / strongest translational constraint of the overlap")
 
 
 @dataclass
 class PriorConfig:
     """A motion prior (predicted T_target_source) restricting coarse matching, gated by a check."""
-    num_correspondences: int = _f(64, lo=1, hi=4096, doc="node correspondences under a prior")
-    node_radius: float = _f(12.0, lo=0.0, lo_open=True,
-                            doc="node pairs farther apart than this under the prior are not matched (m)")
-    min_sc_fraction: float = _f(0.075, lo=0.0, hi=1.0,
-                                doc="SC score / fine points the prior stage needs to be accepted")
-    max_translation: float = _f(0.5, lo=0.0, lo_open=True,
-                                doc="largest accepted distance from the prediction (m)")
-    max_rotation_deg: float = _f(2.0, lo=0.0, lo_open=True,
-                                 doc="largest accepted rotation from the prediction (deg)")
+    # the local map refines the estimate: 64 node pairs suffice (RPE equal, 128 costs +15 %)
+    num_correspondences: int = setting(64, lo=1, hi=4096, doc="node correspondences under a prior")
+    node_radius: float = setting(12.0, lo=0.0, lo_open=True,
+                                 doc="node pairs farther apart than this under the prior are not matched (m)")
+    # else the global stage runs; real KITTI-raw steps score 0.15-0.27
+    min_sc_fraction: float = setting(0.075, lo=0.0, hi=1.0,
+                                     doc="SC score / fine points the prior stage needs to be accepted")
+    max_translation: float = setting(0.5, lo=0.0, lo_open=True,
+                                     doc="largest accepted distance from the prediction (m)")
+    max_rotation_deg: float = setting(2.0, lo=0.0, lo_open=True,
+                                      doc="largest accepted rotation from the prediction (deg)")
 
 
 @dataclass
 class LocalMapConfig:
     """Consecutive mode: refinement of each DIPR estimate against a map of the last keyframes."""
-    enabled: bool = _f(True, doc="point-to-plane ICP against the local map after DIPR")
-    voxel_size: float = _f(0.6, lo=0.0, lo_open=True, doc="map voxel: one point and normal each (m)")
-    map_level: int = _f(1, lo=0, hi=7, doc="pyramid level of the keyframe points put in the map")
-    source_level: int = _f(2, lo=0, hi=7, doc="pyramid level of the scan points registered to the map")
-    normal_radius: float = _f(1.2, lo=0.0, lo_open=True, doc="normal estimation radius of map points (m)")
-    max_range: float = _f(100.0, lo=0.0, lo_open=True, doc="map points farther from the sensor are dropped (m)")
-    max_keyframes: int = _f(20, lo=1, hi=100000, doc="points inserted more keyframes ago are dropped")
-    max_points: int = _f(300000, lo=100, doc="map size bound (the oldest points go first)")
-    max_iterations: int = _f(15, lo=1, hi=500, doc="Gauss-Newton iterations")
-    convergence: float = _f(1e-3, lo=0.0, lo_open=True, doc="stop when the update is below this")
-    initial_threshold: float = _f(0.9, lo=0.0, lo_open=True,
-                                  doc="correspondence distance until deviations are known (m)")
-    min_threshold: float = _f(0.1, lo=0.0, lo_open=True, doc="lower bound of the adaptive distance (m)")
-    max_correction: float = _f(0.5, lo=0.0, lo_open=True,
-                               doc="a refinement moving the DIPR estimate more is rejected (m)")
-    max_correction_deg: float = _f(2.0, lo=0.0, lo_open=True,
-                                   doc="a refinement turning the DIPR estimate more is rejected (deg)")
-    min_overlap: float = _f(0.3, lo=0.0, hi=1.0, doc="fraction of scan points that need a map neighbour")
+    enabled: bool = setting(True, doc="point-to-plane ICP against the local map after DIPR")
+    voxel_size: float = setting(0.6, lo=0.0, lo_open=True, doc="map voxel: one point and normal each (m)")
+    map_level: int = setting(1, lo=0, hi=7, doc="pyramid level of the keyframe points put in the map")
+    source_level: int = setting(2, lo=0, hi=7, doc="pyramid level of the scan points registered to the map")
+    normal_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="normal estimation radius of map points (m)")
+    max_range: float = setting(100.0, lo=0.0, lo_open=True,
+                               doc="map points farther from the sensor are dropped (m)")
+    max_keyframes: int = setting(20, lo=1, hi=100000, doc="points inserted more keyframes ago are dropped")
+    max_points: int = setting(300000, lo=100, doc="map size bound (the oldest points go first)")
+    max_iterations: int = setting(15, lo=1, hi=500, doc="Gauss-Newton iterations")
+    convergence: float = setting(1e-3, lo=0.0, lo_open=True, doc="stop when the update is below this")
+    initial_threshold: float = setting(0.9, lo=0.0, lo_open=True,
+                                       doc="correspondence distance until deviations are known (m)")
+    min_threshold: float = setting(0.1, lo=0.0, lo_open=True, doc="lower bound of the adaptive distance (m)")
+    max_correction: float = setting(0.5, lo=0.0, lo_open=True,
+                                    doc="a refinement moving the DIPR estimate more is rejected (m)")
+    max_correction_deg: float = setting(2.0, lo=0.0, lo_open=True,
+                                        doc="a refinement turning the DIPR estimate more is rejected (deg)")
+    min_overlap: float = setting(0.0, lo=0.0, hi=1.0, doc="fraction of scan points that need a map neighbour")
 
 
 @dataclass
 class OdometryConfig:
     """Consecutive mode: scan-to-keyframe odometry."""
-    keyframe_policy: str = _f("distance", choices=KEYFRAME_POLICIES,
-                              doc="new keyframe when moved / turned enough (distance), turned "
-                                  "(angle), or every registered scan (always)")
-    keyframe_distance: float = _f(1.0, lo=0.0, hi=1000.0, doc="keyframe distance (m)")
-    keyframe_angle_deg: float = _f(10.0, lo=0.0, hi=180.0, doc="keyframe angle (deg)")
-    motion_prior: bool = _f(True, doc="constant-velocity prediction as a gated prior")
-    deskew: bool = _f(True, doc="deskew scans that carry per-point time by the constant velocity")
-    max_speed: float = _f(70.0, lo=0.0, lo_open=True,
-                          doc="a step implying a faster motion is retried, then rejected (m/s)")
-    max_turn_rate_deg: float = _f(180.0, lo=0.0, lo_open=True,
-                                  doc="a step implying a faster turn is retried, then rejected (deg/s)")
+    keyframe_policy: str = setting("distance", choices=KEYFRAME_POLICIES,
+                                   doc="new keyframe when moved / turned enough (distance), turned "
+                                       "(angle), or every registered scan (always)")
+    keyframe_distance: float = setting(1.0, lo=0.0, hi=1000.0, doc="keyframe distance (m)")
+    keyframe_angle_deg: float = setting(10.0, lo=0.0, hi=180.0, doc="keyframe angle (deg)")
+    motion_prior: bool = setting(True, doc="constant-velocity prediction as a gated prior")
+    deskew: bool = setting(True, doc="deskew scans that carry per-point time by the constant velocity")
+    max_speed: float = setting(70.0, lo=0.0, lo_open=True,
+                               doc="a step implying a faster motion is retried, then rejected (m/s)")
+    max_turn_rate_deg: float = setting(180.0, lo=0.0, lo_open=True,
+                                       doc="a step implying a faster turn is retried, then rejected (deg/s)")
     local_map: LocalMapConfig = field(default_factory=LocalMapConfig)
 
 
 @dataclass
 class PipelineConfig:
     """Dynamic iteration and run-time options."""
-    max_local_iterations: int = _f(2, lo=0, hi=8, doc="local stages after the global one")
-    refine: str = _f("none", choices=("none", "icp"), doc="final refinement")
-    device: str = _f("cpu", choices=("cpu", "cuda", "auto"), doc="torch device for dense stages")
-    threads: int = _f(1, lo=0, hi=1024, doc="CPU threads of torch and KD-tree queries (0 = all cores)")
-    seed: int = _f(0, lo=0, hi=INT64_MAX, doc="seed of every random choice")
-    min_inliers: int = _f(6, lo=3, doc="fewer inliers in the kept stage = failed")
-    min_points: int = _f(32, lo=4, doc="fewer fine points in a cloud = input error")
-    max_extent: float = _f(2000.0, lo=0.0, lo_open=True,
-                           doc="a cloud wider than this (m) is an input error (wrong units?)")
-    max_memory_mb: float = _f(4096.0, lo=1.0, doc="bound on the working memory one call may need (MiB)")
+    max_local_iterations: int = setting(2, lo=0, hi=8, doc="local stages after the global one")
+    refine: str = setting("none", choices=("none", "icp"), doc="final refinement")
+    device: str = setting("cpu", choices=("cpu", "cuda", "auto"), doc="torch device for dense stages")
+    threads: int = setting(1, lo=0, hi=1024, doc="CPU threads of torch and KD-tree queries (0 = all cores)")
+    seed: int = setting(0, lo=0, hi=INT64_MAX, doc="seed of every random choice")
+    min_inliers: int = setting(6, lo=3, doc="fewer inliers in the kept stage = failed")
+    min_points: int = setting(32, lo=4, doc="fewer fine points in a cloud = input error")
+    max_extent: float = setting(2000.0, lo=0.0, lo_open=True,
+                                doc="a cloud wider than this (m) is an input error (wrong units?)")
+    max_memory_mb: float = setting(4096.0, lo=1.0, doc="bound on the working memory one call may need (MiB)")
 
 
 @dataclass
 class DiprConfig:
-    """The whole configuration of one registration setup."""
-    name: str = _f("kitti", doc="preset name")
-    benchmark: str = _f("KITTI", choices=("KITTI", "3DMatch", "3DLoMatch", "LiDAR"),
-                        doc="success rule used by evaluations")
+    """The whole configuration of one registration setup (the defaults: preset `kitti`)."""
+    name: str = setting("kitti", doc="preset name")
+    benchmark: str = setting("KITTI", choices=("KITTI", "3DMatch", "3DLoMatch", "LiDAR"),
+                             doc="success rule used by evaluations")
     pyramid: PyramidConfig = field(default_factory=PyramidConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
@@ -311,17 +336,19 @@ def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
     return cls(**kwargs)
 
 
-def _merge(base: dict, over: dict, prefix: str = "") -> dict:
+def merge(base: dict, over: dict) -> dict:
+    """`base` with `over` merged in (nested mappings key by key; a copy, neither is changed)."""
     out = copy.deepcopy(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v, prefix + k + ".")
+            out[k] = merge(out[k], v)
         else:
             out[k] = v
     return out
 
 
-def _dotted_to_nested(overrides: dict) -> dict:
+def dotted_to_nested(overrides: dict) -> dict:
+    """{"a.b": 1} -> {"a": {"b": 1}} (keys without a dot stay as they are)."""
     nested: dict = {}
     for key, value in overrides.items():
         parts = key.split(".")
@@ -370,23 +397,46 @@ def load_yaml(path: str | os.PathLike) -> dict:
     return data
 
 
+BASE_KEY = "base"  # a preset file's key naming the preset (or YAML path) it overlays
+
+
+def load_preset_file(path: str | os.PathLike, _seen: tuple = ()) -> dict:
+    """The settings of a preset YAML file: its `base` (a preset name, or a YAML path relative to
+    the file) first, then the file's own values merged over it. Values neither sets are the
+    dataclass defaults (preset kitti)."""
+    path = Path(path)
+    if path.resolve() in _seen:
+        chain = " -> ".join(str(p) for p in _seen + (path.resolve(),))
+        raise ConfigError(f"{path}: '{BASE_KEY}' chain loops ({chain})")
+    data = load_yaml(path)
+    base = data.pop(BASE_KEY, None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{path}: '{BASE_KEY}': expected a preset name ({list(PRESETS)}) or a "
+                          f".yaml path, got {base!r}")
+    base_path = preset_path(base) if base in PRESETS else path.parent / base
+    return merge(load_preset_file(base_path, _seen + (path.resolve(),)), data)
+
+
 def load_config(preset: str | os.PathLike | dict | DiprConfig = "kitti",
                 overrides: dict | None = None) -> DiprConfig:
     """A validated DiprConfig from a preset name, a YAML path, a dict or a config.
 
-    `overrides` is a nested dict or dotted keys ({"pipeline.max_local_iterations": 0}).
+    `overrides` is a nested dict or dotted keys ({"pipeline.max_local_iterations": 0}). What a
+    source leaves out takes the dataclass defaults (preset kitti).
     """
     if isinstance(preset, DiprConfig):
         data = preset.to_dict()
     elif isinstance(preset, dict):
         data = preset
     elif str(preset) in PRESETS:
-        data = load_yaml(preset_path(str(preset)))
+        data = load_preset_file(preset_path(str(preset)))
     elif Path(preset).suffix in (".yaml", ".yml"):
-        data = load_yaml(preset)
+        data = load_preset_file(preset)
     else:
         raise ConfigError(f"unknown preset '{preset}'; expected one of {list(PRESETS)} "
                           f"or a .yaml file")
     if overrides:
-        data = _merge(data, _dotted_to_nested(overrides))
+        data = merge(data, dotted_to_nested(overrides))
     return from_dict(DiprConfig, data).validate()

@@ -10,7 +10,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from ..core.config import DiprConfig, _f, from_dict
+from ..core.config import DiprConfig, from_dict, setting
 from ..core.errors import ConfigError
 
 NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3dmatch",
@@ -20,16 +20,16 @@ NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3
 @dataclass
 class BackboneConfig:
     """KPConv encoder / decoder over the voxel pyramid."""
-    deeper_sampling: bool = _f(True, doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
-    num_levels: int = _f(6, lo=2, hi=8, doc="pyramid depth; must equal pyramid.num_levels")
-    voxel_size: float = _f(0.3, lo=0.0, lo_open=True, doc="level-0 voxel (m); must equal pyramid.voxel_size")
-    base_radius: float = _f(4.25, lo=0.0, lo_open=True, doc="KPConv radius in voxels; = pyramid.base_radius")
-    base_sigma: float = _f(2.0, lo=0.0, lo_open=True, doc="KPConv influence extent in voxels")
-    fine_level: int = _f(2, lo=0, hi=7, doc="decoder output level (patch points)")
-    input_dim: int = _f(1, lo=1, doc="input feature width (ones)")
-    init_dim: int = _f(64, lo=1, doc="width of the first KPConv; doubles per stage")
-    output_dim: int = _f(256, lo=1, doc="fine feature width")
-    group_norm: int = _f(32, lo=1, doc="GroupNorm groups")
+    deeper_sampling: bool = setting(True, doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
+    num_levels: int = setting(6, lo=2, hi=8, doc="pyramid depth; must equal pyramid.num_levels")
+    voxel_size: float = setting(0.3, lo=0.0, lo_open=True, doc="level-0 voxel (m); must equal pyramid.voxel_size")
+    base_radius: float = setting(4.25, lo=0.0, lo_open=True, doc="KPConv radius in voxels; = pyramid.base_radius")
+    base_sigma: float = setting(2.0, lo=0.0, lo_open=True, doc="KPConv influence extent in voxels")
+    fine_level: int = setting(2, lo=0, hi=7, doc="decoder output level (patch points)")
+    input_dim: int = setting(1, lo=1, doc="input feature width (ones)")
+    init_dim: int = setting(64, lo=1, doc="width of the first KPConv; doubles per stage")
+    output_dim: int = setting(256, lo=1, doc="fine feature width")
+    group_norm: int = setting(32, lo=1, doc="GroupNorm groups")
 
     @property
     def start_level(self) -> int:
@@ -58,44 +58,44 @@ class BackboneConfig:
 @dataclass
 class EncoderConfig:
     """Geometric Transformer encoders (global stage and local stages)."""
-    hidden_dim: int = _f(128, lo=1, doc="transformer width (KITTI 128, 3DMatch 256)")
-    output_dim: int = _f(256, lo=1, doc="node descriptor width")
-    num_heads: int = _f(4, lo=1, doc="attention heads")
-    blocks: list = _f(["self", "cross"] * 3, doc="attention block sequence")
-    sigma_d: float = _f(4.8, lo=0.0, lo_open=True, doc="distance scale of the global encoder (m)")
-    local_sigma_d: float = _f(4.8, lo=0.0, lo_open=True,
+    hidden_dim: int = setting(128, lo=1, doc="transformer width (KITTI 128, 3DMatch 256)")
+    output_dim: int = setting(256, lo=1, doc="node descriptor width")
+    num_heads: int = setting(4, lo=1, doc="attention heads")
+    blocks: list = setting(["self", "cross"] * 3, doc="attention block sequence")
+    sigma_d: float = setting(4.8, lo=0.0, lo_open=True, doc="distance scale of the global encoder (m)")
+    local_sigma_d: float = setting(4.8, lo=0.0, lo_open=True,
                               doc="distance scale of the local encoder (m); unused with shared_encoder")
-    sigma_a: float = _f(15.0, lo=0.0, lo_open=True, doc="angle scale (degrees)")
-    angle_k: int = _f(3, lo=1, doc="nearest nodes of the triplet angles")
-    dropout: float = _f(0.0, lo=0.0, hi=1.0, doc="attention / FFN dropout")
-    shared_encoder: bool = _f(False, doc="ablation: local stages reuse the global transformer")
-    local_stages: bool = _f(True, doc="build the local encoder (False: GeoTransformer, global only)")
+    sigma_a: float = setting(15.0, lo=0.0, lo_open=True, doc="angle scale (degrees)")
+    angle_k: int = setting(3, lo=1, doc="nearest nodes of the triplet angles")
+    dropout: float = setting(0.0, lo=0.0, hi=1.0, doc="attention / FFN dropout")
+    shared_encoder: bool = setting(False, doc="ablation: local stages reuse the global transformer")
+    local_stages: bool = setting(True, doc="build the local encoder (False: GeoTransformer, global only)")
 
 
 @dataclass
 class HeadConfig:
     """Point matching head."""
-    sinkhorn_iterations: int = _f(100, lo=1, hi=1000, doc="log-domain Sinkhorn iterations")
+    sinkhorn_iterations: int = setting(100, lo=1, hi=1000, doc="log-domain Sinkhorn iterations")
 
 
 @dataclass
 class LossConfig:
     """Training losses: overlap-aware circle loss (nodes) + point matching NLL (patches)."""
-    positive_overlap: float = _f(0.1, lo=0.0, hi=1.0, doc="patch pairs above this overlap are positive")
-    pos_margin: float = _f(0.1, lo=0.0, doc="positive margin Delta_p")
-    neg_margin: float = _f(1.4, lo=0.0, doc="negative margin Delta_n")
-    pos_optimal: float = _f(0.1, lo=0.0, doc="positive optimum of the circle weights")
-    neg_optimal: float = _f(1.4, lo=0.0, doc="negative optimum of the circle weights")
-    log_scale: float = _f(40.0, lo=0.0, lo_open=True, doc="circle loss scale (KITTI 40, 3DMatch 24)")
-    positive_radius: float = _f(0.6, lo=0.0, lo_open=True, doc="point match / patch overlap radius (m)")
-    num_node_samples: int = _f(128, lo=1, doc="GT node pairs sampled for the point loss")
-    fine_weight: float = _f(1.0, lo=0.0, doc="lambda of L_coarse + lambda L_fine")
+    positive_overlap: float = setting(0.1, lo=0.0, hi=1.0, doc="patch pairs above this overlap are positive")
+    pos_margin: float = setting(0.1, lo=0.0, doc="positive margin Delta_p")
+    neg_margin: float = setting(1.4, lo=0.0, doc="negative margin Delta_n")
+    pos_optimal: float = setting(0.1, lo=0.0, doc="positive optimum of the circle weights")
+    neg_optimal: float = setting(1.4, lo=0.0, doc="negative optimum of the circle weights")
+    log_scale: float = setting(40.0, lo=0.0, lo_open=True, doc="circle loss scale (KITTI 40, 3DMatch 24)")
+    positive_radius: float = setting(0.6, lo=0.0, lo_open=True, doc="point match / patch overlap radius (m)")
+    num_node_samples: int = setting(128, lo=1, doc="GT node pairs sampled for the point loss")
+    fine_weight: float = setting(1.0, lo=0.0, doc="lambda of L_coarse + lambda L_fine")
 
 
 @dataclass
 class NetworkConfig:
     """The whole learned network."""
-    name: str = _f("kitti", doc="preset this configuration came from")
+    name: str = setting("kitti", doc="preset this configuration came from")
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     head: HeadConfig = field(default_factory=HeadConfig)

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from ..core.config import DiprConfig, _f, from_dict
+from ..core.config import DiprConfig, from_dict, setting
 from ..core.evaluation import evaluate
 from ..core.geometry import apply_transform, overlap_mask
 from ..core.matchers.base import CloudFeatures
@@ -37,19 +37,19 @@ from .model import DIPRNetwork
 @dataclass
 class TrainConfig:
     """Optimisation schedule and what each step trains."""
-    epochs: int = _f(40, lo=1, doc="epochs (paper 40)")
-    steps_per_epoch: int = _f(0, lo=0, doc="pairs per epoch (0 = the whole training set)")
-    lr: float = _f(1e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
-    weight_decay: float = _f(1e-6, lo=0.0, doc="Adam weight decay")
-    lr_decay: float = _f(0.95, lo=0.0, hi=1.0, lo_open=True, doc="learning-rate factor per decay period")
-    lr_decay_epochs: int = _f(4, lo=1, doc="epochs per decay period (KITTI 4, 3DMatch 1)")
-    grad_clip: float = _f(10.0, lo=0.0, doc="max global gradient norm (0 = off)")
-    local_stages: int = _f(1, lo=0, hi=4, doc="local stages trained after the global one")
-    seed: int = _f(0, lo=0, doc="seed of order, augmentation and loss sampling")
-    val_pairs: int = _f(0, lo=0, doc="validation pairs used per epoch (0 = all)")
-    augment: bool = _f(True, doc="apply the sensor / pose augmentation")
-    max_points: int = _f(30000, lo=0, doc="random subsample of each training cloud (0 = off)")
-    min_matches: int = _f(10, lo=1, doc="GT-consistent matches below which local nodes are teacher-forced")
+    epochs: int = setting(40, lo=1, doc="epochs (paper 40)")
+    steps_per_epoch: int = setting(0, lo=0, doc="pairs per epoch (0 = the whole training set)")
+    lr: float = setting(1e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
+    weight_decay: float = setting(1e-6, lo=0.0, doc="Adam weight decay")
+    lr_decay: float = setting(0.95, lo=0.0, hi=1.0, lo_open=True, doc="learning-rate factor per decay period")
+    lr_decay_epochs: int = setting(4, lo=1, doc="epochs per decay period (KITTI 4, 3DMatch 1)")
+    grad_clip: float = setting(10.0, lo=0.0, doc="max global gradient norm (0 = off)")
+    local_stages: int = setting(1, lo=0, hi=4, doc="local stages trained after the global one")
+    seed: int = setting(0, lo=0, doc="seed of order, augmentation and loss sampling")
+    val_pairs: int = setting(0, lo=0, doc="validation pairs used per epoch (0 = all)")
+    augment: bool = setting(True, doc="apply the sensor / pose augmentation")
+    max_points: int = setting(30000, lo=0, doc="random subsample of each training cloud (0 = off)")
+    min_matches: int = setting(10, lo=1, doc="GT-consistent matches below which local nodes are teacher-forced")
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":

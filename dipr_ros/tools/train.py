@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..core.config import PRESETS, _dotted_to_nested, _merge, load_config
+from ..core.config import PRESETS, dotted_to_nested, load_config, merge
 from ..core.errors import DiprError
 from ..core.overrides import parse_overrides
 from ..core.pipeline import resolve_device
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     try:
         net_ov, train_ov, pipe_ov = _split_overrides(args.set)
         net_name = args.network or DEFAULT_NETWORK[args.preset]
-        net_dict = _merge(network_preset(net_name).to_dict(), _dotted_to_nested(net_ov))
+        net_dict = merge(network_preset(net_name).to_dict(), dotted_to_nested(net_ov))
         net_cfg = NetworkConfig.from_dict(net_dict)
         base = load_config(args.preset)
         cfg = load_config(args.preset, {**pipeline_overrides(net_cfg, base), "matcher.name": "fpfh", **pipe_ov})
