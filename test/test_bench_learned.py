@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from dipr_ros.core.matchers.learned import default_weights
+from dipr_ros.network.matcher import default_weights
 
 ROOT = Path(__file__).resolve().parents[1]
 

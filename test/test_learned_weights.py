@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from dipr_ros.core.evaluation import evaluate
-from dipr_ros.core.matchers.learned import SHIPPED_WEIGHTS, WEIGHTS_DIR, default_weights
+from dipr_ros.network.matcher import SHIPPED_WEIGHTS, WEIGHTS_DIR, default_weights
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.tools.datasets import simulated_pairs

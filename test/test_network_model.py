@@ -1,4 +1,4 @@
-"""dipr_ros.network.model / checkpoint and core.matchers.learned: shapes, gradients, presets,
+"""dipr_ros.network.model / checkpoint and network.matcher: shapes, gradients, presets,
 checkpoint round trip and refusals, and an overfit run on one simulated LiDAR pair that the
 pipeline with the LearnedMatcher then registers."""
 
@@ -12,7 +12,7 @@ from dipr_ros.core.config import load_config
 from dipr_ros.core.errors import ConfigError
 from dipr_ros.core.geometry import overlap_mask, relative_rotation_error, relative_translation_error
 from dipr_ros.core.matchers.base import Nodes
-from dipr_ros.core.matchers.learned import LearnedMatcher
+from dipr_ros.network.matcher import LearnedMatcher
 from dipr_ros.core.matching import point_to_node_partition
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.core.pyramid import Pyramid
@@ -211,7 +211,7 @@ def test_checkpoint_refuses_pickles_and_missing_files(tmp_path):
 
 
 def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path, monkeypatch):
-    import dipr_ros.core.matchers.learned as learned
+    import dipr_ros.network.matcher as learned
     cfg = load_config("kitti", PIPELINE_OVERRIDES)
     monkeypatch.setattr(learned, "SHIPPED_WEIGHTS", {})  # as for a preset without shipped weights
     for weights in (None, ""):

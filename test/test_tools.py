@@ -99,7 +99,7 @@ def test_core_imports_without_rclpy():
 
 
 def test_learned_matcher_uses_the_shipped_weights_or_refuses(pairs_json, capsys, monkeypatch, tmp_path):
-    import dipr_ros.core.matchers.learned as learned
+    import dipr_ros.network.matcher as learned
     if learned.default_weights("kitti") is not None:  # the shipped checkpoint registers the sim pairs
         out = tmp_path / "learned.json"
         assert dipr_eval.main([str(pairs_json), "--matcher", "learned", "--json", str(out)]) == 0

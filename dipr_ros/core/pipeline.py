@@ -15,8 +15,7 @@ from .config import DiprConfig, load_config
 from .errors import Cancelled, InputError
 from .geometry import is_rigid, relative_rotation_error, relative_translation_error
 from .lgr import LGRResult
-from .matchers import CloudFeatures, Matcher, Nodes, make_matcher
-from .matchers.learned import adapt_config
+from .matchers import CloudFeatures, Matcher, Nodes, adapt_config, make_matcher
 from .matching import prior_pair_mask
 from .prepared import MIB, PreparedCloud, check_memory, make_nodes, prepare_cloud, settings_key
 from .refine import point_to_plane_icp
@@ -254,7 +253,7 @@ class DiprPipeline:
             if kept.lgr.num_inliers < 2:
                 return kept, StopReason.TOO_FEW_CORRESPONDENCES
             t = time.perf_counter()
-            nodes = self._refined_nodes(it, kept.lgr, ref, src, rng)
+            nodes = self.refined_nodes(it, ref.features, src.features, *inlier_matches(kept.lgr), rng)
             if nodes is None:
                 return kept, StopReason.TOO_FEW_REFINED_NODES
             ref_nodes, src_nodes, info = nodes
@@ -271,23 +270,25 @@ class DiprPipeline:
             kept = stage
         return kept, StopReason.MAX_ITERATIONS
 
-    def _refined_nodes(self, it: int, prev: LGRResult, ref: PreparedCloud, src: PreparedCloud, rng):
-        """Refined Nodes of both clouds from the previous stage's inliers, or None when too few."""
+    def refined_nodes(self, it: int, ref: CloudFeatures, src: CloudFeatures, matched: tuple,
+                      scores: tuple, rng: np.random.Generator) -> tuple[Nodes, Nodes, dict] | None:
+        """The nodes of local stage `it`: Refined Nodes of each cloud seeded by its matched points.
+
+        `matched` = (target points (L, 3), source points (L', 3)) and `scores` their weights
+        ((L,), (L',)), float numpy arrays: the previous stage's inlier correspondences at
+        inference, possibly GT-forced ones in training. Returns (target nodes, source nodes,
+        record info), or None when a cloud has fewer than refined_nodes.min_nodes.
+        """
         cfg, fine = self.cfg, self.cfg.pyramid.fine_level
-        inl = prev.inlier_masks
-        scores = prev.corr_scores[inl].cpu().numpy()
-        out = []
-        for cloud, matched in ((ref, prev.ref_corr_points), (src, prev.src_corr_points)):
-            out.append(refine_nodes(matched[inl].cpu().numpy().astype(np.float64), scores,
-                                    cloud.pyramid.points[fine], len(cloud.features.node_points), it,
-                                    cfg.refined_nodes, rng))
-        ref_rn, src_rn = out
+        ref_rn, src_rn = [refine_nodes(points, weights, cloud.pyramid.points[fine], len(cloud.node_points),
+                                       it, cfg.refined_nodes, rng)  # target first: one rng, in order
+                          for cloud, points, weights in zip((ref, src), matched, scores)]
         if min(len(ref_rn.indices), len(src_rn.indices)) < cfg.refined_nodes.min_nodes:
             return None
         nodes = []
         for cloud, rn in ((ref, ref_rn), (src, src_rn)):
-            idx = torch.from_numpy(rn.indices).to(self.device)
-            nodes.append(self.make_nodes(cloud.features, cloud.features.fine_points[idx], idx))
+            idx = torch.from_numpy(rn.indices).to(cloud.fine_points.device)
+            nodes.append(self.make_nodes(cloud, cloud.fine_points[idx], idx))
         info = {"clusters": [ref_rn.num_clusters, src_rn.num_clusters], "eps": [ref_rn.eps, src_rn.eps],
                 "min_pts": [ref_rn.min_pts, src_rn.min_pts], "radius": [ref_rn.radius, src_rn.radius]}
         return nodes[0], nodes[1], info
@@ -357,6 +358,15 @@ class DiprPipeline:
         if not is_rigid(T, tol=1e-4):
             return False, "the estimated transform is not a proper rigid transform"
         return True, ""
+
+
+def inlier_matches(lgr: LGRResult) -> tuple[tuple, tuple]:
+    """((target points, source points), (scores, scores)) of a stage's inlier correspondences, as
+    float64 points and float32 scores (numpy): the seeds of the next stage's Refined Nodes."""
+    inl = lgr.inlier_masks
+    scores = lgr.corr_scores[inl].cpu().numpy()
+    points = tuple(p[inl].cpu().numpy().astype(np.float64) for p in (lgr.ref_corr_points, lgr.src_corr_points))
+    return points, (scores, scores)
 
 
 def _empty_correspondences() -> dict:

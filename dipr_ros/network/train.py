@@ -21,10 +21,9 @@ from ..core.config import DiprConfig, from_dict, setting
 from ..core.evaluation import evaluate
 from ..core.geometry import apply_transform, overlap_mask
 from ..core.matchers.base import CloudFeatures
-from ..core.matchers.learned import LearnedMatcher
+from .matcher import LearnedMatcher
 from ..core.pipeline import DiprPipeline
 from ..core.pyramid import Pyramid
-from ..core.refined_nodes import refine_nodes
 from ..io.output_files import LineFile, OutputError, cannot_write
 from ..sim.pairs import derive_seed
 from ..tools.datasets import PairSample
@@ -82,6 +81,10 @@ def _matched_points(res, T: np.ndarray, ref_fine: np.ndarray, src_fine: np.ndarr
     return ref_fine[ref_in], src_fine[src_in], None, True
 
 
+def _ones(x: np.ndarray) -> np.ndarray:
+    return np.ones(len(x), np.float32)
+
+
 class PairLoss(nn.Module):
     """Loss of one pair over the global stage and `local_stages` local stages (mean over stages).
 
@@ -109,23 +112,17 @@ class PairLoss(nn.Module):
         forced = 0
         fine = cfg.pyramid.fine_level
         ref_fine, src_fine = ref_pyr.points[fine], src_pyr.points[fine]
-        n_global = (len(ref.node_points), len(src.node_points))
         for it in range(1, self.train_cfg.local_stages + 1):
             with torch.no_grad():
                 res = pipe.run_stage(it - 1, ref_d, src_d, ref_nodes, src_nodes)
                 rp, sp, sc, tf = _matched_points(res, T_np, ref_fine, src_fine, cfg.lgr.acceptance_radius,
                                                  self.train_cfg.min_matches)
                 forced += int(tf)
-                ones = lambda x: np.ones(len(x), np.float32)  # noqa: E731
-                rrn = refine_nodes(rp, sc if sc is not None else ones(rp), ref_fine, n_global[0], it,
-                                   cfg.refined_nodes, rng)
-                srn = refine_nodes(sp, sc if sc is not None else ones(sp), src_fine, n_global[1], it,
-                                   cfg.refined_nodes, rng)
-                if min(len(rrn.indices), len(srn.indices)) < cfg.refined_nodes.min_nodes:
+                scores = (sc, sc) if sc is not None else (_ones(rp), _ones(sp))
+                nodes = pipe.refined_nodes(it, ref, src, (rp, sp), scores, rng)
+                if nodes is None:
                     break
-                ri, si = torch.from_numpy(rrn.indices).to(dev), torch.from_numpy(srn.indices).to(dev)
-                ref_nodes = pipe.make_nodes(ref, ref.fine_points[ri], ri)
-                src_nodes = pipe.make_nodes(src, src.fine_points[si], si)
+                ref_nodes, src_nodes, _ = nodes
             stages.append(stage_loss(net, it, ref, src, ref_nodes, src_nodes, T, generator=generator))
         loss = sum(s["loss"] for s in stages) / len(stages)
         return {"loss": loss, "coarse": [float(s["coarse"].detach()) for s in stages],

@@ -1,5 +1,8 @@
 """Learned matcher: the DIPR network (KPConv + Geometric Transformer + Sinkhorn) behind the
-Matcher interface, with the checkpoint shipped for a preset or one given by path."""
+core's Matcher interface, with the checkpoint shipped for a preset or one given by path.
+
+Importing this module registers it with the core as matcher 'learned' (the core imports
+dipr_ros.network on the first request for that name)."""
 
 from __future__ import annotations
 
@@ -8,13 +11,14 @@ from pathlib import Path
 
 import torch
 
-from ..config import DiprConfig
-from ..errors import ConfigError
-from ..pyramid import Pyramid
-from .base import CloudFeatures, Matcher, Nodes
+from ..core.config import DiprConfig, load_config
+from ..core.errors import ConfigError
+from ..core.matchers import CloudFeatures, Matcher, Nodes, register_matcher
+from ..core.pyramid import Pyramid
+from .checkpoint import load_checkpoint, read_checkpoint
+from .config import NetworkConfig, check_compatible, pipeline_overrides
 
-
-WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 # checkpoints shipped with the package, per pipeline preset (trained by the commands in weights/README.md)
 SHIPPED_WEIGHTS = {"kitti": "kitti_small_sim.pt", "3dmatch": "3dmatch_small_sim.pt",
                    "3dlomatch": "3dmatch_small_sim.pt"}
@@ -47,9 +51,6 @@ def adapt_config(cfg: DiprConfig, overrides: dict | None = None) -> DiprConfig:
     built for (a GeoTransformer-layout network has one level fewer)."""
     if cfg.matcher.name != "learned":
         return cfg
-    from ...network.checkpoint import read_checkpoint
-    from ...network.config import NetworkConfig, pipeline_overrides
-    from ..config import load_config
     weights = resolve_weights(cfg)
     data = read_checkpoint(weights)
     net = NetworkConfig.from_dict(data["config"])
@@ -73,7 +74,6 @@ class LearnedMatcher(Matcher):
 
     def __init__(self, cfg: DiprConfig, device: torch.device, weights: str | os.PathLike | None = None):
         weights = weights or resolve_weights(cfg)
-        from ...network.checkpoint import load_checkpoint
         net, meta = load_checkpoint(weights, map_location=device)
         self._setup(cfg, device, net, meta)
         self.weights = str(weights)
@@ -87,7 +87,6 @@ class LearnedMatcher(Matcher):
         return self
 
     def _setup(self, cfg, device, net, meta):
-        from ...network.config import check_compatible
         check_compatible(net.cfg, cfg)
         if not net.cfg.encoder.local_stages and cfg.pipeline.max_local_iterations > 0:
             raise ConfigError(f"the network (preset '{net.cfg.name}') has no local encoder; set "
@@ -111,3 +110,11 @@ class LearnedMatcher(Matcher):
         with torch.inference_mode():
             log_assign = self.network.match_patches(ref_patch_feats, src_patch_feats, ref_masks, src_masks)
         return log_assign[:, :-1, :-1].exp()  # (C, K, K), 0 where either point is padding
+
+
+def make_learned_matcher(cfg: DiprConfig, device: torch.device) -> LearnedMatcher:
+    """The matcher 'learned' of a config (its matcher.weights, else the preset's shipped ones)."""
+    return LearnedMatcher(cfg, device, cfg.matcher.weights)
+
+
+register_matcher("learned", make_learned_matcher, adapt_config)
