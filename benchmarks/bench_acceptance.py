@@ -28,8 +28,9 @@ from dipr_ros.core.config import load_config
 from dipr_ros.core.errors import InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.pipeline import DiprPipeline
-from dipr_ros.tools.datasets import PairSample, read_pairs, simulated_pairs
-from dipr_ros.tools.reporting import write_json
+from dipr_ros.io.pairs import PairSample, read_pairs
+from dipr_ros.sim.samples import simulated_pairs
+from dipr_ros.io.reporting import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"

@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from dipr_ros.core.evaluation import evaluate, preset_for_benchmark  # noqa: E402
 from dipr_ros.tools.datasets import read_pairs, read_samples  # noqa: E402
 from dipr_ros.tools.eval import evaluate_samples  # noqa: E402
-from dipr_ros.tools.reporting import rss_mib, write_json  # noqa: E402
+from dipr_ros.io.reporting import rss_mib, write_json  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 

@@ -35,14 +35,14 @@ from dipr_ros.core.geometry import relative_rotation_error, relative_translation
 from dipr_ros.ros.harness import (NodeProcess, RegistrationClient, pose_matrix,  # noqa: E402
                                   process_usage, setup_ros_environ, unique_namespace)
 from dipr_ros.ros.messages import stamp_key  # noqa: E402
-from dipr_ros.tools.reporting import write_json  # noqa: E402
+from dipr_ros.io.reporting import write_json  # noqa: E402
 
 
 def load_pair(data_root: Path):
     """(source, target, T_target_source, label) of the KITTI pair, else a simulated one."""
     path = data_root / "lidar_kitti00_f0_f1" / "pairs.json"
     if path.is_file():
-        from dipr_ros.tools.datasets import read_pairs
+        from dipr_ros.io.pairs import read_pairs
         s = read_pairs(path)[0]
         return s.source, s.target, s.T_target_source, "KITTI 00 0<-1 (real)"
     from dipr_ros.sim import lidar_pair

@@ -23,8 +23,8 @@ sys.path.insert(0, str(ROOT))
 
 from dipr_ros.core.evaluation import evaluate, preset_for_benchmark  # noqa: E402
 from dipr_ros.core.pipeline import DiprPipeline  # noqa: E402
-from dipr_ros.tools.datasets import read_pairs  # noqa: E402
-from dipr_ros.tools.reporting import write_json  # noqa: E402
+from dipr_ros.io.pairs import read_pairs  # noqa: E402
+from dipr_ros.io.reporting import write_json  # noqa: E402
 
 VARIANTS = {
     "dipr": {},

@@ -28,7 +28,7 @@ from dipr_ros.io import bag as bagio  # noqa: E402
 from dipr_ros.io.pointcloud2 import decode  # noqa: E402
 from dipr_ros.sim import lidar_drive  # noqa: E402
 from dipr_ros.tools import replay  # noqa: E402
-from dipr_ros.tools.reporting import write_json  # noqa: E402
+from dipr_ros.io.reporting import write_json  # noqa: E402
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 

@@ -12,7 +12,7 @@ from dipr_ros.core.errors import InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.sim import lidar_pair
-from dipr_ros.tools.datasets import read_pairs
+from dipr_ros.io.pairs import read_pairs
 
 from data_paths import shared_dataset
 

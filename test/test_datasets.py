@@ -1,4 +1,4 @@
-"""dipr_ros.tools.datasets.read_pairs on malformed pairs.json files: one error naming the file,
+"""dipr_ros.io.pairs.read_pairs on malformed pairs.json files: one error naming the file,
 the pair, the key and what is expected."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from dipr_ros.tools.datasets import PairsFileError, read_pairs
+from dipr_ros.io.pairs import PairsFileError, read_pairs
 
 CLOUD = "an (N, 3) array of numbers in a .npy file"
 MATRIX = "a 4x4 matrix: a list of 4 rows of 4 finite numbers"

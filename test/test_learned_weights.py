@@ -9,7 +9,7 @@ from dipr_ros.core.evaluation import evaluate
 from dipr_ros.network.matcher import SHIPPED_WEIGHTS, WEIGHTS_DIR, default_weights
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.network import checkpoint as ckpt
-from dipr_ros.tools.datasets import simulated_pairs
+from dipr_ros.sim.samples import simulated_pairs
 
 
 @pytest.mark.parametrize("preset,network", [("kitti", "kitti-small"), ("3dmatch", "3dmatch-small")])

@@ -10,7 +10,7 @@ import torch
 
 from dipr_ros.core.geometry import apply_transform
 from dipr_ros.network import datasets as ds
-from dipr_ros.tools.datasets import PairSample
+from dipr_ros.io.pairs import PairSample
 
 
 def _pose(yaw, t):

@@ -10,7 +10,7 @@ from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.geometry import is_rigid
 from dipr_ros.core.pipeline import DiprPipeline, register
 from dipr_ros.sim import lidar_pair, rgbd_pair
-from dipr_ros.tools.datasets import read_pairs
+from dipr_ros.io.pairs import read_pairs
 
 from data_paths import shared_dataset
 
@@ -129,7 +129,7 @@ def test_sim_rgbd_pair_3dmatch_preset():
 
 def test_simulated_lidar_recall():
     """A small slice of the 100-pair evaluation (2-10 m, up to 60 deg yaw): at most one failure."""
-    from dipr_ros.tools.datasets import simulated_pairs
+    from dipr_ros.sim.samples import simulated_pairs
     pipe = DiprPipeline("kitti")
     samples = simulated_pairs("lidar", 8, seed=5)
     ok = [evaluate(pipe.register(s.source, s.target).transform, s.T_target_source, "KITTI")["success"]

@@ -42,7 +42,7 @@ def _gt(drive, k):
 
 # -- pair mode --------------------------------------------------------------------------------------
 def test_pair_mode_kitti_pair(ros_context):
-    from dipr_ros.tools.datasets import read_pairs
+    from dipr_ros.io.pairs import read_pairs
     s = read_pairs(shared_dataset("lidar_kitti00_f0_f1"))[0]
     with running_node(ros_context, {"mode": "pair", "sync_slop": 0.05}, PAIR_TOPICS) as (node, c):
         t_src = c.now()

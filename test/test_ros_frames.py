@@ -8,8 +8,8 @@ from scipy.spatial.transform import Rotation
 
 from dipr_ros.core.covariance import change_frame
 from dipr_ros.ros import frames
-from dipr_ros.ros.frontend import twist_between
-from dipr_ros.ros.settings import extrinsic_problem
+from dipr_ros.app.frontend import twist_between
+from dipr_ros.app.settings import extrinsic_problem
 
 
 def _transform(rotvec, t):

@@ -16,9 +16,9 @@ from dipr_ros.core.diagnostics import ERROR, OK, Diagnosis  # noqa: E402
 from dipr_ros.core.geometry import make_transform, rotation_about_z  # noqa: E402
 from dipr_ros.io.pointcloud2 import UINT32, CloudDecodeError, decode, encode  # noqa: E402
 from dipr_ros.ros import messages as m  # noqa: E402
-from dipr_ros.ros import settings  # noqa: E402
-from dipr_ros.ros.frontend import ConsecutiveFrontend, PairFrontend, decode_points, twist_between  # noqa: E402
-from dipr_ros.ros.jobs import DropOldestQueue, Job  # noqa: E402
+from dipr_ros.app import settings  # noqa: E402
+from dipr_ros.app.frontend import ConsecutiveFrontend, PairFrontend, decode_points, twist_between  # noqa: E402
+from dipr_ros.app.jobs import DropOldestQueue, Job  # noqa: E402
 
 
 def _msg(cf, frame="velodyne", stamp=12.25):

@@ -1,11 +1,11 @@
-"""dipr_ros.ros.worker: the two phases of a job on two threads, in order, stoppable (no timing)."""
+"""dipr_ros.app.worker: the two phases of a job on two threads, in order, stoppable (no timing)."""
 
 import threading
 
 import pytest
 
-from dipr_ros.ros.jobs import DropOldestQueue
-from dipr_ros.ros.worker import PipelinedWorker
+from dipr_ros.app.jobs import DropOldestQueue
+from dipr_ros.app.worker import PipelinedWorker
 
 
 def _worker(overlap, finish_gate=None):

@@ -27,9 +27,19 @@ def setting(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
     return field(default=default, metadata=meta)
 
 
-def field_meta(cls, name: str) -> dict:
-    """The metadata (lo, hi, lo_open, choices, doc) of field `name` of dataclass `cls`."""
-    return next(f for f in dataclasses.fields(cls) if f.name == name).metadata
+def config_field(key: str) -> dataclasses.Field:
+    """The field of dotted config key `key` (e.g. 'odometry.keyframe_distance'): its metadata
+    holds lo, hi, lo_open, choices and doc."""
+    cls = DiprConfig
+    *path, name = key.split(".")
+    for part in path:
+        cls = typing.get_type_hints(cls)[part]
+    return next(f for f in dataclasses.fields(cls) if f.name == name)
+
+
+def field_default(f: dataclasses.Field):
+    """The default value of a dataclass field (a fresh one for lists)."""
+    return f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
 
 
 # The defaults below are the `kitti` preset (config/kitti.yaml only names it): paper values unless

@@ -4,11 +4,15 @@ bag outputs and logs)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-from .pipeline import Result
+if TYPE_CHECKING:  # importing this module does not import torch
+    from .pipeline import Result
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR"}
+MIN_INLIERS_WARN = 30  # default: WARN below this many inliers in the kept stage
+LATE_STAGE_WARN = 2  # default: WARN when more stages than this ran
 
 
 @dataclass
@@ -19,8 +23,8 @@ class Diagnosis:
     values: dict = field(default_factory=dict)
 
 
-def diagnose(result: Result | None, *, error: str | None = None, min_inliers_warn: int = 30,
-             late_stage_warn: int = 2, extra: dict | None = None) -> Diagnosis:
+def diagnose(result: Result | None, *, error: str | None = None, min_inliers_warn: int = MIN_INLIERS_WARN,
+             late_stage_warn: int = LATE_STAGE_WARN, extra: dict | None = None) -> Diagnosis:
     """Diagnosis of a registration result, or of an error that prevented it.
 
     ERROR: bad input (`error`) or a failed registration. WARN: the classifier exited late

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 PAIR_POLICIES = ("stamp", "latest_target")
+SYNC_SLOP_S = 0.05  # default largest stamp difference of a pair (policy stamp)
+SYNC_BUFFER = 10  # default unmatched items kept per side
 
 
 @dataclass
@@ -29,7 +31,7 @@ class PairMatcher:
     "target"; `gap`: seconds to the nearest stamp seen on the other side, None if none).
     """
 
-    def __init__(self, slop: float = 0.05, policy: str = "stamp", max_buffer: int = 10,
+    def __init__(self, slop: float = SYNC_SLOP_S, policy: str = PAIR_POLICIES[0], max_buffer: int = SYNC_BUFFER,
                  on_drop: Callable[[str, float, Any, float | None], None] | None = None):
         if policy not in PAIR_POLICIES:
             raise ValueError(f"pair_policy: {policy!r} is not one of {list(PAIR_POLICIES)}")

@@ -17,7 +17,7 @@ from typing import Sequence
 import numpy as np
 
 from ..core.errors import DiprError
-from ..tools.datasets import PairSample
+from ..io.pairs import PairSample
 
 KITTI_TRAIN, KITTI_VAL, KITTI_TEST = (0, 1, 2, 3, 4, 5), (6, 7), (8, 9, 10)
 

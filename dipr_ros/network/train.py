@@ -26,7 +26,7 @@ from ..core.pipeline import DiprPipeline
 from ..core.pyramid import Pyramid
 from ..io.output_files import LineFile, OutputError, cannot_write
 from ..sim.pairs import derive_seed
-from ..tools.datasets import PairSample
+from ..io.pairs import PairSample
 from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from .datasets import Augmentation, augment_pair
 from .losses import stage_loss
@@ -275,7 +275,7 @@ class Trainer:
         return order[self.rank::self.world]
 
     def train_epoch(self) -> dict:
-        from ..tools.reporting import Progress
+        from ..io.reporting import Progress
         tc = self.train_cfg
         self.network.train()
         order = self._order(self.epoch)

@@ -1,8 +1,8 @@
 """register_node: DIPR registration as a ROS 2 node.
 
-Wiring only: parameters (dipr_ros.ros.settings), subscriptions, publishers, the worker thread and
-its drop-oldest queue (dipr_ros.ros.jobs); what the worker does with a job is
-dipr_ros.ros.frontend, input stamp checks are dipr_ros.io.stamps, REP 105 frame math is
+Wiring only: parameters (dipr_ros.app.settings), subscriptions, publishers, the worker thread and
+its drop-oldest queue (dipr_ros.app.jobs); what the worker does with a job is
+dipr_ros.app.frontend, input stamp checks are dipr_ros.io.stamps, REP 105 frame math is
 dipr_ros.ros.frames, message conversion is dipr_ros.ros.messages, the algorithms are the core's.
 `register_node --help` imports neither rclpy's node machinery nor torch.
 """
@@ -45,7 +45,7 @@ HEARTBEAT_PERIOD_S = 1.0  # a status on /diagnostics at least this often (diagno
 
 
 def usage() -> str:
-    from .settings import PARAMS
+    from ..app.settings import PARAMS
     lines = []
     for p in PARAMS:
         rng = ""
@@ -90,9 +90,10 @@ class RegisterNode(Node):
         from ..core.pipeline import DiprPipeline
         from ..io.stamps import StreamChecker
         from ..io.sync import PairMatcher
-        from . import frontend, messages, settings
-        from .jobs import DropOldestQueue
-        from .worker import PipelinedWorker
+        from ..app import frontend, settings
+        from ..app.jobs import DropOldestQueue
+        from ..app.worker import PipelinedWorker
+        from . import messages
         self._m, self._settings, self._Pipeline = messages, settings, DiprPipeline
 
         self._values = self._declare_parameters()  # accepted (callbacks' view)
@@ -268,7 +269,7 @@ class RegisterNode(Node):
         return issues
 
     def _job(self, kind: str, msg, issues: list, **kw):
-        from .jobs import Job
+        from ..app.jobs import Job
         return Job(kind, msg, self._m.stamp_to_sec(msg.header.stamp),
                    self._m.stamp_key(msg.header.stamp), msg.header.frame_id,
                    arrival_ns=self.get_clock().now().nanoseconds, issues=issues, **kw)

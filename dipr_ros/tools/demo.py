@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.config import PRESETS
+from ..core.config import PRESETS, config_field, field_default
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate
 from ..core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
 from ..core.pipeline import DiprPipeline
 from .pipeline_args import add_pipeline_args, overrides_from_args
-from .reporting import write_json
+from ..io.reporting import write_json
 
 
 def run_drive(num_scans: int, seed: int, preset: str, overrides: dict, step: int,
@@ -81,16 +81,21 @@ def run_drive(num_scans: int, seed: int, preset: str, overrides: dict, step: int
     return {"preset": preset, "overrides": overrides, "seed": seed, "pairs": rows, "summary": summary}
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dipr_demo", description=__doc__.strip().splitlines()[0])
     p.add_argument("--scans", type=int, default=12, help="scans to register (default 12)")
     p.add_argument("--step", type=int, default=5, help="use every STEP-th 10 Hz frame (default 5: "
                    "about 5 m between scans at 10 m/s)")
     p.add_argument("--speed", type=float, default=10.0, help="vehicle speed in m/s")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--preset", choices=PRESETS, default="kitti")
+    p.add_argument("--preset", choices=PRESETS, default=field_default(config_field("name")))
     p.add_argument("--json", type=Path, help="write the per-pair report here")
     add_pipeline_args(p, ablations=False)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     if args.scans < 2 or args.step < 1:
         p.error("--scans must be >= 2 and --step >= 1")

@@ -15,7 +15,7 @@ from ..core.evaluation import evaluate, preset_for_benchmark
 from ..core.pipeline import DiprPipeline
 from .datasets import PairSample, read_samples
 from .pipeline_args import add_pipeline_args, overrides_from_args
-from .reporting import write_json
+from ..io.reporting import write_json
 
 
 from ..core.overrides import overrides_from_switches  # noqa: E402 - the alias below

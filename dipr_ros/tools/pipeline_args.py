@@ -4,36 +4,36 @@ from the config's field metadata (dipr_ros.core.config), their values become dot
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
-from ..core.config import (MatcherConfig, PipelineConfig, RefinedNodesConfig)
+from ..core.config import config_field, field_default
 from ..core.overrides import overrides_from_switches
 
 
-def _meta(cls, name: str) -> dict:
-    return next(f for f in dataclasses.fields(cls) if f.name == name).metadata
+def _meta(key: str) -> dict:
+    return config_field(key).metadata
 
 
 def add_pipeline_args(parser: argparse.ArgumentParser, ablations: bool = True) -> None:
     """--matcher --weights --max-iterations --no-classifier [--node-selection] --refine --device
     --threads --set, in a group of their own."""
     g = parser.add_argument_group("pipeline (override the preset)")
-    g.add_argument("--matcher", choices=_meta(MatcherConfig, "name")["choices"],
-                   help=_meta(MatcherConfig, "name")["doc"])
+    g.add_argument("--matcher", choices=_meta("matcher.name")["choices"],
+                   help=_meta("matcher.name")["doc"])
     g.add_argument("--weights", help="checkpoint for --matcher learned (default: the one shipped "
                                      "for the preset)")
+    iterations = _meta("pipeline.max_local_iterations")
     g.add_argument("--max-iterations", type=int, metavar="N",
-                   help=f"{_meta(PipelineConfig, 'max_local_iterations')['doc']} (0-8)")
+                   help=f"{iterations['doc']} ({iterations['lo']}-{iterations['hi']})")
     g.add_argument("--no-classifier", action="store_true", help="run every local stage")
     if ablations:
-        g.add_argument("--node-selection", choices=_meta(RefinedNodesConfig, "method")["choices"],
+        g.add_argument("--node-selection", choices=_meta("refined_nodes.method")["choices"],
                        help="Refined Nodes ablation")
-    g.add_argument("--refine", choices=_meta(PipelineConfig, "refine")["choices"],
-                   help=_meta(PipelineConfig, "refine")["doc"])
-    g.add_argument("--device", choices=_meta(PipelineConfig, "device")["choices"],
-                   help=_meta(PipelineConfig, "device")["doc"])
-    g.add_argument("--threads", type=int, metavar="N", help=_meta(PipelineConfig, "threads")["doc"]
-                   + f" (default {PipelineConfig().threads})")
+    g.add_argument("--refine", choices=_meta("pipeline.refine")["choices"],
+                   help=_meta("pipeline.refine")["doc"])
+    g.add_argument("--device", choices=_meta("pipeline.device")["choices"],
+                   help=_meta("pipeline.device")["doc"])
+    g.add_argument("--threads", type=int, metavar="N", help=_meta("pipeline.threads")["doc"]
+                   + f" (default {field_default(config_field('pipeline.threads'))})")
     g.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any config override, e.g. --set lgr.topk=3 (repeatable)")
 

@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..core.config import PRESETS, dotted_to_nested, load_config, merge
+from ..core.config import PRESETS, config_field, dotted_to_nested, field_default, load_config, merge
 from ..core.errors import DiprError
 from ..core.overrides import parse_overrides
 from ..core.pipeline import resolve_device
@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--local-stages", type=int, default=None, help="local stages trained (default 1)")
     ap.add_argument("--lr", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"))
+    device = config_field("pipeline.device")
+    ap.add_argument("--device", default=field_default(device), choices=device.metadata["choices"])
     ap.add_argument("--threads", type=int, default=0, help="CPU threads (0 = torch default)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override: network.<key>, train.<key> or a pipeline key, e.g. "

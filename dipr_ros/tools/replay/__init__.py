@@ -10,7 +10,7 @@
   cli      argument parser and main
 """
 
-from ..reporting import Progress
+from ...io.reporting import Progress
 from .cli import build_parser, main, options_from_args
 from .engine import Replay, replay
 from .options import MODES, ReplayOptions

@@ -1,7 +1,7 @@
 """dipr_replay: register the point clouds of a rosbag2 offline (as fast as the CPU allows).
 
 Reads a bag (sqlite3 or mcap, any ROS 2 distro's metadata, or a bare .db3 / .mcap file) with
-`rosbags`, runs each cloud through register_node's own ROS-free frontend (dipr_ros.ros.frontend:
+`rosbags`, runs each cloud through register_node's own ROS-free frontend (dipr_ros.app.frontend:
 ScanOdometry over DiprPipeline in consecutive mode, DiprPipeline on PairMatcher pairs in pair
 mode) with the node's parameters, and writes into the output folder:
 
@@ -25,9 +25,8 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from ...core.config import PRESETS
+from ...core.config import KEYFRAME_POLICIES, PRESETS
 from ...core.errors import DiprError
-from ...core.odometry import KEYFRAME_POLICIES
 from ..pipeline_args import add_pipeline_args, overrides_from_args
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
@@ -58,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="consecutive: scan-to-keyframe odometry on --topic (default); pair: "
                         "each --topic cloud into the --target-topic cloud matched by stamp")
     p.add_argument("--preset", default=d["preset"],
-                   help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default kitti)")
+                   help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default {d['preset']})")
     add_pipeline_args(p, ablations=False)
     p.add_argument("--no-prefetch", action="store_true",
                    help="consecutive mode: do not prepare the next scan on a second thread")
@@ -76,22 +75,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="storage of the output bag (default sqlite3)")
     p.add_argument("--keyframe-policy", choices=KEYFRAME_POLICIES, default=d["keyframe_policy"])
     p.add_argument("--keyframe-distance", type=float, default=d["keyframe_distance"],
-                   help="m (default 1.0)")
-    p.add_argument("--keyframe-angle", type=float, default=d["keyframe_angle_deg"],
-                   help="deg (default 10)")
+                   help=f"m (default {d['keyframe_distance']})")
+    p.add_argument("--keyframe-angle-deg", "--keyframe-angle", dest="keyframe_angle_deg", type=float,
+                   default=d["keyframe_angle_deg"], help=f"deg (default {d['keyframe_angle_deg']:g})")
     p.add_argument("--sync-slop", type=float, default=d["sync_slop"],
-                   help="pair mode: s (default 0.05)")
+                   help=f"pair mode: s (default {d['sync_slop']:g})")
     p.add_argument("--pair-policy", choices=PAIR_POLICIES, default=d["pair_policy"])
     p.add_argument("--sync-buffer", type=int, default=d["sync_buffer"],
-                   help="pair mode: unmatched clouds kept per side (default 10)")
+                   help=f"pair mode: unmatched clouds kept per side (default {d['sync_buffer']})")
     p.add_argument("--odom-frame", default=d["odom_frame"],
                    help="frame of the output poses (consecutive)")
     p.add_argument("--sensor-frame", default=d["sensor_frame"],
                    help="child frame of the odometry ('' = the cloud's frame_id)")
     p.add_argument("--min-inliers-warn", type=int, default=d["min_inliers_warn"],
-                   help="diagnostics: WARN below this many inliers (default 30)")
+                   help=f"diagnostics: WARN below this many inliers (default {d['min_inliers_warn']})")
     p.add_argument("--late-stage-warn", type=int, default=d["late_stage_warn"],
-                   help="diagnostics: WARN when more stages ran (default 2)")
+                   help=f"diagnostics: WARN when more stages ran (default {d['late_stage_warn']})")
     p.add_argument("--node-name", default=d["node_name"],
                    help="node name in the diagnostic status name 'dipr_ros: NAME' "
                         "(default register_node, as the node in the root namespace)")
@@ -116,7 +115,7 @@ def options_from_args(args) -> ReplayOptions:
         bag=args.bag, topic=args.topic, out=out, target_topic=args.target_topic, mode=args.mode,
         preset=args.preset, overrides=ov, gt_topic=args.gt_topic, storage=args.storage,
         keyframe_policy=args.keyframe_policy, keyframe_distance=args.keyframe_distance,
-        keyframe_angle_deg=args.keyframe_angle, sync_slop=args.sync_slop,
+        keyframe_angle_deg=args.keyframe_angle_deg, sync_slop=args.sync_slop,
         pair_policy=args.pair_policy, sync_buffer=args.sync_buffer, odom_frame=args.odom_frame,
         sensor_frame=args.sensor_frame, min_inliers_warn=args.min_inliers_warn,
         late_stage_warn=args.late_stage_warn, node_name=args.node_name, pose_topic=args.pose_topic,

@@ -1,5 +1,5 @@
 """The replay engine: each cloud of a bag through register_node's ROS-free frontend
-(dipr_ros.ros.frontend) with the node's parameters, its results written as the node publishes
+(dipr_ros.app.frontend) with the node's parameters, its results written as the node publishes
 them, and everything finalised whatever stops the replay."""
 
 from __future__ import annotations
@@ -16,13 +16,13 @@ from ...core.diagnostics import LEVEL_NAMES, diagnose
 from ...core.errors import DiprError
 from ...core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from ...core.pipeline import DiprPipeline, Result
-from ...ros.jobs import Job
+from ...app.jobs import Job
 from ...io.bag_messages import pose_of
 from ...io.bag_reader import BagReader
 from ...io.output_files import OutputError
 from ...io.ros_types import CLOUD_TYPE, POSE_TYPES, BagError, stamp_to_ns
 from ...io.sync import PairMatcher
-from ..reporting import Progress
+from ...io.reporting import Progress
 from .metrics import gt_metrics
 from .options import ReplayOptions, check_options
 from .outputs import ReplayOutputs
@@ -33,7 +33,6 @@ from .summary import build_summary
 def _job(msg, bag_t: int):
     """The node's Job of a (rosbags) PointCloud2 message: stamp from the header (the bag time
     when the header stamp is zero)."""
-    from ...ros.jobs import Job
     ns = stamp_to_ns(msg.header.stamp) or int(bag_t)
     return Job("scan", msg, ns / 1e9, f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}",
                str(msg.header.frame_id))
@@ -161,7 +160,7 @@ class Replay:
         return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def _loop(self, reader: BagReader) -> None:
-        from ...ros.frontend import ConsecutiveFrontend, PairFrontend
+        from ...app.frontend import ConsecutiveFrontend, PairFrontend
         o = self.o
         topics = [o.topic] + ([o.target_topic] if o.target_topic else []) + \
             ([o.gt_topic] if o.gt_topic else [])

@@ -1,16 +1,17 @@
 """What dipr_replay replays and how: `ReplayOptions` (the command-line switches, each default
-once) and their checks."""
+once; those it shares with register_node are the node's, dipr_ros.app.settings) and their checks."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ...app.settings import DEFAULTS as NODE
+from ...app.settings import MODES
 from ...core.errors import DiprError
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
 
-MODES = ("consecutive", "pair")
 # register_node's topics in the root namespace
 DEFAULT_POSE_TOPIC = "/pose"
 DEFAULT_ODOM_TOPIC = "/odometry"
@@ -24,21 +25,21 @@ class ReplayOptions:
     topic: str
     out: Path
     target_topic: str | None = None
-    mode: str = "consecutive"
-    preset: str = "kitti"
+    mode: str = NODE["mode"]
+    preset: str = NODE["preset"]
     overrides: dict = field(default_factory=dict)
     gt_topic: str | None = None
     storage: str = "sqlite3"
-    keyframe_policy: str = "distance"
-    keyframe_distance: float = 1.0
-    keyframe_angle_deg: float = 10.0
-    sync_slop: float = 0.05
-    pair_policy: str = "stamp"
-    sync_buffer: int = 10
-    odom_frame: str = "odom"
-    sensor_frame: str = ""
-    min_inliers_warn: int = 30
-    late_stage_warn: int = 2
+    keyframe_policy: str = NODE["keyframe_policy"]
+    keyframe_distance: float = NODE["keyframe_distance"]
+    keyframe_angle_deg: float = NODE["keyframe_angle_deg"]
+    sync_slop: float = NODE["sync_slop"]
+    pair_policy: str = NODE["pair_policy"]
+    sync_buffer: int = NODE["sync_buffer"]
+    odom_frame: str = NODE["odom_frame"]
+    sensor_frame: str = NODE["sensor_frame"]
+    min_inliers_warn: int = NODE["min_inliers_warn"]
+    late_stage_warn: int = NODE["late_stage_warn"]
     node_name: str = "register_node"
     pose_topic: str = DEFAULT_POSE_TOPIC
     odom_topic: str = DEFAULT_ODOM_TOPIC
@@ -50,7 +51,7 @@ class ReplayOptions:
     progress: bool | None = None  # None: when stderr is a terminal
     plot: bool = True
     overwrite: bool = False
-    prefetch: bool = True  # consecutive mode: read, decode and prepare the next scan on a second thread
+    prefetch: bool = NODE["prefetch"]  # consecutive mode: read, decode and prepare the next scan on a second thread
 
 
 def check_options(o: ReplayOptions) -> None:

@@ -1,9 +1,10 @@
-"""dipr_ros.ros.settings as the one source of register_node's parameters: the README table and
+"""dipr_ros.app.settings as the one source of register_node's parameters: the README table and
 config/register_node.yaml agree with it, `register_node --help` prints it without torch, and the
 parameters added for REP 105, stamps and shutdown are validated with a reason."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -12,7 +13,10 @@ import pytest
 import yaml
 
 from data_paths import REPO
-from dipr_ros.ros import settings
+from dipr_ros.app import settings
+from dipr_ros.core.config import DiprConfig, config_field, field_default
+from dipr_ros.core.diagnostics import LATE_STAGE_WARN, MIN_INLIERS_WARN
+from dipr_ros.io.sync import SYNC_BUFFER, SYNC_SLOP_S
 
 NOT_OURS = {"use_sim_time"}  # declared by rclpy itself
 
@@ -86,3 +90,35 @@ def test_base_frame_must_differ_from_odom_frame():
     assert "base_frame: 'odom' is also odom_frame" in settings.validate(values)
     assert settings.validate(dict(settings.DEFAULTS, base_frame="base_link",
                                   base_to_sensor=[0.5, 0, 1.8, 0, 0, 0])) == ""
+
+
+def test_parameters_of_config_fields_have_their_default_range_and_choices():
+    """The node's parameters that set a config value take it from the config (one source)."""
+    mirrored = {p.name: p for p in settings.PARAMS if p.config}
+    assert {"matcher", "device", "refine", "classifier_enabled", "threads", "keyframe_policy",
+            "keyframe_distance", "keyframe_angle_deg"} <= set(mirrored)
+    for p in mirrored.values():
+        f = config_field(p.config)
+        assert p.default == field_default(f) and type(p.default) is type(field_default(f)), p.name
+        assert (p.lo, p.hi, p.choices) == (f.metadata["lo"], f.metadata["hi"], f.metadata["choices"]), p.name
+    assert settings.DEFAULTS["preset"] == DiprConfig().name
+    assert settings.BY_NAME["max_local_iterations"].hi == config_field("pipeline.max_local_iterations").metadata["hi"]
+    assert (settings.DEFAULTS["sync_slop"], settings.DEFAULTS["sync_buffer"]) == (SYNC_SLOP_S, SYNC_BUFFER)
+    assert (settings.DEFAULTS["min_inliers_warn"], settings.DEFAULTS["late_stage_warn"]) == \
+        (MIN_INLIERS_WARN, LATE_STAGE_WARN)
+
+
+def test_replay_defaults_are_the_nodes():
+    """dipr_replay's options (and its command line) default to register_node's parameters."""
+    from dipr_ros.tools.replay.cli import build_parser
+    from dipr_ros.tools.replay.options import ReplayOptions
+    opts = {f.name: f.default for f in dataclasses.fields(ReplayOptions)}
+    shared = set(opts) & set(settings.DEFAULTS) - {"overrides"}  # replay: a dict from --set and switches
+    assert {"keyframe_policy", "keyframe_distance", "keyframe_angle_deg", "sync_slop", "pair_policy",
+            "sync_buffer", "odom_frame", "sensor_frame", "min_inliers_warn", "late_stage_warn",
+            "prefetch", "mode", "preset"} <= shared
+    for name in shared:
+        assert opts[name] == settings.DEFAULTS[name], name
+    args = vars(build_parser().parse_args(["bag", "--topic", "/points"]))
+    for name in shared - {"prefetch"}:
+        assert args[name] == settings.DEFAULTS[name], name

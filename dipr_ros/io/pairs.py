@@ -1,0 +1,133 @@
+"""Pair datasets in the shared pairs.json format: `PairSample` and its reader."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import DiprError
+from ..core.evaluation import LIDAR_BENCHMARKS, RGBD_BENCHMARKS
+
+
+@dataclass
+class PairSample:
+    """One scan pair with ground truth."""
+    dataset: str
+    id: str
+    benchmark: str
+    kind: str  # "lidar" | "rgbd"
+    source: np.ndarray  # (N, 3) float32
+    target: np.ndarray  # (M, 3) float32
+    T_target_source: np.ndarray  # (4, 4) float64
+    overlap: float | None = None
+
+
+class PairsFileError(DiprError, ValueError):
+    """A pairs.json that cannot be used: the message names the file, the pair, the key and what
+    is expected there."""
+
+
+def read_pairs(pairs_json: str | Path) -> list[PairSample]:
+    """All pairs of one pairs.json (clouds loaded from paths relative to its folder)."""
+    path = Path(pairs_json)
+    if path.is_dir():
+        path = path / "pairs.json"
+    meta = _load(path)
+    return [_sample(path, meta, i, p) for i, p in enumerate(meta["pairs"])]
+
+
+def _load(path: Path) -> dict:
+    """The top-level object of a pairs file, with its list of pairs."""
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PairsFileError(f"{path}: cannot read pairs file ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise PairsFileError(f"{path}: expected a JSON object with a 'pairs' list at the top "
+                             f"level, got {_kind(meta)}")
+    if not isinstance(meta.get("pairs"), list):
+        raise PairsFileError(f"{path}: 'pairs': expected a list of pairs (objects with {_KEYS}), "
+                             f"got {'nothing' if 'pairs' not in meta else _kind(meta['pairs'])}")
+    return meta
+
+
+_KEYS = "id, source, target, T_target_source, benchmark"
+_BENCHMARKS = LIDAR_BENCHMARKS + RGBD_BENCHMARKS
+
+
+def _sample(path: Path, meta: dict, i: int, p) -> PairSample:
+    """The PairSample of pair i, its clouds loaded; PairsFileError saying what is wrong."""
+    where = f"{path}: pairs[{i}]"
+    if not isinstance(p, dict):
+        raise PairsFileError(f"{where}: expected an object with {_KEYS}, got {_kind(p)}")
+    pair_id = _value(p, "id", where, (str, int), "a string naming the pair")
+    where = f"{where} (id {str(pair_id)!r})"
+    T = _transform(p, where)
+    benchmark = _value(p, "benchmark", where, str, f"one of {list(_BENCHMARKS)}")
+    if benchmark not in _BENCHMARKS:
+        raise PairsFileError(f"{where}: 'benchmark' is {benchmark!r}, expected one of "
+                             f"{list(_BENCHMARKS)}")
+    root = path.parent
+    return PairSample(dataset=meta.get("name", root.name), id=str(pair_id), benchmark=benchmark,
+                      kind=meta.get("kind", "lidar"), source=_cloud(root, p, "source", where),
+                      target=_cloud(root, p, "target", where), T_target_source=T,
+                      overlap=p.get("overlap"))
+
+
+def _value(p: dict, key: str, where: str, types, expected: str):
+    if key not in p:
+        raise PairsFileError(f"{where}: missing key '{key}' (expected {expected})")
+    if isinstance(p[key], bool) or not isinstance(p[key], types):
+        raise PairsFileError(f"{where}: '{key}' is {_kind(p[key])}, expected {expected}")
+    return p[key]
+
+
+def _transform(p: dict, where: str) -> np.ndarray:
+    expected = "a 4x4 matrix: a list of 4 rows of 4 finite numbers"
+    rows = _value(p, "T_target_source", where, list, expected)
+    try:
+        T = np.asarray(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PairsFileError(f"{where}: 'T_target_source' holds values that are not numbers, "
+                             f"expected {expected}") from None
+    if T.shape != (4, 4):
+        raise PairsFileError(f"{where}: 'T_target_source' has shape {T.shape}, expected "
+                             f"{expected}")
+    if not np.isfinite(T).all():
+        raise PairsFileError(f"{where}: 'T_target_source' holds non-finite values, expected "
+                             f"{expected}")
+    return T
+
+
+def _cloud(root: Path, p: dict, key: str, where: str) -> np.ndarray:
+    """The (N, 3) array of the .npy file that p[key] names (relative to root)."""
+    expected = "an (N, 3) array of numbers in a .npy file"
+    name = _value(p, key, where, str, f"the path of {expected}, relative to the pairs file")
+    file = root / name
+    try:
+        cloud = np.load(file)
+    except FileNotFoundError:
+        raise PairsFileError(f"{where}: '{key}' file {file} not found (expected {expected})") \
+            from None
+    except (OSError, ValueError, EOFError) as exc:
+        raise PairsFileError(f"{where}: '{key}' file {file} cannot be read as a .npy array "
+                             f"({type(exc).__name__}: {exc}); expected {expected}") from None
+    if not isinstance(cloud, np.ndarray) or cloud.ndim != 2 or cloud.shape[1] != 3 \
+            or cloud.dtype.kind not in "fiu":
+        got = f"an array of shape {cloud.shape} and type {cloud.dtype}" \
+            if isinstance(cloud, np.ndarray) else "an .npz archive"
+        raise PairsFileError(f"{where}: '{key}' file {file} holds {got}, expected {expected}")
+    return cloud
+
+
+def _kind(value) -> str:
+    """What a JSON value is ('an object', 'a list', ...), for messages."""
+    if isinstance(value, bool):
+        return "true/false"
+    if isinstance(value, (int, float)):
+        return "a number"
+    return {dict: "an object", list: "a list", str: "a string",
+            type(None): "null"}.get(type(value), type(value).__name__)
