@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dipr_ros.core.errors import InputError
+from dipr_ros.core.errors import ConfigError, InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.geometry import is_rigid
 from dipr_ros.core.pipeline import DiprPipeline, register
@@ -52,6 +52,18 @@ def test_deterministic(kitti_pipe, sim_pair):
     b = DiprPipeline("kitti").register(sim_pair["source"], sim_pair["target"])
     np.testing.assert_array_equal(a.transform, b.transform)
     assert [s.score for s in a.stages] == [s.score for s in b.stages]
+
+
+def test_register_leaves_the_global_random_state_alone(kitti_pipe, sim_pair):
+    """The pipeline draws from its own seeded generators only: torch's and numpy's global state
+    are the caller's."""
+    import torch
+    torch_state, np_state = torch.get_rng_state(), np.random.get_state()
+    kitti_pipe.register(sim_pair["source"], sim_pair["target"], prior=sim_pair["T_target_source"])
+    DiprPipeline("kitti", {"classifier.enabled": False, "refined_nodes.method": "random"}).register(
+        sim_pair["source"], sim_pair["target"])
+    assert torch.equal(torch_state, torch.get_rng_state())
+    assert all(np.array_equal(a, b) for a, b in zip(np_state, np.random.get_state()))
 
 
 def test_swapped_pair_gives_inverse(kitti_pipe, sim_pair):
@@ -196,7 +208,7 @@ def test_cuda_requested_without_cuda_is_a_clear_error():
     import torch
     if torch.cuda.is_available():
         pytest.skip("CUDA present")
-    with pytest.raises(InputError, match="cuda"):
+    with pytest.raises(ConfigError, match="device 'cuda' requested but torch sees no CUDA device"):
         DiprPipeline("kitti", {"pipeline.device": "cuda"})
 
 

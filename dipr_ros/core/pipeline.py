@@ -12,7 +12,7 @@ import torch
 from . import threads
 from .acceptance import Acceptance, check, measure
 from .config import DiprConfig, load_config
-from .errors import Cancelled, InputError
+from .errors import Cancelled, ConfigError, InputError
 from .geometry import is_rigid, relative_rotation_error, relative_translation_error
 from .lgr import LGRResult
 from .matchers import CloudFeatures, Matcher, Nodes, adapt_config, make_matcher
@@ -62,11 +62,12 @@ class Result:
 
 
 def resolve_device(name: str) -> torch.device:
-    """torch device for 'cpu', 'cuda' or 'auto' (cuda when present)."""
+    """torch device for 'cpu', 'cuda' or 'auto' (cuda when present); ConfigError for 'cuda'
+    without a CUDA device."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        raise InputError("device 'cuda' requested but torch sees no CUDA device; use 'cpu' or 'auto'")
+        raise ConfigError("device 'cuda' requested but torch sees no CUDA device; use 'cpu' or 'auto'")
     return torch.device(name)
 
 
