@@ -1,5 +1,6 @@
 # Two commands: `make run` and `make test`. Both create .venv with the pinned dependencies when it
-# is missing (or when the requirement files or setup.py/setup.cfg change).
+# is missing (or when the requirement files or setup.py/setup.cfg change). Also: `make lint` (ruff),
+# `make test-fast` (the tests that need neither ROS, the learned network nor much time).
 
 SHELL := /bin/bash
 .DEFAULT_GOAL := run
@@ -19,7 +20,7 @@ endif
 RUN_ENV := AMENT_PREFIX_PATH=$(VENV)
 TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) PYTHONHASHSEED=0
 
-.PHONY: venv ros-tools run test bench clean distclean
+.PHONY: venv ros-tools run lint test test-fast bench clean distclean
 
 venv: $(STAMP)
 
@@ -62,8 +63,18 @@ $(ROS_TOOLS_STAMP): scripts/vendor_ros_tools.sh $(wildcard $(VENDOR)/*.tar.gz) |
 run: venv
 	$(RUN_ENV) $(VPY) -m dipr_ros.ros.live_demo
 
+# ruff (pinned in requirements-dev.txt; settings in pyproject.toml)
+LINT_PATHS := dipr_ros test benchmarks launch setup.py
+
+lint: venv
+	$(VPY) -m ruff check $(LINT_PATHS)
+
 test: venv ros-tools
 	$(TEST_ENV) $(VPY) -m pytest -q test
+
+# markers (setup.cfg): slow, ros, learned, timing; about a minute on a 2-core machine
+test-fast: venv
+	$(TEST_ENV) $(VPY) -m pytest -q test -m "not slow and not ros and not learned"
 
 # `make bench` (not part of `make test` / CI): DIPR against the registration tools users would
 # pick instead (small_gicp, KISS-ICP, Open3D), scan odometry and the ablations, in a venv of its

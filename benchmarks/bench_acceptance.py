@@ -29,8 +29,8 @@ from dipr_ros.core.errors import InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.io.pairs import PairSample, read_pairs
-from dipr_ros.sim.samples import simulated_pairs
 from dipr_ros.io.reporting import write_json
+from dipr_ros.sim.samples import simulated_pairs
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -119,7 +119,8 @@ def lidar_cases(n_sim: int, n_cross: int) -> list[Case]:
                 cases.append(Case(f"place{a}.{i}~place{b}.{j}", "unrelated: real scans of other places",
                                   sa, sb, None))
     for k, s in enumerate(sim[:20]):
-        cases.append(Case(f"random~{s.id}", "unrelated: random cloud", _random_cloud(k, 80.0), s.target, None))
+        cases.append(Case(f"random~{s.id}", "unrelated: random cloud", _random_cloud(k, 80.0), s.target,
+                          None))
     return cases
 
 
@@ -233,17 +234,19 @@ def table(preset: str, rows: list, configured: dict, fitted: dict) -> str:
                      f"{s['accepted_right']} | {s['recall']:.1%} | {s['precision']:.1%} |")
     groups = sorted({r["group"] for r in rows})
     lines += ["", "| set | pairs | refused (InputError) | right | accepted (preset thresholds) | "
-                  "SC fraction med (right / wrong) | overlap med (right / wrong) |", "|---|---|---|---|---|---|---|"]
+                  "SC fraction med (right / wrong) | overlap med (right / wrong) |",
+              "|---|---|---|---|---|---|---|"]
     for g in groups:
         rs = [r for r in rows if r["group"] == g]
         ok = [r for r in rs if "refused" not in r]
-        med = lambda key, sel: (f"{np.median([r[key] for r in sel]):.3g}"  # noqa: E731
+        med = lambda key, sel: (f"{np.median([r[key] for r in sel]):.3g}"
                                 if sel and all(key in r for r in sel) else "-")
         right = [r for r in ok if r["right"]]
         wrong = [r for r in ok if not r["right"]]
         lines.append(f"| {g} | {len(rs)} | {len(rs) - len(ok)} | {len(right)} | "
                      f"{sum(accepted(r, configured) for r in ok)} | {med('sc_fraction', right)} / "
-                     f"{med('sc_fraction', [r for r in wrong if 'sc_fraction' in r])} | {med('overlap', right)} / "
+                     f"{med('sc_fraction', [r for r in wrong if 'sc_fraction' in r])} | "
+                     f"{med('overlap', right)} / "
                      f"{med('overlap', [r for r in wrong if 'overlap' in r])} |")
     return "\n".join(lines)
 
@@ -265,7 +268,8 @@ def main(argv=None) -> int:
     sections = []
     earlier = json.loads(args.rows_from.read_text())["presets"] if args.rows_from else {}
     for preset in args.presets:
-        rows = earlier[preset]["rows"] if preset in earlier else run_cases(preset, preset_cases(preset, args.quick))
+        rows = earlier[preset]["rows"] if preset in earlier else \
+            run_cases(preset, preset_cases(preset, args.quick))
         cfg = load_config(preset).acceptance
         configured = {f: getattr(cfg, f"min_{f}") for f in FEATURES}
         fitted = fit_thresholds(rows)

@@ -17,20 +17,19 @@ import datetime
 import json
 import platform
 import subprocess
-from collections import Counter
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from dipr_ros.core.evaluation import evaluate, preset_for_benchmark
+from dipr_ros.io.reporting import rss_mib, write_json
+from dipr_ros.tools.datasets import read_pairs, read_samples
+from dipr_ros.tools.eval import evaluate_samples
 
-from dipr_ros.core.evaluation import evaluate, preset_for_benchmark  # noqa: E402
-from dipr_ros.tools.datasets import read_pairs, read_samples  # noqa: E402
-from dipr_ros.tools.eval import evaluate_samples  # noqa: E402
-from dipr_ros.io.reporting import rss_mib, write_json  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 DATA = ROOT.parent / "shared" / "data"
 
@@ -64,7 +63,7 @@ def side_by_side(groups: dict, weights: dict) -> dict:
             rows = rep["pairs"]
             ok = [r for r in rows if r["success"]]
             times = [r["time_s"] for r in rows if r["time_s"] is not None]
-            med = lambda k: float(np.median([r[k] for r in ok])) if ok else None  # noqa: E731
+            med = lambda k, ok=ok: float(np.median([r[k] for r in ok])) if ok else None
             out[name][matcher] = {"n": len(rows), "rr": len(ok) / len(rows), "median_rre_deg": med("rre_deg"),
                                   "median_rte_m": med("rte_m"), "median_rmse_m": med("rmse_m"),
                                   "median_time_s": float(np.median(times)) if times else None,
@@ -85,6 +84,7 @@ def side_by_side(groups: dict, weights: dict) -> dict:
 def worker(spec: dict) -> dict:
     """Register spec['samples'] with spec['weights'] in this process; times, RR, memory."""
     import torch
+
     from dipr_ros.core.pipeline import DiprPipeline
     torch.set_num_threads(spec["threads"])
     samples = []
@@ -173,7 +173,7 @@ def main(argv=None) -> int:
     if args.worker:
         print(json.dumps(worker(json.loads(args.worker))))
         return 0
-    exists = lambda p: p if p and Path(p).is_file() else ""  # noqa: E731
+    exists = lambda p: p if p and Path(p).is_file() else ""
     weights = {"kitti": exists(args.kitti_weights), "3dmatch": exists(args.m_weights)}
     report = {"date": datetime.datetime.now().isoformat(timespec="seconds"), "machine": platform.processor()
               or platform.machine(), "threads": args.threads, "weights": weights,

@@ -28,14 +28,19 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from dipr_ros.core.geometry import relative_rotation_error, relative_translation_error
+from dipr_ros.io.reporting import write_json
+from dipr_ros.ros.harness import (
+    NodeProcess,
+    RegistrationClient,
+    pose_matrix,
+    process_usage,
+    setup_ros_environ,
+    unique_namespace,
+)
+from dipr_ros.ros.messages import stamp_key
 
-from dipr_ros.core.geometry import relative_rotation_error, relative_translation_error  # noqa: E402
-from dipr_ros.ros.harness import (NodeProcess, RegistrationClient, pose_matrix,  # noqa: E402
-                                  process_usage, setup_ros_environ, unique_namespace)
-from dipr_ros.ros.messages import stamp_key  # noqa: E402
-from dipr_ros.io.reporting import write_json  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def load_pair(data_root: Path):
@@ -73,7 +78,7 @@ def bench_latency(src, tgt, T_gt, repeat: int, timeout: float) -> dict:
                 for topic, msg in msgs:
                     c.publish(msg, topic)
                 got = c.wait_diag(key, timeout)
-            if got is None or not c.wait_until(lambda: key in c.pose_by_stamp, 10.0):
+            if got is None or not c.wait_until(lambda key=key: key in c.pose_by_stamp, 10.0):
                 rows.append({"i": i, "error": "no pose"})
                 continue
             t_pose = c.pose_by_stamp[key][0]

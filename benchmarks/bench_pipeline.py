@@ -18,13 +18,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from dipr_ros.core.evaluation import evaluate, preset_for_benchmark
+from dipr_ros.core.pipeline import DiprPipeline
+from dipr_ros.io.pairs import read_pairs
+from dipr_ros.io.reporting import write_json
 
-from dipr_ros.core.evaluation import evaluate, preset_for_benchmark  # noqa: E402
-from dipr_ros.core.pipeline import DiprPipeline  # noqa: E402
-from dipr_ros.io.pairs import read_pairs  # noqa: E402
-from dipr_ros.io.reporting import write_json  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 VARIANTS = {
     "dipr": {},

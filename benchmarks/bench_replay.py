@@ -21,14 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from dipr_ros.io import bag as bagio
+from dipr_ros.io.pointcloud2 import decode
+from dipr_ros.io.reporting import write_json
+from dipr_ros.sim import lidar_drive
+from dipr_ros.tools import replay
 
-from dipr_ros.io import bag as bagio  # noqa: E402
-from dipr_ros.io.pointcloud2 import decode  # noqa: E402
-from dipr_ros.sim import lidar_drive  # noqa: E402
-from dipr_ros.tools import replay  # noqa: E402
-from dipr_ros.io.reporting import write_json  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 
@@ -102,7 +101,7 @@ def run(args) -> dict:
 
 def format_table(r: dict) -> str:
     d, rp, a, io = r["drive"], r["replay"], r["accuracy"], r["read_decode_only"]
-    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    fmt = lambda v, f: "-" if v is None else format(v, f)
     rows = [
         ("drive", f"{d['scans']} scans, {d['rate_hz']:g} Hz, {d['speed_mps']:g} m/s, "
                   f"{d['median_points']:.0f} points per scan"),

@@ -30,6 +30,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+
     from dipr_ros.ros import messages as m
     from dipr_ros.sim import lidar_drive
     rclpy.init()

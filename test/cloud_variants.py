@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dipr_ros.io.pointcloud2 import (FLOAT32, FLOAT64, INT32, UINT8, UINT16, CloudFields, Field,
-                                     encode)
+from dipr_ros.io.pointcloud2 import FLOAT32, FLOAT64, INT32, UINT8, UINT16, CloudFields, Field, encode
 
 _NP = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 

@@ -43,7 +43,7 @@ EXECUTABLES = [entry.split("=", 1)[0].strip() for entry in CONSOLE_SCRIPTS]
 def colcon_executable() -> Path:
     """The venv's colcon, or skip."""
     try:
-        import colcon_core  # noqa: F401
+        import colcon_core  # noqa: F401 - is it installed?
     except ImportError:
         pytest.skip("colcon is not importable in this Python: pip install -r requirements-dev.txt")
     colcon = Path(sys.executable).parent / "colcon"

@@ -1,4 +1,5 @@
-"""Shared synthetic geometry for the core unit tests (deterministic, seeded, ROS-free).
+"""Shared synthetic geometry for the core unit tests (deterministic, seeded, ROS-free), and the
+fixtures several test modules use.
 
 `structured_scene` is an outdoor-like scene (metres): a ground plane with walls, boxes and
 cylinders, sampled uniformly by area with Gaussian noise. Everything takes an explicit seed.
@@ -7,6 +8,41 @@ cylinders, sampled uniformly by area with Gaussian noise. Everything takes an ex
 from __future__ import annotations
 
 import numpy as np
+import pytest
+
+# ---------------------------------------------------------------------------------------------
+# fixtures
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op torch thread: on a shared 2-core machine two threads run several times slower
+    (modules use it with `pytestmark = pytest.mark.usefixtures("one_thread")`)."""
+    import torch
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def ros_context():
+    """A private rclpy Context for the client side of the node tests (skips without rclpy)."""
+    rclpy = pytest.importorskip("rclpy")
+    from dipr_ros.ros.harness import setup_ros_environ
+    setup_ros_environ()
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    ctx.try_shutdown()
+
+
+@pytest.fixture
+def victim(tmp_path):
+    """A file outside the output folder that a planted link points at."""
+    path = tmp_path / "outside.txt"
+    path.write_text("keep me")
+    (tmp_path / "out").mkdir()
+    return path
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,8 +16,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from dipr_ros.ros.harness import (NodeProcess, RegistrationClient, setup_ros_environ,  # noqa: E402
-                                  unique_namespace)
+from dipr_ros.ros.harness import NodeProcess, RegistrationClient, setup_ros_environ, unique_namespace  # noqa: E402
 
 # At import (test collection), before any test creates a DDS participant in this process: Fast DDS
 # reads its XML profile once, when the first participant is created, and without the large-data
@@ -26,15 +25,6 @@ setup_ros_environ()
 
 DISCOVERY_TIMEOUT = 60.0  # node start (imports torch) + discovery; generous on a busy machine
 ANSWER_TIMEOUT = 60.0  # one registration on a busy 2-core machine
-
-
-@pytest.fixture(scope="module")
-def ros_context():
-    setup_ros_environ()
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    ctx.try_shutdown()
 
 
 @contextlib.contextmanager

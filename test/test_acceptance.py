@@ -4,16 +4,16 @@ clear errors for implausible clouds (each case with the text it must show)."""
 import numpy as np
 import pytest
 
-from conftest import sample_rectangle
 from dipr_ros.core.acceptance import check, translational_constraint
 from dipr_ros.core.config import AcceptanceConfig
 from dipr_ros.core.diagnostics import WARN, diagnose
 from dipr_ros.core.errors import InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.pipeline import DiprPipeline
-from dipr_ros.sim import lidar_pair
 from dipr_ros.io.pairs import read_pairs
+from dipr_ros.sim import lidar_pair
 
+from conftest import sample_rectangle
 from data_paths import shared_dataset
 
 
@@ -109,7 +109,8 @@ def test_check_names_the_failed_measure():
     off = dict(min_inlier_ratio=0.0, min_sc_fraction=0.0, min_overlap=0.0, min_constraint=0.0)
     cfg = AcceptanceConfig(**{**off, "min_sc_fraction": 0.06, "min_overlap": 0.5})
     assert check(acc, cfg) == "SC score 90 (0.045 of the fine points) < acceptance.min_sc_fraction 0.06"
-    assert check(acc, AcceptanceConfig(**{**off, "min_overlap": 0.8})).startswith("overlap 0.700 of the aligned")
+    assert check(acc, AcceptanceConfig(**{**off, "min_overlap": 0.8})).startswith(
+        "overlap 0.700 of the aligned")
     assert check(acc, AcceptanceConfig(**{**off, "min_inlier_ratio": 0.1})).startswith("inlier ratio 0.050")
     assert check(acc, AcceptanceConfig(**off)) == ""
 

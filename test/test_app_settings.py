@@ -12,11 +12,12 @@ import sys
 import pytest
 import yaml
 
-from data_paths import REPO
 from dipr_ros.app import settings
 from dipr_ros.core.config import DiprConfig, config_field, field_default
 from dipr_ros.core.diagnostics import LATE_STAGE_WARN, MIN_INLIERS_WARN
 from dipr_ros.io.sync import SYNC_BUFFER, SYNC_SLOP_S
+
+from data_paths import REPO
 
 NOT_OURS = {"use_sim_time"}  # declared by rclpy itself
 
@@ -102,7 +103,8 @@ def test_parameters_of_config_fields_have_their_default_range_and_choices():
         assert p.default == field_default(f) and type(p.default) is type(field_default(f)), p.name
         assert (p.lo, p.hi, p.choices) == (f.metadata["lo"], f.metadata["hi"], f.metadata["choices"]), p.name
     assert settings.DEFAULTS["preset"] == DiprConfig().name
-    assert settings.BY_NAME["max_local_iterations"].hi == config_field("pipeline.max_local_iterations").metadata["hi"]
+    iterations = config_field("pipeline.max_local_iterations").metadata
+    assert settings.BY_NAME["max_local_iterations"].hi == iterations["hi"]
     assert (settings.DEFAULTS["sync_slop"], settings.DEFAULTS["sync_buffer"]) == (SYNC_SLOP_S, SYNC_BUFFER)
     assert (settings.DEFAULTS["min_inliers_warn"], settings.DEFAULTS["late_stage_warn"]) == \
         (MIN_INLIERS_WARN, LATE_STAGE_WARN)

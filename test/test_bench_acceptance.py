@@ -15,7 +15,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_acceptance", REPO / "benchmarks" / "bench_acceptance.py")
+    spec = importlib.util.spec_from_file_location("bench_acceptance",
+                                                  REPO / "benchmarks" / "bench_acceptance.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from dipr_ros.tools import demo, eval as dipr_eval
+from dipr_ros.tools import demo
+from dipr_ros.tools import eval as dipr_eval
 
 
 @pytest.fixture

@@ -81,9 +81,11 @@ def test_missing_id(pairs_dir):
 
 @pytest.mark.parametrize("change, message", [
     ({"T_target_source": np.eye(4)[:3].tolist()}, f"'T_target_source' has shape (3, 4), expected {MATRIX}"),
-    ({"T_target_source": [["a"] * 4] * 4}, f"'T_target_source' holds values that are not numbers, expected {MATRIX}"),
+    ({"T_target_source": [["a"] * 4] * 4},
+     f"'T_target_source' holds values that are not numbers, expected {MATRIX}"),
     ({"T_target_source": "identity"}, f"'T_target_source' is a string, expected {MATRIX}"),
-    ({"benchmark": "Foo"}, "'benchmark' is 'Foo', expected one of ['KITTI', 'LiDAR', '3DMatch', '3DLoMatch']"),
+    ({"benchmark": "Foo"},
+     "'benchmark' is 'Foo', expected one of ['KITTI', 'LiDAR', '3DMatch', '3DLoMatch']"),
     ({"source": 7}, f"'source' is a number, expected the path of {CLOUD}, relative to the pairs file"),
 ])
 def test_wrong_values(pairs_dir, change, message):

@@ -2,10 +2,11 @@
 
 import numpy as np
 
-from conftest import structured_scene
 from dipr_ros.core.deskew import deskew
 from dipr_ros.core.geometry import apply_transform, inverse_transform
 from dipr_ros.core.motion import se3_exp
+
+from conftest import structured_scene
 
 
 def test_deskew_equals_the_exponential_per_point():

@@ -3,10 +3,16 @@
 import numpy as np
 import pytest
 
-from conftest import axis_angle_rotation, random_transform, structured_scene, transform_points
-from dipr_ros.core.evaluation import (IR_RADIUS, RMSE_OVERLAP_RADIUS, evaluate, inlier_ratio,
-                                      preset_for_benchmark)
+from dipr_ros.core.evaluation import (
+    IR_RADIUS,
+    RMSE_OVERLAP_RADIUS,
+    evaluate,
+    inlier_ratio,
+    preset_for_benchmark,
+)
 from dipr_ros.core.geometry import make_transform
+
+from conftest import axis_angle_rotation, random_transform, structured_scene, transform_points
 
 
 def _offset(T_gt, angle_deg=0.0, translation=(0.0, 0.0, 0.0), axis=(0, 0, 1)):

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from conftest import random_transform, sample_rectangle, sample_sphere, structured_scene, transform_points
 from dipr_ros.core.matchers.fpfh import DIM, NUM_BINS, fpfh
 from dipr_ros.core.ops import estimate_normals, voxel_grid
+
+from conftest import random_transform, sample_rectangle, sample_sphere, structured_scene, transform_points
 
 RADIUS = 2.0
 MAX_NB = 48

@@ -5,11 +5,21 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from dipr_ros.core.geometry import (
+    apply_transform,
+    inverse_transform,
+    is_rigid,
+    make_transform,
+    overlap_mask,
+    registration_rmse,
+    relative_rotation_error,
+    relative_translation_error,
+    rotation_about_z,
+    transform_torch,
+    weighted_procrustes,
+)
+
 from conftest import axis_angle_rotation, random_transform, structured_scene, transform_points
-from dipr_ros.core.geometry import (apply_transform, inverse_transform, is_rigid, make_transform,
-                                    overlap_mask, registration_rmse, relative_rotation_error,
-                                    relative_translation_error, rotation_about_z, transform_torch,
-                                    weighted_procrustes)
 
 
 def _t(x):
@@ -44,9 +54,11 @@ def test_rotation_about_z():
 def test_is_rigid_rejects():
     assert not is_rigid(np.diag([1.0, 1.0, -1.0, 1.0]))  # reflection
     assert not is_rigid(np.diag([2.0, 1.0, 1.0, 1.0]))  # scale
-    bad = np.eye(4); bad[3, 0] = 1.0
+    bad = np.eye(4)
+    bad[3, 0] = 1.0
     assert not is_rigid(bad)
-    nan = np.eye(4); nan[0, 3] = np.nan
+    nan = np.eye(4)
+    nan[0, 3] = np.nan
     assert not is_rigid(nan)
     assert not is_rigid(np.eye(3))
 

@@ -138,7 +138,8 @@ def test_the_contract_catches_wrong_arrows(tmp_path):
     bad.write_text("from ..network.config import NetworkConfig\n")
     assert wrong_arrows(bad, "dipr_ros.sim.bad", "dipr_ros.sim") == \
         ["line 1: sim -> network (dipr_ros.network.config)"]
-    bad.write_text("import dipr_ros.network\n\ndef f():\n    import dipr_ros.network\n    from ...tools import eval\n")
+    bad.write_text("import dipr_ros.network\n\ndef f():\n    import dipr_ros.network\n"
+                   "    from ...tools import eval\n")
     assert wrong_arrows(bad, "dipr_ros.core.matchers.bad", "dipr_ros.core.matchers") == \
         ["line 1: dipr_ros.network imported at module level (plug-ins load on use)",
          "line 5: core -> tools (dipr_ros.tools)"]

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from dipr_ros.core.evaluation import evaluate
-from dipr_ros.network.matcher import SHIPPED_WEIGHTS, WEIGHTS_DIR, default_weights
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.network import checkpoint as ckpt
+from dipr_ros.network.matcher import SHIPPED_WEIGHTS, WEIGHTS_DIR, default_weights
 from dipr_ros.sim.samples import simulated_pairs
 
 

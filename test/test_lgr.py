@@ -5,11 +5,12 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from conftest import random_transform, structured_scene, transform_points
 from dipr_ros.core.config import LGRConfig
 from dipr_ros.core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
 from dipr_ros.core.lgr import local_to_global_registration, mutual_topk_correspondences
 from dipr_ros.core.ops import voxel_grid
+
+from conftest import random_transform, structured_scene, transform_points
 
 
 def _t(x, dtype=torch.float64):

@@ -4,13 +4,17 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from conftest import perturbation, structured_scene
 from dipr_ros.core.config import LocalMapConfig
-from dipr_ros.core.geometry import (apply_transform, inverse_transform, make_transform,
-                                    relative_rotation_error, relative_translation_error,
-                                    rotation_about_z)
+from dipr_ros.core.geometry import (
+    make_transform,
+    relative_rotation_error,
+    relative_translation_error,
+    rotation_about_z,
+)
 from dipr_ros.core.local_map import LocalMap, voxel_keys
 from dipr_ros.core.ops import estimate_normals, voxel_grid
+
+from conftest import perturbation, structured_scene
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +58,8 @@ def test_map_stays_bounded_over_a_long_drive(scene):
 
 
 def test_refinement_recovers_a_perturbed_pose_and_is_deterministic(scene):
-    maps = [LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_overlap=0.3)) for _ in range(2)]
+    cfg = LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_overlap=0.3)
+    maps = [LocalMap(cfg) for _ in range(2)]
     for m in maps:
         m.insert(*_with_normals(scene[0]), np.eye(4))
     truth = _pose(0.0)

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import structured_scene
 from dipr_ros.core.matching import coarse_matching, dual_softmax_scores, point_to_node_partition
 from dipr_ros.core.ops import voxel_grid
+
+from conftest import structured_scene
 
 
 def _t(x, dtype=torch.float64):

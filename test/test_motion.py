@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from conftest import random_transform
 from dipr_ros.core.geometry import is_rigid
 from dipr_ros.core.motion import ConstantVelocity, se3_exp, se3_log
+
+from conftest import random_transform
 
 
 def test_exp_log_round_trip():

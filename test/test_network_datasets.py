@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from dipr_ros.core.geometry import apply_transform
-from dipr_ros.network import datasets as ds
 from dipr_ros.io.pairs import PairSample
+from dipr_ros.network import datasets as ds
 
 
 def _pose(yaw, t):
@@ -35,7 +35,8 @@ def test_kitti_odometry_layout(tmp_path):
     seq = tmp_path / "sequences" / "03"
     (seq / "velodyne").mkdir(parents=True)
     (tmp_path / "poses").mkdir()
-    (seq / "calib.txt").write_text("P0: " + " ".join(["0"] * 12) + "\nTr: " + " ".join(map(str, Tr[:3].ravel())) + "\n")
+    tr = " ".join(map(str, Tr[:3].ravel()))
+    (seq / "calib.txt").write_text("P0: " + " ".join(["0"] * 12) + "\nTr: " + tr + "\n")
     np.savetxt(tmp_path / "poses" / "03.txt", np.array([c[:3].ravel() for c in cam]))
     W = _world()
     for k, v in enumerate(world_T_velo):
@@ -86,7 +87,8 @@ def test_3dmatch_geotransformer_and_predator_metadata(tmp_path):
         assert len(pairs) == 1
         s = pairs[0]
         assert s.kind == "rgbd" and s.overlap == pytest.approx(0.6)
-        assert np.allclose(apply_transform(s.source.astype(np.float64), s.T_target_source), s.target, atol=1e-5)
+        moved = apply_transform(s.source.astype(np.float64), s.T_target_source)
+        assert np.allclose(moved, s.target, atol=1e-5)
     assert len(ds.ThreeDMatchPairs(tmp_path, tmp_path / "train.pkl", min_overlap=0.3)) == 1
     with pytest.raises(ds.DatasetError, match="overlap"):
         ds.ThreeDMatchPairs(tmp_path, tmp_path / "train.pkl", min_overlap=0.7)

@@ -5,14 +5,23 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import structured_scene
 from dipr_ros.core.config import PyramidConfig
 from dipr_ros.core.errors import ConfigError
 from dipr_ros.core.pyramid import Pyramid
 from dipr_ros.network.backbone import KPConvBackbone, backbone_inputs
 from dipr_ros.network.config import BackboneConfig, NetworkConfig
-from dipr_ros.network.kpconv import (KERNEL_POINTS, KPConv, ResidualBlock, UnaryBlock, gather_rows,
-                                     kernel_points_checksum, max_pool, nearest_upsample)
+from dipr_ros.network.kpconv import (
+    KERNEL_POINTS,
+    KPConv,
+    ResidualBlock,
+    UnaryBlock,
+    gather_rows,
+    kernel_points_checksum,
+    max_pool,
+    nearest_upsample,
+)
+
+from conftest import structured_scene
 
 # SHA-256 of the float64 little-endian bytes of the shipped disposition. Changing the kernel
 # points invalidates every trained checkpoint: bump checkpoint.VERSION together with this.

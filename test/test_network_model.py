@@ -12,7 +12,6 @@ from dipr_ros.core.config import load_config
 from dipr_ros.core.errors import ConfigError
 from dipr_ros.core.geometry import overlap_mask, relative_rotation_error, relative_translation_error
 from dipr_ros.core.matchers.base import Nodes
-from dipr_ros.network.matcher import LearnedMatcher
 from dipr_ros.core.matching import point_to_node_partition
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.core.pyramid import Pyramid
@@ -21,7 +20,10 @@ from dipr_ros.network import DIPRNetwork, network_preset, parameter_count
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.config import BackboneConfig, EncoderConfig, HeadConfig, LossConfig, NetworkConfig
 from dipr_ros.network.losses import stage_loss
+from dipr_ros.network.matcher import LearnedMatcher
 from dipr_ros.sim import lidar_pair
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one torch thread
 
 VOXEL = 0.4
 PIPELINE_OVERRIDES = {  # a small KITTI-like pyramid: 0.4 ... 6.4 m, fine level 2 (1.6 m)
@@ -30,15 +32,6 @@ PIPELINE_OVERRIDES = {  # a small KITTI-like pyramid: 0.4 ... 6.4 m, fine level 
     "lgr.acceptance_radius": 2 * VOXEL, "lgr.score_threshold": 0.05, "refined_nodes.eps": [4 * VOXEL] * 3,
     "pipeline.min_points": 16,
 }
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One intra-op thread: on a shared 2-core machine two threads run several times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def tiny_network_config(**encoder) -> NetworkConfig:
@@ -223,7 +216,8 @@ def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path, monkeypat
     glob = ckpt.save_checkpoint(tmp_path / "g.pt", DIPRNetwork(tiny_network_config(local_stages=False)))
     with pytest.raises(ConfigError, match="max_local_iterations"):
         LearnedMatcher(cfg, "cpu", glob)
-    LearnedMatcher(load_config("kitti", {**PIPELINE_OVERRIDES, "pipeline.max_local_iterations": 0}), "cpu", glob)
+    LearnedMatcher(load_config("kitti", {**PIPELINE_OVERRIDES, "pipeline.max_local_iterations": 0}), "cpu",
+                   glob)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,7 +16,10 @@ from dipr_ros.network import DIPRNetwork
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.datasets import Augmentation, SimulatedPairs
 from dipr_ros.network.train import PairLoss, TrainConfig, Trainer, _matched_points, export_weights, model_card
-from test_network_model import PIPELINE_OVERRIDES, VOXEL, one_thread, tiny_network_config  # noqa: F401
+
+from test_network_model import PIPELINE_OVERRIDES, VOXEL, tiny_network_config
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one torch thread
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,7 +36,8 @@ def _trainer(out, data, epochs=2, steps=2, seed=0, **kw):
     tc = TrainConfig(epochs=epochs, steps_per_epoch=steps, lr=1e-3, seed=seed, max_points=8000,
                      lr_decay=0.5, lr_decay_epochs=1, **kw)
     return Trainer(DIPRNetwork(tiny_network_config()), cfg, tc, data[0], data[1], out, "cpu",
-                   Augmentation(shift=1.0), {"data": "sim test", "command": f"train {epochs}"}, progress=False, log=lambda *_: None)
+                   Augmentation(shift=1.0), {"data": "sim test", "command": f"train {epochs}"},
+                   progress=False, log=lambda *_: None)
 
 
 def test_epochs_checkpoints_and_resume(tmp_path, data):
@@ -138,7 +142,8 @@ def test_dipr_train_cli(tmp_path):
     net, meta = ckpt.load_checkpoint(tmp_path / "w.pt")
     assert meta["command"].startswith("dipr_train --preset kitti") and meta["epoch"] == 1
     assert net.cfg.backbone.voxel_size == VOXEL and net.cfg.head.sinkhorn_iterations == 20
-    bad = subprocess.run([sys.executable, "-m", "dipr_ros.tools.train", "--data", "kitti", str(tmp_path / "none")],
+    bad = subprocess.run([sys.executable, "-m", "dipr_ros.tools.train", "--data", "kitti",
+                          str(tmp_path / "none")],
                          capture_output=True, text=True, env=_env(), timeout=120)
     assert bad.returncode == 2 and "sequences" in bad.stderr
 

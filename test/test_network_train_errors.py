@@ -13,13 +13,15 @@ import sys
 import pytest
 import torch
 
+from dipr_ros.io.output_files import OutputError
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.datasets import SimulatedPairs
 from dipr_ros.network.train import Trainer
-from dipr_ros.io.output_files import OutputError
-from test_network_model import one_thread  # noqa: F401
+
 from test_network_train import ROOT, TINY, _env, _trainer
 from test_output_files import file_size_limit
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one torch thread
 
 
 @pytest.fixture(scope="module")

@@ -7,10 +7,15 @@ import numpy as np
 import pytest
 import torch
 
+from dipr_ros.network.transformer import (
+    GeometricStructureEmbedding,
+    GeometricTransformer,
+    GeometricTransformerEncoder,
+    RPEMultiHeadAttention,
+    sinusoidal_embedding,
+)
+
 from conftest import random_rotation
-from dipr_ros.network.transformer import (GeometricStructureEmbedding, GeometricTransformer,
-                                          GeometricTransformerEncoder, RPEMultiHeadAttention,
-                                          sinusoidal_embedding)
 
 
 def _points(n=12, seed=0, batch=1):

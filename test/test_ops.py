@@ -4,11 +4,18 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from conftest import sample_rectangle, sample_sphere, structured_scene
 from dipr_ros.core.errors import InputError
-from dipr_ros.core.ops import (as_points, estimate_normals, finite_points, knn, radius_neighbors,
-                               validate_points, voxel_grid)
+from dipr_ros.core.ops import (
+    as_points,
+    estimate_normals,
+    finite_points,
+    knn,
+    radius_neighbors,
+    validate_points,
+    voxel_grid,
+)
 
+from conftest import sample_rectangle, sample_sphere, structured_scene
 
 # ---------------------------------------------------------------------------------------------
 # voxel grid
@@ -148,7 +155,8 @@ def test_knn_k_larger_than_support():
 def test_normals_on_tilted_plane_oriented_to_viewpoint():
     rng = np.random.default_rng(5)
     n_true = np.array([1.0, -2.0, 3.0]) / np.linalg.norm([1.0, -2.0, 3.0])
-    u = np.cross(n_true, [1.0, 0, 0]); u /= np.linalg.norm(u)
+    u = np.cross(n_true, [1.0, 0, 0])
+    u /= np.linalg.norm(u)
     v = np.cross(n_true, u)
     origin = np.array([2.0, 1.0, -1.0])
     pts = sample_rectangle(rng, origin - 2 * u - 2 * v, 4 * u, 4 * v, 4000)

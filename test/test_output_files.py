@@ -26,15 +26,6 @@ def file_size_limit(nbytes: int):
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
 
 
-@pytest.fixture
-def victim(tmp_path):
-    """A file outside the output folder that a planted link points at."""
-    path = tmp_path / "outside.txt"
-    path.write_text("keep me")
-    (tmp_path / "out").mkdir()
-    return path
-
-
 def test_links_are_refused(victim, tmp_path):
     out = tmp_path / "out"
     os.symlink(victim, out / "poses_tum.txt")

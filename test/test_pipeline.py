@@ -9,8 +9,8 @@ from dipr_ros.core.errors import ConfigError, InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.geometry import is_rigid
 from dipr_ros.core.pipeline import DiprPipeline, register
-from dipr_ros.sim import lidar_pair, rgbd_pair
 from dipr_ros.io.pairs import read_pairs
+from dipr_ros.sim import lidar_pair, rgbd_pair
 
 from data_paths import shared_dataset
 
@@ -42,7 +42,8 @@ def test_sim_pair_registers_with_records(kitti_pipe, sim_pair):
         assert s.num_correspondences >= s.num_inliers > 0
         assert s.time_s > 0 and s.num_hypotheses > 0
     assert set(res.correspondences) == {"target", "source", "scores", "inliers"}
-    assert len(res.correspondences["source"]) == res.stages[[s.accepted for s in res.stages].index(True)].num_correspondences
+    kept = res.stages[[s.accepted for s in res.stages].index(True)]
+    assert len(res.correspondences["source"]) == kept.num_correspondences
     for key in ("pyramid", "features", "global", "total"):
         assert res.timings[key] > 0
 

@@ -4,7 +4,8 @@ switches, with the choices, ranges and defaults of the config fields they set.""
 import pytest
 
 from dipr_ros.core.config import config_field, field_default
-from dipr_ros.tools import demo, eval as dipr_eval, train
+from dipr_ros.tools import demo, train
+from dipr_ros.tools import eval as dipr_eval
 from dipr_ros.tools.pipeline_args import overrides_from_args
 from dipr_ros.tools.replay import cli as replay_cli
 

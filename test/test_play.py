@@ -11,11 +11,12 @@ import time
 import numpy as np
 import pytest
 
-from data_paths import REPO
 from dipr_ros.core.errors import DiprError
 from dipr_ros.io import bag as bagio
 from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import play
+
+from data_paths import REPO
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -46,8 +47,7 @@ def test_message_class_and_qos():
                                         "'package/msg/Name'"):
         play.message_class("PointCloud2")
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
-    from rosbags.interfaces import QosTime
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
     t0 = QosTime(0, 0)
     latched = Qos(QosHistory.KEEP_LAST, 1, QosReliability.BEST_EFFORT, QosDurability.TRANSIENT_LOCAL,
                   t0, t0, QosLiveliness.AUTOMATIC, t0, False)
@@ -61,10 +61,10 @@ def test_message_class_and_qos():
 def test_play_publishes_recorded_bytes_timing_and_clock(drive_bag):
     """At rate 2 the 0.5 s spacing becomes 0.25 s; every message arrives with its recorded CDR
     bytes; /clock runs through the bag's time span."""
+    from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import PointCloud2
-    from geometry_msgs.msg import PoseStamped
     recorded = _raw_messages(drive_bag.path)
     start, end = drive_bag.stamps_ns[0], drive_bag.stamps_ns[-1]
     ctx = rclpy.Context()
@@ -198,7 +198,7 @@ def test_play_errors(drive_bag, tmp_path, capsys):
 
 def _node_available() -> bool:
     try:
-        import dipr_ros.ros.register_node  # noqa: F401
+        import dipr_ros.ros.register_node  # noqa: F401 - is the node importable?
         from dipr_ros.ros import harness  # noqa: F401
     except ImportError:
         return False
@@ -211,11 +211,12 @@ def test_live_node_through_play_matches_offline_replay(tmp_path):
     rate 1 (sim time from /clock) equals the offline replay's."""
     drive = lidar_drive(seed=5, num_scans=3, speed_mps=6.0, rate_hz=2.0, azimuth_steps=300)
     drive_bag = bagio.write_drive_bag(tmp_path / "bag", drive, "sqlite3")
-    from ros_fixtures import running_node
     from dipr_ros.io import trajectory as traj
     from dipr_ros.ros.harness import pose_matrix, setup_ros_environ
     from dipr_ros.ros.messages import stamp_key
     from dipr_ros.tools import replay
+
+    from ros_fixtures import running_node
     offline = replay.replay(replay.ReplayOptions(bag=drive_bag.path, topic=CLOUD,
                                                  out=tmp_path / "offline", progress=False,
                                                  plot=False))

@@ -11,9 +11,10 @@ import threading
 
 import pytest
 
-from data_paths import REPO
 from dipr_ros.io import bag as bagio
 from dipr_ros.sim import lidar_drive
+
+from data_paths import REPO
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -32,6 +33,7 @@ def cloud_listener(topic: str):
     """A subscriber on `topic` spinning in a thread; yields the list of messages it got."""
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import PointCloud2
+
     from dipr_ros.ros.harness import setup_ros_environ
     setup_ros_environ()
     ctx = rclpy.Context()

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from conftest import structured_scene
 from dipr_ros.core.config import PyramidConfig, load_config
 from dipr_ros.core.ops import voxel_grid
 from dipr_ros.core.pyramid import Pyramid
+
+from conftest import structured_scene
 
 
 @pytest.fixture(scope="module")

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from conftest import perturbation, random_transform, structured_scene, transform_points
 from dipr_ros.core.config import ICPConfig
-from dipr_ros.core.geometry import (is_rigid, relative_rotation_error,
-                                    relative_translation_error)
+from dipr_ros.core.geometry import is_rigid, relative_rotation_error, relative_translation_error
 from dipr_ros.core.refine import _so3_exp, point_to_plane_icp
+
+from conftest import perturbation, random_transform, structured_scene, transform_points
 
 
 @pytest.fixture(scope="module")

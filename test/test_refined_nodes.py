@@ -4,13 +4,19 @@
 import numpy as np
 import pytest
 
-from conftest import structured_scene
 from dipr_ros.core.config import RefinedNodesConfig
 from dipr_ros.core.ops import voxel_grid
-from dipr_ros.core.refined_nodes import (adaptive_dbscan, augment, cluster_centroids,
-                                         dedupe_matches, refine_nodes, score_weights,
-                                         weighted_dbscan)
+from dipr_ros.core.refined_nodes import (
+    adaptive_dbscan,
+    augment,
+    cluster_centroids,
+    dedupe_matches,
+    refine_nodes,
+    score_weights,
+    weighted_dbscan,
+)
 
+from conftest import structured_scene
 
 # ---------------------------------------------------------------------------------------------
 # a tiny brute-force DBSCAN for the weighted distance D[i, j] = ||p_i - p_j|| / w_i

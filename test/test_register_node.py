@@ -15,14 +15,14 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from cloud_variants import malformed_variants  # noqa: E402
-from data_paths import REPO, shared_dataset  # noqa: E402
-from ros_fixtures import ANSWER_TIMEOUT, ros_context, running_node  # noqa: E402,F401
-from dipr_ros.core.diagnostics import ERROR, OK, WARN  # noqa: E402
-from dipr_ros.core.geometry import (inverse_transform, relative_rotation_error,  # noqa: E402
-                                    relative_translation_error)
-from dipr_ros.ros.harness import node_command, pose_matrix, process_usage, ros_env  # noqa: E402
-from dipr_ros.ros.messages import cloud_fields_to_msg, sec_to_stamp, stamp_key  # noqa: E402
+from dipr_ros.core.diagnostics import ERROR, OK, WARN
+from dipr_ros.core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
+from dipr_ros.ros.harness import node_command, pose_matrix, process_usage, ros_env
+from dipr_ros.ros.messages import cloud_fields_to_msg, sec_to_stamp, stamp_key
+
+from cloud_variants import malformed_variants
+from data_paths import REPO, shared_dataset
+from ros_fixtures import ANSWER_TIMEOUT, running_node
 
 PAIR_TOPICS = ("source_points", "target_points")
 DIAG_KEYS = {"exit_stage", "stages_run", "inliers", "latency_s", "queue_drops", "matcher", "preset",
@@ -93,6 +93,7 @@ def test_pair_mode_latest_target_with_sim_time(ros_context):
     """pair_policy latest_target registers every source against the newest target; with
     use_sim_time the latency is measured on the /clock time."""
     from rosgraph_msgs.msg import Clock
+
     from dipr_ros.sim import lidar_pair
     pair = lidar_pair(5, baseline=(3.0, 6.0), max_yaw_deg=15.0)
     params = {"mode": "pair", "pair_policy": "latest_target", "use_sim_time": True}
@@ -192,7 +193,7 @@ def test_consecutive_mode_drive(ros_context, drive):
     assert node.last_rc == 0, node.output()
     assert "Traceback" not in node.output()
     try:
-        import tf2_msgs.msg  # noqa: F401
+        import tf2_msgs.msg  # noqa: F401 - is it installed?
     except ImportError:  # said once, and pose / odometry / path are published anyway
         assert node.output().count("neither tf2_ros nor tf2_msgs is importable") == 1, node.output()
 
@@ -576,6 +577,7 @@ DiprPipeline.register = slow_register
 def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive,
                                                                    honours_cancel, said):
     import os
+
     from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
     ns = unique_namespace("slow")
     node = NodeProcess(ns, {"shutdown_timeout": 2.0}, prelude=SLOW_REGISTER,
@@ -608,6 +610,7 @@ def test_reliable_full_size_clouds_arrive_with_the_qos_override(ros_context):
     of 10 arrive (best effort, measured: 0 of 10)."""
     import os
     import sys
+
     from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
     env = {k: v for k, v in os.environ.items()
            if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")}

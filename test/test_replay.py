@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from data_paths import REPO, shared_data_root
 from dipr_ros.core.geometry import inverse_transform
 from dipr_ros.io import bag as bagio
 from dipr_ros.io import trajectory as traj
 from dipr_ros.io.pointcloud2 import decode
 from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import replay
+
+from data_paths import REPO, shared_data_root
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 FAST = ["--max-iterations", "0"]  # global stage only: the damage tests need results, not accuracy
@@ -116,7 +117,7 @@ def test_reader_errors_are_clear(tmp_path, bags):
 
 def test_unknown_type_defined_in_the_bag_is_registered(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     ts = get_typestore(Stores.EMPTY)
     ts.register(get_types_from_msg("int32 x\nstring label", "my_test_msgs/msg/Thing"))
     Thing = ts.types["my_test_msgs/msg/Thing"]

@@ -14,13 +14,13 @@ import sys
 
 import pytest
 
-from data_paths import REPO
 from dipr_ros.io import bag as bagio
 from dipr_ros.io import trajectory as traj
 from dipr_ros.io.output_files import LineFile
 from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import replay
-from test_output_files import victim  # noqa: F401 (fixture)
+
+from data_paths import REPO
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 FAST = ["--max-iterations", "0", "--no-progress", "--no-plot"]

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dipr_ros.core.covariance import change_frame
-from dipr_ros.ros import frames
 from dipr_ros.app.frontend import twist_between
 from dipr_ros.app.settings import extrinsic_problem
+from dipr_ros.core.covariance import change_frame
+from dipr_ros.ros import frames
 
 
 def _transform(rotvec, t):

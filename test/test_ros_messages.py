@@ -10,15 +10,15 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from cloud_variants import (FLOAT32, FLOAT64, UINT8, UINT16, Field, base_points, layout,  # noqa: E402
-                            malformed_variants)
-from dipr_ros.core.diagnostics import ERROR, OK, Diagnosis  # noqa: E402
-from dipr_ros.core.geometry import make_transform, rotation_about_z  # noqa: E402
-from dipr_ros.io.pointcloud2 import UINT32, CloudDecodeError, decode, encode  # noqa: E402
-from dipr_ros.ros import messages as m  # noqa: E402
-from dipr_ros.app import settings  # noqa: E402
-from dipr_ros.app.frontend import ConsecutiveFrontend, PairFrontend, decode_points, twist_between  # noqa: E402
-from dipr_ros.app.jobs import DropOldestQueue, Job  # noqa: E402
+from dipr_ros.app import settings
+from dipr_ros.app.frontend import ConsecutiveFrontend, PairFrontend, decode_points, twist_between
+from dipr_ros.app.jobs import DropOldestQueue, Job
+from dipr_ros.core.diagnostics import ERROR, OK, Diagnosis
+from dipr_ros.core.geometry import make_transform, rotation_about_z
+from dipr_ros.io.pointcloud2 import UINT32, CloudDecodeError, decode, encode
+from dipr_ros.ros import messages as m
+
+from cloud_variants import FLOAT32, FLOAT64, UINT8, UINT16, Field, base_points, layout, malformed_variants
 
 
 def _msg(cf, frame="velodyne", stamp=12.25):

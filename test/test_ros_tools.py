@@ -28,12 +28,13 @@ if _MISSING or not ROS2.is_file():
                 f"`make ros-tools` builds them from ../shared/vendor/ros2_jazzy, and skips when "
                 f"that folder is absent", allow_module_level=True)
 
-from colcon_build import EXECUTABLES, colcon_build, installed_env  # noqa: E402
-from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, ros_context, running_node  # noqa: E402,F401
-from dipr_ros.core.diagnostics import ERROR  # noqa: E402
-from dipr_ros.core.geometry import inverse_transform, relative_translation_error  # noqa: E402
-from dipr_ros.ros.harness import RegistrationClient, pose_matrix, ros_env, unique_namespace  # noqa: E402
-from dipr_ros.ros.messages import stamp_key  # noqa: E402
+from dipr_ros.core.diagnostics import ERROR
+from dipr_ros.core.geometry import inverse_transform, relative_translation_error
+from dipr_ros.ros.harness import RegistrationClient, pose_matrix, ros_env, unique_namespace
+from dipr_ros.ros.messages import stamp_key
+
+from colcon_build import EXECUTABLES, colcon_build, installed_env
+from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, running_node
 
 CLI_SPIN = "5"  # s of discovery for each `ros2 ... --no-daemon` call (generous on a busy machine)
 
@@ -156,6 +157,7 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
     from rclpy.duration import Duration
     from rclpy.time import Time
     from tf2_ros import Buffer, StaticTransformBroadcaster, TransformListener
+
     from dipr_ros.ros.frames import extrinsic_matrix
     from dipr_ros.ros.messages import transform_to_matrix
     E = extrinsic_matrix([1.2, 0.0, 1.8, 0.0, 0.05, 0.3])
@@ -166,7 +168,7 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
         static = StaticTransformBroadcaster(c.node)
         static.sendTransform(c.m.transform_stamped(E, "base_link", "velodyne", c.now()))
         buffer = Buffer()
-        listener = TransformListener(buffer, c.node)  # noqa: F841 - keeps the subscriptions
+        _listener = TransformListener(buffer, c.node)  # keeps the subscriptions
         keys = []
         for k in range(3):
             msg = c.cloud(drive["scans"][k])
@@ -193,6 +195,7 @@ def test_tf_through_tf2_msgs_alone(ros_context, drive):
     """Without tf2_ros the node publishes its TF as a tf2_msgs TFMessage on /tf itself."""
     from rclpy.qos import QoSProfile
     from tf2_msgs.msg import TFMessage
+
     from dipr_ros.ros.harness import NodeProcess
     from dipr_ros.ros.messages import transform_to_matrix
     ns = unique_namespace("tfmsgs")

@@ -4,9 +4,9 @@ import numpy as np
 import torch
 
 from dipr_ros.core.lgr import patch_correspondences
+from dipr_ros.core.matching import coarse_matching
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.core.stages import StopReason, _padded
-from dipr_ros.core.matching import coarse_matching
 from dipr_ros.sim import lidar_pair
 
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from dipr_ros.sim import lidar_pair
-from dipr_ros.tools import demo, eval as dipr_eval
+from dipr_ros.tools import demo
+from dipr_ros.tools import eval as dipr_eval
 from dipr_ros.tools.datasets import read_pairs, read_samples
 
 

@@ -112,7 +112,7 @@ class Frontend:
         prepared = PreparedJob(job)
         try:
             self._prepare(prepared)
-        except Exception as exc:  # noqa: BLE001 - keep the node alive, say what happened
+        except Exception as exc:  # keep the node alive, say what happened
             prepared.failed = _failure(job, exc)
         prepared.timings["prepare_total_s"] = time.perf_counter() - t0
         return prepared
@@ -127,7 +127,7 @@ class Frontend:
                 out = self._finish(prepared, cancel)
             except Cancelled:
                 raise
-            except Exception as exc:  # noqa: BLE001 - keep the node alive, say what happened
+            except Exception as exc:  # keep the node alive, say what happened
                 out = _failure(prepared.job, exc)
         timings["register_s"] = time.perf_counter() - t0
         timings["processing_s"] = timings.pop("prepare_total_s", 0.0) + timings["register_s"]

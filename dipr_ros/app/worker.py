@@ -60,7 +60,7 @@ class PipelinedWorker:
         def run():
             try:
                 loop()
-            except BaseException as exc:  # noqa: BLE001 - recorded; the other thread stops too
+            except BaseException as exc:  # recorded; the other thread stops too
                 if not self.stopping.is_set():
                     self.error = exc
                 self.stopping.set()

@@ -181,7 +181,8 @@ class LocalMapConfig:
     voxel_size: float = setting(0.6, lo=0.0, lo_open=True, doc="map voxel: one point and normal each (m)")
     map_level: int = setting(1, lo=0, hi=7, doc="pyramid level of the keyframe points put in the map")
     source_level: int = setting(2, lo=0, hi=7, doc="pyramid level of the scan points registered to the map")
-    normal_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="normal estimation radius of map points (m)")
+    normal_radius: float = setting(1.2, lo=0.0, lo_open=True,
+                                   doc="normal estimation radius of map points (m)")
     max_range: float = setting(100.0, lo=0.0, lo_open=True,
                                doc="map points farther from the sensor are dropped (m)")
     max_keyframes: int = setting(20, lo=1, hi=100000, doc="points inserted more keyframes ago are dropped")
@@ -379,7 +380,7 @@ def config_dirs() -> list[Path]:
     try:  # colcon / ament install
         from ament_index_python.packages import get_package_share_directory
         dirs.append(Path(get_package_share_directory("dipr_ros")) / "config")
-    except Exception:  # noqa: BLE001 - ament is optional for the core
+    except Exception:  # ament is optional for the core
         pass
     dirs.append(Path(sys.prefix) / "share" / "dipr_ros" / "config")
     return dirs

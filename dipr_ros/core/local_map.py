@@ -44,7 +44,8 @@ class Refinement:
                 "refine_residual_m": f"{self.residual:.4f}", "refine_overlap": f"{self.overlap:.3f}",
                 "refine_iterations": str(self.iterations), "refine_threshold_m": f"{self.threshold:.3f}",
                 "refine_correction_m": f"{self.correction[0]:.4f}",
-                "refine_correction_deg": f"{self.correction[1]:.4f}", "time.map_refine_s": f"{self.time_s:.4f}"}
+                "refine_correction_deg": f"{self.correction[1]:.4f}",
+                "time.map_refine_s": f"{self.time_s:.4f}"}
 
 
 class LocalMap:
@@ -135,7 +136,7 @@ class LocalMap:
                               time.perf_counter() - t0)
         T, its = initial.copy(), 0
         kernel = thr / 3.0
-        for its in range(1, c.max_iterations + 1):
+        for its in range(1, c.max_iterations + 1):  # noqa: B007 - the count is used after the loop
             moved = apply_transform(source, T)
             dist, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
             ok = np.isfinite(dist)

@@ -35,7 +35,7 @@ def point_to_node_partition(points: torch.Tensor, nodes: torch.Tensor, points_pe
         keep = rank < k
         knn_indices[owner_sorted[keep], rank[keep]] = order[keep]
     knn_masks = knn_indices < n
-    as_t = lambda a: torch.from_numpy(a).to(dev)  # noqa: E731
+    as_t = lambda a: torch.from_numpy(a).to(dev)
     return as_t(knn_masks.any(axis=1)), as_t(knn_indices), as_t(knn_masks)
 
 

@@ -13,7 +13,7 @@ def as_points(points, name: str = "points") -> np.ndarray:
     """`points` as a C-contiguous float64 (N, 3) array (finiteness not checked) or InputError."""
     try:
         arr = np.asarray(points)
-    except Exception as exc:  # noqa: BLE001 - any conversion failure is a bad input
+    except Exception as exc:  # any conversion failure is a bad input
         raise InputError(f"{name}: cannot be read as an array ({exc})") from exc
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating)
                                    or np.issubdtype(arr.dtype, np.integer)):

@@ -366,7 +366,8 @@ def inlier_matches(lgr: LGRResult) -> tuple[tuple, tuple]:
     float64 points and float32 scores (numpy): the seeds of the next stage's Refined Nodes."""
     inl = lgr.inlier_masks
     scores = lgr.corr_scores[inl].cpu().numpy()
-    points = tuple(p[inl].cpu().numpy().astype(np.float64) for p in (lgr.ref_corr_points, lgr.src_corr_points))
+    points = tuple(p[inl].cpu().numpy().astype(np.float64)
+                   for p in (lgr.ref_corr_points, lgr.src_corr_points))
     return points, (scores, scores)
 
 

@@ -92,7 +92,7 @@ class BagReader:
             self.metadata_version = int(info.get("version"))
             self._expected = int(info.get("message_count") or 0)
             return [str(x) for x in info.get("relative_file_paths") or []]
-        except Exception:  # noqa: BLE001 - reported when the normal reader fails on it
+        except Exception:  # reported when the normal reader fails on it
             return []
 
     def open(self) -> "BagReader":
@@ -100,7 +100,7 @@ class BagReader:
         try:
             reader = Reader(self.path)
             reader.open()
-        except Exception as exc:  # noqa: BLE001 - ReaderError, apsw / OS / YAML errors
+        except Exception as exc:  # ReaderError, apsw / OS / YAML errors
             hint = ""
             if "end magic" in str(exc) or "footer" in str(exc).lower():
                 hint = " - the mcap file is truncated (or its writer never closed it)"
@@ -113,7 +113,7 @@ class BagReader:
         self._reader = reader
         try:
             self.ros_distro = getattr(reader, "ros_distro", None)
-        except Exception:  # noqa: BLE001
+        except Exception:
             self.ros_distro = None
         for c in reader.connections:
             info = self.topics.get(c.topic)
@@ -145,7 +145,7 @@ class BagReader:
         if self._reader is not None:
             try:
                 self._reader.close()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 pass
             self._reader = None
 
@@ -198,7 +198,7 @@ class BagReader:
                 return
             except (KeyboardInterrupt, GeneratorExit):
                 raise
-            except Exception as exc:  # noqa: BLE001 - apsw.CorruptError, ReaderError, struct...
+            except Exception as exc:  # apsw.CorruptError, ReaderError, struct...
                 self._mark(f"reading stopped after {count} message(s): {type(exc).__name__}: "
                            f"{exc}; scanning the storage file(s) for the rest")
         yield from self._salvage_messages(wanted, seen)
@@ -232,7 +232,7 @@ class BagReader:
                            f"ROS 2 Jazzy typestore and no usable definition in the bag)")
         try:
             return ts.deserialize_cdr(msg.data, msg.msgtype)
-        except Exception as exc:  # noqa: BLE001 - SerdeError, struct.error, AssertionError...
+        except Exception as exc:  # SerdeError, struct.error, AssertionError...
             raise BagError(f"topic {msg.topic}: message at t={msg.timestamp} ns cannot be "
                            f"deserialised as {msg.msgtype} ({type(exc).__name__}: {exc}); "
                            f"the message is corrupt") from None

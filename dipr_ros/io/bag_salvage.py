@@ -216,7 +216,7 @@ def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
                                      report, messages)
                 elif op == 0x02:  # footer
                     return
-            except Exception as exc:  # noqa: BLE001 - a garbage record, whatever the parser says
+            except Exception as exc:  # a garbage record, whatever the parser says
                 report.append(f"{where}: record at byte {off - 9} (opcode 0x{op:02x}) is "
                               f"corrupt ({type(exc).__name__}: {exc}); skipped")
 

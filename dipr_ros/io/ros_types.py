@@ -73,7 +73,7 @@ def register_bag_types(connections, problems: list) -> None:
         try:
             typs = _definition_types(c.msgtype, c.msgdef)
             ts.register({k: v for k, v in typs.items() if k not in ts.fielddefs})
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             problems.append(f"topic {c.topic}: message type {c.msgtype} is not in the "
                             f"Jazzy typestore and its definition in the bag could not "
                             f"be used ({exc})")

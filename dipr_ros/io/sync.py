@@ -31,7 +31,8 @@ class PairMatcher:
     "target"; `gap`: seconds to the nearest stamp seen on the other side, None if none).
     """
 
-    def __init__(self, slop: float = SYNC_SLOP_S, policy: str = PAIR_POLICIES[0], max_buffer: int = SYNC_BUFFER,
+    def __init__(self, slop: float = SYNC_SLOP_S, policy: str = PAIR_POLICIES[0],
+                 max_buffer: int = SYNC_BUFFER,
                  on_drop: Callable[[str, float, Any, float | None], None] | None = None):
         if policy not in PAIR_POLICIES:
             raise ValueError(f"pair_policy: {policy!r} is not one of {list(PAIR_POLICIES)}")

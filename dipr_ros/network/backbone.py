@@ -26,7 +26,7 @@ class BackboneInputs:
     offset: torch.Tensor  # (3,) float64 mean removed from the points
 
     def to(self, device) -> "BackboneInputs":
-        mv = lambda xs: [None if x is None else x.to(device) for x in xs]  # noqa: E731
+        mv = lambda xs: [None if x is None else x.to(device) for x in xs]
         return BackboneInputs(mv(self.points), mv(self.neighbors), mv(self.subsampling),
                               mv(self.upsampling), self.offset)
 
@@ -37,7 +37,7 @@ def backbone_inputs(pyramid: Pyramid, cfg: BackboneConfig, device=None) -> Backb
         raise ValueError(f"pyramid has {pyramid.num_levels} levels, the backbone expects {cfg.num_levels}")
     start, last, fine = cfg.start_level, cfg.num_levels - 1, cfg.fine_level
     offset = pyramid.points[start].mean(axis=0) if len(pyramid.points[start]) else np.zeros(3)
-    as_t = lambda a, dt: torch.from_numpy(np.ascontiguousarray(a)).to(dt)  # noqa: E731
+    as_t = lambda a, dt: torch.from_numpy(np.ascontiguousarray(a)).to(dt)
     pts, nbr, sub, up = [], [], [], []
     for lv in range(cfg.num_levels):
         used = lv >= start
@@ -58,8 +58,8 @@ class KPConvBackbone(nn.Module):
         super().__init__()
         self.cfg = cfg
         g, dims, start = cfg.group_norm, cfg.stage_dims, cfg.start_level
-        radius = lambda lv: cfg.base_radius * cfg.voxel_size * 2.0 ** lv  # noqa: E731
-        sigma = lambda lv: cfg.base_sigma * cfg.voxel_size * 2.0 ** lv  # noqa: E731
+        radius = lambda lv: cfg.base_radius * cfg.voxel_size * 2.0 ** lv
+        sigma = lambda lv: cfg.base_sigma * cfg.voxel_size * 2.0 ** lv
         self.encoder = nn.ModuleList()
         for s in range(cfg.num_stages):
             lv = start + s

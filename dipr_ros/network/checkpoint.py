@@ -34,7 +34,8 @@ def architecture_string() -> str:
 def _check_plain(value, key: str = "metadata", state: bool = False):
     """Plain values only (str, int, float, bool, None, lists, str-keyed dicts); with `state`
     (optimizer / scheduler state) also tensors and int keys. Raises TypeError naming the key."""
-    if value is None or isinstance(value, (bool, int, float, str)) or (state and isinstance(value, torch.Tensor)):
+    if value is None or isinstance(value, (bool, int, float, str)) or \
+            (state and isinstance(value, torch.Tensor)):
         return
     if isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
@@ -89,7 +90,7 @@ def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any load failure is a bad checkpoint
+    except Exception as exc:  # any load failure is a bad checkpoint
         raise CheckpointError(f"{path}: cannot be read as a dipr_ros checkpoint with "
                               f"torch.load(weights_only=True) ({type(exc).__name__}: {exc})") from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:

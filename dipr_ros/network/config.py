@@ -14,16 +14,20 @@ from ..core.config import DiprConfig, from_dict, setting
 from ..core.errors import ConfigError
 
 NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3dmatch",
-                   "kitti-small", "geotransformer-kitti-small", "3dmatch-small", "geotransformer-3dmatch-small")
+                   "kitti-small", "geotransformer-kitti-small", "3dmatch-small",
+                   "geotransformer-3dmatch-small")
 
 
 @dataclass
 class BackboneConfig:
     """KPConv encoder / decoder over the voxel pyramid."""
-    deeper_sampling: bool = setting(True, doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
+    deeper_sampling: bool = setting(True,
+                                    doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
     num_levels: int = setting(6, lo=2, hi=8, doc="pyramid depth; must equal pyramid.num_levels")
-    voxel_size: float = setting(0.3, lo=0.0, lo_open=True, doc="level-0 voxel (m); must equal pyramid.voxel_size")
-    base_radius: float = setting(4.25, lo=0.0, lo_open=True, doc="KPConv radius in voxels; = pyramid.base_radius")
+    voxel_size: float = setting(0.3, lo=0.0, lo_open=True,
+                                doc="level-0 voxel (m); must equal pyramid.voxel_size")
+    base_radius: float = setting(4.25, lo=0.0, lo_open=True,
+                                 doc="KPConv radius in voxels; = pyramid.base_radius")
     base_sigma: float = setting(2.0, lo=0.0, lo_open=True, doc="KPConv influence extent in voxels")
     fine_level: int = setting(2, lo=0, hi=7, doc="decoder output level (patch points)")
     input_dim: int = setting(1, lo=1, doc="input feature width (ones)")

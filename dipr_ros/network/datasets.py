@@ -152,7 +152,8 @@ class KittiOdometryPairs:
 
     def __getitem__(self, i: int) -> PairSample:
         seq, tgt, src, T = self.items[i]
-        return PairSample(dataset=f"kitti_{seq:02d}", id=f"{seq:02d}_{tgt.stem}_{src.stem}", benchmark="KITTI",
+        return PairSample(dataset=f"kitti_{seq:02d}", id=f"{seq:02d}_{tgt.stem}_{src.stem}",
+                          benchmark="KITTI",
                           kind="lidar", source=read_kitti_scan(src), target=read_kitti_scan(tgt),
                           T_target_source=T)
 
@@ -181,7 +182,7 @@ def safe_unpickle(data: bytes, what: str):
     """Plain containers / numpy arrays of a pickle, or DatasetError."""
     try:
         return _SafeUnpickler(io.BytesIO(data)).load()
-    except Exception as exc:  # noqa: BLE001 - any failure is a bad file
+    except Exception as exc:  # any failure is a bad file
         raise DatasetError(f"{what}: cannot be read as plain metadata ({type(exc).__name__}: {exc})") from exc
 
 
@@ -196,7 +197,7 @@ def read_fragment(path: Path) -> np.ndarray:
         try:
             with torch.serialization.safe_globals(allowed):
                 arr = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             raise DatasetError(f"{path}: cannot be read with torch.load(weights_only=True) "
                                f"({type(exc).__name__}: {exc})") from exc
         arr = arr.numpy() if hasattr(arr, "numpy") else np.asarray(arr)
@@ -306,7 +307,8 @@ class ThreeDMatchPairs:
                 raise DatasetError(f"{self.root}: no metadata given and no <scene>/gt.log found")
             for log in logs:
                 for i, j, T in read_gt_log(log):
-                    frag = lambda k: next((str(p.relative_to(self.root)) for ext in (".pth", ".npy", ".npz")  # noqa: E731
+                    frag = lambda k, log=log: next((str(p.relative_to(self.root))
+                                                    for ext in (".pth", ".npy", ".npz")
                                            for p in [log.parent / f"cloud_bin_{k}{ext}"] if p.is_file()),
                                           str((log.parent / f"cloud_bin_{k}.pth").relative_to(self.root)))
                     pairs.append(_FragmentPair(frag(i), frag(j), T, None))
@@ -353,7 +355,9 @@ def augmentation_for(kind: str) -> Augmentation:
 
 
 def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    cz, sz, cy, sy, cx, sx = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    cz, sz = np.cos(yaw), np.sin(yaw)
+    cy, sy = np.cos(pitch), np.sin(pitch)
+    cx, sx = np.cos(roll), np.sin(roll)
     rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
     ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
@@ -366,7 +370,8 @@ def augment_pair(sample: PairSample, rng: np.random.Generator, aug: Augmentation
     tgt = sample.target.astype(np.float64)
     T = sample.T_target_source.copy()
     if aug is None:
-        return PairSample(sample.dataset, sample.id, sample.benchmark, sample.kind, src, tgt, T, sample.overlap)
+        return PairSample(sample.dataset, sample.id, sample.benchmark, sample.kind, src, tgt, T,
+                          sample.overlap)
 
     def thin(x):
         keep = rng.random(len(x)) >= rng.uniform(*aug.dropout)

@@ -25,7 +25,7 @@ class DIPRNetwork(nn.Module):
         self.cfg = cfg
         b, e = cfg.backbone, cfg.encoder
         self.backbone = KPConvBackbone(b)
-        enc = lambda in_dim, sigma_d: GeometricTransformerEncoder(  # noqa: E731
+        enc = lambda in_dim, sigma_d: GeometricTransformerEncoder(
             in_dim, e.hidden_dim, e.output_dim, e.num_heads, e.blocks, sigma_d, e.sigma_a, e.angle_k,
             e.dropout)
         self.global_encoder = enc(b.coarse_dim, e.sigma_d)

@@ -21,15 +21,15 @@ from ..core.config import DiprConfig, from_dict, setting
 from ..core.evaluation import evaluate
 from ..core.geometry import apply_transform, overlap_mask
 from ..core.matchers.base import CloudFeatures
-from .matcher import LearnedMatcher
 from ..core.pipeline import DiprPipeline
 from ..core.pyramid import Pyramid
 from ..io.output_files import LineFile, OutputError, cannot_write
-from ..sim.pairs import derive_seed
 from ..io.pairs import PairSample
+from ..sim.pairs import derive_seed
 from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from .datasets import Augmentation, augment_pair
 from .losses import stage_loss
+from .matcher import LearnedMatcher
 from .model import DIPRNetwork
 
 
@@ -48,7 +48,8 @@ class TrainConfig:
     val_pairs: int = setting(0, lo=0, doc="validation pairs used per epoch (0 = all)")
     augment: bool = setting(True, doc="apply the sensor / pose augmentation")
     max_points: int = setting(30000, lo=0, doc="random subsample of each training cloud (0 = off)")
-    min_matches: int = setting(10, lo=1, doc="GT-consistent matches below which local nodes are teacher-forced")
+    min_matches: int = setting(10, lo=1,
+                               doc="GT-consistent matches below which local nodes are teacher-forced")
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
@@ -107,7 +108,8 @@ class PairLoss(nn.Module):
         ref, src = net.cloud_features(ref_pyr), net.cloud_features(src_pyr)
         ref_d, src_d = detached(ref), detached(src)
         with torch.no_grad():
-            ref_nodes, src_nodes = pipe.make_nodes(ref, ref.node_points), pipe.make_nodes(src, src.node_points)
+            ref_nodes = pipe.make_nodes(ref, ref.node_points)
+            src_nodes = pipe.make_nodes(src, src.node_points)
         stages = [stage_loss(net, 0, ref, src, ref_nodes, src_nodes, T, generator=generator)]
         forced = 0
         fine = cfg.pyramid.fine_level
@@ -126,7 +128,8 @@ class PairLoss(nn.Module):
             stages.append(stage_loss(net, it, ref, src, ref_nodes, src_nodes, T, generator=generator))
         loss = sum(s["loss"] for s in stages) / len(stages)
         return {"loss": loss, "coarse": [float(s["coarse"].detach()) for s in stages],
-                "fine": [float(s["fine"].detach()) for s in stages], "stages": len(stages), "teacher_forced": forced}
+                "fine": [float(s["fine"].detach()) for s in stages], "stages": len(stages),
+                "teacher_forced": forced}
 
 
 class _TrainingMatcher(LearnedMatcher):
@@ -157,7 +160,7 @@ def validate(network: DIPRNetwork, cfg: DiprConfig, samples: Sequence[PairSample
                      "exit": res.exit_stage, "time_s": dt})
     network.train(was_training)
     ok = [r for r in rows if r["success"]]
-    med = lambda k: float(np.median([r[k] for r in ok])) if ok else None  # noqa: E731
+    med = lambda k: float(np.median([r[k] for r in ok])) if ok else None
     return {"pairs": len(rows), "rr": len(ok) / max(len(rows), 1), "median_rre_deg": med("rre_deg"),
             "median_rte_m": med("rte_m"), "median_time_s": float(np.median([r["time_s"] for r in rows]))
             if rows else None, "rows": rows}
@@ -327,7 +330,8 @@ class Trainer:
             val = None
             if self.rank == 0 and len(self.val_set):
                 n = tc.val_pairs or len(self.val_set)
-                val = validate(self.network, self.cfg, [self.val_set[i] for i in range(min(n, len(self.val_set)))])
+                val = validate(self.network, self.cfg,
+                               [self.val_set[i] for i in range(min(n, len(self.val_set)))])
             entry = {"epoch": self.epoch, "lr": lr, **stats}
             if val is not None:
                 entry.update({f"val_{k}": v for k, v in val.items() if k != "rows"})
@@ -406,7 +410,7 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _epoch_line(e: dict) -> str:
-    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    fmt = lambda v, f: "-" if v is None else format(v, f)
     line = (f"epoch {e['epoch']:3d}  lr {e['lr']:.2e}  loss {fmt(e['loss'], '.4f')} "
             f"(coarse {fmt(e['coarse_global'], '.3f')}, fine {fmt(e['fine_global'], '.3f')})  "
             f"steps {e['steps']}  forced {e['teacher_forced']}  {e['time_s']:.0f} s")
@@ -429,7 +433,7 @@ def model_card(path: str | Path, title: str = "") -> str:
     """Markdown description of a checkpoint: network, data, commands, per-epoch log."""
     data = read_checkpoint(path)
     meta, cfg = data.get("metadata", {}), data["config"]
-    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    fmt = lambda v, f: "-" if v is None else format(v, f)
     b, e = cfg["backbone"], cfg["encoder"]
     params = sum(v.numel() for v in data["state_dict"].values())
     lines = [f"# {title or Path(path).name}", "",
@@ -448,9 +452,11 @@ def model_card(path: str | Path, title: str = "") -> str:
               "val RR | val RRE deg | val RTE m |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for h in meta.get("history", []):
         rr = h.get("val_rr")
-        lines.append(f"| {h['epoch']} | {h['lr']:.2e} | {fmt(h['loss'], '.4f')} | {fmt(h['coarse_global'], '.3f')} | "
-                     f"{fmt(h['fine_global'], '.3f')} | {h['steps']} | {h['teacher_forced']} | {h['time_s']:.0f} | "
-                     f"{fmt(None if rr is None else 100 * rr, '.1f')} % | {fmt(h.get('val_median_rre_deg'), '.2f')} | "
+        lines.append(f"| {h['epoch']} | {h['lr']:.2e} | {fmt(h['loss'], '.4f')} | "
+                     f"{fmt(h['coarse_global'], '.3f')} | {fmt(h['fine_global'], '.3f')} | {h['steps']} | "
+                     f"{h['teacher_forced']} | {h['time_s']:.0f} | "
+                     f"{fmt(None if rr is None else 100 * rr, '.1f')} % | "
+                     f"{fmt(h.get('val_median_rre_deg'), '.2f')} | "
                      f"{fmt(h.get('val_median_rte_m'), '.3f')} |")
     return "\n".join(lines) + "\n"
 

@@ -250,10 +250,12 @@ class RegistrationClient:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
-        from nav_msgs.msg import Odometry, Path as PathMsg
+        from nav_msgs.msg import Odometry
+        from nav_msgs.msg import Path as PathMsg
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, qos_profile_sensor_data
         from sensor_msgs.msg import PointCloud2
+
         from . import messages
         self.m = messages
         self.namespace = namespace.rstrip("/")
@@ -287,7 +289,7 @@ class RegistrationClient:
     def _spin(self) -> None:
         try:
             self._executor.spin()
-        except Exception:  # noqa: BLE001 - shutdown while spinning
+        except Exception:  # shutdown while spinning
             pass
 
     def _record(self, store: list):

@@ -21,14 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.geometry import (inverse_transform, relative_rotation_error,
-                             relative_translation_error)
+from ..core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
 
 
 def _start_in_process(namespace: str, params: dict):
     """register_node in this process, spun by its own executor thread."""
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.parameter import Parameter
+
     from .register_node import RegisterNode
     node = RegisterNode(namespace=namespace,
                         parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
@@ -48,9 +48,9 @@ def _start_in_process(namespace: str, params: dict):
 
 def run(args, out=print) -> dict:
     import rclpy
-    from .harness import NodeProcess, RegistrationClient, pose_matrix, setup_ros_environ, \
-        unique_namespace
+
     from ..sim import lidar_drive
+    from .harness import NodeProcess, RegistrationClient, pose_matrix, setup_ros_environ, unique_namespace
     env = setup_ros_environ()
     t0 = time.perf_counter()
     drive = lidar_drive(seed=args.seed, num_scans=args.scans, speed_mps=args.speed,
@@ -107,7 +107,7 @@ def run(args, out=print) -> dict:
                 rows.append(row)
                 continue
             t_diag, status, values = got
-            client.wait_until(lambda: key in client.pose_by_stamp, 2.0)
+            client.wait_until(lambda key=key: key in client.pose_by_stamp, 2.0)
             pose = client.pose_by_stamp.get(key)
             row.update({"level": client.m.status_level(status), "message": status.message,
                         "exit_stage": values.get("exit_stage"),

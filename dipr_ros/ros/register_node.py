@@ -60,8 +60,10 @@ def usage() -> str:
 
 try:  # the node itself needs rclpy; `register_node --help` (main) does not
     import rclpy
-    from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                    SetParametersResult)
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry, Path
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
     from rclpy.clock import Clock, ClockType
     from rclpy.duration import Duration
     from rclpy.node import Node
@@ -69,11 +71,8 @@ try:  # the node itself needs rclpy; `register_node --help` (main) does not
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from rclpy.qos_overriding_options import QoSOverridingOptions
     from rclpy.time import Time
-    from std_srvs.srv import Trigger
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseStamped
-    from nav_msgs.msg import Odometry, Path
     from sensor_msgs.msg import PointCloud2
+    from std_srvs.srv import Trigger
 except ImportError as _exc:  # pragma: no cover - reported by main()
     rclpy, _RCLPY_ERROR = None, _exc
     Node = object
@@ -86,13 +85,13 @@ class RegisterNode(Node):
 
     def __init__(self, node_name: str = "register_node", **kwargs):
         super().__init__(node_name, **kwargs)
+        from ..app import frontend, settings
+        from ..app.jobs import DropOldestQueue
+        from ..app.worker import PipelinedWorker
         from ..core.errors import ConfigError
         from ..core.pipeline import DiprPipeline
         from ..io.stamps import StreamChecker
         from ..io.sync import PairMatcher
-        from ..app import frontend, settings
-        from ..app.jobs import DropOldestQueue
-        from ..app.worker import PipelinedWorker
         from . import messages
         self._m, self._settings, self._Pipeline = messages, settings, DiprPipeline
 
@@ -396,7 +395,7 @@ class RegisterNode(Node):
         self._processed += 1
         try:
             self._publish(outcome, wait_s, depth)
-        except Exception as exc:  # noqa: BLE001 - a publish after shutdown ends the worker
+        except Exception as exc:  # a publish after shutdown ends the worker
             if self._stop.is_set() or not rclpy.ok(context=self.context):
                 raise
             self.get_logger().error(f"publishing failed: {type(exc).__name__}: {exc}")
@@ -457,6 +456,7 @@ class RegisterNode(Node):
         """(base_T_sensor, '') for clouds in frame `sensor`: identity without a base_frame, else
         from TF (waiting up to tf_timeout) or base_to_sensor, found once; (None, why) if neither."""
         import numpy as np
+
         from . import frames
         v = self._applied
         base = v["base_frame"]
@@ -492,6 +492,7 @@ class RegisterNode(Node):
     def _std_values(values: dict, cov, T) -> None:
         """The pose's standard deviations (core.covariance model) as diagnostic values."""
         import numpy as np
+
         from ..core.covariance import ros_pose_covariance, std_devs
         if cov is None:
             return
@@ -575,8 +576,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from ..core.errors import DiprError
     from rclpy.signals import SignalHandlerOptions
+
+    from ..core.errors import DiprError
     received: list = []
 
     def on_signal(signum, frame):  # no locks, no exceptions: just note it
@@ -590,7 +592,7 @@ def main(argv: list[str] | None = None) -> int:
         # worker never joins - both seen in tests). Ours only note the signal; the spin loop
         # below sees it within 0.25 s and shuts down in order.
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - e.g. a params file that cannot be read
+    except Exception as exc:  # e.g. a params file that cannot be read
         print(f"register_node: error: {exc}", file=sys.stderr)
         return 2
     try:

@@ -9,12 +9,28 @@ All transforms are 4x4 float64 with ``p_target = R @ p_source + t``.
 """
 
 from .lidar import LidarModel, beam_directions, get_model, hdl64, os1_64, scan, sensor_pose
-from .pairs import (derive_seed, lidar_drive, lidar_pair, lidar_pairs, overlap_ratio,
-                    relative_yaw_deg, rgbd_pair, rgbd_pairs)
-from .rgbd import (DepthCamera, backproject, fragment, look_at, make_room, render_depth,
-                   sample_view, view_trajectory, voxel_downsample)
-from .scene import (Boxes, Cylinders, Ellipsoids, Ground, Hits, Profile1D, Scene,
-                    make_street_scene, raycast)
+from .pairs import (
+                    derive_seed,
+                    lidar_drive,
+                    lidar_pair,
+                    lidar_pairs,
+                    overlap_ratio,
+                    relative_yaw_deg,
+                    rgbd_pair,
+                    rgbd_pairs,
+)
+from .rgbd import (
+                    DepthCamera,
+                    backproject,
+                    fragment,
+                    look_at,
+                    make_room,
+                    render_depth,
+                    sample_view,
+                    view_trajectory,
+                    voxel_downsample,
+)
+from .scene import Boxes, Cylinders, Ellipsoids, Ground, Hits, Profile1D, Scene, make_street_scene, raycast
 
 __all__ = [
     "Boxes", "Cylinders", "DepthCamera", "Ellipsoids", "Ground", "Hits", "LidarModel",

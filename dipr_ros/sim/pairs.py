@@ -256,7 +256,7 @@ def rgbd_pair(seed: int, overlap: Range = (0.3, 0.7), room: Optional[Scene] = No
 
     best = None
     attempts = 0
-    for attempts in range(1, max_attempts + 1):
+    for attempts in range(1, max_attempts + 1):  # noqa: B007 - the count is used after the loop
         cand = _candidate_view(room, rng_view, eye_a, tgt_a)
         if cand is None:
             continue

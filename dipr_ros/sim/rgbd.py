@@ -19,7 +19,6 @@ import numpy as np
 
 from .scene import Ground, Hits, Scene, _Builder, raycast, surface_properties
 
-
 # ----------------------------------------------------------------------------
 # Room generation
 # ----------------------------------------------------------------------------

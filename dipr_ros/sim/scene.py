@@ -57,7 +57,7 @@ class Profile1D:
     @staticmethod
     def constant(value: float = 0.0) -> "Profile1D":
         """A constant function over the whole real line."""
-        one = lambda v: np.array([v], dtype=np.float64)  # noqa: E731
+        one = lambda v: np.array([v], dtype=np.float64)
         return Profile1D(one(-np.inf), one(np.inf), one(0.0), one(value), one(0.0), one(0.0))
 
     @staticmethod

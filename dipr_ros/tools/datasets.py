@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from ..io.pairs import PairSample, PairsFileError, read_pairs
 
-__all__ = ["PairSample", "PairsFileError", "read_pairs", "read_samples", "simulated_pairs"]
+__all__ = ["PairSample", "PairsFileError", "read_pairs", "read_samples"]  # and simulated_pairs, on use
 
 
 def __getattr__(name: str):

@@ -18,8 +18,8 @@ from ..core.errors import DiprError
 from ..core.evaluation import evaluate
 from ..core.geometry import inverse_transform, relative_rotation_error, relative_translation_error
 from ..core.pipeline import DiprPipeline
-from .pipeline_args import add_pipeline_args, overrides_from_args
 from ..io.reporting import write_json
+from .pipeline_args import add_pipeline_args, overrides_from_args
 
 
 def run_drive(num_scans: int, seed: int, preset: str, overrides: dict, step: int,

@@ -12,13 +12,11 @@ import numpy as np
 from ..core.config import PRESETS
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate, preset_for_benchmark
+from ..core.overrides import overrides_from_switches  # the alias below
 from ..core.pipeline import DiprPipeline
+from ..io.reporting import write_json
 from .datasets import PairSample, read_samples
 from .pipeline_args import add_pipeline_args, overrides_from_args
-from ..io.reporting import write_json
-
-
-from ..core.overrides import overrides_from_switches  # noqa: E402 - the alias below
 
 # the former name of overrides_from_switches (register_node's settings use it)
 ablation_overrides = overrides_from_switches
@@ -65,7 +63,7 @@ def summarize(rows: list[dict]) -> dict:
     for ds in dict.fromkeys(r["dataset"] for r in rows):
         sub = [r for r in rows if r["dataset"] == ds]
         est = [r for r in sub if r["rre_deg"] is not None]
-        med = lambda key, rs: float(np.median([r[key] for r in rs])) if rs else None  # noqa: E731
+        med = lambda key, rs: float(np.median([r[key] for r in rs])) if rs else None
         irs = [r["ir"] for r in est if r.get("ir") is not None]
         stages: dict = {}
         for r in sub:
@@ -83,18 +81,20 @@ def format_table(report: dict) -> str:
     """Human-readable per-pair table and summary."""
     lines = [f"{'dataset':22s} {'pair':26s} {'RRE deg':>8s} {'RTE m':>7s} {'RMSE m':>7s} {'IR':>5s} "
              f"{'ok':>3s} {'exit':>9s} {'time s':>7s}"]
-    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    fmt = lambda v, f: "-" if v is None else format(v, f)
     for r in report["pairs"]:
         lines.append(f"{r['dataset'][:22]:22s} {r['id'][:26]:26s} {fmt(r['rre_deg'], '8.3f')} "
                      f"{fmt(r['rte_m'], '7.3f')} {fmt(r['rmse_m'], '7.3f')} {fmt(r.get('ir'), '5.2f')} "
-                     f"{'yes' if r['success'] else 'NO':>3s} {r['exit_stage']:>9s} {fmt(r['time_s'], '7.3f')}")
+                     f"{'yes' if r['success'] else 'NO':>3s} {r['exit_stage']:>9s} "
+                     f"{fmt(r['time_s'], '7.3f')}")
         if r.get("error"):
             lines.append(f"    error: {r['error']}")
     lines.append("")
     lines.append(f"{'dataset':22s} {'n':>4s} {'RR':>6s} {'med RRE':>8s} {'med RTE':>8s} {'med t':>7s}  exits")
     for ds, s in report["summary"].items():
         lines.append(f"{ds[:22]:22s} {s['n']:4d} {100 * s['rr']:5.1f}% {fmt(s['median_rre_deg'], '8.3f')} "
-                     f"{fmt(s['median_rte_m'], '8.3f')} {fmt(s['median_time_s'], '7.3f')}  {s['exit_stages']}")
+                     f"{fmt(s['median_rte_m'], '8.3f')} {fmt(s['median_time_s'], '7.3f')}  "
+                     f"{s['exit_stages']}")
     return "\n".join(lines)
 
 

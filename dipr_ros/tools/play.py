@@ -185,7 +185,7 @@ class Player:
                     node.destroy_node()
                 try:
                     rclpy.shutdown(context=context)
-                except Exception:  # noqa: BLE001 - already shut down
+                except Exception:  # already shut down
                     pass
         return self.stats
 
@@ -264,7 +264,7 @@ class Player:
             if o.check:
                 try:
                     deserialize_message(raw, classes[m.topic])
-                except Exception as exc:  # noqa: BLE001 - whatever the C deserializer says
+                except Exception as exc:  # whatever the C deserializer says
                     self.stats.skipped[m.topic] = self.stats.skipped.get(m.topic, 0) + 1
                     self.stats.problems.append(f"{m.topic}: message at t={m.timestamp} ns is "
                                                f"corrupt, not published ({exc})")
@@ -294,7 +294,7 @@ class Player:
         for p in pubs:
             try:
                 p.wait_for_all_acked(Duration(seconds=2))
-            except Exception:  # noqa: BLE001 - best effort
+            except Exception:  # best effort
                 pass
 
 

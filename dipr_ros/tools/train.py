@@ -82,7 +82,8 @@ def load_data(args, cfg):
         sim_kind = "lidar" if cfg.benchmark in ("KITTI", "LiDAR") else "rgbd"
         kw = dict(baseline=(1.0, 12.0), max_yaw_deg=90.0) if sim_kind == "lidar" else dict(overlap=(0.1, 0.8))
         train = ds.SimulatedPairs(sim_kind, args.train_pairs, seed=1000 + args.seed, **kw)
-        val = ds.SimulatedPairs(sim_kind, args.val_pairs, seed=9000 + args.seed, **kw) if args.val_pairs else []
+        val = ds.SimulatedPairs(sim_kind, args.val_pairs, seed=9000 + args.seed, **kw) \
+            if args.val_pairs else []
         return train, val
     if len(paths) != 1:
         raise DiprError(f"--data {kind} PATH: expected one dataset folder")
@@ -103,19 +104,21 @@ def load_data(args, cfg):
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    import torch
+
     from ..network import checkpoint as ckpt
     from ..network.config import NetworkConfig, network_preset, pipeline_overrides
     from ..network.datasets import augmentation_for
     from ..network.model import DIPRNetwork, parameter_count
     from ..network.train import TrainConfig, Trainer, export_weights, set_threads
-    import torch
     try:
         net_ov, train_ov, pipe_ov = _split_overrides(args.set)
         net_name = args.network or DEFAULT_NETWORK[args.preset]
         net_dict = merge(network_preset(net_name).to_dict(), dotted_to_nested(net_ov))
         net_cfg = NetworkConfig.from_dict(net_dict)
         base = load_config(args.preset)
-        cfg = load_config(args.preset, {**pipeline_overrides(net_cfg, base), "matcher.name": "fpfh", **pipe_ov})
+        cfg = load_config(args.preset, {**pipeline_overrides(net_cfg, base), "matcher.name": "fpfh",
+                                        **pipe_ov})
         tdict = {"lr_decay_epochs": 4 if args.preset == "kitti" else 1, "seed": args.seed}
         for key, val in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch),
                          ("local_stages", args.local_stages), ("lr", args.lr)):
@@ -133,7 +136,8 @@ def main(argv=None) -> int:
         if args.init:
             init_net, _ = ckpt.load_checkpoint(args.init)
             net.load_state_dict(init_net.state_dict(), strict=True)
-        meta = {"command": "dipr_train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])),
+        words = argv if argv is not None else sys.argv[1:]
+        meta = {"command": "dipr_train " + " ".join(shlex.quote(a) for a in words),
                 "data": args.data, "network_preset": net_name, "train_pairs": len(train_set),
                 "val_pairs": len(val_set), "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
                 "pipeline_overrides": pipeline_overrides(net_cfg, base)}

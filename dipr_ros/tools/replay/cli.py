@@ -27,11 +27,11 @@ from pathlib import Path
 
 from ...core.config import KEYFRAME_POLICIES, PRESETS
 from ...core.errors import DiprError
-from ..pipeline_args import add_pipeline_args, overrides_from_args
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
 from ...io.output_files import OutputError
 from ...io.sync import PAIR_POLICIES
+from ..pipeline_args import add_pipeline_args, overrides_from_args
 from .engine import Replay
 from .options import MODES, ReplayOptions
 from .outputs import write_json_atomic

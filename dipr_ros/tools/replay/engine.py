@@ -12,17 +12,17 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ...app.jobs import Job
 from ...core.diagnostics import LEVEL_NAMES, diagnose
 from ...core.errors import DiprError
 from ...core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from ...core.pipeline import DiprPipeline, Result
-from ...app.jobs import Job
 from ...io.bag_messages import pose_of
 from ...io.bag_reader import BagReader
 from ...io.output_files import OutputError
+from ...io.reporting import Progress
 from ...io.ros_types import CLOUD_TYPE, POSE_TYPES, BagError, stamp_to_ns
 from ...io.sync import PairMatcher
-from ...io.reporting import Progress
 from .metrics import gt_metrics
 from .options import ReplayOptions, check_options
 from .outputs import ReplayOutputs
@@ -106,7 +106,7 @@ class Replay:
                 self.status = "interrupted"
             except OutputError as exc:
                 self._fail(exc)
-            except Exception as exc:  # noqa: BLE001 - finalise what was written, then re-raise
+            except Exception as exc:  # finalise what was written, then re-raise
                 self.status, error = "error", exc
                 self.problems.append(f"replay stopped by an error: {type(exc).__name__}: {exc}")
             finally:

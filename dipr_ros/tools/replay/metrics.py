@@ -38,7 +38,7 @@ def gt_metrics(o, rows: list[dict], poses: list, gt: list, benchmark: str) -> Gr
     gt = sorted(gt, key=lambda x: x[0])
     gs = np.array([g[0] / 1e9 for g in gt], dtype=np.float64)
     gp = np.array([g[1] for g in gt]) if gt else np.zeros((0, 4, 4))
-    look = lambda s: traj.pose_at(gs, gp, s, o.gt_max_dt, o.gt_max_gap)  # noqa: E731
+    look = lambda s: traj.pose_at(gs, gp, s, o.gt_max_dt, o.gt_max_gap)
     with_gt = 0
     for r in rows:
         g_s, g_t = look(r["stamp"]), look(r["target_stamp"])

@@ -51,7 +51,8 @@ class ReplayOptions:
     progress: bool | None = None  # None: when stderr is a terminal
     plot: bool = True
     overwrite: bool = False
-    prefetch: bool = NODE["prefetch"]  # consecutive mode: read, decode and prepare the next scan on a second thread
+    # consecutive mode: read, decode and prepare the next scan on a second thread
+    prefetch: bool = NODE["prefetch"]
 
 
 def check_options(o: ReplayOptions) -> None:

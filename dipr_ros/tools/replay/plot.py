@@ -39,5 +39,5 @@ def plot_trajectory(poses: list, plot_data: tuple | None, align: str,
         fig.savefig(png, format="png", dpi=100)
         plt.close(fig)
         return png.getvalue(), ""
-    except Exception as exc:  # noqa: BLE001 - a plot must never lose the other outputs
+    except Exception as exc:  # a plot must never lose the other outputs
         return None, f"no trajectory plot: {exc}"

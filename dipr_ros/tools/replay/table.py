@@ -5,7 +5,7 @@ from __future__ import annotations
 
 def format_table(summary: dict, max_rows: int = 40) -> str:
     """Human-readable per-pair rows (up to max_rows) and the summary."""
-    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    fmt = lambda v, f: "-" if v is None else format(v, f)
     lines = []
     rows = summary["pairs"]
     if rows:
