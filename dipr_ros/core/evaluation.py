@@ -4,13 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import (
-    apply_transform,
-    overlap_mask,
-    registration_rmse,
-    relative_rotation_error,
-    relative_translation_error,
-)
+from .geometry import (apply_transform, overlap_mask, registration_rmse, relative_rotation_error,
+                       relative_translation_error)
 
 LIDAR_BENCHMARKS = ("KITTI", "LiDAR")
 RGBD_BENCHMARKS = ("3DMatch", "3DLoMatch")

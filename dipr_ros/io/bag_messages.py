@@ -10,19 +10,8 @@ import numpy as np
 
 from ..core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from . import pointcloud2
-from .ros_types import (
-    CLOCK,
-    CLOUD_TYPE,
-    DIAGNOSTIC_ARRAY,
-    ODOMETRY,
-    POSE_COV_STAMPED,
-    POSE_STAMPED,
-    POSE_TYPES,
-    TRANSFORM_STAMPED,
-    BagError,
-    stamp_to_ns,
-    typestore,
-)
+from .ros_types import (CLOCK, CLOUD_TYPE, DIAGNOSTIC_ARRAY, ODOMETRY, POSE_COV_STAMPED, POSE_STAMPED,
+                        POSE_TYPES, TRANSFORM_STAMPED, BagError, stamp_to_ns, typestore)
 
 
 def _types():

@@ -19,12 +19,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..core.geometry import (
-    inverse_transform,
-    quaternion_to_rotation,
-    relative_rotation_error,
-    rotation_to_quaternion,
-)
+from ..core.geometry import (inverse_transform, quaternion_to_rotation, relative_rotation_error,
+                             rotation_to_quaternion)
 from .output_files import LineFile, OutputError, cannot_write
 
 

@@ -15,7 +15,8 @@ from typing import Optional, Union
 
 import numpy as np
 
-from .scene import Hits, Scene, raycast, surface_properties
+from .raycast import Hits, raycast, surface_properties
+from .scene import Scene
 
 
 @dataclass(frozen=True)

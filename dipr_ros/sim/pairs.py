@@ -15,7 +15,8 @@ from scipy.spatial import cKDTree
 
 from .lidar import LidarModel, get_model, scan, sensor_pose
 from .rgbd import DepthCamera, fragment, free_camera_spot, make_room, sample_view, view_trajectory
-from .scene import Scene, make_street_scene
+from .scene import Scene
+from .street import make_street_scene
 
 Range = Union[float, Tuple[float, float]]
 

@@ -17,14 +17,16 @@ from typing import Optional
 
 import numpy as np
 
-from .scene import Ground, Hits, Scene, _Builder, raycast, surface_properties
+from ..core.ops import voxel_grid
+from .raycast import Hits, raycast, surface_properties
+from .scene import Ground, Scene, SceneBuilder
 
 # ----------------------------------------------------------------------------
 # Room generation
 # ----------------------------------------------------------------------------
 
 
-class _RoomBuilder(_Builder):
+class _RoomBuilder(SceneBuilder):
     """Builder that also records furniture footprints as ``(x, y, radius, top)``."""
 
     def __init__(self, size):
@@ -409,17 +411,12 @@ def backproject(depth, camera: DepthCamera = DepthCamera()) -> np.ndarray:
 
 
 def voxel_downsample(points, voxel: float) -> np.ndarray:
-    """Centroid of the points in each occupied voxel, ordered by voxel key."""
+    """Centroid of the points in each occupied voxel, ordered by voxel key (float64; the points
+    themselves for voxel <= 0)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if voxel <= 0 or len(p) == 0:
         return p.copy()
-    keys = np.floor(p / voxel).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    out = np.zeros((len(counts), 3))
-    for k in range(3):
-        out[:, k] = np.bincount(inv, weights=p[:, k], minlength=len(counts))
-    return out / counts[:, None]
+    return voxel_grid(p, voxel)
 
 
 def fragment(room: Scene, camera_poses, rng: Optional[np.random.Generator] = None,
