@@ -8,15 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from dipr_ros.core.config import (
-    PRESETS,
-    ClassifierConfig,
-    DiprConfig,
-    LGRConfig,
-    from_dict,
-    load_config,
-    preset_path,
-)
+from dipr_ros.core.config import (PRESETS, ClassifierConfig, DiprConfig, LGRConfig, from_dict, load_config,
+                                  preset_path)
 from dipr_ros.core.errors import ConfigError, DiprError
 from dipr_ros.core.evaluation import preset_for_benchmark
 

@@ -3,13 +3,8 @@
 import numpy as np
 import pytest
 
-from dipr_ros.core.evaluation import (
-    IR_RADIUS,
-    RMSE_OVERLAP_RADIUS,
-    evaluate,
-    inlier_ratio,
-    preset_for_benchmark,
-)
+from dipr_ros.core.evaluation import (IR_RADIUS, RMSE_OVERLAP_RADIUS, evaluate, inlier_ratio,
+                                      preset_for_benchmark)
 from dipr_ros.core.geometry import make_transform
 
 from conftest import axis_angle_rotation, random_transform, structured_scene, transform_points

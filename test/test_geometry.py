@@ -5,19 +5,10 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from dipr_ros.core.geometry import (
-    apply_transform,
-    inverse_transform,
-    is_rigid,
-    make_transform,
-    overlap_mask,
-    registration_rmse,
-    relative_rotation_error,
-    relative_translation_error,
-    rotation_about_z,
-    transform_torch,
-    weighted_procrustes,
-)
+from dipr_ros.core.geometry import (apply_transform, inverse_transform, is_rigid, make_transform,
+                                    overlap_mask, registration_rmse, relative_rotation_error,
+                                    relative_translation_error, rotation_about_z, transform_torch,
+                                    weighted_procrustes)
 
 from conftest import axis_angle_rotation, random_transform, structured_scene, transform_points
 

@@ -5,12 +5,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dipr_ros.core.config import LocalMapConfig
-from dipr_ros.core.geometry import (
-    make_transform,
-    relative_rotation_error,
-    relative_translation_error,
-    rotation_about_z,
-)
+from dipr_ros.core.geometry import (make_transform, relative_rotation_error, relative_translation_error,
+                                    rotation_about_z)
 from dipr_ros.core.local_map import LocalMap, voxel_keys
 from dipr_ros.core.ops import estimate_normals, voxel_grid
 

@@ -10,16 +10,8 @@ from dipr_ros.core.errors import ConfigError
 from dipr_ros.core.pyramid import Pyramid
 from dipr_ros.network.backbone import KPConvBackbone, backbone_inputs
 from dipr_ros.network.config import BackboneConfig, NetworkConfig
-from dipr_ros.network.kpconv import (
-    KERNEL_POINTS,
-    KPConv,
-    ResidualBlock,
-    UnaryBlock,
-    gather_rows,
-    kernel_points_checksum,
-    max_pool,
-    nearest_upsample,
-)
+from dipr_ros.network.kpconv import (KERNEL_POINTS, KPConv, ResidualBlock, UnaryBlock, gather_rows,
+                                     kernel_points_checksum, max_pool, nearest_upsample)
 
 from conftest import structured_scene
 

@@ -12,13 +12,8 @@ from dipr_ros.core.matching import point_to_node_partition
 from dipr_ros.core.ops import voxel_grid
 from dipr_ros.network.config import LossConfig
 from dipr_ros.network.losses import OverlapAwareCircleLoss, PointMatchingLoss
-from dipr_ros.network.targets import (
-    NodeTargets,
-    node_correspondences,
-    patch_point_matches,
-    patch_points,
-    sample_node_pairs,
-)
+from dipr_ros.network.targets import (NodeTargets, node_correspondences, patch_point_matches, patch_points,
+                                      sample_node_pairs)
 
 from conftest import random_transform, structured_scene, transform_points
 

@@ -7,13 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from dipr_ros.network.transformer import (
-    GeometricStructureEmbedding,
-    GeometricTransformer,
-    GeometricTransformerEncoder,
-    RPEMultiHeadAttention,
-    sinusoidal_embedding,
-)
+from dipr_ros.network.transformer import (GeometricStructureEmbedding, GeometricTransformer,
+                                          GeometricTransformerEncoder, RPEMultiHeadAttention,
+                                          sinusoidal_embedding)
 
 from conftest import random_rotation
 

@@ -5,15 +5,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dipr_ros.core.errors import InputError
-from dipr_ros.core.ops import (
-    as_points,
-    estimate_normals,
-    finite_points,
-    knn,
-    radius_neighbors,
-    validate_points,
-    voxel_grid,
-)
+from dipr_ros.core.ops import (as_points, estimate_normals, finite_points, knn, radius_neighbors,
+                               validate_points, voxel_grid)
 
 from conftest import sample_rectangle, sample_sphere, structured_scene
 

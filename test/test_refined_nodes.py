@@ -6,15 +6,8 @@ import pytest
 
 from dipr_ros.core.config import RefinedNodesConfig
 from dipr_ros.core.ops import voxel_grid
-from dipr_ros.core.refined_nodes import (
-    adaptive_dbscan,
-    augment,
-    cluster_centroids,
-    dedupe_matches,
-    refine_nodes,
-    score_weights,
-    weighted_dbscan,
-)
+from dipr_ros.core.refined_nodes import (adaptive_dbscan, augment, cluster_centroids, dedupe_matches,
+                                         refine_nodes, score_weights, weighted_dbscan)
 
 from conftest import structured_scene
 

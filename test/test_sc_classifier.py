@@ -8,13 +8,8 @@ import torch
 
 from dipr_ros.core.config import ClassifierConfig, load_config
 from dipr_ros.core.lgr import LGRResult
-from dipr_ros.core.sc_classifier import (
-    METRICS,
-    SCClassifier,
-    inlier_ratio_metric,
-    sc_metric,
-    spatial_consistency_score,
-)
+from dipr_ros.core.sc_classifier import (METRICS, SCClassifier, inlier_ratio_metric, sc_metric,
+                                         spatial_consistency_score)
 
 from conftest import random_transform, structured_scene, transform_points
 

@@ -4,30 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dipr_ros.sim import (
-    DepthCamera,
-    Ground,
-    Scene,
-    fragment,
-    hdl64,
-    lidar_drive,
-    lidar_pair,
-    lidar_pairs,
-    make_room,
-    make_street_scene,
-    os1_64,
-    overlap_ratio,
-    raycast,
-    relative_yaw_deg,
-    render_depth,
-    rgbd_pair,
-    rgbd_pairs,
-    sample_view,
-    scan,
-    sensor_pose,
-    view_trajectory,
-    voxel_downsample,
-)
+from dipr_ros.sim import (DepthCamera, Ground, Scene, fragment, hdl64, lidar_drive, lidar_pair, lidar_pairs,
+                          make_room, make_street_scene, os1_64, overlap_ratio, raycast, relative_yaw_deg,
+                          render_depth, rgbd_pair, rgbd_pairs, sample_view, scan, sensor_pose,
+                          view_trajectory, voxel_downsample)
 from dipr_ros.sim.lidar import beam_directions
 from dipr_ros.sim.scene import KIND_GROUND
 

@@ -5,18 +5,8 @@ from __future__ import annotations
 import pytest
 
 from dipr_ros.core.diagnostics import ERROR, OK, WARN, Diagnosis
-from dipr_ros.io.stamps import (
-    INTEGRATE,
-    NS,
-    RESET,
-    SKIP,
-    StreamChecker,
-    delay,
-    keyframe_rule,
-    ns_text,
-    stamp_ns,
-    with_issues,
-)
+from dipr_ros.io.stamps import (INTEGRATE, NS, RESET, SKIP, StreamChecker, delay, keyframe_rule, ns_text,
+                                stamp_ns, with_issues)
 
 T0 = stamp_ns(1_700_000_000, 250_000_000)
 

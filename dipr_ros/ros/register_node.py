@@ -3,59 +3,23 @@
 Wiring only: parameters (dipr_ros.app.settings), subscriptions, publishers, the worker thread and
 its drop-oldest queue (dipr_ros.app.jobs); what the worker does with a job is
 dipr_ros.app.frontend, input stamp checks are dipr_ros.io.stamps, REP 105 frame math is
-dipr_ros.ros.frames, message conversion is dipr_ros.ros.messages, the algorithms are the core's.
-`register_node --help` imports neither rclpy's node machinery nor torch.
+dipr_ros.ros.frames, message conversion is dipr_ros.ros.messages, the parameter descriptors are
+dipr_ros.ros.parameters, the command line (`main`, `--help` without torch) is
+dipr_ros.ros.node_main; the algorithms are the core's.
 """
 
 from __future__ import annotations
 
-import os
 import sys
 import threading
 import time
 from collections import deque
 
-USAGE = """\
-usage: register_node [-h] [--ros-args ...]
+from .node_main import main, usage
 
-DIPR point cloud registration node (ROS 2 Jazzy).
-
-  mode consecutive (default): subscribes `points` (sensor_msgs/PointCloud2), registers each scan
-    against the previous keyframe and publishes odom_frame -> base_frame (REP 105) as `pose`
-    (geometry_msgs/PoseStamped), `odometry` (nav_msgs/Odometry, with covariances), `path`
-    (nav_msgs/Path) and TF; service `~/reset` (std_srvs/Trigger).
-  mode pair: subscribes `source_points` and `target_points`, pairs them by stamp (sync_slop) or
-    pair_policy latest_target, publishes `pose` = T_target_source (target frame, source stamp).
-  Both publish diagnostic_msgs/DiagnosticArray on /diagnostics after every scan / pair, for every
-  cloud dropped unpaired, and about once a second while idle. Every subscription and publisher
-  but /tf takes QoS overrides, e.g. -p qos_overrides./points.subscription.reliability:=reliable
-
-Parameters (-p NAME:=VALUE or --params-file FILE, see config/register_node.yaml):
-{params}
-
-examples:
-  ros2 run dipr_ros register_node --ros-args --params-file config/register_node.yaml \\
-      -r points:=/velodyne_points
-  ros2 launch dipr_ros register_node.launch.py points_topic:=/velodyne_points base_frame:=base_link
-  register_node --ros-args -p mode:=pair -p pair_policy:=latest_target \\
-      -r target_points:=/map_cloud -r source_points:=/velodyne_points
-"""
+__all__ = ["RegisterNode", "main", "usage"]
 
 HEARTBEAT_PERIOD_S = 1.0  # a status on /diagnostics at least this often (diagnostic_updater's)
-
-
-def usage() -> str:
-    from ..app.settings import PARAMS
-    lines = []
-    for p in PARAMS:
-        rng = ""
-        if p.choices:
-            rng = f" {{{', '.join(p.choices)}}}"
-        elif p.lo is not None:
-            rng = f" [{p.lo}, {p.hi}]"
-        ro = " (read-only)" if p.read_only else ""
-        lines.append(f"  {p.name} = {p.default!r}{rng}{ro}\n      {p.description}")
-    return USAGE.format(params="\n".join(lines))
 
 
 try:  # the node itself needs rclpy; `register_node --help` (main) does not
@@ -63,21 +27,20 @@ try:  # the node itself needs rclpy; `register_node --help` (main) does not
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry, Path
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+    from rcl_interfaces.msg import SetParametersResult
     from rclpy.clock import Clock, ClockType
     from rclpy.duration import Duration
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from rclpy.qos_overriding_options import QoSOverridingOptions
     from rclpy.time import Time
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
 except ImportError as _exc:  # pragma: no cover - reported by main()
-    rclpy, _RCLPY_ERROR = None, _exc
+    rclpy, RCLPY_ERROR = None, _exc
     Node = object
 else:
-    _RCLPY_ERROR = None
+    RCLPY_ERROR = None
 
 
 class RegisterNode(Node):
@@ -93,9 +56,10 @@ class RegisterNode(Node):
         from ..io.stamps import StreamChecker
         from ..io.sync import PairMatcher
         from . import messages
+        from .parameters import declare_parameters
         self._m, self._settings, self._Pipeline = messages, settings, DiprPipeline
 
-        self._values = self._declare_parameters()  # accepted (callbacks' view)
+        self._values = declare_parameters(self, settings.PARAMS)  # accepted (callbacks' view)
         reason = settings.validate(self._values, DiprPipeline)
         if reason:
             raise ConfigError(f"invalid parameters: {reason}")
@@ -168,27 +132,6 @@ class RegisterNode(Node):
             f"{', '.join(self.resolve_topic_name(t) for t in self._topics)}")
 
     # -- parameters ----------------------------------------------------------------------------
-    def _declare_parameters(self) -> dict:
-        values = {}
-        for p in self._settings.PARAMS:
-            d = ParameterDescriptor(name=p.name, description=p.description, read_only=p.read_only)
-            if p.choices:
-                d.additional_constraints = f"one of {list(p.choices)}"
-            if p.lo is not None and isinstance(p.default, float):
-                d.floating_point_range = [FloatingPointRange(from_value=float(p.lo),
-                                                             to_value=float(p.hi), step=0.0)]
-            elif p.lo is not None and isinstance(p.default, int) and not isinstance(p.default, bool):
-                d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=1)]
-            default = p.default
-            if p.default == []:
-                default = (Parameter.Type.STRING_ARRAY if p.item_type is str
-                           else Parameter.Type.DOUBLE_ARRAY)
-            values[p.name] = self.declare_parameter(p.name, default, d).value
-        for p in self._settings.PARAMS:
-            if isinstance(p.default, list):
-                values[p.name] = list(values[p.name] or [])
-        return values
-
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate a change against the current values; the worker applies every accepted change
         (merged, newest last) before its next job."""
@@ -555,74 +498,6 @@ class RegisterNode(Node):
     @property
     def shutdown_timeout(self) -> float:
         return float(self._values["shutdown_timeout"])
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = list(sys.argv if argv is None else argv)
-    user = args[1:args.index("--ros-args")] if "--ros-args" in args else args[1:]
-    if any(a in ("-h", "--help") for a in user):
-        print(usage())
-        return 0
-    if user:
-        print(f"register_node: error: unexpected arguments {user} (parameters go after "
-              f"--ros-args, e.g. --ros-args -p mode:=pair)\n\n{usage()}", file=sys.stderr)
-        return 2
-    import faulthandler
-    import signal
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: thread stacks
-    if rclpy is None:
-        print(f"register_node: error: rclpy is not importable ({_RCLPY_ERROR}); source a ROS 2 "
-              f"Jazzy environment or use the project's .venv", file=sys.stderr)
-        return 2
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    from ..core.errors import DiprError
-    received: list = []
-
-    def on_signal(signum, frame):  # no locks, no exceptions: just note it
-        received.append(signum)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    try:
-        # rclpy's own handlers shut the context down at any moment (mid-callback: take_message
-        # fails; mid-`with lock`: KeyboardInterrupt can leave the queue's lock held and the
-        # worker never joins - both seen in tests). Ours only note the signal; the spin loop
-        # below sees it within 0.25 s and shuts down in order.
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # e.g. a params file that cannot be read
-        print(f"register_node: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        node = RegisterNode()
-    except (DiprError, ParameterException, ValueError) as exc:
-        print(f"register_node: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while not received and rclpy.ok(context=node.context):
-            executor.spin_once(timeout_sec=0.25)
-    except ExternalShutdownException:
-        pass
-    finally:
-        joined = node.stop(node.shutdown_timeout)
-        why = signal.Signals(received[0]).name if received else "shutdown"
-        worker = ("worker joined" if joined else f"the job in progress was abandoned after "
-                  f"shutdown_timeout = {node.shutdown_timeout:g} s")
-        print(f"register_node: {why}: {worker}; {node._received} messages received, "
-              f"{node._processed} jobs processed, {node._queue.dropped} dropped", file=sys.stderr)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    if not joined:  # the worker (a daemon) is still computing: leave without waiting for it
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(0)
-    return 0
 
 
 if __name__ == "__main__":

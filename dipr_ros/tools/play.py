@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..app.signals import StopSignals
 from ..core.errors import DiprError
 from ..io.bag_reader import BagReader
 from .rclpy_types import message_class
@@ -157,7 +157,7 @@ class Player:
                 self._clock_pub = clock_pub
                 self._node = node
                 start_ns = reader.start_ns or 0
-                handlers = self._install_signal_handlers()
+                signals = StopSignals(on_first=self._request_stop).install()
                 t_start = time.monotonic()
                 try:
                     self._wait(pubs, start_ns)
@@ -171,9 +171,7 @@ class Player:
                 except KeyboardInterrupt:
                     self._stop = True
                 finally:
-                    for sig, old in handlers.items():
-                        if old is not None:  # None: a handler installed outside Python
-                            signal.signal(sig, old)
+                    signals.restore()
                 self.stats.interrupted = self._stop
                 self.stats.wall_s = time.monotonic() - t_start
                 self._drain(list(pubs.values()) + ([clock_pub] if clock_pub else []))
@@ -189,17 +187,9 @@ class Player:
                     pass
         return self.stats
 
-    def _install_signal_handlers(self) -> dict:
-        """SIGINT / SIGTERM stop the play between two messages (a second one at once)."""
-        import threading
-        if threading.current_thread() is not threading.main_thread():
-            return {}
-
-        def handler(signum, frame):
-            if self._stop:
-                raise KeyboardInterrupt
-            self._stop = True
-        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    def _request_stop(self) -> None:
+        """SIGINT / SIGTERM: stop the play between two messages (a second one stops at once)."""
+        self._stop = True
 
     def _publish_clock(self, ns: int, count: bool = True) -> None:
         self._last_clock = ns

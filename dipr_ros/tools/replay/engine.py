@@ -4,15 +4,14 @@ them, and everything finalised whatever stops the replay."""
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from ...app.jobs import Job
+from ...app.signals import StopSignals
 from ...core.diagnostics import LEVEL_NAMES, diagnose
 from ...core.errors import DiprError
 from ...core.geometry import quaternion_to_rotation, rotation_to_quaternion
@@ -44,10 +43,6 @@ def _as_published(T: np.ndarray) -> np.ndarray:
     out = np.array(T, dtype=np.float64)
     out[:3, :3] = quaternion_to_rotation(rotation_to_quaternion(out[:3, :3]))
     return out
-
-
-def _main_thread() -> bool:
-    return threading.current_thread() is threading.main_thread()
 
 
 class Replay:
@@ -97,7 +92,8 @@ class Replay:
                 total = min(total, o.max_scans) if total else o.max_scans
             self.progress = Progress(total, enabled=o.progress)
             t0 = time.perf_counter()
-            handlers = self._install_signal_handlers()
+            self._stop = False
+            signals = StopSignals(on_first=self._request_stop).install()
             error = None
             try:
                 self._loop(reader)
@@ -114,16 +110,13 @@ class Replay:
                 if self.status == "interrupted":
                     self.problems.append("interrupted (Ctrl-C / SIGTERM): the outputs hold what "
                                          "was processed until then")
-                for sig in handlers:  # finalising is not interrupted
-                    signal.signal(sig, signal.SIG_IGN)
+                signals.ignore()  # finalising is not interrupted
                 try:
                     self.progress.close()
                     self.problems[:0] = list(reader.problems)
                     summary = self._finalise()
                 finally:
-                    for sig, old in handlers.items():
-                        if old is not None:  # None: a handler installed outside Python
-                            signal.signal(sig, old)
+                    signals.restore()
             if error is not None:
                 raise error
             if self.failure is not None:
@@ -144,20 +137,12 @@ class Replay:
         return (f"{self.failure}; stopped after {self.counts['clouds']} cloud(s), the outputs "
                 f"in {self.o.out} keep what was written before and {said}")
 
-    def _install_signal_handlers(self) -> dict:
+    def _request_stop(self) -> None:
         """SIGINT / SIGTERM: stop after the current scan (a second one stops at once). A flag
         rather than KeyboardInterrupt inside the registration: the outputs stay consistent."""
-        self._stop = False
-        if not _main_thread():
-            return {}
-
-        def handler(signum, frame):
-            if self._stop:
-                raise KeyboardInterrupt
-            self._stop = True
-            print("\ndipr_replay: stopping after the current scan (again to stop now)",
-                  file=sys.stderr, flush=True)
-        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self._stop = True
+        print("\ndipr_replay: stopping after the current scan (again to stop now)",
+              file=sys.stderr, flush=True)
 
     def _loop(self, reader: BagReader) -> None:
         from ...app.frontend import ConsecutiveFrontend, PairFrontend
