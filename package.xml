@@ -2,13 +2,13 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>dipr_ros</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>
     DIPR (Efficient Point Cloud Registration via Dynamic Iteration, AAAI 2025) as a ROS 2 Jazzy
     package: a ROS-free registration core, the register_node node (with a launch file), a LiDAR
     simulator and command-line tools.
   </description>
-  <maintainer email="dipr-maintainers@example.com">DIPR maintainers</maintainer>
+  <maintainer email="maintainers@users.noreply.diprros.example">dipr_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <!-- everything the code imports (test/test_package_layout.py checks both ways) -->

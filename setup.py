@@ -5,7 +5,7 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE_NAME = 'dipr_ros'
-VERSION = '0.1.0'
+VERSION = '0.2.0'  # also in package.xml and dipr_ros/__init__.py (test_package_layout checks)
 
 # The one list of executables. test/test_package_layout.py reads it with ast, so keep it a
 # literal list of 'name = module:function' strings.
@@ -30,11 +30,14 @@ setup(
         ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + PACKAGE_NAME + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
-    # Runtime dependencies are pinned in requirements.txt (pip) and declared in package.xml (rosdep).
-    install_requires=['setuptools'],
+    # What the package needs at run time besides ROS: a plain `pip install .` gets a working core
+    # and tools. The ROS 2 wheels (rclpy, the message packages) are not here: in a ROS workspace
+    # ament / rosdep provide them (package.xml), and `make venv` installs them from
+    # requirements.txt, where every version is pinned (it installs this package with --no-deps).
+    install_requires=['numpy', 'scipy', 'torch', 'PyYAML', 'rosbags'],
     zip_safe=False,
-    maintainer='DIPR maintainers',
-    maintainer_email='dipr-maintainers@example.com',
+    maintainer='dipr_ros maintainers',
+    maintainer_email='maintainers@users.noreply.diprros.example',
     description='DIPR point cloud registration (AAAI 2025) for ROS 2 Jazzy, with a ROS-free core.',
     license='Apache-2.0',
     # Not tests_require: with it, `colcon test` collects 0 tests.

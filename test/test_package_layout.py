@@ -85,6 +85,23 @@ def test_package_xml_declares_what_the_code_imports():
     assert set(declared) - needed == set(), f'declared but not imported: {set(declared) - needed}'
 
 
+def test_one_version_everywhere():
+    """package.xml, setup.py and dipr_ros.__version__ name the same version (the CHANGELOG's newest)."""
+    import dipr_ros
+    version = ET.parse(REPO / 'package.xml').getroot().findtext('version')
+    assert version == SETUP['VERSION'] == dipr_ros.__version__
+    changelog = (REPO / 'CHANGELOG.rst').read_text()
+    newest = next(line for line in changelog.splitlines() if line[:1].isdigit())
+    assert newest.startswith(version + ' ('), newest
+
+
+def test_license_and_maintainer():
+    assert 'Apache License' in (REPO / 'LICENSE').read_text()[:200]
+    root = ET.parse(REPO / 'package.xml').getroot()
+    maintainer = root.find('maintainer')
+    assert 'example.com' not in maintainer.get('email') and maintainer.text.strip()
+
+
 def test_setup_py_console_scripts():
     assert SETUP.get('PACKAGE_NAME') == PKG
     assert EXECUTABLES, 'setup.py must define a literal module-level CONSOLE_SCRIPTS list'
