@@ -45,6 +45,7 @@ def test_a_right_result_reports_its_measures(pipe, pair):
     assert {"acceptance.sc_score", "acceptance.overlap", "acceptance.constraint"} <= set(values)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seeds", [(21, 99), (5, 77)])
 def test_scans_of_two_streets_are_not_a_success(pipe, seeds):
     a = lidar_pair(seed=seeds[0], baseline=3.0)["target"]
@@ -55,6 +56,7 @@ def test_scans_of_two_streets_are_not_a_success(pipe, seeds):
     np.testing.assert_array_equal(res.transform, np.eye(4))
 
 
+@pytest.mark.slow
 def test_random_clouds_are_not_a_success(pipe):
     rng = np.random.default_rng(3)
     a, b = (rng.uniform(-40, 40, (60000, 3)) * [1, 1, 0.15] for _ in range(2))

@@ -124,3 +124,64 @@ def test_replay_defaults_are_the_nodes():
     args = vars(build_parser().parse_args(["bag", "--topic", "/points"]))
     for name in shared - {"prefetch"}:
         assert args[name] == settings.DEFAULTS[name], name
+
+
+# -- parameters ----------------------------------------------------------------------------------
+def test_parameter_table_covers_the_issue_list():
+    required = {"mode", "preset", "matcher", "device", "max_local_iterations", "classifier_enabled",
+                "refine", "queue_size", "sync_slop", "pair_policy", "keyframe_policy",
+                "keyframe_distance", "keyframe_angle_deg", "odom_frame", "path_max_length",
+                "publish_tf"}
+    assert required <= set(settings.BY_NAME)
+    for p in settings.PARAMS:
+        assert p.description and settings.check_value(p.name, p.default) == "", p.name
+    assert {p.name for p in settings.PARAMS if p.read_only} >= {"mode", "preset", "matcher",
+                                                                  "device", "queue_size"}
+
+
+@pytest.mark.parametrize("name,value,words", [
+    ("mode", "bogus", "is not one of ['consecutive', 'pair']"),
+    ("keyframe_policy", "sometimes", "keyframe_policy: 'sometimes' is not one of"),
+    ("pair_policy", "nearest", "pair_policy"),
+    ("refine", "gicp", "refine"),
+    ("device", "tpu", "device"),
+    ("queue_size", 0, "out of range"),
+    ("keyframe_distance", -1.0, "out of range"),
+    ("keyframe_angle_deg", 200.0, "out of range"),
+    ("sync_slop", float("nan"), "expected a number"),
+    ("path_max_length", 1.5, "expected an integer"),
+    ("publish_tf", 1, "expected true/false"),
+    ("odom_frame", "  ", "must not be empty"),
+    ("preset", "kitty", "neither one of"),
+    ("overrides", ["a=1", 2], "list of strings"),
+])
+def test_check_value_rejects_with_a_reason(name, value, words):
+    assert words in settings.check_value(name, value)
+
+
+def test_validate_builds_the_pipeline_for_cross_field_rules():
+    from dipr_ros.core.pipeline import DiprPipeline
+    values = dict(settings.DEFAULTS)
+    assert settings.validate(values, DiprPipeline) == ""
+    bad = dict(values, max_local_iterations=6)  # the kitti preset lists thresholds for 4 stages
+    assert "max_local_iterations = 6" in settings.validate(bad, DiprPipeline)
+    assert "unknown key" in settings.validate(dict(values, overrides=["lgr.bogus=1"]), DiprPipeline)
+    assert "KEY=VALUE" in settings.validate(dict(values, overrides=["novalue"]), DiprPipeline)
+    assert "no CUDA" in settings.validate(dict(values, device="cuda"), DiprPipeline) or \
+        __import__("torch").cuda.is_available()
+    ov = settings.pipeline_overrides(dict(values, max_local_iterations=0, classifier_enabled=False,
+                                          refine="icp", overrides=["", "lgr.topk=3"]))
+    assert ov == {"matcher.name": "fpfh", "pipeline.max_local_iterations": 0,
+                  "classifier.enabled": False, "pipeline.refine": "icp", "pipeline.device": "cpu",
+                  "pipeline.threads": 1, "lgr.topk": 3}
+    assert "pipeline.max_local_iterations" not in settings.pipeline_overrides(values)
+
+
+# -- the console script ----------------------------------------------------------------------------
+def test_help_and_bad_arguments(capsys):
+    from dipr_ros.ros.register_node import main
+    assert main(["register_node", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "usage: register_node" in text and "keyframe_policy" in text and "--params-file" in text
+    assert main(["register_node", "--bogus"]) == 2
+    assert "unexpected arguments" in capsys.readouterr().err

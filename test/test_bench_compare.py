@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # runs the benchmark script
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -35,6 +37,7 @@ def smoke(bench, tmp_path_factory):
     return out, report
 
 
+@pytest.mark.slow
 def test_smoke_pairs(smoke):
     _, report = smoke
     dipr = report["pairs"]["sim_lidar"]["dipr_fpfh"]

@@ -9,6 +9,8 @@ import pytest
 
 from dipr_ros.network.matcher import default_weights
 
+pytestmark = pytest.mark.learned
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

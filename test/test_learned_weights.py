@@ -11,6 +11,8 @@ from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.matcher import SHIPPED_WEIGHTS, WEIGHTS_DIR, default_weights
 from dipr_ros.sim.samples import simulated_pairs
 
+pytestmark = pytest.mark.learned
+
 
 @pytest.mark.parametrize("preset,network", [("kitti", "kitti-small"), ("3dmatch", "3dmatch-small")])
 def test_shipped_checkpoint_is_documented_and_small(preset, network):

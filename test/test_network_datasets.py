@@ -12,6 +12,8 @@ from dipr_ros.core.geometry import apply_transform
 from dipr_ros.io.pairs import PairSample
 from dipr_ros.network import datasets as ds
 
+pytestmark = pytest.mark.learned
+
 
 def _pose(yaw, t):
     c, s = np.cos(yaw), np.sin(yaw)

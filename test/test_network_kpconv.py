@@ -15,6 +15,8 @@ from dipr_ros.network.kpconv import (KERNEL_POINTS, KPConv, ResidualBlock, Unary
 
 from conftest import structured_scene
 
+pytestmark = pytest.mark.learned
+
 # SHA-256 of the float64 little-endian bytes of the shipped disposition. Changing the kernel
 # points invalidates every trained checkpoint: bump checkpoint.VERSION together with this.
 KERNEL_SHA256 = "565dc4853ad6a05e599b1231722ed08952b1e97c8b6fcf8329a8e6ba224bf8c6"

@@ -17,6 +17,8 @@ from dipr_ros.network.targets import (NodeTargets, node_correspondences, patch_p
 
 from conftest import random_transform, structured_scene, transform_points
 
+pytestmark = pytest.mark.learned
+
 
 def _targets(pairs):
     ri, si, ov = zip(*pairs)

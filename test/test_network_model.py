@@ -23,7 +23,7 @@ from dipr_ros.network.losses import stage_loss
 from dipr_ros.network.matcher import LearnedMatcher
 from dipr_ros.sim import lidar_pair
 
-pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one torch thread
+pytestmark = [pytest.mark.learned, pytest.mark.usefixtures("one_thread")]  # conftest: one torch thread
 
 VOXEL = 0.4
 PIPELINE_OVERRIDES = {  # a small KITTI-like pyramid: 0.4 ... 6.4 m, fine level 2 (1.6 m)

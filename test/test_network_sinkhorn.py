@@ -5,6 +5,8 @@ import torch
 
 from dipr_ros.network.sinkhorn import LearnableSinkhorn
 
+pytestmark = pytest.mark.learned
+
 
 def _masks(c, k, n_valid, device=None):
     m = torch.zeros(c, k, dtype=torch.bool)

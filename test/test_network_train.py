@@ -19,7 +19,7 @@ from dipr_ros.network.train import PairLoss, TrainConfig, Trainer, _matched_poin
 
 from test_network_model import PIPELINE_OVERRIDES, VOXEL, tiny_network_config
 
-pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one torch thread
+pytestmark = [pytest.mark.learned, pytest.mark.usefixtures("one_thread")]  # conftest: one torch thread
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -21,7 +21,7 @@ from dipr_ros.network.train import Trainer
 from test_network_train import ROOT, TINY, _env, _trainer
 from test_output_files import file_size_limit
 
-pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: one torch thread
+pytestmark = [pytest.mark.learned, pytest.mark.usefixtures("one_thread")]  # conftest: one torch thread
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,8 @@ from dipr_ros.network.transformer import (GeometricStructureEmbedding, Geometric
 
 from conftest import random_rotation
 
+pytestmark = pytest.mark.learned
+
 
 def _points(n=12, seed=0, batch=1):
     g = torch.Generator().manual_seed(seed)

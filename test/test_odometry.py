@@ -24,6 +24,7 @@ def _gt(drive, k):
     return inverse_transform(drive["poses"][0]) @ drive["poses"][k]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy, expected_keyframes", [("always", 5), ("distance", 5), ("angle", 1)])
 def test_trajectory_and_keyframes(drive, pipe, policy, expected_keyframes):
     odo = ScanOdometry(pipe, keyframe_policy=policy, keyframe_distance=2.0, keyframe_angle_deg=30.0)
@@ -74,6 +75,7 @@ def _run(pipe, scans, stamps, **kw):
     return odo, [odo.step(s, stamp=t) for s, t in zip(scans, stamps)]
 
 
+@pytest.mark.slow
 def test_constant_velocity_prior_is_used_and_accurate(drive10, pipe):
     scans, stamps = drive10["scans"][:8], [0.1 * k for k in range(8)]
     _, ups = _run(pipe, scans, stamps)

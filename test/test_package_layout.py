@@ -156,6 +156,7 @@ def lookup(colcon_install):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.colcon
 def test_prefix_and_share(colcon_install, lookup):
     _, install = colcon_install
@@ -173,6 +174,7 @@ def test_prefix_and_share(colcon_install, lookup):
         assert installed.read_bytes() == path.read_bytes()
 
 
+@pytest.mark.slow
 @pytest.mark.colcon
 @pytest.mark.parametrize('exe', EXECUTABLES)
 def test_ros2_run_finds_executable(lookup, exe):
@@ -183,6 +185,7 @@ def test_ros2_run_finds_executable(lookup, exe):
     assert path.is_file() and os.access(path, os.X_OK)
 
 
+@pytest.mark.slow
 @pytest.mark.colcon
 @pytest.mark.parametrize('exe', EXECUTABLES)
 def test_installed_executable_help(colcon_install, exe):
@@ -204,6 +207,7 @@ def test_installed_executable_help(colcon_install, exe):
     assert proc.stdout.strip(), f'{exe} --help printed nothing on stdout'
 
 
+@pytest.mark.slow
 @pytest.mark.colcon
 def test_shipped_weights_are_installed(colcon_install):
     """The learned matcher's checkpoints travel as package data (what `matcher: learned` loads)."""

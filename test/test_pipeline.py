@@ -74,6 +74,7 @@ def test_swapped_pair_gives_inverse(kitti_pipe, sim_pair):
     assert fwd.success and bwd.success and m["rre_deg"] < 2 and m["rte_m"] < 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("iterations", [0, 1, 2, 3, 4])
 def test_max_local_iterations_without_classifier(sim_pair, iterations):
     pipe = DiprPipeline("kitti", {"pipeline.max_local_iterations": iterations,
@@ -140,6 +141,7 @@ def test_sim_rgbd_pair_3dmatch_preset():
     assert res.success and m["success"], m
 
 
+@pytest.mark.slow
 def test_simulated_lidar_recall():
     """A small slice of the 100-pair evaluation (2-10 m, up to 60 deg yaw): at most one failure."""
     from dipr_ros.sim.samples import simulated_pairs
@@ -195,6 +197,7 @@ def test_degenerate_geometry_is_flagged_failed(kitti_pipe, shape):
     np.testing.assert_array_equal(res.transform, np.eye(4))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seeds", [(21, 99), (5, 77)])
 def test_unrelated_clouds_do_not_pass_the_global_exit(kitti_pipe, seeds):
     """Scans of two different streets: the SC Classifier must not accept them at the global stage."""

@@ -18,6 +18,8 @@ from data_paths import REPO
 
 rclpy = pytest.importorskip("rclpy")
 
+pytestmark = pytest.mark.ros
+
 CLOUD = "/velodyne_points"
 
 

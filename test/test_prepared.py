@@ -26,6 +26,7 @@ def _same(a, b):
         np.testing.assert_array_equal(a.correspondences[k], b.correspondences[k])
 
 
+@pytest.mark.slow
 def test_prepared_clouds_give_identical_results(pipe, pair):
     raw = pipe.register(pair["source"], pair["target"])
     src, tgt = pipe.prepare(pair["source"]), pipe.prepare(pair["target"])

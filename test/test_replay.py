@@ -457,6 +457,7 @@ def test_interrupt_keeps_outputs(bags, tmp_path, monkeypatch):
     assert s["plot"] == "trajectory.png" and (tmp_path / "o" / "trajectory.png").is_file()
 
 
+@pytest.mark.slow
 def test_sigint_subprocess_keeps_outputs(bags, tmp_path):
     out = tmp_path / "o"
     env = dict(os.environ, PYTHONPATH=str(REPO))

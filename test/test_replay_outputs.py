@@ -174,6 +174,7 @@ def _tmpfs_available(tmp_path) -> bool:
     return probe.returncode == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("size", ["48k", "64k"])
 def test_replay_on_a_full_tmpfs(bag, tmp_path, size):
     """Whatever fills first (a pose file, the bag, a commit): exit 2 with one line naming the

@@ -1,7 +1,6 @@
-"""register_node's building blocks without a running node (no DDS, no spin): PointCloud2 decoding
-of rclpy messages (valid layouts compared with the original arrays, malformed ones named),
-message conversions, the drop-oldest queue, parameter validation, the worker's front-ends and
-`register_node --help`."""
+"""register_node's message side without a running node (no DDS, no spin): PointCloud2 decoding of
+rclpy messages (valid layouts compared with the original arrays, malformed ones named) and the
+message conversions. The ROS-free parts are tested in test_app_*.py."""
 
 from __future__ import annotations
 
@@ -10,15 +9,15 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from dipr_ros.app import settings
-from dipr_ros.app.frontend import ConsecutiveFrontend, PairFrontend, decode_points, twist_between
-from dipr_ros.app.jobs import DropOldestQueue, Job
+from dipr_ros.app.frontend import decode_points, twist_between
 from dipr_ros.core.diagnostics import ERROR, OK, Diagnosis
 from dipr_ros.core.geometry import make_transform, rotation_about_z
 from dipr_ros.io.pointcloud2 import UINT32, CloudDecodeError, decode, encode
 from dipr_ros.ros import messages as m
 
 from cloud_variants import FLOAT32, FLOAT64, UINT8, UINT16, Field, base_points, layout, malformed_variants
+
+pytestmark = pytest.mark.ros
 
 
 def _msg(cf, frame="velodyne", stamp=12.25):
@@ -183,139 +182,6 @@ def test_diagnostic_status_conversion():
     arr = m.diagnostic_array([st], m.sec_to_stamp(2.0))
     assert arr.status[0].name == "dipr_ros: register_node"
     assert m.status_level(m.diagnostic_status(Diagnosis(OK, "ok"), "n", "h")) == OK
-
-
-# -- the queue -----------------------------------------------------------------------------------
-def test_drop_oldest_queue_is_bounded_and_counts_drops():
-    q = DropOldestQueue(2)
-    assert q.put(1) is None and q.put(2) is None
-    assert q.put(3) == 1 and q.put(4) == 2
-    assert len(q) == 2 and q.dropped == 2 and q.put_count == 4 and q.high_water == 2
-    assert q.get(0.01) == 3 and q.get(0.01) == 4 and q.get(0.01) is None
-    assert q.taken == 2 and q.put_count == q.taken + q.dropped
-    q.close()
-    assert q.get(10.0) is None  # returns at once once closed
-    with pytest.raises(ValueError):
-        DropOldestQueue(0)
-
-
-def test_queue_get_wakes_on_put():
-    import threading
-    import time
-    q = DropOldestQueue(1)
-    threading.Timer(0.05, q.put, args=("x",)).start()
-    t = time.monotonic()
-    assert q.get(5.0) == "x"
-    assert time.monotonic() - t < 2.0
-
-
-# -- parameters ----------------------------------------------------------------------------------
-def test_parameter_table_covers_the_issue_list():
-    required = {"mode", "preset", "matcher", "device", "max_local_iterations", "classifier_enabled",
-                "refine", "queue_size", "sync_slop", "pair_policy", "keyframe_policy",
-                "keyframe_distance", "keyframe_angle_deg", "odom_frame", "path_max_length",
-                "publish_tf"}
-    assert required <= set(settings.BY_NAME)
-    for p in settings.PARAMS:
-        assert p.description and settings.check_value(p.name, p.default) == "", p.name
-    assert {p.name for p in settings.PARAMS if p.read_only} >= {"mode", "preset", "matcher",
-                                                                  "device", "queue_size"}
-
-
-@pytest.mark.parametrize("name,value,words", [
-    ("mode", "bogus", "is not one of ['consecutive', 'pair']"),
-    ("keyframe_policy", "sometimes", "keyframe_policy: 'sometimes' is not one of"),
-    ("pair_policy", "nearest", "pair_policy"),
-    ("refine", "gicp", "refine"),
-    ("device", "tpu", "device"),
-    ("queue_size", 0, "out of range"),
-    ("keyframe_distance", -1.0, "out of range"),
-    ("keyframe_angle_deg", 200.0, "out of range"),
-    ("sync_slop", float("nan"), "expected a number"),
-    ("path_max_length", 1.5, "expected an integer"),
-    ("publish_tf", 1, "expected true/false"),
-    ("odom_frame", "  ", "must not be empty"),
-    ("preset", "kitty", "neither one of"),
-    ("overrides", ["a=1", 2], "list of strings"),
-])
-def test_check_value_rejects_with_a_reason(name, value, words):
-    assert words in settings.check_value(name, value)
-
-
-def test_validate_builds_the_pipeline_for_cross_field_rules():
-    from dipr_ros.core.pipeline import DiprPipeline
-    values = dict(settings.DEFAULTS)
-    assert settings.validate(values, DiprPipeline) == ""
-    bad = dict(values, max_local_iterations=6)  # the kitti preset lists thresholds for 4 stages
-    assert "max_local_iterations = 6" in settings.validate(bad, DiprPipeline)
-    assert "unknown key" in settings.validate(dict(values, overrides=["lgr.bogus=1"]), DiprPipeline)
-    assert "KEY=VALUE" in settings.validate(dict(values, overrides=["novalue"]), DiprPipeline)
-    assert "no CUDA" in settings.validate(dict(values, device="cuda"), DiprPipeline) or \
-        __import__("torch").cuda.is_available()
-    ov = settings.pipeline_overrides(dict(values, max_local_iterations=0, classifier_enabled=False,
-                                          refine="icp", overrides=["", "lgr.topk=3"]))
-    assert ov == {"matcher.name": "fpfh", "pipeline.max_local_iterations": 0,
-                  "classifier.enabled": False, "pipeline.refine": "icp", "pipeline.device": "cpu",
-                  "pipeline.threads": 1, "lgr.topk": 3}
-    assert "pipeline.max_local_iterations" not in settings.pipeline_overrides(values)
-
-
-# -- front-ends (what the worker does), no ROS graph -----------------------------------------------
-@pytest.fixture(scope="module")
-def sim_pair():
-    from dipr_ros.sim import lidar_pair
-    return lidar_pair(3, baseline=(3.0, 5.0), max_yaw_deg=10.0)
-
-
-def _job(msg, kind="scan", target=None):
-    return Job(kind, msg, m.stamp_to_sec(msg.header.stamp), m.stamp_key(msg.header.stamp),
-               msg.header.frame_id, target_msg=target,
-               target_stamp=None if target is None else m.stamp_to_sec(target.header.stamp),
-               target_stamp_str="" if target is None else m.stamp_key(target.header.stamp),
-               target_frame_id="" if target is None else target.header.frame_id)
-
-
-def test_consecutive_frontend_survives_bad_input(sim_pair):
-    from dipr_ros.core.geometry import relative_translation_error
-    from dipr_ros.core.pipeline import DiprPipeline
-    fe = ConsecutiveFrontend(DiprPipeline("kitti"), "always", odom_frame="odom")
-    first = fe.process(_job(m.point_cloud2(sim_pair["target"], "velodyne", 1.0)))
-    assert first.diagnosis.level == OK and first.diagnosis.values["exit_stage"] == "none"
-    np.testing.assert_array_equal(first.transform, np.eye(4))
-    bad = fe.process(_job(_msg(malformed_variants()[0][1], stamp=1.5)))
-    assert bad.diagnosis.level == ERROR and "truncated data" in bad.diagnosis.message
-    assert bad.transform is None and bad.timings["processing_s"] >= 0
-    out = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 2.0)))
-    assert out.diagnosis.level in (OK, 1) and out.frame_id == "odom" and out.child_frame_id == "velodyne"
-    assert relative_translation_error(out.transform, sim_pair["T_target_source"]) < 0.5
-    assert out.twist is not None and out.keyframe
-    fe.reset()
-    again = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 3.0)))
-    np.testing.assert_array_equal(again.transform, np.eye(4))
-
-
-def test_pair_frontend_names_the_bad_side(sim_pair):
-    from dipr_ros.core.pipeline import DiprPipeline
-    fe = PairFrontend(DiprPipeline("kitti"))
-    tgt = m.point_cloud2(sim_pair["target"], "map", 1.0)
-    bad = _msg(malformed_variants()[4][1], stamp=1.0)  # missing x
-    out = fe.process(_job(bad, "pair", tgt))
-    assert out.diagnosis.level == ERROR and "source cloud: missing field(s) ['x']" in out.diagnosis.message
-    out = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 1.0), "pair", bad))
-    assert "target cloud: missing field(s) ['x']" in out.diagnosis.message
-    out = fe.process(_job(m.point_cloud2(sim_pair["source"], "velodyne", 1.0), "pair", tgt))
-    assert out.transform is not None and out.frame_id == "map" and out.child_frame_id == "velodyne"
-    assert out.diagnosis.values["target_frame_id"] == "map"
-
-
-# -- the console script ----------------------------------------------------------------------------
-def test_help_and_bad_arguments(capsys):
-    from dipr_ros.ros.register_node import main
-    assert main(["register_node", "--help"]) == 0
-    text = capsys.readouterr().out
-    assert "usage: register_node" in text and "keyframe_policy" in text and "--params-file" in text
-    assert main(["register_node", "--bogus"]) == 2
-    assert "unexpected arguments" in capsys.readouterr().err
 
 
 def test_decode_time_units_are_seconds_from_the_stamp():

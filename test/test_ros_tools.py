@@ -36,6 +36,8 @@ from dipr_ros.ros.messages import stamp_key
 from colcon_build import EXECUTABLES, colcon_build, installed_env
 from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, running_node
 
+pytestmark = pytest.mark.ros
+
 CLI_SPIN = "5"  # s of discovery for each `ros2 ... --no-daemon` call (generous on a busy machine)
 
 

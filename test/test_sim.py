@@ -272,6 +272,7 @@ def test_depth_image_and_fragment():
     np.testing.assert_array_equal(pts, again)
 
 
+@pytest.mark.slow
 def test_rgbd_pair_overlap_and_ground_truth():
     pair = rgbd_pair(4, overlap=(0.3, 0.7))
     T, meta = pair["T_target_source"], pair["meta"]

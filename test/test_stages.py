@@ -1,6 +1,7 @@
 """dipr_ros.core.stages: the Basic Matching Module's grouped patch pairs equal the padded K x K ones."""
 
 import numpy as np
+import pytest
 import torch
 
 from dipr_ros.core.lgr import patch_correspondences
@@ -10,6 +11,7 @@ from dipr_ros.core.stages import StopReason, _padded
 from dipr_ros.sim import lidar_pair
 
 
+@pytest.mark.slow
 def test_grouped_patch_correspondences_equal_padded_ones():
     pipe = DiprPipeline("kitti")
     pair = lidar_pair(seed=3, baseline=4.0)
@@ -40,6 +42,7 @@ def test_grouped_patch_correspondences_equal_padded_ones():
     assert same.mean() > 0.99, same.mean()
 
 
+@pytest.mark.slow
 def test_stop_reasons_are_plain_strings_in_results():
     pair = lidar_pair(seed=3, baseline=4.0)
     res = DiprPipeline("kitti").register(pair["source"], pair["target"])

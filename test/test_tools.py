@@ -40,6 +40,7 @@ def test_read_pairs(pairs_json):
     assert read_pairs(pairs_json.parent)[1].id == "pair1"  # a folder works too
 
 
+@pytest.mark.slow
 def test_read_samples_sim_spec_and_errors():
     s = read_samples("sim:lidar:1:2")
     assert len(s) == 1 and s[0].benchmark == "KITTI" and s[0].dataset == "sim_lidar_s2"
@@ -67,6 +68,7 @@ def test_dipr_eval_json_schema(pairs_json, tmp_path, capsys):
     assert "pair0" in printed and "100.0%" in printed
 
 
+@pytest.mark.slow
 def test_dipr_eval_no_classifier_runs_every_stage(pairs_json, tmp_path):
     out = tmp_path / "r.json"
     assert dipr_eval.main([str(pairs_json), "--no-classifier", "--max-iterations", "2",
@@ -83,6 +85,7 @@ def test_dipr_eval_bad_arguments(pairs_json, capsys):
     assert dipr_eval.main([str(pairs_json), "--set", "nokey"]) == 2
 
 
+@pytest.mark.slow
 def test_demo_reports_errors_and_exit_stages(capsys, tmp_path):
     out = tmp_path / "demo.json"
     assert demo.main(["--scans", "3", "--json", str(out)]) == 0
@@ -93,12 +96,14 @@ def test_demo_reports_errors_and_exit_stages(capsys, tmp_path):
     assert report["summary"]["median_rte_m"] < 0.5
 
 
+@pytest.mark.slow
 def test_core_imports_without_rclpy():
     code = ("import sys, dipr_ros.core, dipr_ros.sim, dipr_ros.tools.eval; "
             "assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+@pytest.mark.learned
 def test_learned_matcher_uses_the_shipped_weights_or_refuses(pairs_json, capsys, monkeypatch, tmp_path):
     import dipr_ros.network.matcher as learned
     if learned.default_weights("kitti") is not None:  # the shipped checkpoint registers the sim pairs

@@ -79,8 +79,12 @@ def clock(ns: int):
 
 def pointcloud(stamp_ns: int, frame_id: str, points: np.ndarray, intensity: np.ndarray | None = None):
     """sensor_msgs/PointCloud2 (x, y, z[, intensity] float32, dense, height 1)."""
+    return cloud_message(stamp_ns, frame_id, pointcloud2.encode(np.asarray(points), intensity))
+
+
+def cloud_message(stamp_ns: int, frame_id: str, lay: pointcloud2.CloudFields):
+    """sensor_msgs/PointCloud2 of any layout (invalid ones too, for tests)."""
     t = _types()
-    lay = pointcloud2.encode(np.asarray(points), intensity)
     fields = [t["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset, datatype=f.datatype,
                                               count=f.count) for f in lay.fields]
     return t[CLOUD_TYPE](header=make_header(stamp_ns, frame_id), height=lay.height,

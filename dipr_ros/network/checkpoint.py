@@ -26,11 +26,6 @@ class CheckpointError(DiprError, ValueError):
     """A checkpoint file is missing, unreadable, or not for this network."""
 
 
-def architecture_string() -> str:
-    """'<architecture> v<version>' as stored in checkpoints."""
-    return f"{ARCHITECTURE} v{VERSION}"
-
-
 def _check_plain(value, key: str = "metadata", state: bool = False):
     """Plain values only (str, int, float, bool, None, lists, str-keyed dicts); with `state`
     (optimizer / scheduler state) also tensors and int keys. Raises TypeError naming the key."""
