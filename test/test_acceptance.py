@@ -33,6 +33,7 @@ def _shift(offset):
     return T
 
 
+@pytest.mark.slow
 def test_a_right_result_reports_its_measures(pipe, pair):
     res = pipe.register(pair["source"], pair["target"])
     acc = res.acceptance
@@ -81,6 +82,7 @@ def _tunnel(rng, n=120000, length=80.0, radius=4.0, floor=-2.5):
     return pts + rng.normal(scale=0.01, size=pts.shape)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene", [_corridor, _tunnel])
 def test_corridor_and_tunnel_are_degenerate_along_their_axis(pipe, scene):
     """0.25 m apart along the axis: nothing fixes that translation, so no success."""
@@ -119,6 +121,7 @@ def test_check_names_the_failed_measure():
 
 # -- coordinates, units, size -------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("offset", [0.0, 5e5, 4e6])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_georeferenced_coordinates(offset, dtype):

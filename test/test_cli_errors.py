@@ -45,6 +45,7 @@ def test_dipr_eval_missing_cloud_file(pairs_json, capsys):
                f"{root}/c/t.npy not found (expected an (N, 3) array of numbers in a .npy file)\n")
 
 
+@pytest.mark.slow
 def test_dipr_eval_json_that_cannot_be_written(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     rc, out, err = _eval(["sim:lidar:1:0", "--max-iterations", "0", "--json",
@@ -53,6 +54,7 @@ def test_dipr_eval_json_that_cannot_be_written(tmp_path, capsys):
     assert err == f"dipr_eval: error: {tmp_path}/file: exists and is not a folder\n"
 
 
+@pytest.mark.slow
 def test_dipr_demo_json_that_cannot_be_written(tmp_path, capsys):
     target = tmp_path / "report.json"
     target.mkdir()

@@ -47,6 +47,7 @@ def test_counts_that_could_never_be_met(key, value):
         load_config("kitti", {key: value})
 
 
+@pytest.mark.slow
 def test_largest_seed_registers():
     from dipr_ros.core.pipeline import DiprPipeline
     from dipr_ros.sim import lidar_pair

@@ -40,6 +40,7 @@ def test_trajectory_and_keyframes(drive, pipe, policy, expected_keyframes):
         np.testing.assert_allclose(ups[2].relative, ups[2].pose)
 
 
+@pytest.mark.slow
 def test_bad_scan_keeps_state_and_reset(drive, pipe):
     odo = ScanOdometry(pipe, keyframe_policy="always")
     with pytest.raises(InputError):
@@ -66,7 +67,7 @@ def test_invalid_policy(pipe):
 # -- the motion prior and prepared scans ---------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def drive10():
+def drive10():  # a 12-scan simulation: the tests using it are marked slow
     return lidar_drive(seed=5, num_scans=12, speed_mps=10.0, rate_hz=10.0)  # 1 m steps
 
 
@@ -89,6 +90,7 @@ def test_constant_velocity_prior_is_used_and_accurate(drive10, pipe):
     assert all(u.result is None or u.result.prior == "" for u in off)
 
 
+@pytest.mark.slow
 def test_a_jump_is_not_accepted_through_the_prior(drive10, pipe):
     """Scan 10 arrives where scan 5 was expected: the prediction is 5 m off, the full pipeline runs."""
     order = [0, 1, 2, 3, 4, 10]
@@ -98,6 +100,7 @@ def test_a_jump_is_not_accepted_through_the_prior(drive10, pipe):
     assert np.linalg.norm(last.pose[:3, 3] - _gt(drive10, 10)[:3, 3]) < 0.5
 
 
+@pytest.mark.slow
 def test_dropped_scans_are_bridged_by_the_stamps(drive10, pipe):
     order = [0, 1, 2, 6, 7]  # three scans lost: the prediction extrapolates over 0.4 s
     _, ups = _run(pipe, [drive10["scans"][k] for k in order], [0.1 * k for k in order])
@@ -109,6 +112,7 @@ def test_dropped_scans_are_bridged_by_the_stamps(drive10, pipe):
     assert np.linalg.norm(ups[-1].pose[:3, 3] - _gt(drive10, 7)[:3, 3]) < 0.5
 
 
+@pytest.mark.slow
 def test_prepared_scans_give_identical_odometry(drive10, pipe):
     scans, stamps = drive10["scans"][:5], [0.1 * k for k in range(5)]
     _, raw = _run(pipe, scans, stamps)
@@ -124,6 +128,7 @@ def test_prepared_scans_give_identical_odometry(drive10, pipe):
         np.testing.assert_array_equal(a.pose, b.pose)
 
 
+@pytest.mark.slow
 def test_configure_validates_and_keeps_the_trajectory(drive10, pipe):
     odo, _ = _run(pipe, drive10["scans"][:2], [0.0, 0.1])
     pose = odo.pose.copy()
@@ -136,6 +141,7 @@ def test_configure_validates_and_keeps_the_trajectory(drive10, pipe):
         odo.configure(speed=3)
 
 
+@pytest.mark.slow
 def test_a_step_beyond_the_motion_limits_is_rejected(drive10, pipe):
     """10 m/s for 0.1 s steps; with max_speed 5 m/s every step is retried, then reported failed."""
     scans, stamps = drive10["scans"][:3], [0.0, 0.1, 0.2]

@@ -218,6 +218,7 @@ def test_cuda_requested_without_cuda_is_a_clear_error():
 
 # -- real data (skipped without ../shared/data) ---------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dataset", ["lidar_kitti00_f0_f1", "lidar_koide_pair", "rgbd_3dmatch_dev"])
 def test_real_dev_pairs(dataset):
     path = shared_dataset(dataset)

@@ -40,6 +40,7 @@ def test_prepared_clouds_give_identical_results(pipe, pair):
     assert again.timings["pyramid"] == 0.0 and again.timings["features"] == 0.0
 
 
+@pytest.mark.slow
 def test_a_prepared_cloud_is_both_source_and_target(pipe, pair):
     a, b = pipe.prepare(pair["source"]), pipe.prepare(pair["target"])
     fwd, bwd = pipe.register(a, b), pipe.register(b, a)

@@ -54,6 +54,7 @@ def _summary(out: Path) -> dict:
 # ---------------------------------------------------------------------------------------------
 # bag round trips
 
+@pytest.mark.slow
 @pytest.mark.parametrize("storage, version", [("sqlite3", 9), ("mcap", 9), ("sqlite3", 8)])
 def test_round_trip_bit_exact(drive, tmp_path, storage, version):
     written = bagio.write_drive_bag(tmp_path / "b", drive, storage, version=version)

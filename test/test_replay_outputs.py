@@ -39,6 +39,7 @@ def _run(argv, capsys):
     return rc, cap.out, cap.err
 
 
+@pytest.mark.slow
 def test_old_temporary_names_planted_as_links_are_not_written_through(bag, tmp_path, victim,
                                                                         capsys):
     out = tmp_path / "o"

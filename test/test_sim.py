@@ -182,6 +182,7 @@ def test_lidar_pair_ground_truth_small_baseline():
     assert np.linalg.norm(T[:2, 3]) == pytest.approx(2.0, abs=0.05)
 
 
+@pytest.mark.slow
 def test_lidar_pair_ground_truth_large_baseline():
     pair = lidar_pair(2, baseline=10.0, max_yaw_deg=60.0, azimuth_steps=1024)
     T = pair["T_target_source"]

@@ -33,6 +33,7 @@ def pairs_json(tmp_path_factory):
     return root / "pairs.json"
 
 
+@pytest.mark.slow
 def test_read_pairs(pairs_json):
     samples = read_pairs(pairs_json)
     assert [s.id for s in samples] == ["pair0", "pair1"]
