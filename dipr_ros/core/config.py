@@ -166,7 +166,7 @@ class PriorConfig:
     node_radius: float = setting(12.0, lo=0.0, lo_open=True,
                                  doc="node pairs farther apart than this under the prior are not matched (m)")
     # else the global stage runs; real KITTI-raw steps score 0.15-0.27
-    min_sc_fraction: float = setting(0.075, lo=0.0, hi=1.0,
+    min_sc_fraction: float = setting(0.065, lo=0.0, hi=1.0,
                                      doc="SC score / fine points the prior stage needs to be accepted")
     max_translation: float = setting(0.5, lo=0.0, lo_open=True,
                                      doc="largest accepted distance from the prediction (m)")
