@@ -30,14 +30,8 @@ import numpy as np
 
 from dipr_ros.core.geometry import relative_rotation_error, relative_translation_error
 from dipr_ros.io.reporting import write_json
-from dipr_ros.ros.harness import (
-    NodeProcess,
-    RegistrationClient,
-    pose_matrix,
-    process_usage,
-    setup_ros_environ,
-    unique_namespace,
-)
+from dipr_ros.ros.harness import (NodeProcess, RegistrationClient, pose_matrix, process_usage,
+                                  setup_ros_environ, unique_namespace)
 from dipr_ros.ros.messages import stamp_key
 
 ROOT = Path(__file__).resolve().parents[1]
