@@ -276,3 +276,17 @@ def test_pipeline_with_learned_matcher_registers_the_pair(pair, trained):
     print(f"learned pipeline on the overfit pair: {res.exit_stage}, RRE {rre:.2f} deg, RTE {rte:.3f} m, "
           f"{res.stages[0].num_inliers} global inliers")
     assert rre < 2.0 and rte < 0.3
+
+
+def test_network_presets_are_built_on_the_pipeline_presets_pyramids():
+    """(levels, voxel, radius, fine level) of each network preset: the pipeline preset's pyramid,
+    one level fewer without Deeper Sampling."""
+    from dipr_ros.network.config import NETWORK_PRESETS, network_preset
+    expected = {"kitti": (6, 0.3, 4.25, 2), "geotransformer-kitti": (5, 0.3, 4.25, 1),
+                "3dmatch": (5, 0.025, 2.5, 2), "geotransformer-3dmatch": (4, 0.025, 2.5, 1)}
+    for name in NETWORK_PRESETS:
+        b = network_preset(name).backbone
+        got = (b.num_levels, b.voxel_size, b.base_radius, b.fine_level)
+        assert got == expected[name.removesuffix("-small")], name
+        assert b.start_level == (0 if name.startswith("geotransformer") else 1)
+

@@ -10,9 +10,10 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from ..core.config import DiprConfig, from_dict, setting
+from ..core.config import DiprConfig, PyramidConfig, from_dict, load_config, setting
 from ..core.errors import ConfigError
 
+DEEPER_SAMPLING_LEVELS = 1  # the level Deeper Sampling adds below the encoder's first (level 0)
 NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3dmatch",
                    "kitti-small", "geotransformer-kitti-small", "3dmatch-small",
                    "geotransformer-3dmatch-small")
@@ -23,13 +24,14 @@ class BackboneConfig:
     """KPConv encoder / decoder over the voxel pyramid."""
     deeper_sampling: bool = setting(True,
                                     doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
-    num_levels: int = setting(6, lo=2, hi=8, doc="pyramid depth; must equal pyramid.num_levels")
-    voxel_size: float = setting(0.3, lo=0.0, lo_open=True,
+    num_levels: int = setting(PyramidConfig.num_levels, lo=2, hi=8,
+                              doc="pyramid depth; must equal pyramid.num_levels")
+    voxel_size: float = setting(PyramidConfig.voxel_size, lo=0.0, lo_open=True,
                                 doc="level-0 voxel (m); must equal pyramid.voxel_size")
-    base_radius: float = setting(4.25, lo=0.0, lo_open=True,
+    base_radius: float = setting(PyramidConfig.base_radius, lo=0.0, lo_open=True,
                                  doc="KPConv radius in voxels; = pyramid.base_radius")
     base_sigma: float = setting(2.0, lo=0.0, lo_open=True, doc="KPConv influence extent in voxels")
-    fine_level: int = setting(2, lo=0, hi=7, doc="decoder output level (patch points)")
+    fine_level: int = setting(PyramidConfig.fine_level, lo=0, hi=7, doc="decoder output level (patch points)")
     input_dim: int = setting(1, lo=1, doc="input feature width (ones)")
     init_dim: int = setting(64, lo=1, doc="width of the first KPConv; doubles per stage")
     output_dim: int = setting(256, lo=1, doc="fine feature width")
@@ -38,7 +40,7 @@ class BackboneConfig:
     @property
     def start_level(self) -> int:
         """Pyramid level of the first encoder stage."""
-        return 1 if self.deeper_sampling else 0
+        return DEEPER_SAMPLING_LEVELS if self.deeper_sampling else 0
 
     @property
     def num_stages(self) -> int:
@@ -159,18 +161,26 @@ def network_preset(name: str) -> NetworkConfig:
         return net.validate()
     outdoor = name.endswith("kitti")
     deeper = not name.startswith("geotransformer")
+    backbone = preset_backbone("kitti" if outdoor else "3dmatch", deeper)
     if outdoor:
-        backbone = BackboneConfig(deeper_sampling=deeper, num_levels=6 if deeper else 5, voxel_size=0.3,
-                                  base_radius=4.25, fine_level=2 if deeper else 1)
         encoder = EncoderConfig(hidden_dim=128, sigma_d=4.8, local_sigma_d=4.8, local_stages=deeper)
         loss = LossConfig(log_scale=40.0, positive_radius=0.6)
     else:
-        backbone = BackboneConfig(deeper_sampling=deeper, num_levels=5 if deeper else 4, voxel_size=0.025,
-                                  base_radius=2.5, fine_level=2 if deeper else 1)
         encoder = EncoderConfig(hidden_dim=256, sigma_d=0.2, local_sigma_d=0.2, local_stages=deeper)
         loss = LossConfig(log_scale=24.0, positive_radius=0.05)
     return NetworkConfig(name=name, backbone=backbone, encoder=encoder, head=HeadConfig(),
                          loss=loss).validate()
+
+
+def preset_backbone(preset: str, deeper_sampling: bool = True) -> BackboneConfig:
+    """The backbone over pipeline preset `preset`'s pyramid; without Deeper Sampling (the
+    GeoTransformer layout) the pyramid lacks the Deeper Sampling level: one level fewer, the
+    patches one level lower."""
+    p = load_config(preset).pyramid
+    dropped = 0 if deeper_sampling else DEEPER_SAMPLING_LEVELS
+    return BackboneConfig(deeper_sampling=deeper_sampling, num_levels=p.num_levels - dropped,
+                          voxel_size=p.voxel_size, base_radius=p.base_radius,
+                          fine_level=p.fine_level - dropped)
 
 
 def check_compatible(net: NetworkConfig, cfg: DiprConfig) -> None:
