@@ -4,16 +4,16 @@ clear errors for implausible clouds (each case with the text it must show)."""
 import numpy as np
 import pytest
 
-from conftest import sample_rectangle
 from dipr_ros.core.acceptance import check, translational_constraint
 from dipr_ros.core.config import AcceptanceConfig
 from dipr_ros.core.diagnostics import WARN, diagnose
 from dipr_ros.core.errors import InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.pipeline import DiprPipeline
+from dipr_ros.io.pairs import read_pairs
 from dipr_ros.sim import lidar_pair
-from dipr_ros.tools.datasets import read_pairs
 
+from conftest import sample_rectangle
 from data_paths import shared_dataset
 
 
@@ -33,6 +33,7 @@ def _shift(offset):
     return T
 
 
+@pytest.mark.slow
 def test_a_right_result_reports_its_measures(pipe, pair):
     res = pipe.register(pair["source"], pair["target"])
     acc = res.acceptance
@@ -45,6 +46,7 @@ def test_a_right_result_reports_its_measures(pipe, pair):
     assert {"acceptance.sc_score", "acceptance.overlap", "acceptance.constraint"} <= set(values)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seeds", [(21, 99), (5, 77)])
 def test_scans_of_two_streets_are_not_a_success(pipe, seeds):
     a = lidar_pair(seed=seeds[0], baseline=3.0)["target"]
@@ -55,6 +57,7 @@ def test_scans_of_two_streets_are_not_a_success(pipe, seeds):
     np.testing.assert_array_equal(res.transform, np.eye(4))
 
 
+@pytest.mark.slow
 def test_random_clouds_are_not_a_success(pipe):
     rng = np.random.default_rng(3)
     a, b = (rng.uniform(-40, 40, (60000, 3)) * [1, 1, 0.15] for _ in range(2))
@@ -79,6 +82,7 @@ def _tunnel(rng, n=120000, length=80.0, radius=4.0, floor=-2.5):
     return pts + rng.normal(scale=0.01, size=pts.shape)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene", [_corridor, _tunnel])
 def test_corridor_and_tunnel_are_degenerate_along_their_axis(pipe, scene):
     """0.25 m apart along the axis: nothing fixes that translation, so no success."""
@@ -106,15 +110,18 @@ def test_check_names_the_failed_measure():
     from dipr_ros.core.acceptance import Acceptance
     acc = Acceptance(inliers=50, inlier_ratio=0.05, sc_score=90.0, sc_fraction=0.045, overlap=0.7,
                      residual=0.3, constraint=0.4, weak_direction=(0.0, 0.0, 1.0))
-    cfg = AcceptanceConfig(min_sc_fraction=0.06, min_overlap=0.5)
+    off = dict(min_inlier_ratio=0.0, min_sc_fraction=0.0, min_overlap=0.0, min_constraint=0.0)
+    cfg = AcceptanceConfig(**{**off, "min_sc_fraction": 0.06, "min_overlap": 0.5})
     assert check(acc, cfg) == "SC score 90 (0.045 of the fine points) < acceptance.min_sc_fraction 0.06"
-    assert check(acc, AcceptanceConfig(min_overlap=0.8)).startswith("overlap 0.700 of the aligned")
-    assert check(acc, AcceptanceConfig(min_inlier_ratio=0.1)).startswith("inlier ratio 0.050")
-    assert check(acc, AcceptanceConfig()) == ""
+    assert check(acc, AcceptanceConfig(**{**off, "min_overlap": 0.8})).startswith(
+        "overlap 0.700 of the aligned")
+    assert check(acc, AcceptanceConfig(**{**off, "min_inlier_ratio": 0.1})).startswith("inlier ratio 0.050")
+    assert check(acc, AcceptanceConfig(**off)) == ""
 
 
 # -- coordinates, units, size -------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("offset", [0.0, 5e5, 4e6])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_georeferenced_coordinates(offset, dtype):

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from conftest import perturbation, structured_scene
 from dipr_ros.core.config import LocalMapConfig
-from dipr_ros.core.geometry import (apply_transform, inverse_transform, make_transform,
-                                    relative_rotation_error, relative_translation_error,
+from dipr_ros.core.geometry import (make_transform, relative_rotation_error, relative_translation_error,
                                     rotation_about_z)
 from dipr_ros.core.local_map import LocalMap, voxel_keys
 from dipr_ros.core.ops import estimate_normals, voxel_grid
+
+from conftest import perturbation, structured_scene
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +54,8 @@ def test_map_stays_bounded_over_a_long_drive(scene):
 
 
 def test_refinement_recovers_a_perturbed_pose_and_is_deterministic(scene):
-    maps = [LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0)) for _ in range(2)]
+    cfg = LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_overlap=0.3)
+    maps = [LocalMap(cfg) for _ in range(2)]
     for m in maps:
         m.insert(*_with_normals(scene[0]), np.eye(4))
     truth = _pose(0.0)
@@ -72,7 +73,7 @@ def test_refinement_recovers_a_perturbed_pose_and_is_deterministic(scene):
 
 def test_a_wrong_refinement_is_rejected(scene):
     """Corrections beyond the DIPR estimate's uncertainty, or without overlap, are not used."""
-    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=2.0, max_correction=0.2))
+    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=2.0, max_correction=0.2, min_overlap=0.3))
     m.insert(*_with_normals(scene[0]), np.eye(4))
     source = voxel_grid(scene[1], 0.6)
     initial = perturbation(3.0, 0.8, seed=2)  # ICP would move it 0.8 m: more than allowed
@@ -83,11 +84,11 @@ def test_a_wrong_refinement_is_rejected(scene):
     r = m.refine(source, far)
     assert not r.accepted and r.transform is far or np.array_equal(r.transform, far)
     assert "overlap" in r.reason
-    assert not LocalMap(LocalMapConfig()).refine(source, np.eye(4)).accepted  # empty map
+    assert not LocalMap(LocalMapConfig(min_overlap=0.3)).refine(source, np.eye(4)).accepted  # empty map
 
 
 def test_threshold_adapts_to_the_corrections_seen(scene):
-    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_threshold=0.05))
+    m = LocalMap(LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_threshold=0.05, min_overlap=0.3))
     m.insert(*_with_normals(scene[0]), np.eye(4))
     assert m.threshold() == 1.0
     source = voxel_grid(scene[1], 0.6)

@@ -1,4 +1,4 @@
-"""dipr_ros.network.model / checkpoint and core.matchers.learned: shapes, gradients, presets,
+"""dipr_ros.network.model / checkpoint and network.matcher: shapes, gradients, presets,
 checkpoint round trip and refusals, and an overfit run on one simulated LiDAR pair that the
 pipeline with the LearnedMatcher then registers."""
 
@@ -12,7 +12,6 @@ from dipr_ros.core.config import load_config
 from dipr_ros.core.errors import ConfigError
 from dipr_ros.core.geometry import overlap_mask, relative_rotation_error, relative_translation_error
 from dipr_ros.core.matchers.base import Nodes
-from dipr_ros.core.matchers.learned import LearnedMatcher
 from dipr_ros.core.matching import point_to_node_partition
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.core.pyramid import Pyramid
@@ -21,7 +20,10 @@ from dipr_ros.network import DIPRNetwork, network_preset, parameter_count
 from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.config import BackboneConfig, EncoderConfig, HeadConfig, LossConfig, NetworkConfig
 from dipr_ros.network.losses import stage_loss
+from dipr_ros.network.matcher import LearnedMatcher
 from dipr_ros.sim import lidar_pair
+
+pytestmark = [pytest.mark.learned, pytest.mark.usefixtures("one_thread")]  # conftest: one torch thread
 
 VOXEL = 0.4
 PIPELINE_OVERRIDES = {  # a small KITTI-like pyramid: 0.4 ... 6.4 m, fine level 2 (1.6 m)
@@ -30,15 +32,6 @@ PIPELINE_OVERRIDES = {  # a small KITTI-like pyramid: 0.4 ... 6.4 m, fine level 
     "lgr.acceptance_radius": 2 * VOXEL, "lgr.score_threshold": 0.05, "refined_nodes.eps": [4 * VOXEL] * 3,
     "pipeline.min_points": 16,
 }
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One intra-op thread: on a shared 2-core machine two threads run several times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def tiny_network_config(**encoder) -> NetworkConfig:
@@ -211,7 +204,7 @@ def test_checkpoint_refuses_pickles_and_missing_files(tmp_path):
 
 
 def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path, monkeypatch):
-    import dipr_ros.core.matchers.learned as learned
+    import dipr_ros.network.matcher as learned
     cfg = load_config("kitti", PIPELINE_OVERRIDES)
     monkeypatch.setattr(learned, "SHIPPED_WEIGHTS", {})  # as for a preset without shipped weights
     for weights in (None, ""):
@@ -223,7 +216,8 @@ def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path, monkeypat
     glob = ckpt.save_checkpoint(tmp_path / "g.pt", DIPRNetwork(tiny_network_config(local_stages=False)))
     with pytest.raises(ConfigError, match="max_local_iterations"):
         LearnedMatcher(cfg, "cpu", glob)
-    LearnedMatcher(load_config("kitti", {**PIPELINE_OVERRIDES, "pipeline.max_local_iterations": 0}), "cpu", glob)
+    LearnedMatcher(load_config("kitti", {**PIPELINE_OVERRIDES, "pipeline.max_local_iterations": 0}), "cpu",
+                   glob)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -282,3 +276,17 @@ def test_pipeline_with_learned_matcher_registers_the_pair(pair, trained):
     print(f"learned pipeline on the overfit pair: {res.exit_stage}, RRE {rre:.2f} deg, RTE {rte:.3f} m, "
           f"{res.stages[0].num_inliers} global inliers")
     assert rre < 2.0 and rte < 0.3
+
+
+def test_network_presets_are_built_on_the_pipeline_presets_pyramids():
+    """(levels, voxel, radius, fine level) of each network preset: the pipeline preset's pyramid,
+    one level fewer without Deeper Sampling."""
+    from dipr_ros.network.config import NETWORK_PRESETS, network_preset
+    expected = {"kitti": (6, 0.3, 4.25, 2), "geotransformer-kitti": (5, 0.3, 4.25, 1),
+                "3dmatch": (5, 0.025, 2.5, 2), "geotransformer-3dmatch": (4, 0.025, 2.5, 1)}
+    for name in NETWORK_PRESETS:
+        b = network_preset(name).backbone
+        got = (b.num_levels, b.voxel_size, b.base_radius, b.fine_level)
+        assert got == expected[name.removesuffix("-small")], name
+        assert b.start_level == (0 if name.startswith("geotransformer") else 1)
+

@@ -7,10 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import random_rotation
 from dipr_ros.network.transformer import (GeometricStructureEmbedding, GeometricTransformer,
                                           GeometricTransformerEncoder, RPEMultiHeadAttention,
                                           sinusoidal_embedding)
+
+from conftest import random_rotation
+
+pytestmark = pytest.mark.learned
 
 
 def _points(n=12, seed=0, batch=1):

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dipr_ros.core.errors import InputError
+from dipr_ros.core.errors import ConfigError, InputError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.geometry import is_rigid
 from dipr_ros.core.pipeline import DiprPipeline, register
+from dipr_ros.io.pairs import read_pairs
 from dipr_ros.sim import lidar_pair, rgbd_pair
-from dipr_ros.tools.datasets import read_pairs
 
 from data_paths import shared_dataset
 
@@ -42,7 +42,8 @@ def test_sim_pair_registers_with_records(kitti_pipe, sim_pair):
         assert s.num_correspondences >= s.num_inliers > 0
         assert s.time_s > 0 and s.num_hypotheses > 0
     assert set(res.correspondences) == {"target", "source", "scores", "inliers"}
-    assert len(res.correspondences["source"]) == res.stages[[s.accepted for s in res.stages].index(True)].num_correspondences
+    kept = res.stages[[s.accepted for s in res.stages].index(True)]
+    assert len(res.correspondences["source"]) == kept.num_correspondences
     for key in ("pyramid", "features", "global", "total"):
         assert res.timings[key] > 0
 
@@ -54,6 +55,18 @@ def test_deterministic(kitti_pipe, sim_pair):
     assert [s.score for s in a.stages] == [s.score for s in b.stages]
 
 
+def test_register_leaves_the_global_random_state_alone(kitti_pipe, sim_pair):
+    """The pipeline draws from its own seeded generators only: torch's and numpy's global state
+    are the caller's."""
+    import torch
+    torch_state, np_state = torch.get_rng_state(), np.random.get_state()
+    kitti_pipe.register(sim_pair["source"], sim_pair["target"], prior=sim_pair["T_target_source"])
+    DiprPipeline("kitti", {"classifier.enabled": False, "refined_nodes.method": "random"}).register(
+        sim_pair["source"], sim_pair["target"])
+    assert torch.equal(torch_state, torch.get_rng_state())
+    assert all(np.array_equal(a, b) for a, b in zip(np_state, np.random.get_state()))
+
+
 def test_swapped_pair_gives_inverse(kitti_pipe, sim_pair):
     fwd = kitti_pipe.register(sim_pair["source"], sim_pair["target"])
     bwd = kitti_pipe.register(sim_pair["target"], sim_pair["source"])
@@ -61,6 +74,7 @@ def test_swapped_pair_gives_inverse(kitti_pipe, sim_pair):
     assert fwd.success and bwd.success and m["rre_deg"] < 2 and m["rte_m"] < 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("iterations", [0, 1, 2, 3, 4])
 def test_max_local_iterations_without_classifier(sim_pair, iterations):
     pipe = DiprPipeline("kitti", {"pipeline.max_local_iterations": iterations,
@@ -127,9 +141,10 @@ def test_sim_rgbd_pair_3dmatch_preset():
     assert res.success and m["success"], m
 
 
+@pytest.mark.slow
 def test_simulated_lidar_recall():
     """A small slice of the 100-pair evaluation (2-10 m, up to 60 deg yaw): at most one failure."""
-    from dipr_ros.tools.datasets import simulated_pairs
+    from dipr_ros.sim.samples import simulated_pairs
     pipe = DiprPipeline("kitti")
     samples = simulated_pairs("lidar", 8, seed=5)
     ok = [evaluate(pipe.register(s.source, s.target).transform, s.T_target_source, "KITTI")["success"]
@@ -182,6 +197,7 @@ def test_degenerate_geometry_is_flagged_failed(kitti_pipe, shape):
     np.testing.assert_array_equal(res.transform, np.eye(4))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seeds", [(21, 99), (5, 77)])
 def test_unrelated_clouds_do_not_pass_the_global_exit(kitti_pipe, seeds):
     """Scans of two different streets: the SC Classifier must not accept them at the global stage."""
@@ -196,12 +212,13 @@ def test_cuda_requested_without_cuda_is_a_clear_error():
     import torch
     if torch.cuda.is_available():
         pytest.skip("CUDA present")
-    with pytest.raises(InputError, match="cuda"):
+    with pytest.raises(ConfigError, match="device 'cuda' requested but torch sees no CUDA device"):
         DiprPipeline("kitti", {"pipeline.device": "cuda"})
 
 
 # -- real data (skipped without ../shared/data) ---------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dataset", ["lidar_kitti00_f0_f1", "lidar_koide_pair", "rgbd_3dmatch_dev"])
 def test_real_dev_pairs(dataset):
     path = shared_dataset(dataset)

@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from data_paths import REPO, shared_data_root
 from dipr_ros.core.geometry import inverse_transform
 from dipr_ros.io import bag as bagio
 from dipr_ros.io import trajectory as traj
 from dipr_ros.io.pointcloud2 import decode
 from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import replay
+
+from data_paths import REPO, shared_data_root
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 FAST = ["--max-iterations", "0"]  # global stage only: the damage tests need results, not accuracy
@@ -53,6 +54,7 @@ def _summary(out: Path) -> dict:
 # ---------------------------------------------------------------------------------------------
 # bag round trips
 
+@pytest.mark.slow
 @pytest.mark.parametrize("storage, version", [("sqlite3", 9), ("mcap", 9), ("sqlite3", 8)])
 def test_round_trip_bit_exact(drive, tmp_path, storage, version):
     written = bagio.write_drive_bag(tmp_path / "b", drive, storage, version=version)
@@ -116,7 +118,7 @@ def test_reader_errors_are_clear(tmp_path, bags):
 
 def test_unknown_type_defined_in_the_bag_is_registered(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     ts = get_typestore(Stores.EMPTY)
     ts.register(get_types_from_msg("int32 x\nstring label", "my_test_msgs/msg/Thing"))
     Thing = ts.types["my_test_msgs/msg/Thing"]
@@ -456,6 +458,7 @@ def test_interrupt_keeps_outputs(bags, tmp_path, monkeypatch):
     assert s["plot"] == "trajectory.png" and (tmp_path / "o" / "trajectory.png").is_file()
 
 
+@pytest.mark.slow
 def test_sigint_subprocess_keeps_outputs(bags, tmp_path):
     out = tmp_path / "o"
     env = dict(os.environ, PYTHONPATH=str(REPO))

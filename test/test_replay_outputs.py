@@ -14,13 +14,13 @@ import sys
 
 import pytest
 
-from data_paths import REPO
 from dipr_ros.io import bag as bagio
 from dipr_ros.io import trajectory as traj
 from dipr_ros.io.output_files import LineFile
 from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import replay
-from test_output_files import victim  # noqa: F401 (fixture)
+
+from data_paths import REPO
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 FAST = ["--max-iterations", "0", "--no-progress", "--no-plot"]
@@ -39,6 +39,7 @@ def _run(argv, capsys):
     return rc, cap.out, cap.err
 
 
+@pytest.mark.slow
 def test_old_temporary_names_planted_as_links_are_not_written_through(bag, tmp_path, victim,
                                                                         capsys):
     out = tmp_path / "o"
@@ -174,6 +175,7 @@ def _tmpfs_available(tmp_path) -> bool:
     return probe.returncode == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("size", ["48k", "64k"])
 def test_replay_on_a_full_tmpfs(bag, tmp_path, size):
     """Whatever fills first (a pose file, the bag, a commit): exit 2 with one line naming the

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dipr_ros.sim import (DepthCamera, Ground, Scene, fragment, hdl64, lidar_drive, lidar_pair,
-                          lidar_pairs, make_room, make_street_scene, os1_64, overlap_ratio,
-                          raycast, relative_yaw_deg, render_depth, rgbd_pair, rgbd_pairs,
-                          sample_view, scan, sensor_pose, view_trajectory, voxel_downsample)
+from dipr_ros.sim import (DepthCamera, Ground, Scene, fragment, hdl64, lidar_drive, lidar_pair, lidar_pairs,
+                          make_room, make_street_scene, os1_64, overlap_ratio, raycast, relative_yaw_deg,
+                          render_depth, rgbd_pair, rgbd_pairs, sample_view, scan, sensor_pose,
+                          view_trajectory, voxel_downsample)
 from dipr_ros.sim.lidar import beam_directions
 from dipr_ros.sim.scene import KIND_GROUND
 
@@ -182,6 +182,7 @@ def test_lidar_pair_ground_truth_small_baseline():
     assert np.linalg.norm(T[:2, 3]) == pytest.approx(2.0, abs=0.05)
 
 
+@pytest.mark.slow
 def test_lidar_pair_ground_truth_large_baseline():
     pair = lidar_pair(2, baseline=10.0, max_yaw_deg=60.0, azimuth_steps=1024)
     T = pair["T_target_source"]
@@ -272,6 +273,7 @@ def test_depth_image_and_fragment():
     np.testing.assert_array_equal(pts, again)
 
 
+@pytest.mark.slow
 def test_rgbd_pair_overlap_and_ground_truth():
     pair = rgbd_pair(4, overlap=(0.3, 0.7))
     T, meta = pair["T_target_source"], pair["meta"]

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from dipr_ros.sim import lidar_pair
-from dipr_ros.tools import demo, eval as dipr_eval
+from dipr_ros.tools import demo
+from dipr_ros.tools import eval as dipr_eval
 from dipr_ros.tools.datasets import read_pairs, read_samples
 
 
@@ -32,6 +33,7 @@ def pairs_json(tmp_path_factory):
     return root / "pairs.json"
 
 
+@pytest.mark.slow
 def test_read_pairs(pairs_json):
     samples = read_pairs(pairs_json)
     assert [s.id for s in samples] == ["pair0", "pair1"]
@@ -39,6 +41,7 @@ def test_read_pairs(pairs_json):
     assert read_pairs(pairs_json.parent)[1].id == "pair1"  # a folder works too
 
 
+@pytest.mark.slow
 def test_read_samples_sim_spec_and_errors():
     s = read_samples("sim:lidar:1:2")
     assert len(s) == 1 and s[0].benchmark == "KITTI" and s[0].dataset == "sim_lidar_s2"
@@ -66,6 +69,7 @@ def test_dipr_eval_json_schema(pairs_json, tmp_path, capsys):
     assert "pair0" in printed and "100.0%" in printed
 
 
+@pytest.mark.slow
 def test_dipr_eval_no_classifier_runs_every_stage(pairs_json, tmp_path):
     out = tmp_path / "r.json"
     assert dipr_eval.main([str(pairs_json), "--no-classifier", "--max-iterations", "2",
@@ -82,6 +86,7 @@ def test_dipr_eval_bad_arguments(pairs_json, capsys):
     assert dipr_eval.main([str(pairs_json), "--set", "nokey"]) == 2
 
 
+@pytest.mark.slow
 def test_demo_reports_errors_and_exit_stages(capsys, tmp_path):
     out = tmp_path / "demo.json"
     assert demo.main(["--scans", "3", "--json", str(out)]) == 0
@@ -92,14 +97,16 @@ def test_demo_reports_errors_and_exit_stages(capsys, tmp_path):
     assert report["summary"]["median_rte_m"] < 0.5
 
 
+@pytest.mark.slow
 def test_core_imports_without_rclpy():
     code = ("import sys, dipr_ros.core, dipr_ros.sim, dipr_ros.tools.eval; "
             "assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+@pytest.mark.learned
 def test_learned_matcher_uses_the_shipped_weights_or_refuses(pairs_json, capsys, monkeypatch, tmp_path):
-    import dipr_ros.core.matchers.learned as learned
+    import dipr_ros.network.matcher as learned
     if learned.default_weights("kitti") is not None:  # the shipped checkpoint registers the sim pairs
         out = tmp_path / "learned.json"
         assert dipr_eval.main([str(pairs_json), "--matcher", "learned", "--json", str(out)]) == 0

@@ -35,7 +35,7 @@ def point_to_node_partition(points: torch.Tensor, nodes: torch.Tensor, points_pe
         keep = rank < k
         knn_indices[owner_sorted[keep], rank[keep]] = order[keep]
     knn_masks = knn_indices < n
-    as_t = lambda a: torch.from_numpy(a).to(dev)  # noqa: E731
+    as_t = lambda a: torch.from_numpy(a).to(dev)
     return as_t(knn_masks.any(axis=1)), as_t(knn_indices), as_t(knn_masks)
 
 
@@ -78,7 +78,7 @@ def coarse_matching(ref_feats: torch.Tensor, src_feats: torch.Tensor, ref_masks:
         return none
     if allowed is not None and not callable(allowed):
         dense = allowed
-        allowed = lambda rows, cols: dense[rows][:, cols]  # noqa: E731
+        allowed = lambda rows, cols: dense[rows][:, cols]
     rf, sf = ref_feats[ref_valid], src_feats[src_valid]
     rows = max(1, DENSE_ENTRIES // len(src_valid))
     blocks = [slice(a, a + rows) for a in range(0, len(ref_valid), rows)]

@@ -10,31 +10,37 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from ..core.config import DiprConfig, _f, from_dict
+from ..core.config import DiprConfig, PyramidConfig, from_dict, load_config, setting
 from ..core.errors import ConfigError
 
+DEEPER_SAMPLING_LEVELS = 1  # the level Deeper Sampling adds below the encoder's first (level 0)
 NETWORK_PRESETS = ("kitti", "3dmatch", "geotransformer-kitti", "geotransformer-3dmatch",
-                   "kitti-small", "geotransformer-kitti-small", "3dmatch-small", "geotransformer-3dmatch-small")
+                   "kitti-small", "geotransformer-kitti-small", "3dmatch-small",
+                   "geotransformer-3dmatch-small")
 
 
 @dataclass
 class BackboneConfig:
     """KPConv encoder / decoder over the voxel pyramid."""
-    deeper_sampling: bool = _f(True, doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
-    num_levels: int = _f(6, lo=2, hi=8, doc="pyramid depth; must equal pyramid.num_levels")
-    voxel_size: float = _f(0.3, lo=0.0, lo_open=True, doc="level-0 voxel (m); must equal pyramid.voxel_size")
-    base_radius: float = _f(4.25, lo=0.0, lo_open=True, doc="KPConv radius in voxels; = pyramid.base_radius")
-    base_sigma: float = _f(2.0, lo=0.0, lo_open=True, doc="KPConv influence extent in voxels")
-    fine_level: int = _f(2, lo=0, hi=7, doc="decoder output level (patch points)")
-    input_dim: int = _f(1, lo=1, doc="input feature width (ones)")
-    init_dim: int = _f(64, lo=1, doc="width of the first KPConv; doubles per stage")
-    output_dim: int = _f(256, lo=1, doc="fine feature width")
-    group_norm: int = _f(32, lo=1, doc="GroupNorm groups")
+    deeper_sampling: bool = setting(True,
+                                    doc="DIPR: encoder starts on level 1 (else level 0, GeoTransformer)")
+    num_levels: int = setting(PyramidConfig.num_levels, lo=2, hi=8,
+                              doc="pyramid depth; must equal pyramid.num_levels")
+    voxel_size: float = setting(PyramidConfig.voxel_size, lo=0.0, lo_open=True,
+                                doc="level-0 voxel (m); must equal pyramid.voxel_size")
+    base_radius: float = setting(PyramidConfig.base_radius, lo=0.0, lo_open=True,
+                                 doc="KPConv radius in voxels; = pyramid.base_radius")
+    base_sigma: float = setting(2.0, lo=0.0, lo_open=True, doc="KPConv influence extent in voxels")
+    fine_level: int = setting(PyramidConfig.fine_level, lo=0, hi=7, doc="decoder output level (patch points)")
+    input_dim: int = setting(1, lo=1, doc="input feature width (ones)")
+    init_dim: int = setting(64, lo=1, doc="width of the first KPConv; doubles per stage")
+    output_dim: int = setting(256, lo=1, doc="fine feature width")
+    group_norm: int = setting(32, lo=1, doc="GroupNorm groups")
 
     @property
     def start_level(self) -> int:
         """Pyramid level of the first encoder stage."""
-        return 1 if self.deeper_sampling else 0
+        return DEEPER_SAMPLING_LEVELS if self.deeper_sampling else 0
 
     @property
     def num_stages(self) -> int:
@@ -58,44 +64,44 @@ class BackboneConfig:
 @dataclass
 class EncoderConfig:
     """Geometric Transformer encoders (global stage and local stages)."""
-    hidden_dim: int = _f(128, lo=1, doc="transformer width (KITTI 128, 3DMatch 256)")
-    output_dim: int = _f(256, lo=1, doc="node descriptor width")
-    num_heads: int = _f(4, lo=1, doc="attention heads")
-    blocks: list = _f(["self", "cross"] * 3, doc="attention block sequence")
-    sigma_d: float = _f(4.8, lo=0.0, lo_open=True, doc="distance scale of the global encoder (m)")
-    local_sigma_d: float = _f(4.8, lo=0.0, lo_open=True,
+    hidden_dim: int = setting(128, lo=1, doc="transformer width (KITTI 128, 3DMatch 256)")
+    output_dim: int = setting(256, lo=1, doc="node descriptor width")
+    num_heads: int = setting(4, lo=1, doc="attention heads")
+    blocks: list = setting(["self", "cross"] * 3, doc="attention block sequence")
+    sigma_d: float = setting(4.8, lo=0.0, lo_open=True, doc="distance scale of the global encoder (m)")
+    local_sigma_d: float = setting(4.8, lo=0.0, lo_open=True,
                               doc="distance scale of the local encoder (m); unused with shared_encoder")
-    sigma_a: float = _f(15.0, lo=0.0, lo_open=True, doc="angle scale (degrees)")
-    angle_k: int = _f(3, lo=1, doc="nearest nodes of the triplet angles")
-    dropout: float = _f(0.0, lo=0.0, hi=1.0, doc="attention / FFN dropout")
-    shared_encoder: bool = _f(False, doc="ablation: local stages reuse the global transformer")
-    local_stages: bool = _f(True, doc="build the local encoder (False: GeoTransformer, global only)")
+    sigma_a: float = setting(15.0, lo=0.0, lo_open=True, doc="angle scale (degrees)")
+    angle_k: int = setting(3, lo=1, doc="nearest nodes of the triplet angles")
+    dropout: float = setting(0.0, lo=0.0, hi=1.0, doc="attention / FFN dropout")
+    shared_encoder: bool = setting(False, doc="ablation: local stages reuse the global transformer")
+    local_stages: bool = setting(True, doc="build the local encoder (False: GeoTransformer, global only)")
 
 
 @dataclass
 class HeadConfig:
     """Point matching head."""
-    sinkhorn_iterations: int = _f(100, lo=1, hi=1000, doc="log-domain Sinkhorn iterations")
+    sinkhorn_iterations: int = setting(100, lo=1, hi=1000, doc="log-domain Sinkhorn iterations")
 
 
 @dataclass
 class LossConfig:
     """Training losses: overlap-aware circle loss (nodes) + point matching NLL (patches)."""
-    positive_overlap: float = _f(0.1, lo=0.0, hi=1.0, doc="patch pairs above this overlap are positive")
-    pos_margin: float = _f(0.1, lo=0.0, doc="positive margin Delta_p")
-    neg_margin: float = _f(1.4, lo=0.0, doc="negative margin Delta_n")
-    pos_optimal: float = _f(0.1, lo=0.0, doc="positive optimum of the circle weights")
-    neg_optimal: float = _f(1.4, lo=0.0, doc="negative optimum of the circle weights")
-    log_scale: float = _f(40.0, lo=0.0, lo_open=True, doc="circle loss scale (KITTI 40, 3DMatch 24)")
-    positive_radius: float = _f(0.6, lo=0.0, lo_open=True, doc="point match / patch overlap radius (m)")
-    num_node_samples: int = _f(128, lo=1, doc="GT node pairs sampled for the point loss")
-    fine_weight: float = _f(1.0, lo=0.0, doc="lambda of L_coarse + lambda L_fine")
+    positive_overlap: float = setting(0.1, lo=0.0, hi=1.0, doc="patch pairs above this overlap are positive")
+    pos_margin: float = setting(0.1, lo=0.0, doc="positive margin Delta_p")
+    neg_margin: float = setting(1.4, lo=0.0, doc="negative margin Delta_n")
+    pos_optimal: float = setting(0.1, lo=0.0, doc="positive optimum of the circle weights")
+    neg_optimal: float = setting(1.4, lo=0.0, doc="negative optimum of the circle weights")
+    log_scale: float = setting(40.0, lo=0.0, lo_open=True, doc="circle loss scale (KITTI 40, 3DMatch 24)")
+    positive_radius: float = setting(0.6, lo=0.0, lo_open=True, doc="point match / patch overlap radius (m)")
+    num_node_samples: int = setting(128, lo=1, doc="GT node pairs sampled for the point loss")
+    fine_weight: float = setting(1.0, lo=0.0, doc="lambda of L_coarse + lambda L_fine")
 
 
 @dataclass
 class NetworkConfig:
     """The whole learned network."""
-    name: str = _f("kitti", doc="preset this configuration came from")
+    name: str = setting("kitti", doc="preset this configuration came from")
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     head: HeadConfig = field(default_factory=HeadConfig)
@@ -155,18 +161,26 @@ def network_preset(name: str) -> NetworkConfig:
         return net.validate()
     outdoor = name.endswith("kitti")
     deeper = not name.startswith("geotransformer")
+    backbone = preset_backbone("kitti" if outdoor else "3dmatch", deeper)
     if outdoor:
-        backbone = BackboneConfig(deeper_sampling=deeper, num_levels=6 if deeper else 5, voxel_size=0.3,
-                                  base_radius=4.25, fine_level=2 if deeper else 1)
         encoder = EncoderConfig(hidden_dim=128, sigma_d=4.8, local_sigma_d=4.8, local_stages=deeper)
         loss = LossConfig(log_scale=40.0, positive_radius=0.6)
     else:
-        backbone = BackboneConfig(deeper_sampling=deeper, num_levels=5 if deeper else 4, voxel_size=0.025,
-                                  base_radius=2.5, fine_level=2 if deeper else 1)
         encoder = EncoderConfig(hidden_dim=256, sigma_d=0.2, local_sigma_d=0.2, local_stages=deeper)
         loss = LossConfig(log_scale=24.0, positive_radius=0.05)
     return NetworkConfig(name=name, backbone=backbone, encoder=encoder, head=HeadConfig(),
                          loss=loss).validate()
+
+
+def preset_backbone(preset: str, deeper_sampling: bool = True) -> BackboneConfig:
+    """The backbone over pipeline preset `preset`'s pyramid; without Deeper Sampling (the
+    GeoTransformer layout) the pyramid lacks the Deeper Sampling level: one level fewer, the
+    patches one level lower."""
+    p = load_config(preset).pyramid
+    dropped = 0 if deeper_sampling else DEEPER_SAMPLING_LEVELS
+    return BackboneConfig(deeper_sampling=deeper_sampling, num_levels=p.num_levels - dropped,
+                          voxel_size=p.voxel_size, base_radius=p.base_radius,
+                          fine_level=p.fine_level - dropped)
 
 
 def check_compatible(net: NetworkConfig, cfg: DiprConfig) -> None:

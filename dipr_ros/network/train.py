@@ -17,39 +17,39 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from ..core.config import DiprConfig, _f, from_dict
+from ..core.config import DiprConfig, from_dict, setting
 from ..core.evaluation import evaluate
 from ..core.geometry import apply_transform, overlap_mask
 from ..core.matchers.base import CloudFeatures
-from ..core.matchers.learned import LearnedMatcher
 from ..core.pipeline import DiprPipeline
 from ..core.pyramid import Pyramid
-from ..core.refined_nodes import refine_nodes
 from ..io.output_files import LineFile, OutputError, cannot_write
+from ..io.pairs import PairSample
 from ..sim.pairs import derive_seed
-from ..tools.datasets import PairSample
 from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from .datasets import Augmentation, augment_pair
 from .losses import stage_loss
+from .matcher import LearnedMatcher
 from .model import DIPRNetwork
 
 
 @dataclass
 class TrainConfig:
     """Optimisation schedule and what each step trains."""
-    epochs: int = _f(40, lo=1, doc="epochs (paper 40)")
-    steps_per_epoch: int = _f(0, lo=0, doc="pairs per epoch (0 = the whole training set)")
-    lr: float = _f(1e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
-    weight_decay: float = _f(1e-6, lo=0.0, doc="Adam weight decay")
-    lr_decay: float = _f(0.95, lo=0.0, hi=1.0, lo_open=True, doc="learning-rate factor per decay period")
-    lr_decay_epochs: int = _f(4, lo=1, doc="epochs per decay period (KITTI 4, 3DMatch 1)")
-    grad_clip: float = _f(10.0, lo=0.0, doc="max global gradient norm (0 = off)")
-    local_stages: int = _f(1, lo=0, hi=4, doc="local stages trained after the global one")
-    seed: int = _f(0, lo=0, doc="seed of order, augmentation and loss sampling")
-    val_pairs: int = _f(0, lo=0, doc="validation pairs used per epoch (0 = all)")
-    augment: bool = _f(True, doc="apply the sensor / pose augmentation")
-    max_points: int = _f(30000, lo=0, doc="random subsample of each training cloud (0 = off)")
-    min_matches: int = _f(10, lo=1, doc="GT-consistent matches below which local nodes are teacher-forced")
+    epochs: int = setting(40, lo=1, doc="epochs (paper 40)")
+    steps_per_epoch: int = setting(0, lo=0, doc="pairs per epoch (0 = the whole training set)")
+    lr: float = setting(1e-4, lo=0.0, lo_open=True, doc="Adam learning rate")
+    weight_decay: float = setting(1e-6, lo=0.0, doc="Adam weight decay")
+    lr_decay: float = setting(0.95, lo=0.0, hi=1.0, lo_open=True, doc="learning-rate factor per decay period")
+    lr_decay_epochs: int = setting(4, lo=1, doc="epochs per decay period (KITTI 4, 3DMatch 1)")
+    grad_clip: float = setting(10.0, lo=0.0, doc="max global gradient norm (0 = off)")
+    local_stages: int = setting(1, lo=0, hi=4, doc="local stages trained after the global one")
+    seed: int = setting(0, lo=0, doc="seed of order, augmentation and loss sampling")
+    val_pairs: int = setting(0, lo=0, doc="validation pairs used per epoch (0 = all)")
+    augment: bool = setting(True, doc="apply the sensor / pose augmentation")
+    max_points: int = setting(30000, lo=0, doc="random subsample of each training cloud (0 = off)")
+    min_matches: int = setting(10, lo=1,
+                               doc="GT-consistent matches below which local nodes are teacher-forced")
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
@@ -82,6 +82,10 @@ def _matched_points(res, T: np.ndarray, ref_fine: np.ndarray, src_fine: np.ndarr
     return ref_fine[ref_in], src_fine[src_in], None, True
 
 
+def _ones(x: np.ndarray) -> np.ndarray:
+    return np.ones(len(x), np.float32)
+
+
 class PairLoss(nn.Module):
     """Loss of one pair over the global stage and `local_stages` local stages (mean over stages).
 
@@ -104,32 +108,28 @@ class PairLoss(nn.Module):
         ref, src = net.cloud_features(ref_pyr), net.cloud_features(src_pyr)
         ref_d, src_d = detached(ref), detached(src)
         with torch.no_grad():
-            ref_nodes, src_nodes = pipe.make_nodes(ref, ref.node_points), pipe.make_nodes(src, src.node_points)
+            ref_nodes = pipe.make_nodes(ref, ref.node_points)
+            src_nodes = pipe.make_nodes(src, src.node_points)
         stages = [stage_loss(net, 0, ref, src, ref_nodes, src_nodes, T, generator=generator)]
         forced = 0
         fine = cfg.pyramid.fine_level
         ref_fine, src_fine = ref_pyr.points[fine], src_pyr.points[fine]
-        n_global = (len(ref.node_points), len(src.node_points))
         for it in range(1, self.train_cfg.local_stages + 1):
             with torch.no_grad():
                 res = pipe.run_stage(it - 1, ref_d, src_d, ref_nodes, src_nodes)
                 rp, sp, sc, tf = _matched_points(res, T_np, ref_fine, src_fine, cfg.lgr.acceptance_radius,
                                                  self.train_cfg.min_matches)
                 forced += int(tf)
-                ones = lambda x: np.ones(len(x), np.float32)  # noqa: E731
-                rrn = refine_nodes(rp, sc if sc is not None else ones(rp), ref_fine, n_global[0], it,
-                                   cfg.refined_nodes, rng)
-                srn = refine_nodes(sp, sc if sc is not None else ones(sp), src_fine, n_global[1], it,
-                                   cfg.refined_nodes, rng)
-                if min(len(rrn.indices), len(srn.indices)) < cfg.refined_nodes.min_nodes:
+                scores = (sc, sc) if sc is not None else (_ones(rp), _ones(sp))
+                nodes = pipe.refined_nodes(it, ref, src, (rp, sp), scores, rng)
+                if nodes is None:
                     break
-                ri, si = torch.from_numpy(rrn.indices).to(dev), torch.from_numpy(srn.indices).to(dev)
-                ref_nodes = pipe.make_nodes(ref, ref.fine_points[ri], ri)
-                src_nodes = pipe.make_nodes(src, src.fine_points[si], si)
+                ref_nodes, src_nodes, _ = nodes
             stages.append(stage_loss(net, it, ref, src, ref_nodes, src_nodes, T, generator=generator))
         loss = sum(s["loss"] for s in stages) / len(stages)
         return {"loss": loss, "coarse": [float(s["coarse"].detach()) for s in stages],
-                "fine": [float(s["fine"].detach()) for s in stages], "stages": len(stages), "teacher_forced": forced}
+                "fine": [float(s["fine"].detach()) for s in stages], "stages": len(stages),
+                "teacher_forced": forced}
 
 
 class _TrainingMatcher(LearnedMatcher):
@@ -160,7 +160,7 @@ def validate(network: DIPRNetwork, cfg: DiprConfig, samples: Sequence[PairSample
                      "exit": res.exit_stage, "time_s": dt})
     network.train(was_training)
     ok = [r for r in rows if r["success"]]
-    med = lambda k: float(np.median([r[k] for r in ok])) if ok else None  # noqa: E731
+    med = lambda k: float(np.median([r[k] for r in ok])) if ok else None
     return {"pairs": len(rows), "rr": len(ok) / max(len(rows), 1), "median_rre_deg": med("rre_deg"),
             "median_rte_m": med("rte_m"), "median_time_s": float(np.median([r["time_s"] for r in rows]))
             if rows else None, "rows": rows}
@@ -278,7 +278,7 @@ class Trainer:
         return order[self.rank::self.world]
 
     def train_epoch(self) -> dict:
-        from ..tools.reporting import Progress
+        from ..io.reporting import Progress
         tc = self.train_cfg
         self.network.train()
         order = self._order(self.epoch)
@@ -330,7 +330,8 @@ class Trainer:
             val = None
             if self.rank == 0 and len(self.val_set):
                 n = tc.val_pairs or len(self.val_set)
-                val = validate(self.network, self.cfg, [self.val_set[i] for i in range(min(n, len(self.val_set)))])
+                val = validate(self.network, self.cfg,
+                               [self.val_set[i] for i in range(min(n, len(self.val_set)))])
             entry = {"epoch": self.epoch, "lr": lr, **stats}
             if val is not None:
                 entry.update({f"val_{k}": v for k, v in val.items() if k != "rows"})
@@ -409,7 +410,7 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _epoch_line(e: dict) -> str:
-    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    fmt = lambda v, f: "-" if v is None else format(v, f)
     line = (f"epoch {e['epoch']:3d}  lr {e['lr']:.2e}  loss {fmt(e['loss'], '.4f')} "
             f"(coarse {fmt(e['coarse_global'], '.3f')}, fine {fmt(e['fine_global'], '.3f')})  "
             f"steps {e['steps']}  forced {e['teacher_forced']}  {e['time_s']:.0f} s")
@@ -432,7 +433,7 @@ def model_card(path: str | Path, title: str = "") -> str:
     """Markdown description of a checkpoint: network, data, commands, per-epoch log."""
     data = read_checkpoint(path)
     meta, cfg = data.get("metadata", {}), data["config"]
-    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    fmt = lambda v, f: "-" if v is None else format(v, f)
     b, e = cfg["backbone"], cfg["encoder"]
     params = sum(v.numel() for v in data["state_dict"].values())
     lines = [f"# {title or Path(path).name}", "",
@@ -451,9 +452,11 @@ def model_card(path: str | Path, title: str = "") -> str:
               "val RR | val RRE deg | val RTE m |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for h in meta.get("history", []):
         rr = h.get("val_rr")
-        lines.append(f"| {h['epoch']} | {h['lr']:.2e} | {fmt(h['loss'], '.4f')} | {fmt(h['coarse_global'], '.3f')} | "
-                     f"{fmt(h['fine_global'], '.3f')} | {h['steps']} | {h['teacher_forced']} | {h['time_s']:.0f} | "
-                     f"{fmt(None if rr is None else 100 * rr, '.1f')} % | {fmt(h.get('val_median_rre_deg'), '.2f')} | "
+        lines.append(f"| {h['epoch']} | {h['lr']:.2e} | {fmt(h['loss'], '.4f')} | "
+                     f"{fmt(h['coarse_global'], '.3f')} | {fmt(h['fine_global'], '.3f')} | {h['steps']} | "
+                     f"{h['teacher_forced']} | {h['time_s']:.0f} | "
+                     f"{fmt(None if rr is None else 100 * rr, '.1f')} % | "
+                     f"{fmt(h.get('val_median_rre_deg'), '.2f')} | "
                      f"{fmt(h.get('val_median_rte_m'), '.3f')} |")
     return "\n".join(lines) + "\n"
 

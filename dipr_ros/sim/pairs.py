@@ -15,7 +15,8 @@ from scipy.spatial import cKDTree
 
 from .lidar import LidarModel, get_model, scan, sensor_pose
 from .rgbd import DepthCamera, fragment, free_camera_spot, make_room, sample_view, view_trajectory
-from .scene import Scene, make_street_scene
+from .scene import Scene
+from .street import make_street_scene
 
 Range = Union[float, Tuple[float, float]]
 
@@ -256,7 +257,7 @@ def rgbd_pair(seed: int, overlap: Range = (0.3, 0.7), room: Optional[Scene] = No
 
     best = None
     attempts = 0
-    for attempts in range(1, max_attempts + 1):
+    for attempts in range(1, max_attempts + 1):  # noqa: B007 - the count is used after the loop
         cand = _candidate_view(room, rng_view, eye_a, tgt_a)
         if cand is None:
             continue

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..app.signals import StopSignals
 from ..core.errors import DiprError
 from ..io.bag_reader import BagReader
 from .rclpy_types import message_class
@@ -157,7 +157,7 @@ class Player:
                 self._clock_pub = clock_pub
                 self._node = node
                 start_ns = reader.start_ns or 0
-                handlers = self._install_signal_handlers()
+                signals = StopSignals(on_first=self._request_stop).install()
                 t_start = time.monotonic()
                 try:
                     self._wait(pubs, start_ns)
@@ -171,9 +171,7 @@ class Player:
                 except KeyboardInterrupt:
                     self._stop = True
                 finally:
-                    for sig, old in handlers.items():
-                        if old is not None:  # None: a handler installed outside Python
-                            signal.signal(sig, old)
+                    signals.restore()
                 self.stats.interrupted = self._stop
                 self.stats.wall_s = time.monotonic() - t_start
                 self._drain(list(pubs.values()) + ([clock_pub] if clock_pub else []))
@@ -185,21 +183,13 @@ class Player:
                     node.destroy_node()
                 try:
                     rclpy.shutdown(context=context)
-                except Exception:  # noqa: BLE001 - already shut down
+                except Exception:  # already shut down
                     pass
         return self.stats
 
-    def _install_signal_handlers(self) -> dict:
-        """SIGINT / SIGTERM stop the play between two messages (a second one at once)."""
-        import threading
-        if threading.current_thread() is not threading.main_thread():
-            return {}
-
-        def handler(signum, frame):
-            if self._stop:
-                raise KeyboardInterrupt
-            self._stop = True
-        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    def _request_stop(self) -> None:
+        """SIGINT / SIGTERM: stop the play between two messages (a second one stops at once)."""
+        self._stop = True
 
     def _publish_clock(self, ns: int, count: bool = True) -> None:
         self._last_clock = ns
@@ -264,7 +254,7 @@ class Player:
             if o.check:
                 try:
                     deserialize_message(raw, classes[m.topic])
-                except Exception as exc:  # noqa: BLE001 - whatever the C deserializer says
+                except Exception as exc:  # whatever the C deserializer says
                     self.stats.skipped[m.topic] = self.stats.skipped.get(m.topic, 0) + 1
                     self.stats.problems.append(f"{m.topic}: message at t={m.timestamp} ns is "
                                                f"corrupt, not published ({exc})")
@@ -294,7 +284,7 @@ class Player:
         for p in pubs:
             try:
                 p.wait_for_all_acked(Duration(seconds=2))
-            except Exception:  # noqa: BLE001 - best effort
+            except Exception:  # best effort
                 pass
 
 

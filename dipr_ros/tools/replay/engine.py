@@ -1,28 +1,27 @@
 """The replay engine: each cloud of a bag through register_node's ROS-free frontend
-(dipr_ros.ros.frontend) with the node's parameters, its results written as the node publishes
+(dipr_ros.app.frontend) with the node's parameters, its results written as the node publishes
 them, and everything finalised whatever stops the replay."""
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ...app.jobs import Job
+from ...app.signals import StopSignals
 from ...core.diagnostics import LEVEL_NAMES, diagnose
 from ...core.errors import DiprError
 from ...core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from ...core.pipeline import DiprPipeline, Result
-from ...ros.jobs import Job
 from ...io.bag_messages import pose_of
 from ...io.bag_reader import BagReader
 from ...io.output_files import OutputError
+from ...io.reporting import Progress
 from ...io.ros_types import CLOUD_TYPE, POSE_TYPES, BagError, stamp_to_ns
 from ...io.sync import PairMatcher
-from ..reporting import Progress
 from .metrics import gt_metrics
 from .options import ReplayOptions, check_options
 from .outputs import ReplayOutputs
@@ -33,7 +32,6 @@ from .summary import build_summary
 def _job(msg, bag_t: int):
     """The node's Job of a (rosbags) PointCloud2 message: stamp from the header (the bag time
     when the header stamp is zero)."""
-    from ...ros.jobs import Job
     ns = stamp_to_ns(msg.header.stamp) or int(bag_t)
     return Job("scan", msg, ns / 1e9, f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}",
                str(msg.header.frame_id))
@@ -45,10 +43,6 @@ def _as_published(T: np.ndarray) -> np.ndarray:
     out = np.array(T, dtype=np.float64)
     out[:3, :3] = quaternion_to_rotation(rotation_to_quaternion(out[:3, :3]))
     return out
-
-
-def _main_thread() -> bool:
-    return threading.current_thread() is threading.main_thread()
 
 
 class Replay:
@@ -98,7 +92,8 @@ class Replay:
                 total = min(total, o.max_scans) if total else o.max_scans
             self.progress = Progress(total, enabled=o.progress)
             t0 = time.perf_counter()
-            handlers = self._install_signal_handlers()
+            self._stop = False
+            signals = StopSignals(on_first=self._request_stop).install()
             error = None
             try:
                 self._loop(reader)
@@ -107,7 +102,7 @@ class Replay:
                 self.status = "interrupted"
             except OutputError as exc:
                 self._fail(exc)
-            except Exception as exc:  # noqa: BLE001 - finalise what was written, then re-raise
+            except Exception as exc:  # finalise what was written, then re-raise
                 self.status, error = "error", exc
                 self.problems.append(f"replay stopped by an error: {type(exc).__name__}: {exc}")
             finally:
@@ -115,16 +110,13 @@ class Replay:
                 if self.status == "interrupted":
                     self.problems.append("interrupted (Ctrl-C / SIGTERM): the outputs hold what "
                                          "was processed until then")
-                for sig in handlers:  # finalising is not interrupted
-                    signal.signal(sig, signal.SIG_IGN)
+                signals.ignore()  # finalising is not interrupted
                 try:
                     self.progress.close()
                     self.problems[:0] = list(reader.problems)
                     summary = self._finalise()
                 finally:
-                    for sig, old in handlers.items():
-                        if old is not None:  # None: a handler installed outside Python
-                            signal.signal(sig, old)
+                    signals.restore()
             if error is not None:
                 raise error
             if self.failure is not None:
@@ -145,23 +137,15 @@ class Replay:
         return (f"{self.failure}; stopped after {self.counts['clouds']} cloud(s), the outputs "
                 f"in {self.o.out} keep what was written before and {said}")
 
-    def _install_signal_handlers(self) -> dict:
+    def _request_stop(self) -> None:
         """SIGINT / SIGTERM: stop after the current scan (a second one stops at once). A flag
         rather than KeyboardInterrupt inside the registration: the outputs stay consistent."""
-        self._stop = False
-        if not _main_thread():
-            return {}
-
-        def handler(signum, frame):
-            if self._stop:
-                raise KeyboardInterrupt
-            self._stop = True
-            print("\ndipr_replay: stopping after the current scan (again to stop now)",
-                  file=sys.stderr, flush=True)
-        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self._stop = True
+        print("\ndipr_replay: stopping after the current scan (again to stop now)",
+              file=sys.stderr, flush=True)
 
     def _loop(self, reader: BagReader) -> None:
-        from ...ros.frontend import ConsecutiveFrontend, PairFrontend
+        from ...app.frontend import ConsecutiveFrontend, PairFrontend
         o = self.o
         topics = [o.topic] + ([o.target_topic] if o.target_topic else []) + \
             ([o.gt_topic] if o.gt_topic else [])
