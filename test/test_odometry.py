@@ -155,3 +155,31 @@ def test_a_step_beyond_the_motion_limits_is_rejected(drive10, pipe):
     assert all(u.registered and not u.rejected for u in ok)
     _, untimed = _run(pipe, scans, [None] * 3, max_speed=5.0)  # no stamps: no rates, no limits
     assert all(u.registered for u in untimed)
+
+
+def _sweep_times(points, period=0.1):
+    """(N,) seconds after the stamp of each point of a spinning sensor's sweep (by azimuth)."""
+    return (np.arctan2(points[:, 1], points[:, 0]) + np.pi) / (2.0 * np.pi) * period
+
+
+@pytest.mark.slow
+def test_scans_prepared_ahead_are_deskewed_with_the_latest_motion(pipe):
+    """Preparing scan k+1 while scan k is registered (the node's and replay's prefetch) deskews it
+    with a velocity that step k then changes: step redoes it, so the poses equal the sequential run's."""
+    drive = lidar_drive(seed=5, num_scans=5, speed_mps=5.0, rate_hz=10.0, azimuth_steps=900)
+    scans, stamps = drive["scans"], drive["stamps"]
+    times = [_sweep_times(s) for s in scans]
+    sequential = ScanOdometry(pipe)
+    poses = [sequential.step(s, stamp=t, times=dt).pose for s, t, dt in zip(scans, stamps, times)]
+    ahead = ScanOdometry(pipe)
+    nxt = ahead.prepare(scans[0], times[0])
+    redone = 0
+    for k in range(len(scans)):
+        current = nxt
+        if k + 1 < len(scans):  # prepared before step k updates the motion
+            nxt = ahead.prepare(scans[k + 1], times[k + 1])
+        before = ahead._deskew_velocity(times[k])
+        redone += current.raw["velocity"] is None and before is not None or (
+            before is not None and not np.array_equal(before, current.raw["velocity"]))
+        np.testing.assert_array_equal(ahead.step(current, stamp=stamps[k]).pose, poses[k])
+    assert redone >= 2  # the prefetched scans were deskewed with a stale velocity (or none)

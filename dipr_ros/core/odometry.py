@@ -83,10 +83,30 @@ class ScanOdometry:
         `times` (N,): seconds of each point after the scan's stamp; with odometry.deskew the points
         are moved to the stamp by the current constant velocity.
         """
+        velocity = self._deskew_velocity(times)
+        prepared = self.pipeline.prepare(points if velocity is None else deskew(points, times, velocity),
+                                         "scan")
+        if times is not None:
+            prepared.raw = {"points": points, "times": times, "velocity": velocity}
+        return prepared
+
+    def _deskew_velocity(self, times) -> np.ndarray | None:
+        """The twist per second (6,) that deskews a scan now, or None (no times, off, no motion)."""
         velocity = self.motion.velocity() if times is not None and self.config.deskew else None
-        if velocity is not None:
-            points = deskew(points, times, velocity[0])
-        return self.pipeline.prepare(points, "scan")
+        return None if velocity is None else velocity[0]
+
+    def _current(self, scan: PreparedCloud) -> PreparedCloud:
+        """`scan`, prepared again if the pipeline or the deskewing motion changed since it was."""
+        raw = scan.raw
+        if raw is not None:
+            velocity = self._deskew_velocity(raw["times"])
+            same = (velocity is None) == (raw["velocity"] is None) and (
+                velocity is None or np.array_equal(velocity, raw["velocity"]))
+            if not same or scan.key != self.pipeline.key:
+                return self.prepare(raw["points"], raw["times"])
+        elif scan.key != self.pipeline.key:
+            return self.prepare(scan.points)
+        return scan
 
     def _is_new_keyframe(self, rel: np.ndarray) -> bool:
         c = self.config
@@ -136,10 +156,8 @@ class ScanOdometry:
         index = self.count
         timed = stamp is not None
         stamp = float(index if stamp is None else stamp)
-        if not isinstance(scan, PreparedCloud):
-            scan = self.prepare(scan, times)
-        elif scan.key != self.pipeline.key:  # prepared before a pipeline change
-            scan = self.prepare(scan.points)
+        # a scan prepared ahead (e.g. in a thread) before a pipeline change or the last step's motion
+        scan = self.prepare(scan, times) if not isinstance(scan, PreparedCloud) else self._current(scan)
         if self._keyframe is None:  # the first scan defines the odometry frame
             self._set_keyframe(scan)
             self.count += 1

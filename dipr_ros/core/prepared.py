@@ -44,6 +44,9 @@ class PreparedCloud:
     key: tuple  # settings_key of the pipeline that prepared it
     warnings: list = field(default_factory=list)  # what the caller should know (e.g. float32 input)
     _icp: dict = field(default_factory=dict, repr=False)  # cached: ICP voxels / targets, normals
+    # what a motion-dependent step (deskewing) started from, to redo it with newer motion: e.g.
+    # {'points': (N, 3), 'times': (N,), 'velocity': (6,) or None}
+    raw: dict | None = field(default=None, repr=False)
 
     def fine_normals(self, cfg: DiprConfig) -> np.ndarray:
         """(N_f, 3) normals of the fine points (the matcher's, else estimated once and cached)."""
