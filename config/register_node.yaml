@@ -3,8 +3,9 @@
 #       -r points:=/velodyne_points
 # `/**:` matches the node under any name and namespace. Floating-point parameters must be written
 # with a decimal point (1.0, not 1): ROS rejects an integer for a double parameter.
-# Read-only parameters (mode, preset, matcher, device, overrides, queue_size, threads, prefetch, pair_policy,
-# sync_buffer) need a restart; the others can be changed with `ros2 param set` and are validated.
+# Read-only parameters (mode, preset, matcher, device, overrides, queue_size, threads, prefetch,
+# warm_up, pair_policy, sync_buffer) need a restart; the others can be changed with
+# `ros2 param set` and are validated.
 # QoS of every subscription and publisher but /tf: qos_overrides.<topic>.<subscription|publisher>.
 # <reliability|history|depth>, e.g. `qos_overrides./points.subscription.reliability: reliable`.
 /**:
@@ -20,6 +21,7 @@
     queue_size: 1                # bounded worker queue, oldest dropped (counted) when full
     threads: 1                   # CPU threads of torch and KD-tree queries (0 = all cores)
     prefetch: true               # prepare the next cloud on a second thread while one is registered
+    warm_up: true                # run every stage once on a synthetic drive at start
     # pair mode
     sync_slop: 0.05              # s, pair_policy stamp
     pair_policy: stamp           # stamp | latest_target

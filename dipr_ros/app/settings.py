@@ -70,6 +70,8 @@ PARAMS: tuple[Param, ...] = (
     Param("prefetch", True, "decode and prepare the next cloud on a second thread while one is "
           "registered (uses a second core when clouds arrive faster than they are processed)",
           read_only=True),
+    Param("warm_up", True, "at start, run a small synthetic drive through every stage once (about "
+          "0.5-1 s) so that the first scans are not slowed by first-call costs", read_only=True),
     Param("sync_slop", SYNC_SLOP_S, "pair mode, pair_policy stamp: largest source/target stamp "
           "difference (s)", lo=0.0, hi=10.0),
     Param("pair_policy", PAIR_POLICIES[0], "pair mode: 'stamp' (pair by header stamp within "

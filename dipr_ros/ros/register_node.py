@@ -53,6 +53,7 @@ class RegisterNode(Node):
         from ..app.worker import PipelinedWorker
         from ..core.errors import ConfigError
         from ..core.pipeline import DiprPipeline
+        from ..core.warm_up import warm_up
         from ..io.stamps import StreamChecker
         from ..io.sync import PairMatcher
         from . import messages
@@ -76,6 +77,7 @@ class RegisterNode(Node):
             self._frontend = frontend.PairFrontend(pipeline, **diag_kw)
             self._topics = ("source_points", "target_points")
         self._preset_name = pipeline.cfg.name
+        warmed = f", warmed up in {warm_up(pipeline):.2f} s" if v["warm_up"] else ""
         self._status_name = f"dipr_ros: {self.get_fully_qualified_name().lstrip('/')}"
 
         # state shared between callbacks (executor thread) and the worker
@@ -128,7 +130,7 @@ class RegisterNode(Node):
         self._worker.start()
         self.get_logger().info(
             f"ready: mode {self.mode}, preset {self._preset_name}, matcher {v['matcher']}, "
-            f"device {pipeline.device}, queue_size {v['queue_size']}; subscribed to "
+            f"device {pipeline.device}, queue_size {v['queue_size']}{warmed}; subscribed to "
             f"{', '.join(self.resolve_topic_name(t) for t in self._topics)}")
 
     # -- parameters ----------------------------------------------------------------------------
