@@ -45,10 +45,12 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_compare import (NO_GROUND_Z, VOXEL, JobRunner, add_run_args, anchor_params, fmt,
-                           gap_plan, library_versions, odometry_metrics, odometry_stepper,
-                           percentile, replace_section, score_rows, set_threads, summarize,
-                           timed_call, worker_main)
+from harness import JobRunner, add_run_args, worker_main
+from markdown import fmt, replace_section
+from methods import (NO_GROUND_Z, VOXEL, anchor_params, library_versions, odometry_stepper, set_threads,
+                     timed_call)
+from odometry import gap_plan, odometry_metrics
+from scoring import percentile, score_rows, summarize
 from dipr_ros.core.errors import DiprError
 from dipr_ros.core.evaluation import evaluate
 from dipr_ros.core.geometry import (inverse_transform, relative_rotation_error,

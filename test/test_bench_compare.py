@@ -1,37 +1,26 @@
-"""benchmarks/bench_compare.py: a smoke run without the anchors, and its small helpers."""
+"""benchmarks/bench_compare.py: a smoke run without the anchors."""
 
 from __future__ import annotations
 
 import datetime
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
+import bench_compare
+
 pytestmark = pytest.mark.slow  # runs the benchmark script
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 @pytest.fixture(scope="module")
-def bench():
-    """The benchmark script as a module (it is not part of the package)."""
-    spec = importlib.util.spec_from_file_location("bench_compare", REPO / "benchmarks" / "bench_compare.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-@pytest.fixture(scope="module")
-def smoke(bench, tmp_path_factory):
+def smoke(tmp_path_factory):
     """One tiny run: 2 simulated LiDAR pairs, a 12-scan drive with one 3-scan gap, the classifier
     ablation, no anchors, no real data, a missing checkpoint."""
     out = tmp_path_factory.mktemp("bench")
-    rc = bench.main(["--quick", "--no-anchors", "--sim-lidar", "2", "--sim-rgbd", "0",
-                     "--odometry-scans", "12", "--gaps", "3", "--data", str(out / "no_data"),
-                     "--weights", str(out / "missing.pt"), "--ablations", "classifier",
-                     "--out", str(out)])
+    rc = bench_compare.main(["--quick", "--no-anchors", "--sim-lidar", "2", "--sim-rgbd", "0",
+                             "--odometry-scans", "12", "--gaps", "3", "--data", str(out / "no_data"),
+                             "--weights", str(out / "missing.pt"), "--ablations", "classifier",
+                             "--out", str(out)])
     assert rc == 0
     report = json.loads((out / f"{datetime.date.today()}.json").read_text())
     return out, report
@@ -88,44 +77,3 @@ def test_smoke_ablations_and_markdown(smoke):
     assert "| DIPR (fpfh) | 100 % |" in md
     assert "## Skipped / notes" in md and "## Odometry" in md and "## Ablations" in md
     assert "3 dropped from #6" in md
-
-
-# ---------------------------------------------------------------------------------------------
-# helpers
-
-def test_gap_plan(bench):
-    assert bench.gap_plan(12, [3]) == [[6, 7, 8]]
-    assert bench.gap_plan(320, [3, 4, 5]) == [[80, 81, 82], [160, 161, 162, 163],
-                                              [240, 241, 242, 243, 244]]
-    assert bench.gap_plan(4, [10]) == [[2]]  # never the first or the last scan
-
-
-def test_drift_lengths(bench):
-    lengths, note = bench.drift_lengths(319.0)
-    assert lengths == [100.0, 200.0, 300.0] and "KITTI" in note
-    lengths, note = bench.drift_lengths(11.0)
-    assert lengths == [2.8, 5.5] and "short" in note
-
-
-def test_summarize_and_overlap_split(bench):
-    rows = [{"success": True, "rre_deg": 1.0, "rte_m": 0.1, "rmse_m": None, "time_s": 0.2,
-             "overlap": 0.2, "info": {}},
-            {"success": False, "rre_deg": 30.0, "rte_m": 5.0, "rmse_m": None, "time_s": 0.4,
-             "overlap": 0.5, "info": {}, "error": "x"}]
-    s = bench.summarize(rows)
-    assert s["n"] == 2 and s["rr"] == 0.5 and s["errors"] == 1
-    assert s["rre_median_deg"] == pytest.approx(15.5) and s["time_p90_s"] == pytest.approx(0.38)
-    assert s["rr_overlap_below_30"] == 1.0 and s["rr_overlap_30_up"] == 0.0
-
-
-def test_ablation_variants_groups(bench):
-    v = bench.ablation_variants({})
-    assert {"default", "iter0", "iter4_cls_off", "iter4_cls_on", "classifier_off",
-            "nodes_dbscan", "nodes_random", "nodes_average"} <= set(v)
-    assert v["nodes_random"]["overrides"] == {"refined_nodes.method": "random",
-                                              "classifier.enabled": False}
-    only = bench.ablation_variants({}, ["refined_nodes"])
-    assert set(only) == {"default", "nodes_dbscan", "nodes_random", "nodes_average"}
-    assert bench.ablation_groups("none") == [] and bench.ablation_groups("all") == list(bench.ABLATION_GROUPS)
-    with pytest.raises(SystemExit):
-        bench.ablation_groups("iterations,bogus")

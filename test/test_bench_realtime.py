@@ -6,7 +6,6 @@ timing; the real-data parts are checked only where ../shared/data is present."""
 from __future__ import annotations
 
 import datetime
-import importlib.util
 import json
 import subprocess
 import sys
@@ -99,15 +98,3 @@ def test_real_parts(smoke):
     pair = report["pair_mode"]["pair_t1"]["quiet"]
     assert pair["summary"]["n"] == 1 and pair["summary"]["rr"] == 1.0
 
-
-def test_replace_section_is_idempotent():
-    spec = importlib.util.spec_from_file_location("bench_compare", REPO / "benchmarks" / "bench_compare.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    section = "## Real-time front-end\n\n### Per-frame time\n\nnew\n"
-    once = bench.replace_section(PREVIOUS, "## Real-time front-end", section)
-    twice = bench.replace_section(once + "\n## Later\n\nafter\n", "## Real-time front-end",
-                                  section.replace("new", "newer"))
-    assert once == PREVIOUS + "\n" + section
-    assert "newer" in twice and "\nnew\n" not in twice and twice.endswith("## Later\n\nafter\n")
-    assert bench.markdown_section(twice, "## Real-time front-end").count("###") == 1
