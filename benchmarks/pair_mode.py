@@ -77,7 +77,7 @@ def run_pair_mode(runner, data: Path, variants: list[str], repeat: int, python: 
 
 
 def summarize_pair(res: dict, sample) -> dict:
-    """Pair-mode rows scored (bench_compare's rules) and summarized."""
+    """Pair-mode rows scored (the rules of scoring.score_rows) and summarized."""
     if "error" in res:
         return {"error": res["error"], "hog": res.get("hog")}
     rows = score_rows([sample] * len(res["rows"]), res["rows"])

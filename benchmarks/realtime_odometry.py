@@ -155,7 +155,7 @@ def on_so3(poses) -> np.ndarray:
 
 
 def accuracy(res: dict, seq: dict) -> dict:
-    """Drift, ATE, RPE, the gap steps (bench_compare's odometry metrics) and the steps registered,
+    """Drift, ATE, RPE, the gap steps (odometry.odometry_metrics) and the steps registered,
     over the frames that are not jumps; the jumps' own outcomes."""
     est = on_so3(res["poses"])
     jump_slots = {j["slot"] for j in seq["jumps"]}
