@@ -5,9 +5,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from markdown import fmt, markdown_section, pct
 from methods import NO_GROUND_Z
 from pair_sets import SIM_LIDAR, SIM_RGBD
+from results_md import fmt, markdown_section, pct
 from scoring import RGBD_RULE
 
 METHOD_LABELS = {

@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections import Counter
 from pathlib import Path
 
-from markdown import fmt, md_table, replace_section
 from methods import VOXEL
 from realtime_variants import ANCHOR_THREADS, NODE_VARIANTS, PAIR_VARIANTS
+from results_md import fmt, md_table, replace_section
 from scoring import ratio
 
 SECTION = "## Real-time front-end"

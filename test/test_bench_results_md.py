@@ -1,8 +1,8 @@
-"""benchmarks/markdown.py: replacing one section of RESULTS.md and keeping the rest."""
+"""benchmarks/results_md.py: replacing one section of RESULTS.md and keeping the rest."""
 
 from __future__ import annotations
 
-from markdown import markdown_section, replace_section
+from results_md import markdown_section, replace_section
 
 PREVIOUS = "# Registration benchmark\n\n## Pair registration\n\nkept as it was\n"
 
