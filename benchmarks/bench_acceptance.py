@@ -32,6 +32,8 @@ from dipr_ros.io.pairs import PairSample, read_pairs
 from dipr_ros.io.reporting import write_json
 from dipr_ros.sim.samples import simulated_pairs
 
+from results_md import replace_section
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 FEATURES = ("sc_fraction", "inlier_ratio", "overlap")
@@ -289,13 +291,7 @@ def _update_results(path: Path, body: str, date: str) -> None:
     head = "## Acceptance of results (bench_acceptance.py)"
     text = path.read_text() if path.is_file() else ""
     section = f"{head}\n\nGenerated {date}; rows in results/acceptance_{date}.json.\n\n{body}\n"
-    if head in text:
-        start = text.index(head)
-        nxt = text.find("\n## ", start + len(head))
-        text = text[:start] + section + (text[nxt + 1:] if nxt >= 0 else "")
-    else:
-        text = text.rstrip() + "\n\n" + section
-    path.write_text(text)
+    path.write_text(replace_section(text, head, section))
 
 
 if __name__ == "__main__":
