@@ -81,6 +81,35 @@ def parse_ablation_weights(items: list[str], notes: list[str]) -> dict:
 
 
 # =============================================================================================
+# parent side
+
+def run_ablations(runner: JobRunner, variants: dict, datasets: list[dict], sets: dict,
+                  notes: list[str]) -> dict:
+    """{dataset: {variant: summary}} plus the time ratio to the 'default' variant."""
+    job = {"task": "ablation", "method": "dipr_ablation", "variants": variants,
+           "datasets": [{k: d[k] for k in ("name", "npz", "preset", "voxel")} for d in datasets]}
+    res = runner(job, f"ablations ({len(variants)} variants, {sum(d['n'] for d in datasets)} pairs)")
+    if "error" in res:
+        notes.append(f"ablations failed: {res['error']}")
+        return {}
+    out = {}
+    for ds, r in res["datasets"].items():
+        for name, err in r["errors"].items():
+            notes.append(f"ablation {name} on {ds} failed to set up: {err}")
+        table = {name: summarize(score_rows(sets[ds], rows)) for name, rows in r["rows"].items()}
+        for name, v in variants.items():
+            if name not in table and name not in r["errors"]:
+                notes.append(f"ablation {name} not run on {ds}: its checkpoint is for voxel "
+                             f"{v.get('voxel')} m")
+        base = table.get("default", {}).get("time_median_s")
+        for s in table.values():
+            t = s.get("time_median_s")
+            s["time_ratio_vs_default"] = (t / base) if t and base else None
+        out[ds] = {"variants": table, "same_config_as": r["aliases"]}
+    return out
+
+
+# =============================================================================================
 # worker side
 
 def worker_ablation(job: dict) -> dict:
@@ -115,32 +144,3 @@ def worker_ablation(job: dict) -> dict:
         out[ds["name"]] = {"rows": rows, "errors": errors,
                            "aliases": [names for _, names in groups.values() if len(names) > 1]}
     return {"datasets": out}
-
-
-# =============================================================================================
-# parent side
-
-def run_ablations(runner: JobRunner, variants: dict, datasets: list[dict], sets: dict,
-                  notes: list[str]) -> dict:
-    """{dataset: {variant: summary}} plus the time ratio to the 'default' variant."""
-    job = {"task": "ablation", "method": "dipr_ablation", "variants": variants,
-           "datasets": [{k: d[k] for k in ("name", "npz", "preset", "voxel")} for d in datasets]}
-    res = runner(job, f"ablations ({len(variants)} variants, {sum(d['n'] for d in datasets)} pairs)")
-    if "error" in res:
-        notes.append(f"ablations failed: {res['error']}")
-        return {}
-    out = {}
-    for ds, r in res["datasets"].items():
-        for name, err in r["errors"].items():
-            notes.append(f"ablation {name} on {ds} failed to set up: {err}")
-        table = {name: summarize(score_rows(sets[ds], rows)) for name, rows in r["rows"].items()}
-        for name, v in variants.items():
-            if name not in table and name not in r["errors"]:
-                notes.append(f"ablation {name} not run on {ds}: its checkpoint is for voxel "
-                             f"{v.get('voxel')} m")
-        base = table.get("default", {}).get("time_median_s")
-        for s in table.values():
-            t = s.get("time_median_s")
-            s["time_ratio_vs_default"] = (t / base) if t and base else None
-        out[ds] = {"variants": table, "same_config_as": r["aliases"]}
-    return out

@@ -14,6 +14,45 @@ from methods import dipr_odometry, set_threads
 from realtime_variants import GATE_TOLERANCE
 from sequences import decode_stamped, load_messages
 
+# =============================================================================================
+# parent side
+
+def run_gate_checks(runner, sequences: list[dict], methods: dict, python: str) -> dict:
+    """{sequence: {DIPR variant: gate check}} on the sequences marked for it; one run per group
+    of gate_groups, reported under each of its variants (with `same_as`)."""
+    out: dict = {}
+    for seq in (s for s in sequences if s["gate"]):
+        for names in gate_groups(methods):
+            m = methods[names[0]]
+            job = dict(m["job"], task="gate", npz=seq["npz"])
+            res = run_job(runner, job, f"{seq['name']}: gate check of {m['label']}", python,
+                          m["threads"], False, m["env"])
+            for name in names:
+                out.setdefault(seq["name"], {})[name] = dict(res, same_as=names[0])
+    return out
+
+
+def gate_groups(methods: dict) -> list[list[str]]:
+    """The DIPR variants grouped by what the gate check depends on (preset, overrides,
+    ScanOdometry arguments): variants that differ only in threads or environment share one."""
+    groups: dict = {}
+    for name, m in methods.items():
+        if m["role"] == "dipr":
+            key = json.dumps([m["job"][k] for k in ("preset", "overrides", "odometry")], sort_keys=True)
+            groups.setdefault(key, []).append(name)
+    return list(groups.values())
+
+
+# =============================================================================================
+# worker side
+
+def worker_gate(job: dict) -> dict:
+    """The gate check of one DIPR variant on one sequence (the preset's full pipeline as reference)."""
+    from dipr_ros.core.pipeline import DiprPipeline
+    set_threads(job)
+    scans = [decode_stamped(m) for m in load_messages(job["npz"])]
+    return gate_check(dipr_odometry(job), DiprPipeline(job["preset"]), scans)
+
 
 def gate_check(odometry, reference, scans, tolerance=GATE_TOLERANCE, prior=None) -> dict:
     """Steps of `odometry` (a ScanOdometry) checked against the plain full pipeline: for every
@@ -62,41 +101,3 @@ def summarize_gate(steps: list[dict], tolerance) -> dict:
             "max_dr_deg": max((s["dr_deg"] for s in steps if "dr_deg" in s), default=None),
             "exit_stages": dict(Counter(s.get("exit_stage", "error") for s in steps)),
             "tolerance_m_deg": list(tolerance), "rows": steps}
-
-
-# =============================================================================================
-# worker and parent side
-
-def worker_gate(job: dict) -> dict:
-    """The gate check of one DIPR variant on one sequence (the preset's full pipeline as reference)."""
-    from dipr_ros.core.pipeline import DiprPipeline
-    set_threads(job)
-    scans = [decode_stamped(m) for m in load_messages(job["npz"])]
-    return gate_check(dipr_odometry(job), DiprPipeline(job["preset"]), scans)
-
-
-def gate_groups(methods: dict) -> list[list[str]]:
-    """The DIPR variants grouped by what the gate check depends on (preset, overrides,
-    ScanOdometry arguments): variants that differ only in threads or environment share one."""
-    groups: dict = {}
-    for name, m in methods.items():
-        if m["role"] == "dipr":
-            key = json.dumps([m["job"][k] for k in ("preset", "overrides", "odometry")], sort_keys=True)
-            groups.setdefault(key, []).append(name)
-    return list(groups.values())
-
-
-def run_gate_checks(runner, sequences: list[dict], methods: dict, python: str) -> dict:
-    """{sequence: {DIPR variant: gate check}} on the sequences marked for it; one run per group
-    of gate_groups, reported under each of its variants (with `same_as`)."""
-    out: dict = {}
-    for seq in (s for s in sequences if s["gate"]):
-        for names in gate_groups(methods):
-            m = methods[names[0]]
-            job = dict(m["job"], task="gate", npz=seq["npz"])
-            res = run_job(runner, job, f"{seq['name']}: gate check of {m['label']}", python,
-                          m["threads"], False, m["env"])
-            for name in names:
-                out.setdefault(seq["name"], {})[name] = dict(res, same_as=names[0])
-    return out
-

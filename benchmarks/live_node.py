@@ -21,7 +21,77 @@ from realtime_variants import ANCHOR_THREADS, CLOUD_TOPIC, NODE_PARAMS, NODE_VAR
 from scoring import percentile
 
 # =============================================================================================
+# parent side
+
+def run_node(runner, data: Path, python: str, hog: bool, notes: list[str]) -> dict:
+    """{variant: {condition: summary}} of the live node fed from the real bag."""
+    bag = data / REAL_BAG
+    if not (bag / "metadata.yaml").is_file():
+        notes.append(f"node skipped: {bag} not found")
+        return {}
+    out: dict = {}
+    for name, v in NODE_VARIANTS.items():
+        job = {"task": "node", "method": "dipr_node", "bag": str(bag),
+               "params": dict(NODE_PARAMS, **v["params"])}
+        out[name] = {c: summarize_node(run_job(runner, job, f"node: {v['label']}", python,
+                                               ANCHOR_THREADS, c == "hog"))
+                     for c in conditions(hog)}
+    return out
+
+
+def summarize_node(res: dict) -> dict:
+    """Drops and latency of one node run."""
+    if "error" in res:
+        return {"error": res["error"], "hog": res.get("hog")}
+    rows = res["rows"]
+    last = rows[-1] if rows else {}
+    # the first scan only initialises (exit stage none); dipr_play's /clock also sits at its
+    # bag time while waiting for subscribers, so its publish time is not known either
+    scans = [r for r in rows if r["exit_stage"] != "none"]
+    col = lambda k: [r[k] for r in scans if r[k] is not None]
+    return {"published": res["published"], "received": last.get("received", 0),
+            "processed": last.get("processed", 0), "queue_drops": last.get("queue_drops", 0),
+            "lost_in_transport": res["published"] - last.get("received", 0), "poses": res["poses"],
+            **{f"{k}_{q}": percentile(col(k), p) for k in ("latency_wall_s", "node_latency_s",
+                                                           "processing_s", "decode_s")
+               for q, p in (("median", 50), ("p90", 90))},
+            "node_exit_code": res["node_exit_code"], "play": res["play"], "hog": res["hog"],
+            "loadavg_before": res["loadavg_before"], "loadavg_after": res["loadavg_after"],
+            "rows": rows}
+
+
+# =============================================================================================
 # worker side
+
+def worker_node(job: dict) -> dict:
+    """register_node with the job's parameters fed by dipr_play from the bag (sim time)."""
+    import rclpy
+
+    from dipr_ros.ros.harness import NodeProcess, RegistrationClient, setup_ros_environ, unique_namespace
+    env = setup_ros_environ()
+    bag_ns = bag_times(job["bag"])
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    ns = unique_namespace("bench_rt")
+    node = NodeProcess(ns, job["params"], remaps={"/clock": "clock"}).start()
+    client, play = None, None
+    try:
+        client = RegistrationClient(ns, context=ctx)
+        ticks = record_clock(client, ns)
+        if not client.wait_connected(("points",), 90.0, node=node):
+            raise RuntimeError(f"register_node did not connect:\n{node.output()[-2000:]}")
+        play = play_bag(job["bag"], ns, timeout=180.0)
+        wait_settled(client)
+        rows = node_rows(client, ticks, bag_ns)
+    finally:
+        if client is not None:
+            client.close()
+        rc = node.stop(signal.SIGINT)
+        ctx.try_shutdown()
+    return {"rows": rows, "published": len(bag_ns), "poses": len(client.pose_by_stamp),
+            "node_exit_code": rc, "play": play, "ros_domain_id": env["ROS_DOMAIN_ID"],
+            "versions": library_versions("dipr")}
+
 
 def bag_times(bag: str) -> dict:
     """Header stamp key ("sec.nanosec") -> the bag time (ns) at which dipr_play publishes it."""
@@ -79,75 +149,3 @@ def node_rows(client, ticks: list, bag_ns: dict) -> list[dict]:
                      "queue_drops": int(v["queue_drops"]), "received": int(v["messages_received"]),
                      "processed": int(v["jobs_processed"])})
     return rows
-
-
-def worker_node(job: dict) -> dict:
-    """register_node with the job's parameters fed by dipr_play from the bag (sim time)."""
-    import rclpy
-
-    from dipr_ros.ros.harness import NodeProcess, RegistrationClient, setup_ros_environ, unique_namespace
-    env = setup_ros_environ()
-    bag_ns = bag_times(job["bag"])
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    ns = unique_namespace("bench_rt")
-    node = NodeProcess(ns, job["params"], remaps={"/clock": "clock"}).start()
-    client, play = None, None
-    try:
-        client = RegistrationClient(ns, context=ctx)
-        ticks = record_clock(client, ns)
-        if not client.wait_connected(("points",), 90.0, node=node):
-            raise RuntimeError(f"register_node did not connect:\n{node.output()[-2000:]}")
-        play = play_bag(job["bag"], ns, timeout=180.0)
-        wait_settled(client)
-        rows = node_rows(client, ticks, bag_ns)
-    finally:
-        if client is not None:
-            client.close()
-        rc = node.stop(signal.SIGINT)
-        ctx.try_shutdown()
-    return {"rows": rows, "published": len(bag_ns), "poses": len(client.pose_by_stamp),
-            "node_exit_code": rc, "play": play, "ros_domain_id": env["ROS_DOMAIN_ID"],
-            "versions": library_versions("dipr")}
-
-
-# =============================================================================================
-# parent side
-
-def run_node(runner, data: Path, python: str, hog: bool, notes: list[str]) -> dict:
-    """{variant: {condition: summary}} of the live node fed from the real bag."""
-    bag = data / REAL_BAG
-    if not (bag / "metadata.yaml").is_file():
-        notes.append(f"node skipped: {bag} not found")
-        return {}
-    out: dict = {}
-    for name, v in NODE_VARIANTS.items():
-        job = {"task": "node", "method": "dipr_node", "bag": str(bag),
-               "params": dict(NODE_PARAMS, **v["params"])}
-        out[name] = {c: summarize_node(run_job(runner, job, f"node: {v['label']}", python,
-                                               ANCHOR_THREADS, c == "hog"))
-                     for c in conditions(hog)}
-    return out
-
-
-def summarize_node(res: dict) -> dict:
-    """Drops and latency of one node run."""
-    if "error" in res:
-        return {"error": res["error"], "hog": res.get("hog")}
-    rows = res["rows"]
-    last = rows[-1] if rows else {}
-    # the first scan only initialises (exit stage none); dipr_play's /clock also sits at its
-    # bag time while waiting for subscribers, so its publish time is not known either
-    scans = [r for r in rows if r["exit_stage"] != "none"]
-    col = lambda k: [r[k] for r in scans if r[k] is not None]
-    return {"published": res["published"], "received": last.get("received", 0),
-            "processed": last.get("processed", 0), "queue_drops": last.get("queue_drops", 0),
-            "lost_in_transport": res["published"] - last.get("received", 0), "poses": res["poses"],
-            **{f"{k}_{q}": percentile(col(k), p) for k in ("latency_wall_s", "node_latency_s",
-                                                           "processing_s", "decode_s")
-               for q, p in (("median", 50), ("p90", 90))},
-            "node_exit_code": res["node_exit_code"], "play": res["play"], "hog": res["hog"],
-            "loadavg_before": res["loadavg_before"], "loadavg_after": res["loadavg_after"],
-            "rows": rows}
-
-

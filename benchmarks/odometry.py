@@ -21,18 +21,6 @@ ODOMETRY_METHODS = ("dipr_fpfh", "kiss_icp", "kiss_icp_no_ground")
 # =============================================================================================
 # the drive
 
-def gap_plan(num_scans: int, lengths: list[int]) -> list[list[int]]:
-    """Runs of dropped scan indices: gap k of lengths[k] starts at (k + 1) / (G + 1) of the drive."""
-    gaps, taken = [], {0}
-    for k, n in enumerate(lengths):
-        start = max(1, int(round((k + 1) * num_scans / (len(lengths) + 1))))
-        run = [i for i in range(start, start + int(n)) if i < num_scans - 1 and i not in taken]
-        if run:
-            gaps.append(run)
-            taken.update(run)
-    return gaps
-
-
 def make_drive(num_scans: int, gap_lengths: list[int], seed: int, cache: Path) -> dict:
     """The simulated drive minus the gaps: kept indices, GT poses, stamps, cached scans."""
     from dipr_ros.sim import lidar_drive
@@ -47,25 +35,16 @@ def make_drive(num_scans: int, gap_lengths: list[int], seed: int, cache: Path) -
             "meta": {k: v for k, v in drive["meta"].items() if isinstance(v, (int, float, str))}}
 
 
-# =============================================================================================
-# worker side
-
-def worker_odometry(job: dict) -> dict:
-    """Run one odometry method over the kept scans of the drive; poses and per-frame times."""
-    set_threads(job)
-    step = odometry_stepper(job)
-    with np.load(job["npz"]) as z:
-        scans = [z[f"scan_{i}"] for i in range(int(z["count"]))]
-    base = rss_mib()
-    poses, times, registered = [], [], []
-    for points in scans:
-        t0 = time.perf_counter()
-        pose, ok, _ = step(points)
-        times.append(time.perf_counter() - t0)
-        poses.append(np.asarray(pose, np.float64).tolist())
-        registered.append(bool(ok))
-    return {"poses": poses, "times_s": times, "registered": registered, "baseline_rss_mib": base,
-            "versions": library_versions(job["method"])}
+def gap_plan(num_scans: int, lengths: list[int]) -> list[list[int]]:
+    """Runs of dropped scan indices: gap k of lengths[k] starts at (k + 1) / (G + 1) of the drive."""
+    gaps, taken = [], {0}
+    for k, n in enumerate(lengths):
+        start = max(1, int(round((k + 1) * num_scans / (len(lengths) + 1))))
+        run = [i for i in range(start, start + int(n)) if i < num_scans - 1 and i not in taken]
+        if run:
+            gaps.append(run)
+            taken.update(run)
+    return gaps
 
 
 # =============================================================================================
@@ -137,3 +116,24 @@ def gap_steps(est: np.ndarray, gt: np.ndarray, kept: list[int], gaps: list[list[
                     "registered": bool(registered[j]),
                     "next3_max_rte_m": max((a["rte_m"] for a in after), default=None)})
     return out
+
+
+# =============================================================================================
+# worker side
+
+def worker_odometry(job: dict) -> dict:
+    """Run one odometry method over the kept scans of the drive; poses and per-frame times."""
+    set_threads(job)
+    step = odometry_stepper(job)
+    with np.load(job["npz"]) as z:
+        scans = [z[f"scan_{i}"] for i in range(int(z["count"]))]
+    base = rss_mib()
+    poses, times, registered = [], [], []
+    for points in scans:
+        t0 = time.perf_counter()
+        pose, ok, _ = step(points)
+        times.append(time.perf_counter() - t0)
+        poses.append(np.asarray(pose, np.float64).tolist())
+        registered.append(bool(ok))
+    return {"poses": poses, "times_s": times, "registered": registered, "baseline_rss_mib": base,
+            "versions": library_versions(job["method"])}

@@ -12,46 +12,6 @@ from realtime_variants import DIPR_PRESET, KITTI_PAIR, PAIR_VARIANTS
 from scoring import score_rows, summarize
 
 # =============================================================================================
-# worker side
-
-def register_runner(pipeline, target):
-    """Every call registers against the raw target (prepared again each time)."""
-    return lambda source: pipeline.register(source, target)
-
-
-# pair-mode runners: name -> factory(pipeline, target) -> register(source) -> Result. The factory
-# runs once per variant, untimed (its time is reported as setup_s).
-def cached_target_runner(pipeline, target):
-    """The target prepared once (pyramid, descriptors, nodes), every source registered into it."""
-    prepared = pipeline.prepare(target, "target")
-    return lambda source: pipeline.register(source, prepared)
-
-
-PAIR_RUNNERS = {"register": register_runner, "cached_target": cached_target_runner}
-
-
-def worker_pair(job: dict) -> dict:
-    """One pair registered `repeat` times against the same target (after one untimed warm-up)."""
-    from dipr_ros.core.pipeline import DiprPipeline
-    from dipr_ros.tools.datasets import read_pairs
-    set_threads(job)
-    sample = read_pairs(job["pairs_json"])[0]
-    pipe = DiprPipeline(job["preset"], job.get("overrides") or None)
-    t0 = time.perf_counter()
-    register = PAIR_RUNNERS[job["runner"]](pipe, sample.target)
-    setup_s = time.perf_counter() - t0
-
-    def run(source, _target):
-        r = register(source)
-        return r.transform, r.success, {"exit_stage": r.exit_stage}
-    timed_call(run, sample.source, sample.target)
-    rows = [dict(id=f"{sample.id}#{k}", **timed_call(run, sample.source, sample.target))
-            for k in range(job["repeat"])]
-    return {"rows": rows, "setup_s": setup_s, "versions": library_versions("dipr"),
-            "threads_in_use": threads_in_use()}
-
-
-# =============================================================================================
 # parent side
 
 def run_pair_mode(runner, data: Path, variants: list[str], repeat: int, python: str, hog: bool,
@@ -86,3 +46,41 @@ def summarize_pair(res: dict, sample) -> dict:
             "threads_in_use": res["threads_in_use"]}
 
 
+# =============================================================================================
+# worker side
+
+def worker_pair(job: dict) -> dict:
+    """One pair registered `repeat` times against the same target (after one untimed warm-up)."""
+    from dipr_ros.core.pipeline import DiprPipeline
+    from dipr_ros.tools.datasets import read_pairs
+    set_threads(job)
+    sample = read_pairs(job["pairs_json"])[0]
+    pipe = DiprPipeline(job["preset"], job.get("overrides") or None)
+    t0 = time.perf_counter()
+    register = PAIR_RUNNERS[job["runner"]](pipe, sample.target)
+    setup_s = time.perf_counter() - t0
+
+    def run(source, _target):
+        r = register(source)
+        return r.transform, r.success, {"exit_stage": r.exit_stage}
+    timed_call(run, sample.source, sample.target)
+    rows = [dict(id=f"{sample.id}#{k}", **timed_call(run, sample.source, sample.target))
+            for k in range(job["repeat"])]
+    return {"rows": rows, "setup_s": setup_s, "versions": library_versions("dipr"),
+            "threads_in_use": threads_in_use()}
+
+
+def register_runner(pipeline, target):
+    """Every call registers against the raw target (prepared again each time)."""
+    return lambda source: pipeline.register(source, target)
+
+
+def cached_target_runner(pipeline, target):
+    """The target prepared once (pyramid, descriptors, nodes), every source registered into it."""
+    prepared = pipeline.prepare(target, "target")
+    return lambda source: pipeline.register(source, prepared)
+
+
+# pair-mode runners: name -> factory(pipeline, target) -> register(source) -> Result. The factory
+# runs once per variant, untimed (its time is reported as setup_s).
+PAIR_RUNNERS = {"register": register_runner, "cached_target": cached_target_runner}

@@ -24,33 +24,6 @@ ANCHOR_MODULES = {"small_gicp": "small_gicp", "kiss_icp": "kiss_icp", "o3d_ransa
 
 
 # =============================================================================================
-# worker side
-
-def worker_pairs(job: dict) -> dict:
-    """Register every pair of one dataset with one method (first pair once, untimed, as warm-up)."""
-    set_threads(job)
-    run = make_adapter(job)
-    pairs = load_pairs_npz(job["npz"])
-    base = rss_mib()
-    if pairs and job.get("warmup", True):
-        timed_call(run, pairs[0][1], pairs[0][2])
-    rows = [dict(id=pid, **timed_call(run, s, t)) for pid, s, t in pairs]
-    return {"rows": rows, "baseline_rss_mib": base, "versions": library_versions(job["method"])}
-
-
-def worker_probe(job: dict) -> dict:
-    """Which anchor modules import here (an import error is reported, not raised)."""
-    out = {}
-    for mod in job["modules"]:
-        try:
-            __import__(mod)
-            out[mod] = "ok"
-        except Exception as exc:  # ImportError, OSError (missing .so), ...
-            out[mod] = f"{type(exc).__name__}: {exc}"
-    return {"modules": out}
-
-
-# =============================================================================================
 # parent side
 
 def probe_anchors(runner: JobRunner, wanted: list[str], notes: list[str]) -> set:
@@ -68,19 +41,6 @@ def probe_anchors(runner: JobRunner, wanted: list[str], notes: list[str]) -> set
             notes.append(f"{m} skipped: {ANCHOR_MODULES[m]} does not import in {sys.executable} "
                          f"({status.get(ANCHOR_MODULES[m])}); `make bench` sets up .venv-anchors")
     return ok
-
-
-def pair_job(method: str, ds: dict, checkpoints: list[dict], seed: int):
-    """The worker job of `method` on dataset `ds`, or a reason string why it cannot run there."""
-    job = {"task": "pairs", "method": method, "npz": ds["npz"], "preset": ds["preset"],
-           "params": ds["params"], "seed": seed}
-    if method == "dipr_learned":
-        fit = [c for c in checkpoints if np.isclose(c["voxel"], ds["voxel"])]
-        if not fit:
-            return f"no checkpoint for voxel {ds['voxel']} m"
-        job["overrides"] = checkpoint_info(Path(fit[0]["path"]), ds["preset"])["overrides"]
-        job["checkpoint"] = fit[0]["path"]
-    return job
 
 
 def run_pairs(runner: JobRunner, methods: list[str], datasets: list[dict], sets: dict,
@@ -107,6 +67,19 @@ def run_pairs(runner: JobRunner, methods: list[str], datasets: list[dict], sets:
     return results
 
 
+def pair_job(method: str, ds: dict, checkpoints: list[dict], seed: int):
+    """The worker job of `method` on dataset `ds`, or a reason string why it cannot run there."""
+    job = {"task": "pairs", "method": method, "npz": ds["npz"], "preset": ds["preset"],
+           "params": ds["params"], "seed": seed}
+    if method == "dipr_learned":
+        fit = [c for c in checkpoints if np.isclose(c["voxel"], ds["voxel"])]
+        if not fit:
+            return f"no checkpoint for voxel {ds['voxel']} m"
+        job["overrides"] = checkpoint_info(Path(fit[0]["path"]), ds["preset"])["overrides"]
+        job["checkpoint"] = fit[0]["path"]
+    return job
+
+
 def add_time_ratios(results: dict) -> None:
     """time_ratio_vs_dipr_fpfh: each method's median time over DIPR (fpfh)'s on the same set."""
     for methods in results.values():
@@ -124,3 +97,30 @@ def pooled_by_kind(results: dict, datasets: list[dict]) -> dict:
         for m, r in methods.items():
             pooled.setdefault(kinds[ds], {}).setdefault(m, []).extend(r.get("pairs", []))
     return {k: {m: summarize(rows) for m, rows in ms.items()} for k, ms in pooled.items()}
+
+
+# =============================================================================================
+# worker side
+
+def worker_pairs(job: dict) -> dict:
+    """Register every pair of one dataset with one method (first pair once, untimed, as warm-up)."""
+    set_threads(job)
+    run = make_adapter(job)
+    pairs = load_pairs_npz(job["npz"])
+    base = rss_mib()
+    if pairs and job.get("warmup", True):
+        timed_call(run, pairs[0][1], pairs[0][2])
+    rows = [dict(id=pid, **timed_call(run, s, t)) for pid, s, t in pairs]
+    return {"rows": rows, "baseline_rss_mib": base, "versions": library_versions(job["method"])}
+
+
+def worker_probe(job: dict) -> dict:
+    """Which anchor modules import here (an import error is reported, not raised)."""
+    out = {}
+    for mod in job["modules"]:
+        try:
+            __import__(mod)
+            out[mod] = "ok"
+        except Exception as exc:  # ImportError, OSError (missing .so), ...
+            out[mod] = f"{type(exc).__name__}: {exc}"
+    return {"modules": out}

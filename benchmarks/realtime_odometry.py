@@ -62,41 +62,6 @@ def run_odometry(runner, sequences: list[dict], methods: dict, pythons: dict, ho
 
 
 # =============================================================================================
-# worker side
-
-def run_frames(step, messages: list[np.ndarray]) -> dict:
-    """Every message decoded and registered in order: poses, registered flags, per-frame info and
-    times (decode, step, and the frame = both)."""
-    out: dict = {k: [] for k in ("poses", "registered", "info", "decode_s", "step_s", "frame_s")}
-    for cdr in messages:
-        t0 = time.perf_counter()
-        points, stamp = decode_stamped(cdr)
-        t1 = time.perf_counter()
-        pose, ok, info = step(points, stamp)
-        t2 = time.perf_counter()
-        out["poses"].append(np.asarray(pose, np.float64).tolist())
-        out["registered"].append(bool(ok))
-        out["info"].append(info)
-        out["decode_s"].append(t1 - t0)
-        out["step_s"].append(t2 - t1)
-        out["frame_s"].append(t2 - t0)
-    return out
-
-
-def worker_sequence(job: dict) -> dict:
-    """One method over one sequence: a warm-up on its first frames, then the timed pass."""
-    set_threads(job)
-    messages = load_messages(job["npz"])
-    run_frames(odometry_stepper(job), messages[:job["warmup_frames"]])
-    step = odometry_stepper(job)
-    base = rss_mib()
-    out = run_frames(step, messages)
-    out.update(baseline_rss_mib=base, versions=library_versions(job["method"]),
-               threads_in_use=threads_in_use())
-    return out
-
-
-# =============================================================================================
 # scoring
 
 def score_run(res: dict, seq: dict) -> dict:
@@ -115,6 +80,35 @@ def timing(res: dict) -> dict:
             "frame_p90_s": percentile(frames, 90), "frame_max_s": max(frames, default=None),
             "step_median_s": percentile(steps, 50), "decode_median_s": percentile(res["decode_s"], 50),
             "loadavg_before": res["loadavg_before"], "loadavg_after": res["loadavg_after"]}
+
+
+def accuracy(res: dict, seq: dict) -> dict:
+    """Drift, ATE, RPE, the gap steps (odometry.odometry_metrics) and the steps registered,
+    over the frames that are not jumps; the jumps' own outcomes."""
+    est = on_so3(res["poses"])
+    jump_slots = {j["slot"] for j in seq["jumps"]}
+    keep = [f for f, s in enumerate(seq["slots"]) if s not in jump_slots]
+    reg = [res["registered"][f] for f in keep]
+    scored = {"poses": est[keep].tolist(), "times_s": [res["frame_s"][f] for f in keep],
+              "registered": reg, "peak_rss_mib": res["peak_rss_mib"],
+              "baseline_rss_mib": res["baseline_rss_mib"], "versions": res["versions"]}
+    drive = {"poses": seq["slot_poses"], "kept": [seq["slots"][f] for f in keep], "gaps": seq["gaps"]}
+    out = odometry_metrics(scored, drive)
+    gt = relative_to_first(seq["slot_poses"][drive["kept"]])
+    out.update(step_metrics(est[keep], gt, reg))
+    out["jumps"] = jump_outcomes(est, seq, res["registered"])
+    out["exit_stages"] = dict(Counter(i.get("exit_stage") for i in res["info"] if i.get("exit_stage")))
+    return out
+
+
+def on_so3(poses) -> np.ndarray:
+    """Poses with their rotation blocks projected onto the nearest rotation. DIPR's come from
+    float32 arithmetic, orthonormal to ~1e-7 only, and the arccos of the trace in
+    relative_rotation_error turns that alone into up to ~0.05 deg (RRE(T, T) > 0)."""
+    from scipy.spatial.transform import Rotation
+    out = np.array(poses, dtype=np.float64)
+    out[:, :3, :3] = Rotation.from_matrix(out[:, :3, :3]).as_matrix()
+    return out
 
 
 def step_metrics(est: np.ndarray, gt: np.ndarray, registered: list[bool]) -> dict:
@@ -144,35 +138,6 @@ def jump_outcomes(est: np.ndarray, seq: dict, registered: list[bool]) -> list[di
     return out
 
 
-def on_so3(poses) -> np.ndarray:
-    """Poses with their rotation blocks projected onto the nearest rotation. DIPR's come from
-    float32 arithmetic, orthonormal to ~1e-7 only, and the arccos of the trace in
-    relative_rotation_error turns that alone into up to ~0.05 deg (RRE(T, T) > 0)."""
-    from scipy.spatial.transform import Rotation
-    out = np.array(poses, dtype=np.float64)
-    out[:, :3, :3] = Rotation.from_matrix(out[:, :3, :3]).as_matrix()
-    return out
-
-
-def accuracy(res: dict, seq: dict) -> dict:
-    """Drift, ATE, RPE, the gap steps (odometry.odometry_metrics) and the steps registered,
-    over the frames that are not jumps; the jumps' own outcomes."""
-    est = on_so3(res["poses"])
-    jump_slots = {j["slot"] for j in seq["jumps"]}
-    keep = [f for f, s in enumerate(seq["slots"]) if s not in jump_slots]
-    reg = [res["registered"][f] for f in keep]
-    scored = {"poses": est[keep].tolist(), "times_s": [res["frame_s"][f] for f in keep],
-              "registered": reg, "peak_rss_mib": res["peak_rss_mib"],
-              "baseline_rss_mib": res["baseline_rss_mib"], "versions": res["versions"]}
-    drive = {"poses": seq["slot_poses"], "kept": [seq["slots"][f] for f in keep], "gaps": seq["gaps"]}
-    out = odometry_metrics(scored, drive)
-    gt = relative_to_first(seq["slot_poses"][drive["kept"]])
-    out.update(step_metrics(est[keep], gt, reg))
-    out["jumps"] = jump_outcomes(est, seq, res["registered"])
-    out["exit_stages"] = dict(Counter(i.get("exit_stage") for i in res["info"] if i.get("exit_stage")))
-    return out
-
-
 def frame_rows(res: dict) -> list[dict]:
     """Per-frame record for the JSON: times, registered, exit stage."""
     return [{"frame_s": f, "decode_s": d, "step_s": s, "registered": r,
@@ -197,3 +162,36 @@ def add_ratios(odometry: dict) -> None:
                    for c in ("quiet", "hog")}}
 
 
+# =============================================================================================
+# worker side
+
+def worker_sequence(job: dict) -> dict:
+    """One method over one sequence: a warm-up on its first frames, then the timed pass."""
+    set_threads(job)
+    messages = load_messages(job["npz"])
+    run_frames(odometry_stepper(job), messages[:job["warmup_frames"]])
+    step = odometry_stepper(job)
+    base = rss_mib()
+    out = run_frames(step, messages)
+    out.update(baseline_rss_mib=base, versions=library_versions(job["method"]),
+               threads_in_use=threads_in_use())
+    return out
+
+
+def run_frames(step, messages: list[np.ndarray]) -> dict:
+    """Every message decoded and registered in order: poses, registered flags, per-frame info and
+    times (decode, step, and the frame = both)."""
+    out: dict = {k: [] for k in ("poses", "registered", "info", "decode_s", "step_s", "frame_s")}
+    for cdr in messages:
+        t0 = time.perf_counter()
+        points, stamp = decode_stamped(cdr)
+        t1 = time.perf_counter()
+        pose, ok, info = step(points, stamp)
+        t2 = time.perf_counter()
+        out["poses"].append(np.asarray(pose, np.float64).tolist())
+        out["registered"].append(bool(ok))
+        out["info"].append(info)
+        out["decode_s"].append(t1 - t0)
+        out["step_s"].append(t2 - t1)
+        out["frame_s"].append(t2 - t0)
+    return out

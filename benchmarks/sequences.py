@@ -17,53 +17,7 @@ from realtime_variants import CLOUD_TOPIC, REAL_BAG, REFERENCE_TOPIC, SIM
 from scoring import percentile
 
 # =============================================================================================
-# messages
-
-def encode_cdr(stamp_ns: int, points: np.ndarray, intensity: np.ndarray | None) -> np.ndarray:
-    """A cloud as the CDR bytes of a sensor_msgs/PointCloud2 (frame velodyne)."""
-    msg = bagio.pointcloud(stamp_ns, "velodyne", points, intensity)
-    return np.frombuffer(bagio.typestore().serialize_cdr(msg, bagio.CLOUD_TYPE), np.uint8)
-
-
-def write_sequence(cache: Path, name: str, messages: list[np.ndarray]) -> str:
-    """The messages of a sequence as one .npz for the workers."""
-    path = cache / f"{name}.npz"
-    np.savez(path, count=len(messages), **{f"cdr_{i}": m for i, m in enumerate(messages)})
-    return str(path)
-
-
-def decode_message(cdr: np.ndarray) -> np.ndarray:
-    """(N, 3) float32 finite points of one serialised (CDR) sensor_msgs/PointCloud2."""
-    return decode_stamped(cdr)[0]
-
-
-def decode_stamped(cdr: np.ndarray) -> tuple[np.ndarray, float]:
-    """The points and the header stamp (s) of one serialised sensor_msgs/PointCloud2."""
-    msg = bagio.typestore().deserialize_cdr(cdr.tobytes(), bagio.CLOUD_TYPE)
-    return decode(msg).points, bagio.stamp_to_ns(msg.header.stamp) * 1e-9
-
-
-def load_messages(npz: str) -> list[np.ndarray]:
-    """The serialised clouds of a sequence, in order."""
-    with np.load(npz) as z:
-        return [z[f"cdr_{i}"] for i in range(int(z["count"]))]
-
-
-# =============================================================================================
 # the sequences
-
-def sequence(name: str, label: str, npz: str, slot_poses, slots, frame_poses, gaps=(), jumps=(),
-             hog=True, gate=False, points=None) -> dict:
-    """A sequence descriptor: slots = the original scan index of every frame, slot_poses the
-    reference pose of every original index, frame_poses the reference of what each frame shows
-    (a jump frame shows another place), gaps the dropped index runs, jumps the replaced frames."""
-    gt = relative_to_first(np.asarray(slot_poses)[list(slots)])
-    return {"name": name, "label": label, "npz": npz, "frames": len(slots), "slots": list(slots),
-            "slot_poses": np.asarray(slot_poses), "frame_poses": np.asarray(frame_poses),
-            "gaps": [list(g) for g in gaps], "jumps": list(jumps), "hog": hog, "gate": gate,
-            "path_m": float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))),
-            "points_median": percentile(points or [], 50)}
-
 
 def real_sequence(data: Path, max_scans: int | None, cache: Path, notes: list[str]) -> dict | None:
     """raw22: the bag's clouds as recorded, their reference poses by header stamp."""
@@ -83,19 +37,6 @@ def real_sequence(data: Path, max_scans: int | None, cache: Path, notes: list[st
     npz = write_sequence(cache, "raw22", [c for _, c in clouds])
     return sequence("raw22", f"KITTI-raw, {len(clouds)} real HDL-64 scans at 10 Hz (reference: ICP "
                     "chain)", npz, poses, range(len(clouds)), poses, points=points)
-
-
-def jump_plan(num_scans: int, fractions, taken: set) -> list[dict]:
-    """Frames replaced by the scan from half the drive away: {'slot', 'source'} per jump."""
-    out = []
-    for f in fractions:
-        slot = int(round(f * num_scans))
-        while slot in taken and slot < num_scans - 1:
-            slot += 1
-        if 0 < slot < num_scans and slot not in taken:
-            out.append({"slot": slot, "source": (slot + num_scans // 2) % num_scans})
-            taken.add(slot)
-    return out
 
 
 def sim_sequences(num_scans: int, seed: int, azimuth_steps, gap_lengths, jump_fractions,
@@ -127,6 +68,32 @@ def sim_sequences(num_scans: int, seed: int, azimuth_steps, gap_lengths, jump_fr
     return [sim, gapped]
 
 
+def jump_plan(num_scans: int, fractions, taken: set) -> list[dict]:
+    """Frames replaced by the scan from half the drive away: {'slot', 'source'} per jump."""
+    out = []
+    for f in fractions:
+        slot = int(round(f * num_scans))
+        while slot in taken and slot < num_scans - 1:
+            slot += 1
+        if 0 < slot < num_scans and slot not in taken:
+            out.append({"slot": slot, "source": (slot + num_scans // 2) % num_scans})
+            taken.add(slot)
+    return out
+
+
+def sequence(name: str, label: str, npz: str, slot_poses, slots, frame_poses, gaps=(), jumps=(),
+             hog=True, gate=False, points=None) -> dict:
+    """A sequence descriptor: slots = the original scan index of every frame, slot_poses the
+    reference pose of every original index, frame_poses the reference of what each frame shows
+    (a jump frame shows another place), gaps the dropped index runs, jumps the replaced frames."""
+    gt = relative_to_first(np.asarray(slot_poses)[list(slots)])
+    return {"name": name, "label": label, "npz": npz, "frames": len(slots), "slots": list(slots),
+            "slot_poses": np.asarray(slot_poses), "frame_poses": np.asarray(frame_poses),
+            "gaps": [list(g) for g in gaps], "jumps": list(jumps), "hog": hog, "gate": gate,
+            "path_m": float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))),
+            "points_median": percentile(points or [], 50)}
+
+
 def describe(seq: dict) -> dict:
     """The JSON part of a sequence descriptor."""
     keep = ("name", "label", "frames", "slots", "gaps", "jumps", "hog", "gate", "path_m",
@@ -134,3 +101,34 @@ def describe(seq: dict) -> dict:
     return {k: seq[k] for k in keep}
 
 
+# =============================================================================================
+# messages
+
+def encode_cdr(stamp_ns: int, points: np.ndarray, intensity: np.ndarray | None) -> np.ndarray:
+    """A cloud as the CDR bytes of a sensor_msgs/PointCloud2 (frame velodyne)."""
+    msg = bagio.pointcloud(stamp_ns, "velodyne", points, intensity)
+    return np.frombuffer(bagio.typestore().serialize_cdr(msg, bagio.CLOUD_TYPE), np.uint8)
+
+
+def write_sequence(cache: Path, name: str, messages: list[np.ndarray]) -> str:
+    """The messages of a sequence as one .npz for the workers."""
+    path = cache / f"{name}.npz"
+    np.savez(path, count=len(messages), **{f"cdr_{i}": m for i, m in enumerate(messages)})
+    return str(path)
+
+
+def load_messages(npz: str) -> list[np.ndarray]:
+    """The serialised clouds of a sequence, in order."""
+    with np.load(npz) as z:
+        return [z[f"cdr_{i}"] for i in range(int(z["count"]))]
+
+
+def decode_stamped(cdr: np.ndarray) -> tuple[np.ndarray, float]:
+    """The points and the header stamp (s) of one serialised sensor_msgs/PointCloud2."""
+    msg = bagio.typestore().deserialize_cdr(cdr.tobytes(), bagio.CLOUD_TYPE)
+    return decode(msg).points, bagio.stamp_to_ns(msg.header.stamp) * 1e-9
+
+
+def decode_message(cdr: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 finite points of one serialised (CDR) sensor_msgs/PointCloud2."""
+    return decode_stamped(cdr)[0]
