@@ -6,8 +6,8 @@ methods: odometry_stepper(job) -> step(points, stamp) -> (odom_T_sensor, registe
 DIPR's ScanOdometry, KISS-ICP's own loop and small_gicp frame to frame. Set-up happens when the
 callable is made; everything a user pays per pair or scan happens in the call.
 
-Only numpy is imported here: a worker imports a method's libraries when it makes the method, so
-that its baseline RSS is that method's own.
+Of the libraries, only numpy is imported with this module: a method's own (torch, small_gicp,
+kiss_icp, open3d) load when the method is made, so that a worker's RSS is that method's.
 """
 
 from __future__ import annotations
