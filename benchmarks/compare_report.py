@@ -14,8 +14,10 @@ METHOD_LABELS = {
     "dipr_fpfh": "DIPR (fpfh)", "dipr_learned": "DIPR (learned)", "small_gicp": "small_gicp GICP",
     "kiss_icp": "KISS-ICP (pairwise)", "o3d_ransac": "Open3D FPFH+RANSAC",
     "o3d_ransac_icp": "Open3D FPFH+RANSAC+ICP", "kiss_icp_no_ground": "KISS-ICP, ground removed"}
-# sections of RESULTS.md that other scripts write (bench_realtime.py); kept when this one rewrites it
-FOREIGN_SECTIONS = ("## Real-time front-end",)
+# sections of RESULTS.md that this script does not write (the measurement log, bench_acceptance.py,
+# bench_realtime.py): kept as they are when it rewrites the file
+FOREIGN_SECTIONS = ("## Measurement log (moved from the README)",
+                    "## Acceptance of results (bench_acceptance.py)", "## Real-time front-end")
 
 
 def write_markdown(path: Path, report: dict, plot: Path | None) -> Path:

@@ -103,8 +103,7 @@ def accuracy(res: dict, seq: dict) -> dict:
 
 def on_so3(poses) -> np.ndarray:
     """Poses with their rotation blocks projected onto the nearest rotation. DIPR's come from
-    float32 arithmetic, orthonormal to ~1e-7 only, and the arccos of the trace in
-    relative_rotation_error turns that alone into up to ~0.05 deg (RRE(T, T) > 0)."""
+    float32 arithmetic, orthonormal to ~1e-7 only: every method is scored on proper rotations."""
     from scipy.spatial.transform import Rotation
     out = np.array(poses, dtype=np.float64)
     out[:, :3, :3] = Rotation.from_matrix(out[:, :3, :3]).as_matrix()

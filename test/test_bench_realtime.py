@@ -14,6 +14,8 @@ import pytest
 
 from data_paths import REPO, shared_data_root
 
+pytestmark = pytest.mark.slow  # runs the benchmark script
+
 PREVIOUS = "# Registration benchmark\n\n## Pair registration\n\nkept as it was\n"
 
 
