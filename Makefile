@@ -1,6 +1,7 @@
 # Two commands: `make run` and `make test`. Both create .venv with the pinned dependencies when it
-# is missing (or when the requirement files or setup.py/setup.cfg change). Also: `make lint` (ruff),
-# `make test-fast` (the tests that need neither ROS, the learned network nor much time).
+# is missing (or when the requirement files or setup.py/setup.cfg change). Also: `make lint` (ruff
+# check and format check), `make format`, `make test-fast` (the tests that need neither ROS, the
+# learned network nor much time).
 
 SHELL := /bin/bash
 .DEFAULT_GOAL := run
@@ -20,7 +21,7 @@ endif
 RUN_ENV := AMENT_PREFIX_PATH=$(VENV)
 TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) PYTHONHASHSEED=0
 
-.PHONY: venv ros-tools run lint test test-fast bench bench-realtime clean distclean
+.PHONY: venv ros-tools run lint format test test-fast bench bench-realtime clean distclean
 
 venv: $(STAMP)
 
@@ -68,6 +69,10 @@ LINT_PATHS := dipr_ros test benchmarks launch setup.py
 
 lint: venv
 	$(VPY) -m ruff check $(LINT_PATHS)
+	$(VPY) -m ruff format --check $(LINT_PATHS)
+
+format: venv
+	$(VPY) -m ruff format $(LINT_PATHS)
 
 test: venv ros-tools
 	$(TEST_ENV) $(VPY) -m pytest -q test

@@ -20,6 +20,7 @@ ABLATION_GROUPS = ("iterations", "classifier", "refined_nodes", "learned")
 # =============================================================================================
 # the variants
 
+
 def ablation_groups(spec: str) -> list[str]:
     """--ablations value -> the groups to run ('all', 'none' or a comma list)."""
     if spec == "all":
@@ -36,27 +37,43 @@ def ablation_groups(spec: str) -> list[str]:
 def ablation_variants(ablation_weights: dict[str, dict], groups=ABLATION_GROUPS) -> dict:
     """name -> {'group', 'label', 'overrides', 'voxel'}: the DIPR ablations of the paper (the
     'default' reference and the variants of `groups`)."""
-    v: dict = {"default": {"group": "reference", "label": "preset defaults (= dipr_fpfh)",
-                           "overrides": {}}}
-    v["iter0"] = {"group": "iterations", "label": "0 local iterations",
-                  "overrides": {"pipeline.max_local_iterations": 0}}
+    v: dict = {"default": {"group": "reference", "label": "preset defaults (= dipr_fpfh)", "overrides": {}}}
+    v["iter0"] = {
+        "group": "iterations",
+        "label": "0 local iterations",
+        "overrides": {"pipeline.max_local_iterations": 0},
+    }
     for cls in (False, True):
         for k in range(1, 5):
             v[f"iter{k}_cls_{'on' if cls else 'off'}"] = {
-                "group": "iterations", "label": f"{k} local iteration{'s' if k > 1 else ''}, "
-                                               f"classifier {'on' if cls else 'off'}",
-                "overrides": {"pipeline.max_local_iterations": k, "classifier.enabled": cls}}
-    v["classifier_off"] = {"group": "classifier", "label": "classifier off (preset iterations)",
-                           "overrides": {"classifier.enabled": False}}
-    for m, label in (("dbscan", "DBSCAN (paper)"), ("random", "random fine points"),
-                     ("average", "average centre")):
-        v[f"nodes_{m}"] = {"group": "refined_nodes", "label": f"Refined Nodes: {label}, classifier off",
-                           "overrides": {"refined_nodes.method": m, "classifier.enabled": False}}
+                "group": "iterations",
+                "label": f"{k} local iteration{'s' if k > 1 else ''}, classifier {'on' if cls else 'off'}",
+                "overrides": {"pipeline.max_local_iterations": k, "classifier.enabled": cls},
+            }
+    v["classifier_off"] = {
+        "group": "classifier",
+        "label": "classifier off (preset iterations)",
+        "overrides": {"classifier.enabled": False},
+    }
+    for m, label in (
+        ("dbscan", "DBSCAN (paper)"),
+        ("random", "random fine points"),
+        ("average", "average centre"),
+    ):
+        v[f"nodes_{m}"] = {
+            "group": "refined_nodes",
+            "label": f"Refined Nodes: {label}, classifier off",
+            "overrides": {"refined_nodes.method": m, "classifier.enabled": False},
+        }
     for name, info in ablation_weights.items():
         v[f"learned_{name}"] = {
-            "group": "learned", "label": f"learned '{name}' (shared encoder {info['shared_encoder']}, "
-                                         f"Deeper Sampling {info['deeper_sampling']})",
-            "overrides": info["overrides"], "voxel": info["voxel"], "checkpoint": info["path"]}
+            "group": "learned",
+            "label": f"learned '{name}' (shared encoder {info['shared_encoder']}, "
+            f"Deeper Sampling {info['deeper_sampling']})",
+            "overrides": info["overrides"],
+            "voxel": info["voxel"],
+            "checkpoint": info["path"],
+        }
     return {k: x for k, x in v.items() if x["group"] == "reference" or x["group"] in groups}
 
 
@@ -74,20 +91,28 @@ def parse_ablation_weights(items: list[str], notes: list[str]) -> dict:
         else:
             out[name.strip()] = info
     if not out:
-        notes.append("learned ablations (shared vs separate encoders, Deeper Sampling on / off) "
-                     "skipped: they need checkpoints, e.g. --ablation-weights shared=a.pt "
-                     "separate=b.pt no_deeper_sampling=c.pt")
+        notes.append(
+            "learned ablations (shared vs separate encoders, Deeper Sampling on / off) "
+            "skipped: they need checkpoints, e.g. --ablation-weights shared=a.pt "
+            "separate=b.pt no_deeper_sampling=c.pt"
+        )
     return out
 
 
 # =============================================================================================
 # parent side
 
-def run_ablations(runner: JobRunner, variants: dict, datasets: list[dict], sets: dict,
-                  notes: list[str]) -> dict:
+
+def run_ablations(
+    runner: JobRunner, variants: dict, datasets: list[dict], sets: dict, notes: list[str]
+) -> dict:
     """{dataset: {variant: summary}} plus the time ratio to the 'default' variant."""
-    job = {"task": "ablation", "method": "dipr_ablation", "variants": variants,
-           "datasets": [{k: d[k] for k in ("name", "npz", "preset", "voxel")} for d in datasets]}
+    job = {
+        "task": "ablation",
+        "method": "dipr_ablation",
+        "variants": variants,
+        "datasets": [{k: d[k] for k in ("name", "npz", "preset", "voxel")} for d in datasets],
+    }
     res = runner(job, f"ablations ({len(variants)} variants, {sum(d['n'] for d in datasets)} pairs)")
     if "error" in res:
         notes.append(f"ablations failed: {res['error']}")
@@ -99,8 +124,9 @@ def run_ablations(runner: JobRunner, variants: dict, datasets: list[dict], sets:
         table = {name: summarize(score_rows(sets[ds], rows)) for name, rows in r["rows"].items()}
         for name, v in variants.items():
             if name not in table and name not in r["errors"]:
-                notes.append(f"ablation {name} not run on {ds}: its checkpoint is for voxel "
-                             f"{v.get('voxel')} m")
+                notes.append(
+                    f"ablation {name} not run on {ds}: its checkpoint is for voxel {v.get('voxel')} m"
+                )
         base = table.get("default", {}).get("time_median_s")
         for s in table.values():
             t = s.get("time_median_s")
@@ -112,11 +138,13 @@ def run_ablations(runner: JobRunner, variants: dict, datasets: list[dict], sets:
 # =============================================================================================
 # worker side
 
+
 def worker_ablation(job: dict) -> dict:
     """Every DIPR variant on every dataset, interleaved per pair (ratios under the same load).
 
     Variants whose resolved configs are identical run once and are reported under each name."""
     from dipr_ros.core.pipeline import DiprPipeline
+
     set_threads(job)
     out: dict = {}
     for ds in job["datasets"]:
@@ -141,6 +169,9 @@ def worker_ablation(job: dict) -> dict:
                 row = dict(id=pid, **timed_call(pipeline_run(pipe), s, t))
                 for n in names:
                     rows[n].append(row)
-        out[ds["name"]] = {"rows": rows, "errors": errors,
-                           "aliases": [names for _, names in groups.values() if len(names) > 1]}
+        out[ds["name"]] = {
+            "rows": rows,
+            "errors": errors,
+            "aliases": [names for _, names in groups.values() if len(names) > 1],
+        }
     return {"datasets": out}

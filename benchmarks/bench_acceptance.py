@@ -37,13 +37,18 @@ from results_md import replace_section
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 FEATURES = ("sc_fraction", "inlier_ratio", "overlap")
-ZERO = {"acceptance.min_sc_fraction": 0.0, "acceptance.min_inlier_ratio": 0.0,
-        "acceptance.min_overlap": 0.0, "acceptance.min_constraint": 0.0}
+ZERO = {
+    "acceptance.min_sc_fraction": 0.0,
+    "acceptance.min_inlier_ratio": 0.0,
+    "acceptance.min_overlap": 0.0,
+    "acceptance.min_constraint": 0.0,
+}
 
 
 @dataclass
 class Case:
     """One registration to run: a pair and, when it has one, its ground truth."""
+
     name: str
     group: str  # what kind of pair (for the report)
     source: np.ndarray
@@ -65,6 +70,7 @@ def _raw22_pairs(steps=(1, 3, 5)) -> list[Case]:
         return []
     from dipr_ros.io.bag import BagReader, pose_of
     from dipr_ros.io.pointcloud2 import decode
+
     scans, poses = [], []
     with BagReader(bag) as r:
         for m in r.messages(["/velodyne_points", "/ground_truth/velodyne_pose"]):
@@ -77,8 +83,15 @@ def _raw22_pairs(steps=(1, 3, 5)) -> list[Case]:
     for step in steps:
         for k in range(0, len(scans) - step, step):
             T = np.linalg.inv(poses[k]) @ poses[k + step]
-            out.append(Case(f"raw22_{k}_{k + step}", f"real KITTI-raw, {step} scan(s) apart",
-                            scans[k + step], scans[k], T))
+            out.append(
+                Case(
+                    f"raw22_{k}_{k + step}",
+                    f"real KITTI-raw, {step} scan(s) apart",
+                    scans[k + step],
+                    scans[k],
+                    T,
+                )
+            )
     return out
 
 
@@ -95,8 +108,16 @@ def _cross(samples: list, per_block: int, limit: int, group: str, benchmark: str
             continue
         if len(out) >= limit:
             break
-        out.append(Case(f"{samples[i].id}~{samples[j].id}", group, samples[i].source,
-                        samples[j].target, None, benchmark))
+        out.append(
+            Case(
+                f"{samples[i].id}~{samples[j].id}",
+                group,
+                samples[i].source,
+                samples[j].target,
+                None,
+                benchmark,
+            )
+        )
     return out
 
 
@@ -104,25 +125,29 @@ def lidar_cases(n_sim: int, n_cross: int) -> list[Case]:
     """Right-candidate and wrong LiDAR pairs for the kitti preset."""
     sim = simulated_pairs("lidar", n_sim, 0)
     real = _real("lidar_kitti00_f0_f1") + _real("lidar_koide_pair")
-    cases = [Case(s.id, "simulated street, 2-10 m", s.source, s.target, s.T_target_source, s.benchmark)
-             for s in sim]
+    cases = [
+        Case(s.id, "simulated street, 2-10 m", s.source, s.target, s.T_target_source, s.benchmark)
+        for s in sim
+    ]
     cases += [Case(s.id, "real dev pair", s.source, s.target, s.T_target_source, s.benchmark) for s in real]
     raw22 = _raw22_pairs()
     cases += raw22
     # wrong: other streets, real scans of other places, random clouds
     cases += _cross(sim, 4, n_cross, "unrelated: other simulated street", "KITTI")
     # one scan per place: a KITTI-raw scan every 4, the dev pairs' scans (each pair is one place)
-    places = [[c.target] for c in raw22[:len(raw22) // 3:4]] + [[s.target, s.source] for s in real]
+    places = [[c.target] for c in raw22[: len(raw22) // 3 : 4]] + [[s.target, s.source] for s in real]
     for (a, pa), (b, pb) in itertools.combinations(enumerate(places), 2):
         if a < len(places) - len(real) and b < len(places) - len(real):
             continue  # two scans of the same KITTI-raw drive may overlap
         for i, sa in enumerate(pa):
             for j, sb in enumerate(pb):
-                cases.append(Case(f"place{a}.{i}~place{b}.{j}", "unrelated: real scans of other places",
-                                  sa, sb, None))
+                cases.append(
+                    Case(f"place{a}.{i}~place{b}.{j}", "unrelated: real scans of other places", sa, sb, None)
+                )
     for k, s in enumerate(sim[:20]):
-        cases.append(Case(f"random~{s.id}", "unrelated: random cloud", _random_cloud(k, 80.0), s.target,
-                          None))
+        cases.append(
+            Case(f"random~{s.id}", "unrelated: random cloud", _random_cloud(k, 80.0), s.target, None)
+        )
     return cases
 
 
@@ -131,15 +156,34 @@ def rgbd_cases(n_sim: int, n_low: int, n_cross: int, overlap=(0.3, 0.7)) -> list
     sim = simulated_pairs("rgbd", n_sim, 0, overlap=overlap)
     low = simulated_pairs("rgbd", n_low, 1, overlap=(0.05, 0.3))
     real = _real("rgbd_3dmatch_dev")
-    cases = [Case(s.id, f"simulated room, {overlap[0]:.0%}-{overlap[1]:.0%} overlap", s.source, s.target,
-                  s.T_target_source, "3DMatch") for s in sim]
-    cases += [Case(s.id, "simulated room, 5-30 % overlap", s.source, s.target, s.T_target_source, "3DMatch")
-              for s in low]
+    cases = [
+        Case(
+            s.id,
+            f"simulated room, {overlap[0]:.0%}-{overlap[1]:.0%} overlap",
+            s.source,
+            s.target,
+            s.T_target_source,
+            "3DMatch",
+        )
+        for s in sim
+    ]
+    cases += [
+        Case(s.id, "simulated room, 5-30 % overlap", s.source, s.target, s.T_target_source, "3DMatch")
+        for s in low
+    ]
     cases += [Case(s.id, "real dev pair", s.source, s.target, s.T_target_source, "3DMatch") for s in real]
     cases += _cross(sim + low, 3, n_cross, "unrelated: other simulated room", "3DMatch")
     for k, s in enumerate((sim + real)[:20]):
-        cases.append(Case(f"random~{s.id}", "unrelated: random cloud", _random_cloud(k, 5.0, 40000),
-                          s.target, None, "3DMatch"))
+        cases.append(
+            Case(
+                f"random~{s.id}",
+                "unrelated: random cloud",
+                _random_cloud(k, 5.0, 40000),
+                s.target,
+                None,
+                "3DMatch",
+            )
+        )
     return cases
 
 
@@ -152,13 +196,26 @@ def run_case(pipe: DiprPipeline, case: Case) -> dict | None:
         return {"name": case.name, "group": case.group, "refused": str(exc)}
     right = False  # a transform returned (today's checks) that passes the benchmark's rule
     if case.T is not None and res.success:
-        m = evaluate(res.transform, case.T, case.benchmark, case.source.astype(np.float64),
-                     case.target.astype(np.float64))
+        m = evaluate(
+            res.transform,
+            case.T,
+            case.benchmark,
+            case.source.astype(np.float64),
+            case.target.astype(np.float64),
+        )
         right = bool(m["success"])
     acc = res.acceptance
-    row = {"name": case.name, "group": case.group, "has_gt": case.T is not None, "right": right,
-           "today": res.success, "stop_reason": res.stop_reason, "exit_stage": res.exit_stage,
-           "failure_reason": res.failure_reason, "time_s": res.timings["total"]}
+    row = {
+        "name": case.name,
+        "group": case.group,
+        "has_gt": case.T is not None,
+        "right": right,
+        "today": res.success,
+        "stop_reason": res.stop_reason,
+        "exit_stage": res.exit_stage,
+        "failure_reason": res.failure_reason,
+        "time_s": res.timings["total"],
+    }
     if acc is not None:
         row.update({k: getattr(acc, k) for k in FEATURES + ("sc_score", "inliers", "residual", "constraint")})
         row["fine_points"] = [res.num_points.get("source_fine"), res.num_points.get("target_fine")]
@@ -194,19 +251,26 @@ def score(rows: list, th: dict) -> dict:
     right = [r for r in rows if "refused" not in r and r["right"]]
     fa = sum(accepted(r, th) for r in wrong)
     kept = sum(accepted(r, th) for r in right)
-    return {"wrong": len(wrong), "false_accepts": fa, "right": len(right), "accepted_right": kept,
-            "recall": kept / len(right) if right else float("nan"),
-            "precision": kept / (kept + fa) if kept + fa else float("nan")}
+    return {
+        "wrong": len(wrong),
+        "false_accepts": fa,
+        "right": len(right),
+        "accepted_right": kept,
+        "recall": kept / len(right) if right else float("nan"),
+        "precision": kept / (kept + fa) if kept + fa else float("nan"),
+    }
 
 
 def fit_thresholds(rows: list) -> dict:
     """Thresholds with zero false accepts and the most right results kept; among equals the ones
     furthest below the right results (candidates: low quantiles of each measure over the right
     results)."""
-    right = np.array([[r[f] for f in FEATURES] for r in rows
-                      if "refused" not in r and r["right"]]).reshape(-1, len(FEATURES))
-    wrong = np.array([[r[f] for f in FEATURES] for r in rows
-                      if "refused" not in r and not r["right"] and r.get("today")]).reshape(-1, len(FEATURES))
+    right = np.array([[r[f] for f in FEATURES] for r in rows if "refused" not in r and r["right"]]).reshape(
+        -1, len(FEATURES)
+    )
+    wrong = np.array(
+        [[r[f] for f in FEATURES] for r in rows if "refused" not in r and not r["right"] and r.get("today")]
+    ).reshape(-1, len(FEATURES))
     if not len(right):
         return {f: 0.0 for f in FEATURES}
     qs = np.r_[np.linspace(0.0, 0.05, 11), np.linspace(0.1, 0.9, 9)]
@@ -225,31 +289,44 @@ def fit_thresholds(rows: list) -> dict:
 
 # -- report -------------------------------------------------------------------------------------
 def table(preset: str, rows: list, configured: dict, fitted: dict) -> str:
-    lines = [f"### preset {preset}", "",
-             "| checks | wrong results | false accepts | right results | accepted | recall | precision |",
-             "|---|---|---|---|---|---|---|"]
-    for name, th in (("today (inliers, collinearity, rigidity)", {}),
-                     ("preset thresholds " + _fmt(configured), configured),
-                     ("fitted on this data (zero false accepts) " + _fmt(fitted), fitted)):
+    lines = [
+        f"### preset {preset}",
+        "",
+        "| checks | wrong results | false accepts | right results | accepted | recall | precision |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, th in (
+        ("today (inliers, collinearity, rigidity)", {}),
+        ("preset thresholds " + _fmt(configured), configured),
+        ("fitted on this data (zero false accepts) " + _fmt(fitted), fitted),
+    ):
         s = score(rows, th)
-        lines.append(f"| {name} | {s['wrong']} | {s['false_accepts']} | {s['right']} | "
-                     f"{s['accepted_right']} | {s['recall']:.1%} | {s['precision']:.1%} |")
+        lines.append(
+            f"| {name} | {s['wrong']} | {s['false_accepts']} | {s['right']} | "
+            f"{s['accepted_right']} | {s['recall']:.1%} | {s['precision']:.1%} |"
+        )
     groups = sorted({r["group"] for r in rows})
-    lines += ["", "| set | pairs | refused (InputError) | right | accepted (preset thresholds) | "
-                  "SC fraction med (right / wrong) | overlap med (right / wrong) |",
-              "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| set | pairs | refused (InputError) | right | accepted (preset thresholds) | "
+        "SC fraction med (right / wrong) | overlap med (right / wrong) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for g in groups:
         rs = [r for r in rows if r["group"] == g]
         ok = [r for r in rs if "refused" not in r]
-        med = lambda key, sel: (f"{np.median([r[key] for r in sel]):.3g}"
-                                if sel and all(key in r for r in sel) else "-")
+        med = lambda key, sel: (
+            f"{np.median([r[key] for r in sel]):.3g}" if sel and all(key in r for r in sel) else "-"
+        )
         right = [r for r in ok if r["right"]]
         wrong = [r for r in ok if not r["right"]]
-        lines.append(f"| {g} | {len(rs)} | {len(rs) - len(ok)} | {len(right)} | "
-                     f"{sum(accepted(r, configured) for r in ok)} | {med('sc_fraction', right)} / "
-                     f"{med('sc_fraction', [r for r in wrong if 'sc_fraction' in r])} | "
-                     f"{med('overlap', right)} / "
-                     f"{med('overlap', [r for r in wrong if 'overlap' in r])} |")
+        lines.append(
+            f"| {g} | {len(rs)} | {len(rs) - len(ok)} | {len(right)} | "
+            f"{sum(accepted(r, configured) for r in ok)} | {med('sc_fraction', right)} / "
+            f"{med('sc_fraction', [r for r in wrong if 'sc_fraction' in r])} | "
+            f"{med('overlap', right)} / "
+            f"{med('overlap', [r for r in wrong if 'overlap' in r])} |"
+        )
     return "\n".join(lines)
 
 
@@ -263,23 +340,35 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="few pairs (a smoke test)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--results-md", type=Path, default=None, help="update this RESULTS.md section")
-    ap.add_argument("--rows-from", type=Path, default=None,
-                    help="score the rows of an earlier run's JSON instead of registering again")
+    ap.add_argument(
+        "--rows-from",
+        type=Path,
+        default=None,
+        help="score the rows of an earlier run's JSON instead of registering again",
+    )
     args = ap.parse_args(argv)
     report = {"date": datetime.date.today().isoformat(), "machine": platform.platform(), "presets": {}}
     sections = []
     earlier = json.loads(args.rows_from.read_text())["presets"] if args.rows_from else {}
     for preset in args.presets:
-        rows = earlier[preset]["rows"] if preset in earlier else \
-            run_cases(preset, preset_cases(preset, args.quick))
+        rows = (
+            earlier[preset]["rows"]
+            if preset in earlier
+            else run_cases(preset, preset_cases(preset, args.quick))
+        )
         cfg = load_config(preset).acceptance
         configured = {f: getattr(cfg, f"min_{f}") for f in FEATURES}
         fitted = fit_thresholds(rows)
         sections.append(table(preset, rows, configured, fitted))
         print(sections[-1], "\n")
-        report["presets"][preset] = {"configured": configured, "fitted": fitted, "rows": rows,
-                                     "today": score(rows, {}), "with_configured": score(rows, configured),
-                                     "with_fitted": score(rows, fitted)}
+        report["presets"][preset] = {
+            "configured": configured,
+            "fitted": fitted,
+            "rows": rows,
+            "today": score(rows, {}),
+            "with_configured": score(rows, configured),
+            "with_fitted": score(rows, fitted),
+        }
     out = args.json or ROOT / "benchmarks" / "results" / f"acceptance_{report['date']}.json"
     write_json(out, report)
     if args.results_md:

@@ -37,19 +37,36 @@ from pathlib import Path
 
 from dipr_ros.io.reporting import write_json
 
-from ablations import (ABLATION_GROUPS, ablation_groups, ablation_variants, parse_ablation_weights,
-                       run_ablations, worker_ablation)
+from ablations import (
+    ABLATION_GROUPS,
+    ablation_groups,
+    ablation_variants,
+    parse_ablation_weights,
+    run_ablations,
+    worker_ablation,
+)
 from checkpoints import find_checkpoints
 from compare_report import plot_time_vs_rr, write_markdown
 from harness import ROOT, JobRunner, add_run_args, machine_info, worker_main
 from odometry import ODOMETRY_METHODS, make_drive, run_odometry, worker_odometry
-from pair_registration import (ANCHOR_MODULES, PAIR_METHODS, pooled_by_kind, probe_anchors, run_pairs,
-                               worker_pairs, worker_probe)
+from pair_registration import (
+    ANCHOR_MODULES,
+    PAIR_METHODS,
+    pooled_by_kind,
+    probe_anchors,
+    run_pairs,
+    worker_pairs,
+    worker_probe,
+)
 from pair_sets import describe_datasets, real_samples, sim_samples
 from scoring import identity_reference
 
-WORKERS = {"pairs": worker_pairs, "odometry": worker_odometry, "ablation": worker_ablation,
-           "probe": worker_probe}
+WORKERS = {
+    "pairs": worker_pairs,
+    "odometry": worker_odometry,
+    "ablation": worker_ablation,
+    "probe": worker_probe,
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,20 +74,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="tiny sizes (4 LiDAR, 2 RGB-D pairs, 30 scans)")
     p.add_argument("--sim-lidar", type=int, help="simulated LiDAR pairs (default 40, quick 4)")
     p.add_argument("--sim-rgbd", type=int, help="simulated RGB-D pairs (default 24, quick 2)")
-    p.add_argument("--odometry-scans", type=int,
-                   help="drive length in scans (default 320, quick 30; 0: no odometry)")
+    p.add_argument(
+        "--odometry-scans", type=int, help="drive length in scans (default 320, quick 30; 0: no odometry)"
+    )
     p.add_argument("--gaps", help="lengths of the runs of dropped scans, e.g. 3,4,5 (default; quick 3)")
     p.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data", help="real pair sets")
     p.add_argument("--real-datasets", nargs="*", help="only these real sets (folder names)")
     p.add_argument("--methods", nargs="*", help=f"only these methods, of {list(PAIR_METHODS)}")
     p.add_argument("--no-anchors", action="store_true", help="DIPR only (skip the other tools)")
-    p.add_argument("--ablations", default="all",
-                   help="ablation groups: all, none, or a comma list of " + ", ".join(ABLATION_GROUPS))
-    p.add_argument("--weights", action="extend", nargs="+", help="learned checkpoint (repeatable; default "
-                   "dipr_ros/weights/*.pt); applied to the sets whose voxel it was trained for")
-    p.add_argument("--ablation-weights", action="extend", nargs="+", default=[], metavar="NAME=PATH",
-                   help="learned checkpoint of an ablation (shared / separate encoders, Deeper "
-                   "Sampling on / off), repeatable")
+    p.add_argument(
+        "--ablations",
+        default="all",
+        help="ablation groups: all, none, or a comma list of " + ", ".join(ABLATION_GROUPS),
+    )
+    p.add_argument(
+        "--weights",
+        action="extend",
+        nargs="+",
+        help="learned checkpoint (repeatable; default "
+        "dipr_ros/weights/*.pt); applied to the sets whose voxel it was trained for",
+    )
+    p.add_argument(
+        "--ablation-weights",
+        action="extend",
+        nargs="+",
+        default=[],
+        metavar="NAME=PATH",
+        help="learned checkpoint of an ablation (shared / separate encoders, Deeper "
+        "Sampling on / off), repeatable",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sets and the drive")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="threads per method")
     add_run_args(p, "the JSON, RESULTS.md and the plot")
@@ -144,13 +176,21 @@ def measure(args, methods: list[str], work: Path, notes: list[str]) -> dict:
     identity = {d["name"]: identity_reference(sets[d["name"]]) for d in datasets}
     odometry, drive = measure_odometry(runner, args, methods, work, notes)
     variants, ablations = measure_ablations(runner, args, datasets, sets, notes)
-    return {"methods": methods, "datasets": datasets, "pairs": pairs, "identity": identity,
-            "odometry": odometry, "drive": drive, "ablation_variants": variants,
-            "ablations": ablations}
+    return {
+        "methods": methods,
+        "datasets": datasets,
+        "pairs": pairs,
+        "identity": identity,
+        "odometry": odometry,
+        "drive": drive,
+        "ablation_variants": variants,
+        "ablations": ablations,
+    }
 
 
-def available_methods(runner: JobRunner, methods: list[str], weights: list[str] | None,
-                      notes: list[str]) -> tuple[list[str], list[dict]]:
+def available_methods(
+    runner: JobRunner, methods: list[str], weights: list[str] | None, notes: list[str]
+) -> tuple[list[str], list[dict]]:
     """The methods that can run here (anchors that import, dipr_learned with a checkpoint) and
     the learned checkpoints."""
     anchors = [m for m in methods if m in ANCHOR_MODULES]
@@ -162,11 +202,13 @@ def available_methods(runner: JobRunner, methods: list[str], weights: list[str] 
     return methods, checkpoints
 
 
-def measure_odometry(runner: JobRunner, args, methods: list[str], work: Path,
-                     notes: list[str]) -> tuple[dict, dict | None]:
+def measure_odometry(
+    runner: JobRunner, args, methods: list[str], work: Path, notes: list[str]
+) -> tuple[dict, dict | None]:
     """(metrics per odometry method, the drive) of the methods that run; ({}, None) without."""
-    odo_methods = [m for m in ODOMETRY_METHODS if m in methods
-                   or (m == "kiss_icp_no_ground" and "kiss_icp" in methods)]
+    odo_methods = [
+        m for m in ODOMETRY_METHODS if m in methods or (m == "kiss_icp_no_ground" and "kiss_icp" in methods)
+    ]
     if args.odometry_scans <= 0 or not odo_methods:
         return {}, None
     print(f"odometry: simulating {args.odometry_scans} scans")
@@ -174,8 +216,9 @@ def measure_odometry(runner: JobRunner, args, methods: list[str], work: Path,
     return run_odometry(runner, odo_methods, drive, notes), drive
 
 
-def measure_ablations(runner: JobRunner, args, datasets: list[dict], sets: dict,
-                      notes: list[str]) -> tuple[dict, dict]:
+def measure_ablations(
+    runner: JobRunner, args, datasets: list[dict], sets: dict, notes: list[str]
+) -> tuple[dict, dict]:
     """(the ablation variants, their results) of the groups of --ablations; ({}, {}) without."""
     groups = ablation_groups(args.ablations)
     if not groups or not datasets:
@@ -185,29 +228,48 @@ def measure_ablations(runner: JobRunner, args, datasets: list[dict], sets: dict,
     return variants, run_ablations(runner, variants, datasets, sets, notes)
 
 
-def make_report(args, argv, date: str, json_path: Path, md_path: Path, load0: tuple, results: dict,
-                notes: list[str], png: Path | None) -> dict:
+def make_report(
+    args,
+    argv,
+    date: str,
+    json_path: Path,
+    md_path: Path,
+    load0: tuple,
+    results: dict,
+    notes: list[str],
+    png: Path | None,
+) -> dict:
     """The JSON report: the run, the machine, the measurements."""
     drive = results["drive"]
     return {
-        "date": date, "mode": "quick" if args.quick else "full", "seed": args.seed,
+        "date": date,
+        "mode": "quick" if args.quick else "full",
+        "seed": args.seed,
         "json": os.path.relpath(json_path, md_path.parent),
         "argv": sys.argv[1:] if argv is None else list(argv),
-        "machine": machine_info(executable=sys.executable, threads=args.threads, loadavg_start=load0,
-                                loadavg_end=os.getloadavg()),
-        "methods": results["methods"], "notes": notes,
-        "measurement": {"time": "wall time of one call per pair (preprocessing included, loading "
-                                "excluded), first pair warmed up untimed",
-                        "peak_rss": "VmHWM of a fresh subprocess per method and dataset; "
-                                    "baseline_rss = RSS after imports and loading"},
+        "machine": machine_info(
+            executable=sys.executable, threads=args.threads, loadavg_start=load0, loadavg_end=os.getloadavg()
+        ),
+        "methods": results["methods"],
+        "notes": notes,
+        "measurement": {
+            "time": "wall time of one call per pair (preprocessing included, loading "
+            "excluded), first pair warmed up untimed",
+            "peak_rss": "VmHWM of a fresh subprocess per method and dataset; "
+            "baseline_rss = RSS after imports and loading",
+        },
         "datasets": [{k: v for k, v in d.items() if k != "npz"} for d in results["datasets"]],
-        "pairs": results["pairs"], "identity": results["identity"],
+        "pairs": results["pairs"],
+        "identity": results["identity"],
         "pooled": pooled_by_kind(results["pairs"], results["datasets"]),
         "odometry": results["odometry"],
-        "drive": None if drive is None else {k: drive[k] for k in ("num_scans", "seed", "gaps",
-                                                                  "kept", "meta")},
-        "ablation_variants": results["ablation_variants"], "ablations": results["ablations"],
-        "plot": None if png is None else str(png)}
+        "drive": None
+        if drive is None
+        else {k: drive[k] for k in ("num_scans", "seed", "gaps", "kept", "meta")},
+        "ablation_variants": results["ablation_variants"],
+        "ablations": results["ablations"],
+        "plot": None if png is None else str(png),
+    }
 
 
 if __name__ == "__main__":

@@ -42,21 +42,35 @@ def bench_pair(sample, repeat: int) -> dict:
     for _ in range(repeat):
         for name, pipe in pipes.items():
             runs[name].append(pipe.register(sample.source, sample.target))
-    out = {"dataset": sample.dataset, "id": sample.id, "preset": preset,
-           "points": [len(sample.source), len(sample.target)], "variants": {}}
+    out = {
+        "dataset": sample.dataset,
+        "id": sample.id,
+        "preset": preset,
+        "points": [len(sample.source), len(sample.target)],
+        "variants": {},
+    }
     for name, results in runs.items():
         last = results[-1]
-        m = evaluate(last.transform, sample.T_target_source, sample.benchmark,
-                     sample.source.astype(np.float64), sample.target.astype(np.float64),
-                     registered=last.success)
+        m = evaluate(
+            last.transform,
+            sample.T_target_source,
+            sample.benchmark,
+            sample.source.astype(np.float64),
+            sample.target.astype(np.float64),
+            registered=last.success,
+        )
         stages = {k: float(np.median([r.timings.get(k, 0.0) for r in results])) for k in STAGE_KEYS}
         out["variants"][name] = {
             "median_time_s": float(np.median([r.timings["total"] for r in results])),
             "p90_time_s": float(np.percentile([r.timings["total"] for r in results], 90)),
             "stage_median_s": {k: v for k, v in stages.items() if v > 0},
-            "exit_stage": last.exit_stage, "stages_run": last.stages_run,
-            "rre_deg": m["rre_deg"], "rte_m": m["rte_m"], "rmse_m": m["rmse_m"],
-            "success": m["success"]}
+            "exit_stage": last.exit_stage,
+            "stages_run": last.stages_run,
+            "rre_deg": m["rre_deg"],
+            "rte_m": m["rte_m"],
+            "rmse_m": m["rmse_m"],
+            "success": m["success"],
+        }
     base = out["variants"]["dipr"]["median_time_s"]
     out["classifier_saving_s"] = out["variants"]["no_classifier"]["median_time_s"] - base
     out["no_classifier_over_dipr"] = out["variants"]["no_classifier"]["median_time_s"] / base
@@ -66,11 +80,15 @@ def bench_pair(sample, repeat: int) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
-    p.add_argument("--datasets", nargs="*", default=["lidar_kitti00_f0_f1", "lidar_koide_pair",
-                                                     "rgbd_3dmatch_dev"])
+    p.add_argument(
+        "--datasets", nargs="*", default=["lidar_kitti00_f0_f1", "lidar_koide_pair", "rgbd_3dmatch_dev"]
+    )
     p.add_argument("--repeat", type=int, default=7)
-    p.add_argument("--json", type=Path,
-                   default=ROOT / "benchmarks" / "results" / f"pipeline_{datetime.date.today()}.json")
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / f"pipeline_{datetime.date.today()}.json",
+    )
     args = p.parse_args(argv)
     rows = []
     for ds in args.datasets:
@@ -80,19 +98,32 @@ def main(argv=None) -> int:
             continue
         for sample in read_pairs(path):
             rows.append(bench_pair(sample, args.repeat))
-    print(f"{'pair':26s} {'points':>15s} {'variant':14s} {'median s':>9s} {'p90 s':>7s} {'exit':>8s} "
-          f"{'RRE':>6s} {'RTE':>6s}  stage medians (s)")
+    print(
+        f"{'pair':26s} {'points':>15s} {'variant':14s} {'median s':>9s} {'p90 s':>7s} {'exit':>8s} "
+        f"{'RRE':>6s} {'RTE':>6s}  stage medians (s)"
+    )
     for r in rows:
         for name, v in r["variants"].items():
             st = " ".join(f"{k}={t:.3f}" for k, t in v["stage_median_s"].items())
-            print(f"{r['id'][:26]:26s} {r['points'][0]:>7d}/{r['points'][1]:<7d} {name:14s} "
-                  f"{v['median_time_s']:9.3f} {v['p90_time_s']:7.3f} {v['exit_stage']:>8s} "
-                  f"{v['rre_deg']:6.2f} {v['rte_m']:6.3f}  {st}")
-        print(f"{'':26s} classifier saves {r['classifier_saving_s']:.3f} s "
-              f"(no-classifier / dipr = {r['no_classifier_over_dipr']:.2f}x)")
-    report = {"date": str(datetime.date.today()), "machine": {
-        "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-        "platform": platform.platform()}, "repeat": args.repeat, "pairs": rows}
+            print(
+                f"{r['id'][:26]:26s} {r['points'][0]:>7d}/{r['points'][1]:<7d} {name:14s} "
+                f"{v['median_time_s']:9.3f} {v['p90_time_s']:7.3f} {v['exit_stage']:>8s} "
+                f"{v['rre_deg']:6.2f} {v['rte_m']:6.3f}  {st}"
+            )
+        print(
+            f"{'':26s} classifier saves {r['classifier_saving_s']:.3f} s "
+            f"(no-classifier / dipr = {r['no_classifier_over_dipr']:.2f}x)"
+        )
+    report = {
+        "date": str(datetime.date.today()),
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "platform": platform.platform(),
+        },
+        "repeat": args.repeat,
+        "pairs": rows,
+    }
     write_json(args.json, report)
     return 0
 

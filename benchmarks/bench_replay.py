@@ -50,8 +50,13 @@ def read_only(path: Path) -> dict:
 
 def run(args) -> dict:
     t0 = time.perf_counter()
-    drive = lidar_drive(seed=args.seed, num_scans=args.scans, speed_mps=args.speed,
-                        rate_hz=args.rate_hz, azimuth_steps=args.azimuth_steps)
+    drive = lidar_drive(
+        seed=args.seed,
+        num_scans=args.scans,
+        speed_mps=args.speed,
+        rate_hz=args.rate_hz,
+        azimuth_steps=args.azimuth_steps,
+    )
     sim_s = time.perf_counter() - t0
     points = [len(s) for s in drive["scans"]]
     with tempfile.TemporaryDirectory(prefix="bench_replay_") as tmp:
@@ -62,9 +67,15 @@ def run(args) -> dict:
         size = _dir_size(tmp / "bag")
         del drive
         io = read_only(tmp / "bag")
-        opts = replay.ReplayOptions(bag=tmp / "bag", topic=CLOUD, out=tmp / "out", gt_topic=GT,
-                                    storage=args.storage, progress=not args.no_progress,
-                                    plot=False)
+        opts = replay.ReplayOptions(
+            bag=tmp / "bag",
+            topic=CLOUD,
+            out=tmp / "out",
+            gt_topic=GT,
+            storage=args.storage,
+            progress=not args.no_progress,
+            plot=False,
+        )
         t0 = time.perf_counter()
         summary = replay.replay(opts)
         replay_s = time.perf_counter() - t0
@@ -72,30 +83,47 @@ def run(args) -> dict:
     rate = summary["rate"]
     per_pair = [r["processing_s"] for r in summary["pairs"]]
     return {
-        "date": datetime.date.today().isoformat(), "host": platform.node(),
-        "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-        "python": platform.python_version(), "torch": torch.__version__,
-        "drive": {"scans": args.scans, "seed": args.seed, "rate_hz": args.rate_hz,
-                  "speed_mps": args.speed, "azimuth_steps": args.azimuth_steps,
-                  "median_points": float(np.median(points))},
-        "sim_s": sim_s, "bag": {"storage": args.storage, "write_s": write_s, "bytes": size},
+        "date": datetime.date.today().isoformat(),
+        "host": platform.node(),
+        "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "drive": {
+            "scans": args.scans,
+            "seed": args.seed,
+            "rate_hz": args.rate_hz,
+            "speed_mps": args.speed,
+            "azimuth_steps": args.azimuth_steps,
+            "median_points": float(np.median(points)),
+        },
+        "sim_s": sim_s,
+        "bag": {"storage": args.storage, "write_s": write_s, "bytes": size},
         "read_decode_only": io,
-        "replay": {"wall_s": replay_s, "loop_wall_s": rate["wall_s"],
-                   "pairs": summary["counts"]["pairs"], "pairs_per_s": rate["pairs_per_s"],
-                   "scans_per_s": rate["scans_per_s"], "bag_duration_s": rate["bag_duration_s"],
-                   "realtime_factor": rate["realtime_factor"],
-                   "median_pair_s": float(np.median(per_pair)) if per_pair else None,
-                   "p90_pair_s": float(np.percentile(per_pair, 90)) if per_pair else None,
-                   "exit_stages": summary["exit_stages"],
-                   "stage_median_s": {k: v["median"] for k, v in summary["stage_time_s"].items()
-                                      if v.get("n")},
-                   "status": summary["status"], "registered": summary["counts"]["registered"],
-                   "failed": summary["counts"]["failed"]},
-        "accuracy": {"rr": m.get("rr"), "median_rre_deg": (m.get("rre_deg") or {}).get("median"),
-                     "median_rte_m": (m.get("rte_m") or {}).get("median"),
-                     "ate_rmse_m": (m.get("ate_m") or {}).get("rmse"),
-                     "rpe_trans_rmse_m": ((m.get("rpe") or {}).get("translation_m") or {}).get("rmse"),
-                     "rpe_rot_rmse_deg": ((m.get("rpe") or {}).get("rotation_deg") or {}).get("rmse")},
+        "replay": {
+            "wall_s": replay_s,
+            "loop_wall_s": rate["wall_s"],
+            "pairs": summary["counts"]["pairs"],
+            "pairs_per_s": rate["pairs_per_s"],
+            "scans_per_s": rate["scans_per_s"],
+            "bag_duration_s": rate["bag_duration_s"],
+            "realtime_factor": rate["realtime_factor"],
+            "median_pair_s": float(np.median(per_pair)) if per_pair else None,
+            "p90_pair_s": float(np.percentile(per_pair, 90)) if per_pair else None,
+            "exit_stages": summary["exit_stages"],
+            "stage_median_s": {k: v["median"] for k, v in summary["stage_time_s"].items() if v.get("n")},
+            "status": summary["status"],
+            "registered": summary["counts"]["registered"],
+            "failed": summary["counts"]["failed"],
+        },
+        "accuracy": {
+            "rr": m.get("rr"),
+            "median_rre_deg": (m.get("rre_deg") or {}).get("median"),
+            "median_rte_m": (m.get("rte_m") or {}).get("median"),
+            "ate_rmse_m": (m.get("ate_m") or {}).get("rmse"),
+            "rpe_trans_rmse_m": ((m.get("rpe") or {}).get("translation_m") or {}).get("rmse"),
+            "rpe_rot_rmse_deg": ((m.get("rpe") or {}).get("rotation_deg") or {}).get("rmse"),
+        },
     }
 
 
@@ -103,24 +131,37 @@ def format_table(r: dict) -> str:
     d, rp, a, io = r["drive"], r["replay"], r["accuracy"], r["read_decode_only"]
     fmt = lambda v, f: "-" if v is None else format(v, f)
     rows = [
-        ("drive", f"{d['scans']} scans, {d['rate_hz']:g} Hz, {d['speed_mps']:g} m/s, "
-                  f"{d['median_points']:.0f} points per scan"),
+        (
+            "drive",
+            f"{d['scans']} scans, {d['rate_hz']:g} Hz, {d['speed_mps']:g} m/s, "
+            f"{d['median_points']:.0f} points per scan",
+        ),
         ("simulation", f"{r['sim_s']:.1f} s (not part of the replay)"),
-        ("bag", f"{r['bag']['storage']}, {r['bag']['bytes'] / 1e6:.0f} MB, written in "
-                f"{r['bag']['write_s']:.1f} s"),
-        ("read + decode only", f"{io['clouds']} clouds in {io['wall_s']:.2f} s = "
-                               f"{fmt(io['clouds_per_s'], '.0f')} clouds/s"),
-        ("replay", f"{rp['pairs']} pairs in {rp['loop_wall_s']:.1f} s = "
-                   f"{fmt(rp['pairs_per_s'], '.2f')} pairs/s ({fmt(rp['realtime_factor'], '.2f')}x "
-                   f"real time; {rp['bag_duration_s']:.1f} s of bag)"),
-        ("per pair", f"median {fmt(rp['median_pair_s'], '.3f')} s, p90 "
-                     f"{fmt(rp['p90_pair_s'], '.3f')} s"),
+        (
+            "bag",
+            f"{r['bag']['storage']}, {r['bag']['bytes'] / 1e6:.0f} MB, written in "
+            f"{r['bag']['write_s']:.1f} s",
+        ),
+        (
+            "read + decode only",
+            f"{io['clouds']} clouds in {io['wall_s']:.2f} s = {fmt(io['clouds_per_s'], '.0f')} clouds/s",
+        ),
+        (
+            "replay",
+            f"{rp['pairs']} pairs in {rp['loop_wall_s']:.1f} s = "
+            f"{fmt(rp['pairs_per_s'], '.2f')} pairs/s ({fmt(rp['realtime_factor'], '.2f')}x "
+            f"real time; {rp['bag_duration_s']:.1f} s of bag)",
+        ),
+        ("per pair", f"median {fmt(rp['median_pair_s'], '.3f')} s, p90 {fmt(rp['p90_pair_s'], '.3f')} s"),
         ("stages (median s)", ", ".join(f"{k} {v:.3f}" for k, v in rp["stage_median_s"].items())),
         ("exit stages", str(rp["exit_stages"])),
-        ("accuracy", f"RR {fmt(None if a['rr'] is None else 100 * a['rr'], '.1f')} %, median RRE "
-                     f"{fmt(a['median_rre_deg'], '.3f')} deg / RTE {fmt(a['median_rte_m'], '.3f')} m, "
-                     f"ATE {fmt(a['ate_rmse_m'], '.3f')} m, RPE {fmt(a['rpe_trans_rmse_m'], '.3f')} m"
-                     f" / {fmt(a['rpe_rot_rmse_deg'], '.3f')} deg"),
+        (
+            "accuracy",
+            f"RR {fmt(None if a['rr'] is None else 100 * a['rr'], '.1f')} %, median RRE "
+            f"{fmt(a['median_rre_deg'], '.3f')} deg / RTE {fmt(a['median_rte_m'], '.3f')} m, "
+            f"ATE {fmt(a['ate_rmse_m'], '.3f')} m, RPE {fmt(a['rpe_trans_rmse_m'], '.3f')} m"
+            f" / {fmt(a['rpe_rot_rmse_deg'], '.3f')} deg",
+        ),
     ]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{w}s}  {v}" for k, v in rows)
@@ -132,12 +173,14 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate-hz", type=float, default=10.0)
     p.add_argument("--speed", type=float, default=10.0)
-    p.add_argument("--azimuth-steps", type=int, default=None,
-                   help="columns per sweep (default: the HDL-64 model's 2000)")
+    p.add_argument(
+        "--azimuth-steps", type=int, default=None, help="columns per sweep (default: the HDL-64 model's 2000)"
+    )
     p.add_argument("--storage", choices=bagio.STORAGES, default="sqlite3")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--json", type=Path,
-                   default=ROOT / "benchmarks" / "results" / f"replay_{datetime.date.today()}.json")
+    p.add_argument(
+        "--json", type=Path, default=ROOT / "benchmarks" / "results" / f"replay_{datetime.date.today()}.json"
+    )
     args = p.parse_args(argv)
     result = run(args)
     print(format_table(result))

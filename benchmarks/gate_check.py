@@ -17,6 +17,7 @@ from sequences import decode_stamped, load_messages
 # =============================================================================================
 # parent side
 
+
 def run_gate_checks(runner, sequences: list[dict], methods: dict, python: str) -> dict:
     """{sequence: {DIPR variant: gate check}} on the sequences marked for it; one run per group
     of gate_groups, reported under each of its variants (with `same_as`)."""
@@ -25,8 +26,15 @@ def run_gate_checks(runner, sequences: list[dict], methods: dict, python: str) -
         for names in gate_groups(methods):
             m = methods[names[0]]
             job = dict(m["job"], task="gate", npz=seq["npz"])
-            res = run_job(runner, job, f"{seq['name']}: gate check of {m['label']}", python,
-                          m["threads"], False, m["env"])
+            res = run_job(
+                runner,
+                job,
+                f"{seq['name']}: gate check of {m['label']}",
+                python,
+                m["threads"],
+                False,
+                m["env"],
+            )
             for name in names:
                 out.setdefault(seq["name"], {})[name] = dict(res, same_as=names[0])
     return out
@@ -46,9 +54,11 @@ def gate_groups(methods: dict) -> list[list[str]]:
 # =============================================================================================
 # worker side
 
+
 def worker_gate(job: dict) -> dict:
     """The gate check of one DIPR variant on one sequence (the preset's full pipeline as reference)."""
     from dipr_ros.core.pipeline import DiprPipeline
+
     set_threads(job)
     scans = [decode_stamped(m) for m in load_messages(job["npz"])]
     return gate_check(dipr_odometry(job), DiprPipeline(job["preset"]), scans)
@@ -78,8 +88,12 @@ def gate_check(odometry, reference, scans, tolerance=GATE_TOLERANCE, prior=None)
 
 def check_step(index: int, update, ref, tolerance) -> dict:
     """One step of the gate check: the odometry's decision against the reference result."""
-    row = {"index": index, "accepted": bool(update.registered),
-           "exit_stage": update.result.exit_stage, "reference_success": bool(ref.success)}
+    row = {
+        "index": index,
+        "accepted": bool(update.registered),
+        "exit_stage": update.result.exit_stage,
+        "reference_success": bool(ref.success),
+    }
     if update.registered and ref.success:
         row["dt_m"] = relative_translation_error(update.relative, ref.transform)
         row["dr_deg"] = relative_rotation_error(update.relative, ref.transform)
@@ -91,13 +105,17 @@ def check_step(index: int, update, ref, tolerance) -> dict:
 def summarize_gate(steps: list[dict], tolerance) -> dict:
     """Counts of the gate check (the rows kept for the JSON)."""
     accepted = [s for s in steps if s["accepted"]]
-    return {"steps": len(steps), "accepted": len(accepted),
-            "violations": sum(s["violation"] for s in steps),
-            "accepted_but_reference_rejected": sum(not s["reference_success"] for s in accepted),
-            "accepted_but_disagreeing": sum(s["violation"] and s["reference_success"] for s in accepted),
-            "missed": sum(not s["accepted"] and s.get("reference_success", False) for s in steps),
-            "violation_indices": [s["index"] for s in steps if s["violation"]],
-            "max_dt_m": max((s["dt_m"] for s in steps if "dt_m" in s), default=None),
-            "max_dr_deg": max((s["dr_deg"] for s in steps if "dr_deg" in s), default=None),
-            "exit_stages": dict(Counter(s.get("exit_stage", "error") for s in steps)),
-            "tolerance_m_deg": list(tolerance), "rows": steps}
+    return {
+        "steps": len(steps),
+        "accepted": len(accepted),
+        "violations": sum(s["violation"] for s in steps),
+        "accepted_but_reference_rejected": sum(not s["reference_success"] for s in accepted),
+        "accepted_but_disagreeing": sum(s["violation"] and s["reference_success"] for s in accepted),
+        "missed": sum(not s["accepted"] and s.get("reference_success", False) for s in steps),
+        "violation_indices": [s["index"] for s in steps if s["violation"]],
+        "max_dt_m": max((s["dt_m"] for s in steps if "dt_m" in s), default=None),
+        "max_dr_deg": max((s["dr_deg"] for s in steps if "dr_deg" in s), default=None),
+        "exit_stages": dict(Counter(s.get("exit_stage", "error") for s in steps)),
+        "tolerance_m_deg": list(tolerance),
+        "rows": steps,
+    }

@@ -32,14 +32,18 @@ def repo_pythonpath() -> str:
 def add_run_args(p: argparse.ArgumentParser, outputs: str) -> None:
     """--out (a folder for `outputs`), --job-timeout and the hidden --worker of a benchmark that
     runs its jobs in subprocesses (JobRunner)."""
-    p.add_argument("--out", type=Path, help=f"folder for {outputs} (default: benchmarks/results/, "
-                   "RESULTS.md in benchmarks/)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help=f"folder for {outputs} (default: benchmarks/results/, RESULTS.md in benchmarks/)",
+    )
     p.add_argument("--job-timeout", type=float, default=3600.0, help="seconds per subprocess")
     p.add_argument("--worker", nargs=2, metavar=("JOB", "OUT"), help=argparse.SUPPRESS)
 
 
 # =============================================================================================
 # parent side
+
 
 class JobRunner:
     """Runs jobs in fresh subprocesses, one at a time: `script --worker JOB OUT` under this
@@ -51,8 +55,14 @@ class JobRunner:
         self.script = Path(script).resolve()
         self.count = 0
 
-    def __call__(self, job: dict, label: str, python: str | None = None, threads: int | None = None,
-                 env: dict | None = None) -> dict:
+    def __call__(
+        self,
+        job: dict,
+        label: str,
+        python: str | None = None,
+        threads: int | None = None,
+        env: dict | None = None,
+    ) -> dict:
         """The worker's result dict, or {'error': ...} when it failed or timed out."""
         self.count += 1
         threads = self.threads if threads is None else threads
@@ -83,8 +93,9 @@ def conditions(hog: bool) -> list[str]:
     return ["quiet", "hog"] if hog else ["quiet"]
 
 
-def run_job(runner: JobRunner, job: dict, label: str, python: str, threads: int, hog: bool,
-            env: dict | None = None) -> dict:
+def run_job(
+    runner: JobRunner, job: dict, label: str, python: str, threads: int, hog: bool, env: dict | None = None
+) -> dict:
     """The worker's result, quiet or beside the CPU hog, with the load average before and after."""
     load0 = os.getloadavg()
     with cpu_hog(hog):
@@ -110,6 +121,7 @@ def cpu_hog(enabled: bool):
 # =============================================================================================
 # worker side
 
+
 def worker_main(job_path: str, out_path: str, workers: dict) -> int:
     """Entry of a worker process: read the job, run it (`workers` by the job's task), write the
     result with the peak RSS."""
@@ -125,6 +137,7 @@ def worker_main(job_path: str, out_path: str, workers: dict) -> int:
 # =============================================================================================
 # interpreters
 
+
 def imports(python: str, modules) -> bool:
     """Whether `python` (with the repo on PYTHONPATH) imports every module; this interpreter is
     asked in-process (it has loaded what the calling script imports already)."""
@@ -138,8 +151,7 @@ def imports(python: str, modules) -> bool:
     code = "; ".join(f"import {m}" for m in modules) or "pass"
     env = dict(os.environ, PYTHONPATH=repo_pythonpath())
     try:
-        return subprocess.run([python, "-c", code], env=env, capture_output=True,
-                              timeout=120).returncode == 0
+        return subprocess.run([python, "-c", code], env=env, capture_output=True, timeout=120).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
         return False
 
@@ -147,25 +159,35 @@ def imports(python: str, modules) -> bool:
 def find_interpreters(needs: dict, notes: list[str]) -> dict:
     """role -> the first interpreter of this one, .venv, .venv-anchors that imports the role's
     modules (`needs`: role -> module names); None, with a note, where none does."""
-    candidates = list(dict.fromkeys([sys.executable] + [str(ROOT / v / "bin" / "python") for v in
-                                                         (".venv", ".venv-anchors")]))
+    candidates = list(
+        dict.fromkeys(
+            [sys.executable] + [str(ROOT / v / "bin" / "python") for v in (".venv", ".venv-anchors")]
+        )
+    )
     candidates = [c for c in candidates if Path(c).is_file()]
     out = {}
     for role, modules in needs.items():
         out[role] = next((c for c in candidates if imports(c, modules)), None)
         if out[role] is None:
-            notes.append(f"{role} skipped: no interpreter of {candidates} imports "
-                         f"{', '.join(modules)} (`make bench-realtime` sets them up)")
+            notes.append(
+                f"{role} skipped: no interpreter of {candidates} imports "
+                f"{', '.join(modules)} (`make bench-realtime` sets them up)"
+            )
     return out
 
 
 # =============================================================================================
 # the machine
 
+
 def machine_info(**extra) -> dict:
     """CPU count, platform and Python version, then `extra` (threads, interpreters, load, ...)."""
-    return {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), **extra}
+    return {
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        **extra,
+    }
 
 
 def uptime() -> str:

@@ -31,41 +31,63 @@ def anchor_params(kind: str, icp_distance: float) -> dict:
     tutorial radii (normals 2 voxels, FPFH 5, RANSAC inliers 1.5); ICP / GICP correspondence
     distance = DIPR's own ICP setting (config icp.max_correspondence_distance)."""
     v = VOXEL[kind]
-    return {"voxel": v, "normal_radius": 2.0 * v, "fpfh_radius": 5.0 * v,
-            "ransac_distance": 1.5 * v, "ransac_iterations": 100000, "ransac_confidence": 0.999,
-            "icp_distance": icp_distance, "icp_iterations": 30, "gicp_iterations": 50}
+    return {
+        "voxel": v,
+        "normal_radius": 2.0 * v,
+        "fpfh_radius": 5.0 * v,
+        "ransac_distance": 1.5 * v,
+        "ransac_iterations": 100000,
+        "ransac_confidence": 0.999,
+        "icp_distance": icp_distance,
+        "icp_iterations": 30,
+        "gicp_iterations": 50,
+    }
 
 
 # =============================================================================================
 # pair methods
 
+
 def pipeline_run(pipe):
     """run(source, target) of a DiprPipeline: its transform, success, exit stage and stages run."""
+
     def run(source, target):
         r = pipe.register(source, target)
         return r.transform, r.success, {"exit_stage": r.exit_stage, "stages_run": r.stages_run}
+
     return run
 
 
 def make_dipr(job: dict):
     """DIPR with the job's preset and overrides (matcher fpfh or learned)."""
     from dipr_ros.core.pipeline import DiprPipeline
+
     return pipeline_run(DiprPipeline(job["preset"], job.get("overrides") or None))
 
 
 def make_small_gicp(job: dict):
     """small_gicp.align, GICP from identity (it downsamples and estimates covariances itself)."""
     import small_gicp
+
     p, threads = job["params"], job["threads"]
 
     def run(source, target):
-        r = small_gicp.align(np.asarray(target, np.float64), np.asarray(source, np.float64),
-                             np.eye(4), registration_type="GICP",
-                             downsampling_resolution=p["voxel"],
-                             max_correspondence_distance=p["icp_distance"], num_threads=threads,
-                             max_iterations=p["gicp_iterations"])
-        return (np.array(r.T_target_source), True,
-                {"converged": bool(r.converged), "iterations": int(r.iterations)})
+        r = small_gicp.align(
+            np.asarray(target, np.float64),
+            np.asarray(source, np.float64),
+            np.eye(4),
+            registration_type="GICP",
+            downsampling_resolution=p["voxel"],
+            max_correspondence_distance=p["icp_distance"],
+            num_threads=threads,
+            max_iterations=p["gicp_iterations"],
+        )
+        return (
+            np.array(r.T_target_source),
+            True,
+            {"converged": bool(r.converged), "iterations": int(r.iterations)},
+        )
+
     return run
 
 
@@ -73,6 +95,7 @@ def kiss_config(voxel: float | None, threads: int):
     """KISS-ICP config: its defaults (voxel = max_range / 100) unless `voxel`; no deskewing
     (the simulated sweeps are cast from one pose, and the pairs carry no per-point times)."""
     from kiss_icp.config import load_config
+
     cfg = load_config(None)
     cfg.data.deskew = False
     cfg.registration.max_num_threads = int(threads)
@@ -85,6 +108,7 @@ def make_kiss_icp(job: dict):
     """KISS-ICP pairwise: a fresh KissICP per pair, register the target then the source; the
     last pose (the source in the target's frame) is T_target_source."""
     from kiss_icp.kiss_icp import KissICP
+
     cfg = kiss_config(job["params"]["voxel"], job["threads"])
     no_times = np.zeros(0)
 
@@ -93,6 +117,7 @@ def make_kiss_icp(job: dict):
         odo.register_frame(np.asarray(target, np.float64), no_times)
         odo.register_frame(np.asarray(source, np.float64), no_times)
         return np.array(odo.last_pose), True, {}
+
     return run
 
 
@@ -100,6 +125,7 @@ def make_open3d(job: dict, refine: bool):
     """Open3D's global-registration recipe: voxel downsampling, normals, FPFH, mutual-filtered
     RANSAC on feature matches; with `refine`, point-to-plane ICP from the RANSAC result."""
     import open3d as o3d
+
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     reg, geo = o3d.pipelines.registration, o3d.geometry
     p = job["params"]
@@ -108,8 +134,9 @@ def make_open3d(job: dict, refine: bool):
         pcd = geo.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
         down = pcd.voxel_down_sample(p["voxel"])
         down.estimate_normals(geo.KDTreeSearchParamHybrid(radius=p["normal_radius"], max_nn=30))
-        fpfh = reg.compute_fpfh_feature(down, geo.KDTreeSearchParamHybrid(radius=p["fpfh_radius"],
-                                                                          max_nn=100))
+        fpfh = reg.compute_fpfh_feature(
+            down, geo.KDTreeSearchParamHybrid(radius=p["fpfh_radius"], max_nn=100)
+        )
         return down, fpfh
 
     def run(source, target):
@@ -118,19 +145,32 @@ def make_open3d(job: dict, refine: bool):
         tgt, tgt_f = features(target)
         d = p["ransac_distance"]
         r = reg.registration_ransac_based_on_feature_matching(
-            src, tgt, src_f, tgt_f, True, d, reg.TransformationEstimationPointToPoint(False), 3,
-            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-             reg.CorrespondenceCheckerBasedOnDistance(d)],
-            reg.RANSACConvergenceCriteria(p["ransac_iterations"], p["ransac_confidence"]))
+            src,
+            tgt,
+            src_f,
+            tgt_f,
+            True,
+            d,
+            reg.TransformationEstimationPointToPoint(False),
+            3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(d)],
+            reg.RANSACConvergenceCriteria(p["ransac_iterations"], p["ransac_confidence"]),
+        )
         T = np.array(r.transformation)
         info = {"fitness": float(r.fitness), "inlier_rmse": float(r.inlier_rmse)}
         if refine:
-            icp = reg.registration_icp(src, tgt, p["icp_distance"], T,
-                                       reg.TransformationEstimationPointToPlane(),
-                                       reg.ICPConvergenceCriteria(max_iteration=p["icp_iterations"]))
+            icp = reg.registration_icp(
+                src,
+                tgt,
+                p["icp_distance"],
+                T,
+                reg.TransformationEstimationPointToPlane(),
+                reg.ICPConvergenceCriteria(max_iteration=p["icp_iterations"]),
+            )
             T = np.array(icp.transformation)
             info["icp_fitness"] = float(icp.fitness)
         return T, True, info
+
     return run
 
 
@@ -157,8 +197,7 @@ def timed_call(run, source, target) -> dict:
     except Exception as exc:  # a failing pair is a result, not a crash
         T, ok, info, err = np.eye(4), False, {}, f"{type(exc).__name__}: {exc}"
     dt = time.perf_counter() - t0
-    row = {"T": np.asarray(T, dtype=np.float64).tolist(), "registered": bool(ok), "time_s": dt,
-           "info": info}
+    row = {"T": np.asarray(T, dtype=np.float64).tolist(), "registered": bool(ok), "time_s": dt, "info": info}
     if err:
         row["error"] = err
     return row
@@ -167,13 +206,14 @@ def timed_call(run, source, target) -> dict:
 # =============================================================================================
 # odometry methods
 
+
 def dipr_odometry(job: dict):
     """The job's DIPR as a ScanOdometry: its preset, config `overrides` and `odometry`
     (ScanOdometry keyword arguments)."""
     from dipr_ros.core.odometry import ScanOdometry
     from dipr_ros.core.pipeline import DiprPipeline
-    return ScanOdometry(DiprPipeline(job["preset"], job.get("overrides") or None),
-                        **job.get("odometry", {}))
+
+    return ScanOdometry(DiprPipeline(job["preset"], job.get("overrides") or None), **job.get("odometry", {}))
 
 
 class ConstantVelocityGicp:
@@ -182,21 +222,30 @@ class ConstantVelocityGicp:
 
     def __init__(self, params: dict, threads: int):
         import small_gicp
+
         self.gicp, self.params, self.threads = small_gicp, params, threads
         self.previous = None  # (cloud, kd-tree) of the last scan
         self.pose, self.velocity = np.eye(4), np.eye(4)
 
     def __call__(self, points: np.ndarray, stamp: float | None = None):
-        cloud = self.gicp.preprocess_points(np.asarray(points, np.float64),
-                                            downsampling_resolution=self.params["voxel"],
-                                            num_threads=self.threads)
+        cloud = self.gicp.preprocess_points(
+            np.asarray(points, np.float64),
+            downsampling_resolution=self.params["voxel"],
+            num_threads=self.threads,
+        )
         previous, self.previous = self.previous, cloud
         if previous is None:
             return self.pose.copy(), True, {}
-        r = self.gicp.align(previous[0], cloud[0], previous[1], init_T_target_source=self.velocity,
-                            registration_type="GICP",
-                            max_correspondence_distance=self.params["icp_distance"],
-                            num_threads=self.threads, max_iterations=self.params["gicp_iterations"])
+        r = self.gicp.align(
+            previous[0],
+            cloud[0],
+            previous[1],
+            init_T_target_source=self.velocity,
+            registration_type="GICP",
+            max_correspondence_distance=self.params["icp_distance"],
+            num_threads=self.threads,
+            max_iterations=self.params["gicp_iterations"],
+        )
         self.velocity = np.array(r.T_target_source)
         self.pose = self.pose @ self.velocity
         return self.pose.copy(), True, {"converged": bool(r.converged), "iterations": int(r.iterations)}
@@ -210,6 +259,7 @@ def odometry_stepper(job: dict):
     ConstantVelocityGicp with the job's params."""
     if job["method"] == "dipr_fpfh":
         from dipr_ros.core.errors import DiprError
+
         odo = dipr_odometry(job)
 
         def step(points, stamp=None):
@@ -219,9 +269,11 @@ def odometry_stepper(job: dict):
                 return odo.pose.copy(), False, {"exit_stage": "error", "error": str(exc)}
             stage = u.result.exit_stage if u.result is not None else "first_scan"
             return u.pose, u.registered, {"exit_stage": stage, "keyframe": u.keyframe}
+
         return step
     if job["method"] in ("kiss_icp", "kiss_icp_no_ground"):
         from kiss_icp.kiss_icp import KissICP
+
         kiss = KissICP(kiss_config(None, job["threads"]))
         no_times = np.zeros(0)
         z_min = NO_GROUND_Z if job["method"] == "kiss_icp_no_ground" else -np.inf
@@ -230,6 +282,7 @@ def odometry_stepper(job: dict):
             points = np.asarray(points, np.float64)
             kiss.register_frame(points[points[:, 2] > z_min], no_times)
             return np.array(kiss.last_pose), True, {}
+
         return step
     if job["method"] == "small_gicp":
         return ConstantVelocityGicp(job["params"], job["threads"])
@@ -239,24 +292,27 @@ def odometry_stepper(job: dict):
 # =============================================================================================
 # what a method runs with
 
+
 def set_threads(job: dict) -> None:
     """Thread count for torch (DIPR); the others take it per call or from OMP_NUM_THREADS."""
     if job["method"].startswith("dipr"):
         import torch
+
         torch.set_num_threads(int(job["threads"]))
 
 
 def threads_in_use() -> dict:
     """What the process really runs with (torch's intra-op threads when torch is loaded)."""
     torch = sys.modules.get("torch")
-    return {"torch": torch.get_num_threads() if torch else None,
-            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}
+    return {
+        "torch": torch.get_num_threads() if torch else None,
+        "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
+    }
 
 
 def library_versions(method: str) -> dict:
     """Versions of the libraries a method ran on (read after it ran: already imported)."""
-    mods = {"dipr": ["torch"], "small_gicp": ["small_gicp"], "kiss_icp": ["kiss_icp"],
-            "o3d": ["open3d"]}
+    mods = {"dipr": ["torch"], "small_gicp": ["small_gicp"], "kiss_icp": ["kiss_icp"], "o3d": ["open3d"]}
     out = {"numpy": np.__version__}
     for prefix, names in mods.items():
         if method.startswith(prefix):

@@ -14,10 +14,13 @@ from scoring import score_rows, summarize
 # =============================================================================================
 # parent side
 
-def run_pair_mode(runner, data: Path, variants: list[str], repeat: int, python: str, hog: bool,
-                  notes: list[str]) -> dict:
+
+def run_pair_mode(
+    runner, data: Path, variants: list[str], repeat: int, python: str, hog: bool, notes: list[str]
+) -> dict:
     """{variant: {condition: summary}} of the KITTI 00 pair against the same target."""
     from dipr_ros.tools.datasets import read_pairs
+
     path = data / KITTI_PAIR / "pairs.json"
     if not variants:
         return {}
@@ -28,11 +31,22 @@ def run_pair_mode(runner, data: Path, variants: list[str], repeat: int, python: 
     out: dict = {}
     for name in variants:
         v = PAIR_VARIANTS[name]
-        job = {"task": "pair", "method": "dipr_pair", "pairs_json": str(path), "preset": DIPR_PRESET,
-               "overrides": v["overrides"], "runner": v["runner"], "repeat": repeat}
-        out[name] = {c: summarize_pair(run_job(runner, job, f"pair mode: {v['label']} x{repeat}",
-                                               python, v["threads"], c == "hog"), sample)
-                     for c in conditions(hog)}
+        job = {
+            "task": "pair",
+            "method": "dipr_pair",
+            "pairs_json": str(path),
+            "preset": DIPR_PRESET,
+            "overrides": v["overrides"],
+            "runner": v["runner"],
+            "repeat": repeat,
+        }
+        out[name] = {
+            c: summarize_pair(
+                run_job(runner, job, f"pair mode: {v['label']} x{repeat}", python, v["threads"], c == "hog"),
+                sample,
+            )
+            for c in conditions(hog)
+        }
     return out
 
 
@@ -41,18 +55,26 @@ def summarize_pair(res: dict, sample) -> dict:
     if "error" in res:
         return {"error": res["error"], "hog": res.get("hog")}
     rows = score_rows([sample] * len(res["rows"]), res["rows"])
-    return {"summary": summarize(rows), "rows": rows, "setup_s": res["setup_s"], "hog": res["hog"],
-            "loadavg_before": res["loadavg_before"], "loadavg_after": res["loadavg_after"],
-            "threads_in_use": res["threads_in_use"]}
+    return {
+        "summary": summarize(rows),
+        "rows": rows,
+        "setup_s": res["setup_s"],
+        "hog": res["hog"],
+        "loadavg_before": res["loadavg_before"],
+        "loadavg_after": res["loadavg_after"],
+        "threads_in_use": res["threads_in_use"],
+    }
 
 
 # =============================================================================================
 # worker side
 
+
 def worker_pair(job: dict) -> dict:
     """One pair registered `repeat` times against the same target (after one untimed warm-up)."""
     from dipr_ros.core.pipeline import DiprPipeline
     from dipr_ros.tools.datasets import read_pairs
+
     set_threads(job)
     sample = read_pairs(job["pairs_json"])[0]
     pipe = DiprPipeline(job["preset"], job.get("overrides") or None)
@@ -63,11 +85,18 @@ def worker_pair(job: dict) -> dict:
     def run(source, _target):
         r = register(source)
         return r.transform, r.success, {"exit_stage": r.exit_stage}
+
     timed_call(run, sample.source, sample.target)
-    rows = [dict(id=f"{sample.id}#{k}", **timed_call(run, sample.source, sample.target))
-            for k in range(job["repeat"])]
-    return {"rows": rows, "setup_s": setup_s, "versions": library_versions("dipr"),
-            "threads_in_use": threads_in_use()}
+    rows = [
+        dict(id=f"{sample.id}#{k}", **timed_call(run, sample.source, sample.target))
+        for k in range(job["repeat"])
+    ]
+    return {
+        "rows": rows,
+        "setup_s": setup_s,
+        "versions": library_versions("dipr"),
+        "threads_in_use": threads_in_use(),
+    }
 
 
 def register_runner(pipeline, target):

@@ -19,12 +19,17 @@ from scoring import score_rows, summarize
 BASE_METHOD = "dipr_fpfh"
 PAIR_METHODS = ("dipr_fpfh", "dipr_learned", "small_gicp", "kiss_icp", "o3d_ransac", "o3d_ransac_icp")
 # the module each anchor needs (probed in a subprocess: an import may fail on a missing system lib)
-ANCHOR_MODULES = {"small_gicp": "small_gicp", "kiss_icp": "kiss_icp", "o3d_ransac": "open3d",
-                  "o3d_ransac_icp": "open3d"}
+ANCHOR_MODULES = {
+    "small_gicp": "small_gicp",
+    "kiss_icp": "kiss_icp",
+    "o3d_ransac": "open3d",
+    "o3d_ransac_icp": "open3d",
+}
 
 
 # =============================================================================================
 # parent side
+
 
 def probe_anchors(runner: JobRunner, wanted: list[str], notes: list[str]) -> set:
     """The anchor methods whose module imports in this interpreter."""
@@ -38,13 +43,22 @@ def probe_anchors(runner: JobRunner, wanted: list[str], notes: list[str]) -> set
         if status.get(ANCHOR_MODULES[m]) == "ok":
             ok.add(m)
         else:
-            notes.append(f"{m} skipped: {ANCHOR_MODULES[m]} does not import in {sys.executable} "
-                         f"({status.get(ANCHOR_MODULES[m])}); `make bench` sets up .venv-anchors")
+            notes.append(
+                f"{m} skipped: {ANCHOR_MODULES[m]} does not import in {sys.executable} "
+                f"({status.get(ANCHOR_MODULES[m])}); `make bench` sets up .venv-anchors"
+            )
     return ok
 
 
-def run_pairs(runner: JobRunner, methods: list[str], datasets: list[dict], sets: dict,
-              checkpoints: list[dict], seed: int, notes: list[str]) -> dict:
+def run_pairs(
+    runner: JobRunner,
+    methods: list[str],
+    datasets: list[dict],
+    sets: dict,
+    checkpoints: list[dict],
+    seed: int,
+    notes: list[str],
+) -> dict:
     """{dataset: {method: {'summary', 'pairs', 'peak_rss_mib', ...}}} for every method / set."""
     results: dict = {}
     for ds in datasets:
@@ -60,17 +74,28 @@ def run_pairs(runner: JobRunner, methods: list[str], datasets: list[dict], sets:
                 continue
             rows = score_rows(sets[ds["name"]], res["rows"])
             results[ds["name"]][m] = {
-                "summary": summarize(rows), "pairs": rows, "peak_rss_mib": res["peak_rss_mib"],
-                "baseline_rss_mib": res["baseline_rss_mib"], "versions": res["versions"],
-                "worker_wall_s": res["wall_s"], "checkpoint": job.get("checkpoint")}
+                "summary": summarize(rows),
+                "pairs": rows,
+                "peak_rss_mib": res["peak_rss_mib"],
+                "baseline_rss_mib": res["baseline_rss_mib"],
+                "versions": res["versions"],
+                "worker_wall_s": res["wall_s"],
+                "checkpoint": job.get("checkpoint"),
+            }
     add_time_ratios(results)
     return results
 
 
 def pair_job(method: str, ds: dict, checkpoints: list[dict], seed: int):
     """The worker job of `method` on dataset `ds`, or a reason string why it cannot run there."""
-    job = {"task": "pairs", "method": method, "npz": ds["npz"], "preset": ds["preset"],
-           "params": ds["params"], "seed": seed}
+    job = {
+        "task": "pairs",
+        "method": method,
+        "npz": ds["npz"],
+        "preset": ds["preset"],
+        "params": ds["params"],
+        "seed": seed,
+    }
     if method == "dipr_learned":
         fit = [c for c in checkpoints if np.isclose(c["voxel"], ds["voxel"])]
         if not fit:
@@ -101,6 +126,7 @@ def pooled_by_kind(results: dict, datasets: list[dict]) -> dict:
 
 # =============================================================================================
 # worker side
+
 
 def worker_pairs(job: dict) -> dict:
     """Register every pair of one dataset with one method (first pair once, untimed, as warm-up)."""

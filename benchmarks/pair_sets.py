@@ -16,6 +16,7 @@ SIM_RGBD = {"overlap": (0.1, 0.7)}
 def real_samples(data: Path, names: list[str] | None, notes: list[str]) -> dict:
     """{dataset name: [PairSample]} of data/*/pairs.json (optionally only `names`)."""
     from dipr_ros.tools.datasets import read_pairs
+
     if not data.is_dir():
         notes.append(f"real data skipped: {data} not found")
         return {}
@@ -34,6 +35,7 @@ def real_samples(data: Path, names: list[str] | None, notes: list[str]) -> dict:
 def sim_samples(n_lidar: int, n_rgbd: int, seed: int) -> dict:
     """{'sim_lidar': [...], 'sim_rgbd': [...]}: the simulated sets (deterministic in `seed`)."""
     from dipr_ros.tools.datasets import simulated_pairs
+
     out = {}
     if n_lidar > 0:
         out["sim_lidar"] = simulated_pairs("lidar", n_lidar, seed, **SIM_LIDAR)
@@ -46,16 +48,26 @@ def describe_datasets(sets: dict, cache: Path) -> list[dict]:
     """One descriptor per dataset (kind, benchmark, preset, voxel, anchor parameters, npz)."""
     from dipr_ros.core.config import load_config
     from dipr_ros.core.evaluation import preset_for_benchmark
+
     out = []
     for name, samples in sets.items():
         benchmark, kind = samples[0].benchmark, samples[0].kind
         preset = preset_for_benchmark(benchmark)
         icp_d = load_config(preset).icp.max_correspondence_distance
         npz = write_pairs_npz(cache / f"{name}.npz", samples)
-        out.append({"name": name, "kind": kind, "benchmark": benchmark, "preset": preset,
-                    "voxel": VOXEL[kind], "n": len(samples), "npz": str(npz),
-                    "params": anchor_params(kind, icp_d),
-                    "simulated": name.startswith("sim_")})
+        out.append(
+            {
+                "name": name,
+                "kind": kind,
+                "benchmark": benchmark,
+                "preset": preset,
+                "voxel": VOXEL[kind],
+                "n": len(samples),
+                "npz": str(npz),
+                "params": anchor_params(kind, icp_d),
+                "simulated": name.startswith("sim_"),
+            }
+        )
     return out
 
 

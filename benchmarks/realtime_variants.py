@@ -19,42 +19,88 @@ CLOUD_TOPIC, REFERENCE_TOPIC = "/velodyne_points", "/ground_truth/velodyne_pose"
 #                     "overrides": {"runtime.threads": 1}, "odometry": {"motion_prior": True},
 #                     "env": {"OMP_WAIT_POLICY": "PASSIVE"}},
 DIPR_VARIANTS = {
-    "dipr": {"label": "DIPR defaults (1 thread, gated prior, local map)", "threads": 1,
-             "overrides": {}, "odometry": {}, "env": {}},
-    "dipr_no_map": {"label": "DIPR, no local map", "threads": 1,
-                    "overrides": {"odometry.local_map.enabled": False}, "odometry": {}, "env": {}},
-    "dipr_no_prior": {"label": "DIPR, no motion prior", "threads": 1, "overrides": {},
-                      "odometry": {"motion_prior": False}, "env": {}},
-    "dipr_pipeline": {"label": "DIPR, no prior, no map (pipeline + cached keyframe)", "threads": 1,
-                      "overrides": {"odometry.local_map.enabled": False},
-                      "odometry": {"motion_prior": False}, "env": {}},
-    "dipr_t2": {"label": "DIPR defaults, 2 threads", "threads": 2,
-                "overrides": {"pipeline.threads": 2}, "odometry": {}, "env": {}},
+    "dipr": {
+        "label": "DIPR defaults (1 thread, gated prior, local map)",
+        "threads": 1,
+        "overrides": {},
+        "odometry": {},
+        "env": {},
+    },
+    "dipr_no_map": {
+        "label": "DIPR, no local map",
+        "threads": 1,
+        "overrides": {"odometry.local_map.enabled": False},
+        "odometry": {},
+        "env": {},
+    },
+    "dipr_no_prior": {
+        "label": "DIPR, no motion prior",
+        "threads": 1,
+        "overrides": {},
+        "odometry": {"motion_prior": False},
+        "env": {},
+    },
+    "dipr_pipeline": {
+        "label": "DIPR, no prior, no map (pipeline + cached keyframe)",
+        "threads": 1,
+        "overrides": {"odometry.local_map.enabled": False},
+        "odometry": {"motion_prior": False},
+        "env": {},
+    },
+    "dipr_t2": {
+        "label": "DIPR defaults, 2 threads",
+        "threads": 2,
+        "overrides": {"pipeline.threads": 2},
+        "odometry": {},
+        "env": {},
+    },
 }
 DIPR_PRESET = "kitti"
 # the alternatives: name -> label and the module it needs; they get every core of the machine.
 # kiss_icp_no_ground: KISS-ICP on the points above NO_GROUND_Z (sensor frame; methods.py):
 # the simulated ground is exactly flat and holds KISS-ICP's point-to-point ICP near zero motion
-ANCHORS = {"kiss_icp": {"label": "KISS-ICP 1.3.0", "module": "kiss_icp"},
-           "kiss_icp_no_ground": {"label": f"KISS-ICP 1.3.0, points above z = {NO_GROUND_Z} m",
-                                  "module": "kiss_icp"},
-           "small_gicp": {"label": "small_gicp GICP, const. velocity", "module": "small_gicp"}}
+ANCHORS = {
+    "kiss_icp": {"label": "KISS-ICP 1.3.0", "module": "kiss_icp"},
+    "kiss_icp_no_ground": {
+        "label": f"KISS-ICP 1.3.0, points above z = {NO_GROUND_Z} m",
+        "module": "kiss_icp",
+    },
+    "small_gicp": {"label": "small_gicp GICP, const. velocity", "module": "small_gicp"},
+}
 ANCHOR_THREADS = os.cpu_count() or 1
 # pair mode: name -> label, torch threads, overrides, runner (a name of pair_mode.PAIR_RUNNERS)
 PAIR_VARIANTS = {
-    "pair_t1": {"label": "register(source, target), 1 thread", "threads": 1, "overrides": {},
-                "runner": "register"},
-    "pair_cached_t1": {"label": "register(source, prepared target), 1 thread", "threads": 1,
-                       "overrides": {}, "runner": "cached_target"},
-    "pair_t2": {"label": "register(source, target), 2 threads", "threads": 2,
-                "overrides": {"pipeline.threads": 2}, "runner": "register"},
-    "pair_cached_t2": {"label": "register(source, prepared target), 2 threads", "threads": 2,
-                       "overrides": {"pipeline.threads": 2}, "runner": "cached_target"},
+    "pair_t1": {
+        "label": "register(source, target), 1 thread",
+        "threads": 1,
+        "overrides": {},
+        "runner": "register",
+    },
+    "pair_cached_t1": {
+        "label": "register(source, prepared target), 1 thread",
+        "threads": 1,
+        "overrides": {},
+        "runner": "cached_target",
+    },
+    "pair_t2": {
+        "label": "register(source, target), 2 threads",
+        "threads": 2,
+        "overrides": {"pipeline.threads": 2},
+        "runner": "register",
+    },
+    "pair_cached_t2": {
+        "label": "register(source, prepared target), 2 threads",
+        "threads": 2,
+        "overrides": {"pipeline.threads": 2},
+        "runner": "cached_target",
+    },
 }
 # the live node: name -> label and ROS parameters on top of NODE_PARAMS (e.g. a threads setting)
 NODE_PARAMS = {"mode": "consecutive", "queue_size": 1, "use_sim_time": True}
-NODE_VARIANTS = {"node": {"label": "register_node, consecutive, defaults (prefetch)", "params": {}},
-                 "node_no_prefetch": {"label": "register_node, prefetch off", "params": {"prefetch": False}}}
+NODE_VARIANTS = {
+    "node": {"label": "register_node, consecutive, defaults (prefetch)", "params": {}},
+    "node_no_prefetch": {"label": "register_node, prefetch off", "params": {"prefetch": False}},
+}
 
 SIM = {"speed_mps": 10.0, "rate_hz": 10.0}
 GAP_LENGTHS = (3, 4, 5)  # runs of dropped scans in sim_gaps (placed by odometry.gap_plan)
@@ -64,8 +110,15 @@ GOALS = {"frame_median_s": 0.10, "x_kiss_icp": 1.5, "hog_over_quiet": 1.5}
 GATE_TOLERANCE = (0.5, 2.0)  # m, deg: an accepted step further than this from the full pipeline's
 WARMUP_FRAMES = 3  # run once untimed on a throw-away instance before the timed pass
 PAIR_REPEAT = 10
-QUICK = {"sim_scans": 10, "azimuth_steps": 600, "real_scans": 3, "gaps": (3,), "jumps": (0.2,),
-         "pair_repeat": 1, "warmup_frames": 2}
+QUICK = {
+    "sim_scans": 10,
+    "azimuth_steps": 600,
+    "real_scans": 3,
+    "gaps": (3,),
+    "jumps": (0.2,),
+    "pair_repeat": 1,
+    "warmup_frames": 2,
+}
 # which modules a worker role needs (its interpreter is the first of this one, .venv,
 # .venv-anchors that imports them); an anchor's role is its module
 ROLE_MODULES = {"dipr": ("torch",), "node": ("rclpy",)}

@@ -15,8 +15,11 @@ def pct(v) -> str:
 
 def md_table(columns: list[str], rows: list[list[str]]) -> list[str]:
     """A Markdown table (and a blank line after it)."""
-    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)] \
-        + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows] + [""]
+    return (
+        ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+        + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+        + [""]
+    )
 
 
 def markdown_section(text: str, heading: str) -> str | None:

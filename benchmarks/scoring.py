@@ -21,15 +21,28 @@ def ratio(a, b):
 def score_rows(samples, rows: list[dict]) -> list[dict]:
     """Per pair: the project's metrics (evaluate) of the worker's transform plus its time."""
     from dipr_ros.core.evaluation import evaluate
+
     out = []
     for s, r in zip(samples, rows):
         rgbd = s.benchmark in RGBD_RULE
-        m = evaluate(np.asarray(r["T"]), s.T_target_source, s.benchmark,
-                     s.source.astype(np.float64) if rgbd else None,
-                     s.target.astype(np.float64) if rgbd else None, registered=r["registered"])
-        row = {"id": r["id"], "rre_deg": m["rre_deg"], "rte_m": m["rte_m"], "rmse_m": m["rmse_m"],
-               "success": m["success"], "registered": r["registered"], "time_s": r["time_s"],
-               "info": r.get("info", {})}
+        m = evaluate(
+            np.asarray(r["T"]),
+            s.T_target_source,
+            s.benchmark,
+            s.source.astype(np.float64) if rgbd else None,
+            s.target.astype(np.float64) if rgbd else None,
+            registered=r["registered"],
+        )
+        row = {
+            "id": r["id"],
+            "rre_deg": m["rre_deg"],
+            "rte_m": m["rte_m"],
+            "rmse_m": m["rmse_m"],
+            "success": m["success"],
+            "registered": r["registered"],
+            "time_s": r["time_s"],
+            "info": r.get("info", {}),
+        }
         if s.overlap is not None:
             row["overlap"] = float(s.overlap)
         if r.get("error"):
@@ -43,12 +56,18 @@ def summarize(rows: list[dict]) -> dict:
     if not rows:
         return {"n": 0}
     col = lambda k: [r[k] for r in rows]
-    out = {"n": len(rows), "rr": float(np.mean(col("success"))),
-           "rre_median_deg": percentile(col("rre_deg"), 50), "rre_p90_deg": percentile(col("rre_deg"), 90),
-           "rte_median_m": percentile(col("rte_m"), 50), "rte_p90_m": percentile(col("rte_m"), 90),
-           "rmse_median_m": percentile(col("rmse_m"), 50),
-           "time_median_s": percentile(col("time_s"), 50), "time_p90_s": percentile(col("time_s"), 90),
-           "errors": sum(1 for r in rows if r.get("error"))}
+    out = {
+        "n": len(rows),
+        "rr": float(np.mean(col("success"))),
+        "rre_median_deg": percentile(col("rre_deg"), 50),
+        "rre_p90_deg": percentile(col("rre_deg"), 90),
+        "rte_median_m": percentile(col("rte_m"), 50),
+        "rte_p90_m": percentile(col("rte_m"), 90),
+        "rmse_median_m": percentile(col("rmse_m"), 50),
+        "time_median_s": percentile(col("time_s"), 50),
+        "time_p90_s": percentile(col("time_s"), 90),
+        "errors": sum(1 for r in rows if r.get("error")),
+    }
     ov = [r for r in rows if r.get("overlap") is not None]
     if ov:
         lo = [r["success"] for r in ov if r["overlap"] < 0.3]

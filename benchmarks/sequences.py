@@ -19,6 +19,7 @@ from scoring import percentile
 # =============================================================================================
 # the sequences
 
+
 def real_sequence(data: Path, max_scans: int | None, cache: Path, notes: list[str]) -> dict | None:
     """raw22: the bag's clouds as recorded, their reference poses by header stamp."""
     path = data / REAL_BAG
@@ -30,26 +31,43 @@ def real_sequence(data: Path, max_scans: int | None, cache: Path, notes: list[st
         for m in r.messages([REFERENCE_TOPIC]):
             stamp, T, _ = bagio.pose_of(r.deserialize(m), r.topics[REFERENCE_TOPIC].msgtype)
             refs[stamp] = T
-        clouds = [(bagio.stamp_to_ns(r.deserialize(m).header.stamp), np.frombuffer(m.data, np.uint8))
-                  for m in r.messages([CLOUD_TOPIC])][:max_scans]
+        clouds = [
+            (bagio.stamp_to_ns(r.deserialize(m).header.stamp), np.frombuffer(m.data, np.uint8))
+            for m in r.messages([CLOUD_TOPIC])
+        ][:max_scans]
     poses = np.array([refs[s] for s, _ in clouds])
     points = [len(decode_message(c)) for _, c in clouds]
     npz = write_sequence(cache, "raw22", [c for _, c in clouds])
-    return sequence("raw22", f"KITTI-raw, {len(clouds)} real HDL-64 scans at 10 Hz (reference: ICP "
-                    "chain)", npz, poses, range(len(clouds)), poses, points=points)
+    return sequence(
+        "raw22",
+        f"KITTI-raw, {len(clouds)} real HDL-64 scans at 10 Hz (reference: ICP chain)",
+        npz,
+        poses,
+        range(len(clouds)),
+        poses,
+        points=points,
+    )
 
 
-def sim_sequences(num_scans: int, seed: int, azimuth_steps, gap_lengths, jump_fractions,
-                  cache: Path) -> list[dict]:
+def sim_sequences(
+    num_scans: int, seed: int, azimuth_steps, gap_lengths, jump_fractions, cache: Path
+) -> list[dict]:
     """sim (the drive as simulated) and sim_gaps (dropped runs and jumps) over the same scans."""
     from dipr_ros.sim import lidar_drive
+
     drive = lidar_drive(seed, num_scans, azimuth_steps=azimuth_steps, **SIM)
     stamps = [int(round(s * 1e9)) for s in drive["stamps"]]
-    messages = [encode_cdr(stamps[k], drive["scans"][k], drive["intensities"][k])
-                for k in range(num_scans)]
+    messages = [encode_cdr(stamps[k], drive["scans"][k], drive["intensities"][k]) for k in range(num_scans)]
     poses, points = np.asarray(drive["poses"]), [len(s) for s in drive["scans"]]
-    sim = sequence("sim", f"simulated HDL-64 drive, {num_scans} scans at 10 Hz, 10 m/s (seed {seed})",
-                   write_sequence(cache, "sim", messages), poses, range(num_scans), poses, points=points)
+    sim = sequence(
+        "sim",
+        f"simulated HDL-64 drive, {num_scans} scans at 10 Hz, 10 m/s (seed {seed})",
+        write_sequence(cache, "sim", messages),
+        poses,
+        range(num_scans),
+        poses,
+        points=points,
+    )
     gaps = gap_plan(num_scans, list(gap_lengths))
     dropped = {i for g in gaps for i in g}
     jumps = jump_plan(num_scans, jump_fractions, dropped | {0} | {g[-1] + 1 for g in gaps})
@@ -60,11 +78,21 @@ def sim_sequences(num_scans: int, seed: int, azimuth_steps, gap_lengths, jump_fr
         frame_poses[j["slot"]] = poses[s]
     slots = [i for i in range(num_scans) if i not in dropped]
     gapped = sequence(
-        "sim_gaps", f"the simulated drive with {len(gaps)} dropped runs ("
-        + "/".join(str(len(g)) for g in gaps) + f" scans) and {len(jumps)} jumps (a scan from "
+        "sim_gaps",
+        f"the simulated drive with {len(gaps)} dropped runs ("
+        + "/".join(str(len(g)) for g in gaps)
+        + f" scans) and {len(jumps)} jumps (a scan from "
         f"{num_scans // 2 * SIM['speed_mps'] / SIM['rate_hz']:.0f} m away)",
-        write_sequence(cache, "sim_gaps", [messages[i] for i in slots]), poses, slots,
-        frame_poses[slots], gaps, jumps, hog=False, gate=True, points=[points[i] for i in slots])
+        write_sequence(cache, "sim_gaps", [messages[i] for i in slots]),
+        poses,
+        slots,
+        frame_poses[slots],
+        gaps,
+        jumps,
+        hog=False,
+        gate=True,
+        points=[points[i] for i in slots],
+    )
     return [sim, gapped]
 
 
@@ -81,28 +109,49 @@ def jump_plan(num_scans: int, fractions, taken: set) -> list[dict]:
     return out
 
 
-def sequence(name: str, label: str, npz: str, slot_poses, slots, frame_poses, gaps=(), jumps=(),
-             hog=True, gate=False, points=None) -> dict:
+def sequence(
+    name: str,
+    label: str,
+    npz: str,
+    slot_poses,
+    slots,
+    frame_poses,
+    gaps=(),
+    jumps=(),
+    hog=True,
+    gate=False,
+    points=None,
+) -> dict:
     """A sequence descriptor: slots = the original scan index of every frame, slot_poses the
     reference pose of every original index, frame_poses the reference of what each frame shows
     (a jump frame shows another place), gaps the dropped index runs, jumps the replaced frames."""
     gt = relative_to_first(np.asarray(slot_poses)[list(slots)])
-    return {"name": name, "label": label, "npz": npz, "frames": len(slots), "slots": list(slots),
-            "slot_poses": np.asarray(slot_poses), "frame_poses": np.asarray(frame_poses),
-            "gaps": [list(g) for g in gaps], "jumps": list(jumps), "hog": hog, "gate": gate,
-            "path_m": float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))),
-            "points_median": percentile(points or [], 50)}
+    return {
+        "name": name,
+        "label": label,
+        "npz": npz,
+        "frames": len(slots),
+        "slots": list(slots),
+        "slot_poses": np.asarray(slot_poses),
+        "frame_poses": np.asarray(frame_poses),
+        "gaps": [list(g) for g in gaps],
+        "jumps": list(jumps),
+        "hog": hog,
+        "gate": gate,
+        "path_m": float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))),
+        "points_median": percentile(points or [], 50),
+    }
 
 
 def describe(seq: dict) -> dict:
     """The JSON part of a sequence descriptor."""
-    keep = ("name", "label", "frames", "slots", "gaps", "jumps", "hog", "gate", "path_m",
-            "points_median")
+    keep = ("name", "label", "frames", "slots", "gaps", "jumps", "hog", "gate", "path_m", "points_median")
     return {k: seq[k] for k in keep}
 
 
 # =============================================================================================
 # messages
+
 
 def encode_cdr(stamp_ns: int, points: np.ndarray, intensity: np.ndarray | None) -> np.ndarray:
     """A cloud as the CDR bytes of a sensor_msgs/PointCloud2 (frame velodyne)."""

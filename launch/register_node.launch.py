@@ -9,17 +9,21 @@ preset, base_frame and use_sim_time, when given, override it. The *_topic argume
 node's input topics (relative names resolve in `namespace`).
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from launch import LaunchDescription
+
 ARGUMENTS = (  # name, default, description
     ("mode", "", "consecutive or pair (empty: the params file's)"),
     ("preset", "", "kitti, 3dmatch, 3dlomatch or a preset YAML path (empty: the params file's)"),
-    ("params_file", PathJoinSubstitution([FindPackageShare("dipr_ros"), "config",
-                                          "register_node.yaml"]), "parameters file"),
+    (
+        "params_file",
+        PathJoinSubstitution([FindPackageShare("dipr_ros"), "config", "register_node.yaml"]),
+        "parameters file",
+    ),
     ("namespace", "", "namespace of the node and its topics"),
     ("points_topic", "points", "consecutive mode: the input clouds"),
     ("source_topic", "source_points", "pair mode: the clouds to register"),
@@ -35,15 +39,28 @@ def _register_node(context):
     overrides = {name: arg[name] for name in OVERRIDES if arg[name]}
     if arg["use_sim_time"]:
         overrides["use_sim_time"] = arg["use_sim_time"].lower() in ("true", "1", "yes")
-    return [Node(package="dipr_ros", executable="register_node", name="register_node",
-                 namespace=arg["namespace"], output="screen",
-                 parameters=[arg["params_file"], overrides],
-                 remappings=[("points", arg["points_topic"]),
-                             ("source_points", arg["source_topic"]),
-                             ("target_points", arg["target_topic"])])]
+    return [
+        Node(
+            package="dipr_ros",
+            executable="register_node",
+            name="register_node",
+            namespace=arg["namespace"],
+            output="screen",
+            parameters=[arg["params_file"], overrides],
+            remappings=[
+                ("points", arg["points_topic"]),
+                ("source_points", arg["source_topic"]),
+                ("target_points", arg["target_topic"]),
+            ],
+        )
+    ]
 
 
 def generate_launch_description():
     return LaunchDescription(
-        [DeclareLaunchArgument(name, default_value=default, description=description)
-         for name, default, description in ARGUMENTS] + [OpaqueFunction(function=_register_node)])
+        [
+            DeclareLaunchArgument(name, default_value=default, description=description)
+            for name, default, description in ARGUMENTS
+        ]
+        + [OpaqueFunction(function=_register_node)]
+    )

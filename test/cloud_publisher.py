@@ -33,10 +33,12 @@ def main(argv=None) -> int:
 
     from dipr_ros.ros import messages as m
     from dipr_ros.sim import lidar_drive
+
     rclpy.init()
     node = rclpy.create_node("cloud_publisher")
     policy = ReliabilityPolicy.RELIABLE if a.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
     from sensor_msgs.msg import PointCloud2
+
     pub = node.create_publisher(PointCloud2, a.topic, QoSProfile(depth=10, reliability=policy))
     scan = lidar_drive(seed=0, num_scans=1)["scans"][0]
     pts = scan[np.random.default_rng(0).choice(len(scan), a.points, replace=len(scan) < a.points)]

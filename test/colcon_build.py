@@ -26,8 +26,7 @@ def setup_py_literals():
     tree = ast.parse((REPO / "setup.py").read_text(), filename="setup.py")
     values = {}
     for node in tree.body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 \
-                and isinstance(node.targets[0], ast.Name):
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
             try:
                 values[node.targets[0].id] = ast.literal_eval(node.value)
             except ValueError:
@@ -66,13 +65,21 @@ def colcon_build(tmp: Path) -> Path:
     env = dict(os.environ)
     env["COLCON_HOME"] = str(tmp / "colcon_home")  # no user defaults.yaml / mixins
     env.pop("COLCON_DEFAULTS_FILE", None)
-    cmd = [str(colcon), "--log-base", str(tmp / "log"), "build",
-           "--base-paths", "src",
-           "--build-base", str(tmp / "build"),
-           "--install-base", str(tmp / "install"),
-           "--event-handlers", "console_direct+"]  # full output in the failure message
-    proc = subprocess.run(cmd, cwd=tmp / "ws", env=env, capture_output=True, text=True,
-                          timeout=300)
+    cmd = [
+        str(colcon),
+        "--log-base",
+        str(tmp / "log"),
+        "build",
+        "--base-paths",
+        "src",
+        "--build-base",
+        str(tmp / "build"),
+        "--install-base",
+        str(tmp / "install"),
+        "--event-handlers",
+        "console_direct+",
+    ]  # full output in the failure message
+    proc = subprocess.run(cmd, cwd=tmp / "ws", env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, f"colcon build failed:\n{proc.stdout}\n{proc.stderr}"
     return tmp / "install"
 

@@ -13,11 +13,13 @@ import pytest
 # ---------------------------------------------------------------------------------------------
 # fixtures
 
+
 @pytest.fixture(scope="module")
 def one_thread():
     """One intra-op torch thread: on a shared 2-core machine two threads run several times slower
     (modules use it with `pytestmark = pytest.mark.usefixtures("one_thread")`)."""
     import torch
+
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -29,6 +31,7 @@ def ros_context():
     """A private rclpy Context for the client side of the node tests (skips without rclpy)."""
     rclpy = pytest.importorskip("rclpy")
     from dipr_ros.ros.harness import setup_ros_environ
+
     setup_ros_environ()
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
@@ -48,6 +51,7 @@ def victim(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # rotations / transforms
 
+
 def axis_angle_rotation(axis, angle_rad: float) -> np.ndarray:
     """Rodrigues' formula: (3, 3) rotation by `angle_rad` about `axis`."""
     axis = np.asarray(axis, dtype=np.float64)
@@ -62,17 +66,20 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float | None = None
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         w, x, y, z = q
-        return np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
     angle = np.radians(rng.uniform(0.0, max_angle_deg))
     return axis_angle_rotation(rng.normal(size=3), angle)
 
 
-def random_transform(rng: np.random.Generator, max_angle_deg: float | None = None,
-                     max_translation: float = 5.0) -> np.ndarray:
+def random_transform(
+    rng: np.random.Generator, max_angle_deg: float | None = None, max_translation: float = 5.0
+) -> np.ndarray:
     """A random proper rigid 4x4 transform (float64)."""
     T = np.eye(4)
     T[:3, :3] = random_rotation(rng, max_angle_deg)
@@ -97,6 +104,7 @@ def perturbation(angle_deg: float, translation_m: float, seed: int = 0) -> np.nd
 
 # ---------------------------------------------------------------------------------------------
 # surface samplers
+
 
 def sample_rectangle(rng, origin, u, v, n: int) -> np.ndarray:
     """n points uniform on the parallelogram origin + a u + b v, a, b in [0, 1]."""
@@ -136,8 +144,13 @@ def sample_sphere(rng, center, radius: float, n: int) -> np.ndarray:
     return np.asarray(center) + radius * d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def structured_scene(seed: int = 0, n_points: int = 20000, extent: float = 20.0,
-                     noise: float = 0.01, sample_seed: int | None = None) -> np.ndarray:
+def structured_scene(
+    seed: int = 0,
+    n_points: int = 20000,
+    extent: float = 20.0,
+    noise: float = 0.01,
+    sample_seed: int | None = None,
+) -> np.ndarray:
     """A deterministic outdoor-like scene of about `n_points` points (metres).
 
     Ground plane [-extent/2, extent/2]^2 at z = 0, two perpendicular walls, six yawed boxes and

@@ -28,8 +28,14 @@ ANSWER_TIMEOUT = 60.0  # one registration on a busy 2-core machine
 
 
 @contextlib.contextmanager
-def running_node(ctx, params: dict | None = None, topics=("points",), remaps: dict | None = None,
-                 params_file: str | None = None, prefix: str = "t"):
+def running_node(
+    ctx,
+    params: dict | None = None,
+    topics=("points",),
+    remaps: dict | None = None,
+    params_file: str | None = None,
+    prefix: str = "t",
+):
     """(NodeProcess, RegistrationClient) connected over DDS; the node gets SIGINT at the end."""
     ns = unique_namespace(prefix)
     node = NodeProcess(ns, params, remaps=remaps, params_file=params_file).start()
@@ -37,8 +43,7 @@ def running_node(ctx, params: dict | None = None, topics=("points",), remaps: di
     try:
         client = RegistrationClient(ns, context=ctx)
         if not client.wait_connected(topics, DISCOVERY_TIMEOUT, node=node):
-            pytest.fail(f"register_node did not connect within {DISCOVERY_TIMEOUT} s:\n"
-                        f"{node.output()}")
+            pytest.fail(f"register_node did not connect within {DISCOVERY_TIMEOUT} s:\n{node.output()}")
         yield node, client
     finally:
         if client is not None:

@@ -65,10 +65,12 @@ def test_random_clouds_are_not_a_success(pipe):
 
 
 def _corridor(rng, n=120000, length=80.0, half_width=2.0, height=3.0):
-    faces = [((-length / 2, -half_width, 0), (length, 0, 0), (0, 2 * half_width, 0)),
-             ((-length / 2, -half_width, height), (length, 0, 0), (0, 2 * half_width, 0)),
-             ((-length / 2, -half_width, 0), (length, 0, 0), (0, 0, height)),
-             ((-length / 2, half_width, 0), (length, 0, 0), (0, 0, height))]
+    faces = [
+        ((-length / 2, -half_width, 0), (length, 0, 0), (0, 2 * half_width, 0)),
+        ((-length / 2, -half_width, height), (length, 0, 0), (0, 2 * half_width, 0)),
+        ((-length / 2, -half_width, 0), (length, 0, 0), (0, 0, height)),
+        ((-length / 2, half_width, 0), (length, 0, 0), (0, 0, height)),
+    ]
     pts = np.concatenate([sample_rectangle(rng, *f, n // 4) for f in faces])
     return pts + rng.normal(scale=0.01, size=pts.shape)
 
@@ -76,7 +78,7 @@ def _corridor(rng, n=120000, length=80.0, half_width=2.0, height=3.0):
 def _tunnel(rng, n=120000, length=80.0, radius=4.0, floor=-2.5):
     x, phi = rng.uniform(-length / 2, length / 2, n), rng.uniform(0, 2 * np.pi, n)
     wall = np.c_[x, radius * np.cos(phi), radius * np.sin(phi)]
-    half = np.sqrt(radius ** 2 - floor ** 2)
+    half = np.sqrt(radius**2 - floor**2)
     road = sample_rectangle(rng, (-length / 2, -half, floor), (length, 0, 0), (0, 2 * half, 0), n // 3)
     pts = np.concatenate([wall[wall[:, 2] > floor], road])
     return pts + rng.normal(scale=0.01, size=pts.shape)
@@ -90,8 +92,9 @@ def test_corridor_and_tunnel_are_degenerate_along_their_axis(pipe, scene):
     target, source = scene(rng), scene(rng) - [0.25, 0.0, 0.0]
     res = pipe.register(source, target)
     assert not res.success
-    assert res.failure_reason.startswith("degenerate geometry: the overlap barely constrains "
-                                         "translation along (1.00, ")
+    assert res.failure_reason.startswith(
+        "degenerate geometry: the overlap barely constrains translation along (1.00, "
+    )
     assert abs(res.acceptance.weak_direction[0]) > 0.99
 
 
@@ -108,18 +111,29 @@ def test_translational_constraint():
 
 def test_check_names_the_failed_measure():
     from dipr_ros.core.acceptance import Acceptance
-    acc = Acceptance(inliers=50, inlier_ratio=0.05, sc_score=90.0, sc_fraction=0.045, overlap=0.7,
-                     residual=0.3, constraint=0.4, weak_direction=(0.0, 0.0, 1.0))
+
+    acc = Acceptance(
+        inliers=50,
+        inlier_ratio=0.05,
+        sc_score=90.0,
+        sc_fraction=0.045,
+        overlap=0.7,
+        residual=0.3,
+        constraint=0.4,
+        weak_direction=(0.0, 0.0, 1.0),
+    )
     off = dict(min_inlier_ratio=0.0, min_sc_fraction=0.0, min_overlap=0.0, min_constraint=0.0)
     cfg = AcceptanceConfig(**{**off, "min_sc_fraction": 0.06, "min_overlap": 0.5})
     assert check(acc, cfg) == "SC score 90 (0.045 of the fine points) < acceptance.min_sc_fraction 0.06"
     assert check(acc, AcceptanceConfig(**{**off, "min_overlap": 0.8})).startswith(
-        "overlap 0.700 of the aligned")
+        "overlap 0.700 of the aligned"
+    )
     assert check(acc, AcceptanceConfig(**{**off, "min_inlier_ratio": 0.1})).startswith("inlier ratio 0.050")
     assert check(acc, AcceptanceConfig(**off)) == ""
 
 
 # -- coordinates, units, size -------------------------------------------------------------------
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("offset", [0.0, 5e5, 4e6])
@@ -144,9 +158,12 @@ def test_georeferenced_coordinates(offset, dtype):
 def test_millimetres_are_a_clear_input_error(pipe, cast):
     s = read_pairs(shared_dataset("lidar_kitti00_f0_f1"))[0]
     src, tgt = (s.source * 1000).astype(cast), (s.target * 1000).astype(cast)
-    with pytest.raises(InputError, match=r"target: the cloud spans .* m, more than pipeline.max_extent "
-                                         r"= 2000 m for preset 'kitti'; are the points in metres "
-                                         r"\(millimetres\? divide by 1000\)\?"):
+    with pytest.raises(
+        InputError,
+        match=r"target: the cloud spans .* m, more than pipeline.max_extent "
+        r"= 2000 m for preset 'kitti'; are the points in metres "
+        r"\(millimetres\? divide by 1000\)\?",
+    ):
         pipe.register(src, tgt)
 
 

@@ -17,6 +17,7 @@ from cloud_variants import malformed_variants
 @pytest.fixture(scope="module")
 def sim_pair():
     from dipr_ros.sim import lidar_pair
+
     return lidar_pair(3, baseline=(3.0, 5.0), max_yaw_deg=10.0)
 
 
@@ -34,16 +35,23 @@ def _key(msg) -> str:
 
 
 def _job(msg, kind="scan", target=None):
-    return Job(kind, msg, stamp_to_ns(msg.header.stamp) / 1e9, _key(msg), msg.header.frame_id,
-               target_msg=target,
-               target_stamp=None if target is None else stamp_to_ns(target.header.stamp) / 1e9,
-               target_stamp_str="" if target is None else _key(target),
-               target_frame_id="" if target is None else target.header.frame_id)
+    return Job(
+        kind,
+        msg,
+        stamp_to_ns(msg.header.stamp) / 1e9,
+        _key(msg),
+        msg.header.frame_id,
+        target_msg=target,
+        target_stamp=None if target is None else stamp_to_ns(target.header.stamp) / 1e9,
+        target_stamp_str="" if target is None else _key(target),
+        target_frame_id="" if target is None else target.header.frame_id,
+    )
 
 
 def test_consecutive_frontend_survives_bad_input(sim_pair):
     from dipr_ros.core.geometry import relative_translation_error
     from dipr_ros.core.pipeline import DiprPipeline
+
     fe = ConsecutiveFrontend(DiprPipeline("kitti"), "always", odom_frame="odom")
     first = fe.process(_job(_cloud(sim_pair["target"], "velodyne", 1.0)))
     assert first.diagnosis.level == OK and first.diagnosis.values["exit_stage"] == "none"
@@ -62,6 +70,7 @@ def test_consecutive_frontend_survives_bad_input(sim_pair):
 
 def test_pair_frontend_names_the_bad_side(sim_pair):
     from dipr_ros.core.pipeline import DiprPipeline
+
     fe = PairFrontend(DiprPipeline("kitti"))
     tgt = _cloud(sim_pair["target"], "map", 1.0)
     bad = _bad(malformed_variants()[4][1], 1.0)  # missing x

@@ -21,6 +21,7 @@ def test_drop_oldest_queue_is_bounded_and_counts_drops():
 def test_queue_get_wakes_on_put():
     import threading
     import time
+
     q = DropOldestQueue(1)
     threading.Timer(0.05, q.put, args=("x",)).start()
     t = time.monotonic()

@@ -66,8 +66,10 @@ def test_params_file_agrees_with_the_parameter_table():
 
 
 def test_help_does_not_import_torch():
-    code = ("import sys; from dipr_ros.ros.register_node import main; rc = main(['register_node', "
-            "'--help']); print('torch' in sys.modules, rc)")
+    code = (
+        "import sys; from dipr_ros.ros.register_node import main; rc = main(['register_node', "
+        "'--help']); print('torch' in sys.modules, rc)"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.rstrip().endswith("False 0"), proc.stdout[-300:]
@@ -75,13 +77,16 @@ def test_help_does_not_import_torch():
         assert f"  {p.name} = " in proc.stdout, p.name
 
 
-@pytest.mark.parametrize("name,value,words", [
-    ("base_to_sensor", [0.0, 0.0, 1.0], "3 values given, expected 6 values"),
-    ("base_to_sensor", ["0", "0", "1", "0", "0", "0"], "expected a list of numbers"),
-    ("tf_timeout", -1.0, "out of range"),
-    ("max_stamp_gap", "1", "expected a number"),
-    ("shutdown_timeout", 0.0, "out of range [0.1, 600.0]"),
-])
+@pytest.mark.parametrize(
+    "name,value,words",
+    [
+        ("base_to_sensor", [0.0, 0.0, 1.0], "3 values given, expected 6 values"),
+        ("base_to_sensor", ["0", "0", "1", "0", "0", "0"], "expected a list of numbers"),
+        ("tf_timeout", -1.0, "out of range"),
+        ("max_stamp_gap", "1", "expected a number"),
+        ("shutdown_timeout", 0.0, "out of range [0.1, 600.0]"),
+    ],
+)
 def test_new_parameters_rejected_with_a_reason(name, value, words):
     assert words in settings.check_value(name, value)
 
@@ -89,15 +94,27 @@ def test_new_parameters_rejected_with_a_reason(name, value, words):
 def test_base_frame_must_differ_from_odom_frame():
     values = dict(settings.DEFAULTS, base_frame="odom")
     assert "base_frame: 'odom' is also odom_frame" in settings.validate(values)
-    assert settings.validate(dict(settings.DEFAULTS, base_frame="base_link",
-                                  base_to_sensor=[0.5, 0, 1.8, 0, 0, 0])) == ""
+    assert (
+        settings.validate(
+            dict(settings.DEFAULTS, base_frame="base_link", base_to_sensor=[0.5, 0, 1.8, 0, 0, 0])
+        )
+        == ""
+    )
 
 
 def test_parameters_of_config_fields_have_their_default_range_and_choices():
     """The node's parameters that set a config value take it from the config (one source)."""
     mirrored = {p.name: p for p in settings.PARAMS if p.config}
-    assert {"matcher", "device", "refine", "classifier_enabled", "threads", "keyframe_policy",
-            "keyframe_distance", "keyframe_angle_deg"} <= set(mirrored)
+    assert {
+        "matcher",
+        "device",
+        "refine",
+        "classifier_enabled",
+        "threads",
+        "keyframe_policy",
+        "keyframe_distance",
+        "keyframe_angle_deg",
+    } <= set(mirrored)
     for p in mirrored.values():
         f = config_field(p.config)
         assert p.default == field_default(f) and type(p.default) is type(field_default(f)), p.name
@@ -106,19 +123,34 @@ def test_parameters_of_config_fields_have_their_default_range_and_choices():
     iterations = config_field("pipeline.max_local_iterations").metadata
     assert settings.BY_NAME["max_local_iterations"].hi == iterations["hi"]
     assert (settings.DEFAULTS["sync_slop"], settings.DEFAULTS["sync_buffer"]) == (SYNC_SLOP_S, SYNC_BUFFER)
-    assert (settings.DEFAULTS["min_inliers_warn"], settings.DEFAULTS["late_stage_warn"]) == \
-        (MIN_INLIERS_WARN, LATE_STAGE_WARN)
+    assert (settings.DEFAULTS["min_inliers_warn"], settings.DEFAULTS["late_stage_warn"]) == (
+        MIN_INLIERS_WARN,
+        LATE_STAGE_WARN,
+    )
 
 
 def test_replay_defaults_are_the_nodes():
     """dipr_replay's options (and its command line) default to register_node's parameters."""
     from dipr_ros.tools.replay.cli import build_parser
     from dipr_ros.tools.replay.options import ReplayOptions
+
     opts = {f.name: f.default for f in dataclasses.fields(ReplayOptions)}
     shared = set(opts) & set(settings.DEFAULTS) - {"overrides"}  # replay: a dict from --set and switches
-    assert {"keyframe_policy", "keyframe_distance", "keyframe_angle_deg", "sync_slop", "pair_policy",
-            "sync_buffer", "odom_frame", "sensor_frame", "min_inliers_warn", "late_stage_warn",
-            "prefetch", "mode", "preset"} <= shared
+    assert {
+        "keyframe_policy",
+        "keyframe_distance",
+        "keyframe_angle_deg",
+        "sync_slop",
+        "pair_policy",
+        "sync_buffer",
+        "odom_frame",
+        "sensor_frame",
+        "min_inliers_warn",
+        "late_stage_warn",
+        "prefetch",
+        "mode",
+        "preset",
+    } <= shared
     for name in shared:
         assert opts[name] == settings.DEFAULTS[name], name
     args = vars(build_parser().parse_args(["bag", "--topic", "/points"]))
@@ -128,58 +160,97 @@ def test_replay_defaults_are_the_nodes():
 
 # -- parameters ----------------------------------------------------------------------------------
 def test_parameter_table_covers_the_issue_list():
-    required = {"mode", "preset", "matcher", "device", "max_local_iterations", "classifier_enabled",
-                "refine", "queue_size", "sync_slop", "pair_policy", "keyframe_policy",
-                "keyframe_distance", "keyframe_angle_deg", "odom_frame", "path_max_length",
-                "publish_tf"}
+    required = {
+        "mode",
+        "preset",
+        "matcher",
+        "device",
+        "max_local_iterations",
+        "classifier_enabled",
+        "refine",
+        "queue_size",
+        "sync_slop",
+        "pair_policy",
+        "keyframe_policy",
+        "keyframe_distance",
+        "keyframe_angle_deg",
+        "odom_frame",
+        "path_max_length",
+        "publish_tf",
+    }
     assert required <= set(settings.BY_NAME)
     for p in settings.PARAMS:
         assert p.description and settings.check_value(p.name, p.default) == "", p.name
-    assert {p.name for p in settings.PARAMS if p.read_only} >= {"mode", "preset", "matcher",
-                                                                  "device", "queue_size"}
+    assert {p.name for p in settings.PARAMS if p.read_only} >= {
+        "mode",
+        "preset",
+        "matcher",
+        "device",
+        "queue_size",
+    }
 
 
-@pytest.mark.parametrize("name,value,words", [
-    ("mode", "bogus", "is not one of ['consecutive', 'pair']"),
-    ("keyframe_policy", "sometimes", "keyframe_policy: 'sometimes' is not one of"),
-    ("pair_policy", "nearest", "pair_policy"),
-    ("refine", "gicp", "refine"),
-    ("device", "tpu", "device"),
-    ("queue_size", 0, "out of range"),
-    ("keyframe_distance", -1.0, "out of range"),
-    ("keyframe_angle_deg", 200.0, "out of range"),
-    ("sync_slop", float("nan"), "expected a number"),
-    ("path_max_length", 1.5, "expected an integer"),
-    ("publish_tf", 1, "expected true/false"),
-    ("odom_frame", "  ", "must not be empty"),
-    ("preset", "kitty", "neither one of"),
-    ("overrides", ["a=1", 2], "list of strings"),
-])
+@pytest.mark.parametrize(
+    "name,value,words",
+    [
+        ("mode", "bogus", "is not one of ['consecutive', 'pair']"),
+        ("keyframe_policy", "sometimes", "keyframe_policy: 'sometimes' is not one of"),
+        ("pair_policy", "nearest", "pair_policy"),
+        ("refine", "gicp", "refine"),
+        ("device", "tpu", "device"),
+        ("queue_size", 0, "out of range"),
+        ("keyframe_distance", -1.0, "out of range"),
+        ("keyframe_angle_deg", 200.0, "out of range"),
+        ("sync_slop", float("nan"), "expected a number"),
+        ("path_max_length", 1.5, "expected an integer"),
+        ("publish_tf", 1, "expected true/false"),
+        ("odom_frame", "  ", "must not be empty"),
+        ("preset", "kitty", "neither one of"),
+        ("overrides", ["a=1", 2], "list of strings"),
+    ],
+)
 def test_check_value_rejects_with_a_reason(name, value, words):
     assert words in settings.check_value(name, value)
 
 
 def test_validate_builds_the_pipeline_for_cross_field_rules():
     from dipr_ros.core.pipeline import DiprPipeline
+
     values = dict(settings.DEFAULTS)
     assert settings.validate(values, DiprPipeline) == ""
     bad = dict(values, max_local_iterations=6)  # the kitti preset lists thresholds for 4 stages
     assert "max_local_iterations = 6" in settings.validate(bad, DiprPipeline)
     assert "unknown key" in settings.validate(dict(values, overrides=["lgr.bogus=1"]), DiprPipeline)
     assert "KEY=VALUE" in settings.validate(dict(values, overrides=["novalue"]), DiprPipeline)
-    assert "no CUDA" in settings.validate(dict(values, device="cuda"), DiprPipeline) or \
-        __import__("torch").cuda.is_available()
-    ov = settings.pipeline_overrides(dict(values, max_local_iterations=0, classifier_enabled=False,
-                                          refine="icp", overrides=["", "lgr.topk=3"]))
-    assert ov == {"matcher.name": "fpfh", "pipeline.max_local_iterations": 0,
-                  "classifier.enabled": False, "pipeline.refine": "icp", "pipeline.device": "cpu",
-                  "pipeline.threads": 1, "lgr.topk": 3}
+    assert (
+        "no CUDA" in settings.validate(dict(values, device="cuda"), DiprPipeline)
+        or __import__("torch").cuda.is_available()
+    )
+    ov = settings.pipeline_overrides(
+        dict(
+            values,
+            max_local_iterations=0,
+            classifier_enabled=False,
+            refine="icp",
+            overrides=["", "lgr.topk=3"],
+        )
+    )
+    assert ov == {
+        "matcher.name": "fpfh",
+        "pipeline.max_local_iterations": 0,
+        "classifier.enabled": False,
+        "pipeline.refine": "icp",
+        "pipeline.device": "cpu",
+        "pipeline.threads": 1,
+        "lgr.topk": 3,
+    }
     assert "pipeline.max_local_iterations" not in settings.pipeline_overrides(values)
 
 
 # -- the console script ----------------------------------------------------------------------------
 def test_help_and_bad_arguments(capsys):
     from dipr_ros.ros.register_node import main
+
     assert main(["register_node", "--help"]) == 0
     text = capsys.readouterr().out
     assert "usage: register_node" in text and "keyframe_policy" in text and "--params-file" in text

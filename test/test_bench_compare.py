@@ -17,10 +17,28 @@ def smoke(tmp_path_factory):
     """One tiny run: 2 simulated LiDAR pairs, a 12-scan drive with one 3-scan gap, the classifier
     ablation, no anchors, no real data, a missing checkpoint."""
     out = tmp_path_factory.mktemp("bench")
-    rc = bench_compare.main(["--quick", "--no-anchors", "--sim-lidar", "2", "--sim-rgbd", "0",
-                             "--odometry-scans", "12", "--gaps", "3", "--data", str(out / "no_data"),
-                             "--weights", str(out / "missing.pt"), "--ablations", "classifier",
-                             "--out", str(out)])
+    rc = bench_compare.main(
+        [
+            "--quick",
+            "--no-anchors",
+            "--sim-lidar",
+            "2",
+            "--sim-rgbd",
+            "0",
+            "--odometry-scans",
+            "12",
+            "--gaps",
+            "3",
+            "--data",
+            str(out / "no_data"),
+            "--weights",
+            str(out / "missing.pt"),
+            "--ablations",
+            "classifier",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     report = json.loads((out / f"{datetime.date.today()}.json").read_text())
     return out, report

@@ -21,9 +21,31 @@ def test_bench_learned_smoke(tmp_path):
     spec.loader.exec_module(mod)
     w = str(default_weights("kitti"))
     out = tmp_path / "learned.json"
-    assert mod.main(["--data", str(tmp_path / "no_data"), "--sim-lidar", "1", "--sim-rgbd", "0",
-                     "--config-sim", "1", "--repeat", "1", "--threads", "1", "--3dmatch-weights", "",
-                     "--geo-kitti-weights", w, "--json", str(out)]) == 0
+    assert (
+        mod.main(
+            [
+                "--data",
+                str(tmp_path / "no_data"),
+                "--sim-lidar",
+                "1",
+                "--sim-rgbd",
+                "0",
+                "--config-sim",
+                "1",
+                "--repeat",
+                "1",
+                "--threads",
+                "1",
+                "--3dmatch-weights",
+                "",
+                "--geo-kitti-weights",
+                w,
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     rep = json.loads(out.read_text())
     sbs = rep["side_by_side"]["sim_lidar_1"]
     assert sbs["fpfh"]["n"] == 1 and sbs["fpfh"]["rr"] == 1.0

@@ -24,9 +24,21 @@ def smoke(tmp_path_factory):
     """One quick run into a folder whose RESULTS.md already has another section."""
     out = tmp_path_factory.mktemp("realtime")
     (out / "RESULTS.md").write_text(PREVIOUS)
-    cmd = [sys.executable, "benchmarks/bench_realtime.py", "--quick", "--no-anchors", "--no-node",
-           "--variants", "dipr", "--pair-variants", "pair_t1", "--data", str(shared_data_root()),
-           "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "benchmarks/bench_realtime.py",
+        "--quick",
+        "--no-anchors",
+        "--no-node",
+        "--variants",
+        "dipr",
+        "--pair-variants",
+        "pair_t1",
+        "--data",
+        str(shared_data_root()),
+        "--out",
+        str(out),
+    ]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     report = json.loads((out / f"realtime_{datetime.date.today()}.json").read_text())
@@ -60,8 +72,7 @@ def test_dipr_runs(smoke):
     assert set(run) == {"quiet", "ratios"}  # --quick: no CPU hog
     quiet = run["quiet"]
     assert len(quiet["frames"]) == 10 and quiet["threads_in_use"]["torch"] == 1
-    assert all(isinstance(f["frame_s"], float) and isinstance(f["decode_s"], float)
-               for f in quiet["frames"])
+    assert all(isinstance(f["frame_s"], float) and isinstance(f["decode_s"], float) for f in quiet["frames"])
     t, a = quiet["timing"], quiet["accuracy"]
     assert t["frames"] == 9 and isinstance(t["frame_median_s"], float)
     assert a["steps"] == 9 and a["steps_ok"] == 9 and a["rpe_t_median_m"] is not None
@@ -69,8 +80,9 @@ def test_dipr_runs(smoke):
     gapped = report["odometry"]["sim_gaps"]["dipr"]["quiet"]["accuracy"]
     assert len(gapped["gaps"]) == 1 and gapped["gaps"][0]["dropped"] == 3
     assert gapped["steps"] == 5  # 7 frames, the jump left out
-    assert [j["outcome"] in ("rejected", "accepted, right", "accepted, wrong")
-            for j in gapped["jumps"]] == [True]
+    assert [j["outcome"] in ("rejected", "accepted, right", "accepted, wrong") for j in gapped["jumps"]] == [
+        True
+    ]
 
 
 def test_gate_check(smoke):
@@ -99,4 +111,3 @@ def test_real_parts(smoke):
     assert len(raw["frames"]) == 3 and raw["accuracy"]["steps"] == 2
     pair = report["pair_mode"]["pair_t1"]["quiet"]
     assert pair["summary"]["n"] == 1 and pair["summary"]["rr"] == 1.0
-

@@ -8,10 +8,27 @@ from scoring import summarize
 
 
 def test_summarize_and_overlap_split():
-    rows = [{"success": True, "rre_deg": 1.0, "rte_m": 0.1, "rmse_m": None, "time_s": 0.2,
-             "overlap": 0.2, "info": {}},
-            {"success": False, "rre_deg": 30.0, "rte_m": 5.0, "rmse_m": None, "time_s": 0.4,
-             "overlap": 0.5, "info": {}, "error": "x"}]
+    rows = [
+        {
+            "success": True,
+            "rre_deg": 1.0,
+            "rte_m": 0.1,
+            "rmse_m": None,
+            "time_s": 0.2,
+            "overlap": 0.2,
+            "info": {},
+        },
+        {
+            "success": False,
+            "rre_deg": 30.0,
+            "rte_m": 5.0,
+            "rmse_m": None,
+            "time_s": 0.4,
+            "overlap": 0.5,
+            "info": {},
+            "error": "x",
+        },
+    ]
     s = summarize(rows)
     assert s["n"] == 2 and s["rr"] == 0.5 and s["errors"] == 1
     assert s["rre_median_deg"] == pytest.approx(15.5) and s["time_p90_s"] == pytest.approx(0.38)

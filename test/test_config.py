@@ -8,8 +8,15 @@ from pathlib import Path
 import pytest
 import yaml
 
-from dipr_ros.core.config import (PRESETS, ClassifierConfig, DiprConfig, LGRConfig, from_dict, load_config,
-                                  preset_path)
+from dipr_ros.core.config import (
+    PRESETS,
+    ClassifierConfig,
+    DiprConfig,
+    LGRConfig,
+    from_dict,
+    load_config,
+    preset_path,
+)
 from dipr_ros.core.errors import ConfigError, DiprError
 from dipr_ros.core.evaluation import preset_for_benchmark
 
@@ -25,6 +32,7 @@ def _raises_naming(key, *args, **kwargs):
 # ---------------------------------------------------------------------------------------------
 # presets
 
+
 @pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_loads_and_validates(name):
     cfg = load_config(name)
@@ -39,8 +47,9 @@ def test_preset_values_are_the_reference_values(name):
     (data/preset_values.json): a change of a default or of a preset file shows up here."""
     reference = json.loads((Path(__file__).parent / "data" / "preset_values.json").read_text())
     # as JSON text: 10 and 10.0 differ there
-    assert json.dumps(load_config(name).to_dict(), sort_keys=True) == \
-        json.dumps(reference[name], sort_keys=True)
+    assert json.dumps(load_config(name).to_dict(), sort_keys=True) == json.dumps(
+        reference[name], sort_keys=True
+    )
 
 
 def test_the_defaults_are_the_kitti_preset():
@@ -112,9 +121,11 @@ def test_config_error_is_value_error():
 # ---------------------------------------------------------------------------------------------
 # overrides
 
+
 def test_dotted_overrides():
-    cfg = load_config("kitti", {"pipeline.max_local_iterations": 0, "lgr.topk": 4,
-                                "matcher.fpfh.feature_radius": 3.5})
+    cfg = load_config(
+        "kitti", {"pipeline.max_local_iterations": 0, "lgr.topk": 4, "matcher.fpfh.feature_radius": 3.5}
+    )
     assert cfg.pipeline.max_local_iterations == 0
     assert cfg.lgr.topk == 4
     assert cfg.matcher.fpfh.feature_radius == 3.5
@@ -138,19 +149,22 @@ def test_int_given_for_float_is_converted():
 
 
 def test_override_to_a_different_level_count():
-    cfg = load_config("kitti", {"pyramid.num_levels": 5,
-                                "pyramid.neighbor_limits": [10, 20, 30, 40, 50]})
+    cfg = load_config("kitti", {"pyramid.num_levels": 5, "pyramid.neighbor_limits": [10, 20, 30, 40, 50]})
     assert cfg.pyramid.num_levels == 5 and cfg.pyramid.neighbor_limits == [10, 20, 30, 40, 50]
 
 
 # ---------------------------------------------------------------------------------------------
 # errors that name the key
 
-@pytest.mark.parametrize("override, key", [
-    ({"lgr.topkk": 3}, "lgr.topkk"),
-    ({"matcher.fpfh.radius": 1.0}, "matcher.fpfh.radius"),
-    ({"bogus": 1}, "bogus"),
-])
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ({"lgr.topkk": 3}, "lgr.topkk"),
+        ({"matcher.fpfh.radius": 1.0}, "matcher.fpfh.radius"),
+        ({"bogus": 1}, "bogus"),
+    ],
+)
 def test_unknown_keys(override, key):
     msg = _raises_naming(key, "kitti", override)
     assert f"'{key}'" in msg
@@ -162,69 +176,84 @@ def test_unknown_key_in_plain_dict():
     _raises_naming("refined_nodes.epsilon", data)
 
 
-@pytest.mark.parametrize("override, key", [
-    ({"pyramid.voxel_size": -0.1}, "pyramid.voxel_size"),
-    ({"pyramid.voxel_size": 0.0}, "pyramid.voxel_size"),  # open lower bound
-    ({"lgr.topk": 0}, "lgr.topk"),
-    ({"lgr.topk": 17}, "lgr.topk"),
-    ({"lgr.score_threshold": 1.5}, "lgr.score_threshold"),
-    ({"pyramid.num_levels": 2}, "pyramid.num_levels"),
-    ({"classifier.max_correspondences": 5}, "classifier.max_correspondences"),
-    ({"refined_nodes.augment_growth": 1.0}, "refined_nodes.augment_growth"),
-    ({"pipeline.seed": -1}, "pipeline.seed"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ({"pyramid.voxel_size": -0.1}, "pyramid.voxel_size"),
+        ({"pyramid.voxel_size": 0.0}, "pyramid.voxel_size"),  # open lower bound
+        ({"lgr.topk": 0}, "lgr.topk"),
+        ({"lgr.topk": 17}, "lgr.topk"),
+        ({"lgr.score_threshold": 1.5}, "lgr.score_threshold"),
+        ({"pyramid.num_levels": 2}, "pyramid.num_levels"),
+        ({"classifier.max_correspondences": 5}, "classifier.max_correspondences"),
+        ({"refined_nodes.augment_growth": 1.0}, "refined_nodes.augment_growth"),
+        ({"pipeline.seed": -1}, "pipeline.seed"),
+    ],
+)
 def test_out_of_range(override, key):
     msg = _raises_naming(key, "kitti", override)
     assert "range" in msg
 
 
-@pytest.mark.parametrize("override, key", [
-    ({"lgr.topk": "2"}, "lgr.topk"),
-    ({"lgr.topk": True}, "lgr.topk"),
-    ({"lgr.topk": 2.0}, "lgr.topk"),
-    ({"pyramid.voxel_size": "0.3"}, "pyramid.voxel_size"),
-    ({"pyramid.voxel_size": False}, "pyramid.voxel_size"),
-    ({"pyramid.voxel_size": float("nan")}, "pyramid.voxel_size"),
-    ({"pyramid.voxel_size": float("inf")}, "pyramid.voxel_size"),
-    ({"classifier.enabled": 1}, "classifier.enabled"),
-    ({"classifier.enabled": "yes"}, "classifier.enabled"),
-    ({"matcher.name": 3}, "matcher.name"),
-    ({"refined_nodes.eps": 0.5}, "refined_nodes.eps"),
-    ({"lgr": 5}, "lgr"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ({"lgr.topk": "2"}, "lgr.topk"),
+        ({"lgr.topk": True}, "lgr.topk"),
+        ({"lgr.topk": 2.0}, "lgr.topk"),
+        ({"pyramid.voxel_size": "0.3"}, "pyramid.voxel_size"),
+        ({"pyramid.voxel_size": False}, "pyramid.voxel_size"),
+        ({"pyramid.voxel_size": float("nan")}, "pyramid.voxel_size"),
+        ({"pyramid.voxel_size": float("inf")}, "pyramid.voxel_size"),
+        ({"classifier.enabled": 1}, "classifier.enabled"),
+        ({"classifier.enabled": "yes"}, "classifier.enabled"),
+        ({"matcher.name": 3}, "matcher.name"),
+        ({"refined_nodes.eps": 0.5}, "refined_nodes.eps"),
+        ({"lgr": 5}, "lgr"),
+    ],
+)
 def test_wrong_types(override, key):
     _raises_naming(key, "kitti", override)
 
 
-@pytest.mark.parametrize("override, key", [
-    ({"classifier.metric": "foo"}, "classifier.metric"),
-    ({"refined_nodes.method": "kmeans"}, "refined_nodes.method"),
-    ({"pipeline.device": "tpu"}, "pipeline.device"),
-    ({"benchmark": "ETH"}, "benchmark"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ({"classifier.metric": "foo"}, "classifier.metric"),
+        ({"refined_nodes.method": "kmeans"}, "refined_nodes.method"),
+        ({"pipeline.device": "tpu"}, "pipeline.device"),
+        ({"benchmark": "ETH"}, "benchmark"),
+    ],
+)
 def test_bad_choices(override, key):
     msg = _raises_naming(key, "kitti", override)
     assert "not one of" in msg
 
 
 def test_cross_field_neighbor_limits_vs_levels():
-    msg = _raises_naming("pyramid.neighbor_limits", "kitti",
-                         {"pyramid.num_levels": 5, "pyramid.neighbor_limits": [30] * 6})
+    msg = _raises_naming(
+        "pyramid.neighbor_limits", "kitti", {"pyramid.num_levels": 5, "pyramid.neighbor_limits": [30] * 6}
+    )
     assert "5" in msg
-    _raises_naming("pyramid.neighbor_limits", "kitti",
-                   {"pyramid.num_levels": 5, "pyramid.neighbor_limits": [30] * 4})
+    _raises_naming(
+        "pyramid.neighbor_limits", "kitti", {"pyramid.num_levels": 5, "pyramid.neighbor_limits": [30] * 4}
+    )
 
 
 def test_cross_field_neighbor_limits_positive_ints():
     for limits in ([65, 63, 0, 74, 69, 58], [65, 63, 70.5, 74, 69, 58], [65, 63, -1, 74, 69, 58]):
-        msg = _raises_naming("pyramid.neighbor_limits", "kitti",
-                             {"pyramid.num_levels": 6, "pyramid.neighbor_limits": limits})
+        msg = _raises_naming(
+            "pyramid.neighbor_limits", "kitti", {"pyramid.num_levels": 6, "pyramid.neighbor_limits": limits}
+        )
         assert "positive" in msg
 
 
 def test_cross_field_neighbor_limits_rejects_bools():
-    _raises_naming("pyramid.neighbor_limits", "kitti",
-                   {"pyramid.num_levels": 6, "pyramid.neighbor_limits": [65, 63, True, 74, 69, 58]})
+    _raises_naming(
+        "pyramid.neighbor_limits",
+        "kitti",
+        {"pyramid.num_levels": 6, "pyramid.neighbor_limits": [65, 63, True, 74, 69, 58]},
+    )
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
@@ -233,16 +262,28 @@ def test_cross_field_eps_rejects_non_finite(bad):
 
 
 def test_cross_field_eps_shorter_than_iterations():
-    msg = _raises_naming("refined_nodes.eps", "kitti",
-                         {"pipeline.max_local_iterations": 4, "refined_nodes.eps": [1.0, 2.0],
-                          "classifier.local_thresholds": [1, 2, 3, 4]})
+    msg = _raises_naming(
+        "refined_nodes.eps",
+        "kitti",
+        {
+            "pipeline.max_local_iterations": 4,
+            "refined_nodes.eps": [1.0, 2.0],
+            "classifier.local_thresholds": [1, 2, 3, 4],
+        },
+    )
     assert "4" in msg
 
 
 def test_cross_field_local_thresholds_shorter_than_iterations():
-    _raises_naming("classifier.local_thresholds", "kitti",
-                   {"pipeline.max_local_iterations": 3, "refined_nodes.eps": [1.0, 1.0, 1.0],
-                    "classifier.local_thresholds": [1.0, 2.0]})
+    _raises_naming(
+        "classifier.local_thresholds",
+        "kitti",
+        {
+            "pipeline.max_local_iterations": 3,
+            "refined_nodes.eps": [1.0, 1.0, 1.0],
+            "classifier.local_thresholds": [1.0, 2.0],
+        },
+    )
 
 
 def test_cross_field_eps_positive():
@@ -258,18 +299,20 @@ def test_cross_field_fine_level_below_last():
 
 def test_cross_field_normal_level_within_pyramid():
     levels = {"pyramid.num_levels": 5, "pyramid.neighbor_limits": [30] * 5}
-    _raises_naming("matcher.fpfh.normal_level", "3dmatch",
-                   {**levels, "matcher.fpfh.normal_level": 5})
+    _raises_naming("matcher.fpfh.normal_level", "3dmatch", {**levels, "matcher.fpfh.normal_level": 5})
 
 
 def test_zero_local_iterations_allows_empty_lists():
-    cfg = load_config("kitti", {"pipeline.max_local_iterations": 0, "refined_nodes.eps": [],
-                                "classifier.local_thresholds": []})
+    cfg = load_config(
+        "kitti",
+        {"pipeline.max_local_iterations": 0, "refined_nodes.eps": [], "classifier.local_thresholds": []},
+    )
     assert cfg.refined_nodes.eps == []
 
 
 # ---------------------------------------------------------------------------------------------
 # round trips and other sources
+
 
 @pytest.mark.parametrize("name", PRESETS)
 def test_to_dict_round_trip(name):

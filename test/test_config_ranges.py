@@ -22,11 +22,12 @@ def _int_fields(cls=DiprConfig, prefix=""):
 
 
 def test_seed_range():
-    assert load_config("kitti", {"pipeline.seed": INT64_MAX}).pipeline.seed == 2 ** 63 - 1
+    assert load_config("kitti", {"pipeline.seed": INT64_MAX}).pipeline.seed == 2**63 - 1
     with pytest.raises(ConfigError) as err:
-        load_config("kitti", {"pipeline.seed": 2 ** 63})
-    assert str(err.value) == ("pipeline.seed: 9223372036854775808 is out of range, expected <= "
-                              "9223372036854775807")
+        load_config("kitti", {"pipeline.seed": 2**63})
+    assert str(err.value) == (
+        "pipeline.seed: 9223372036854775808 is out of range, expected <= 9223372036854775807"
+    )
     with pytest.raises(ConfigError, match=r"pipeline.seed: -1 is out of range, expected >= 0"):
         load_config("kitti", {"pipeline.seed": -1})
 
@@ -39,11 +40,11 @@ def test_no_integer_beyond_int64(key, meta):
     assert hi <= INT64_MAX
 
 
-@pytest.mark.parametrize("key, value", [("lgr.min_local_correspondences", 8193),
-                                        ("refined_nodes.min_nodes", 4097)])
+@pytest.mark.parametrize(
+    "key, value", [("lgr.min_local_correspondences", 8193), ("refined_nodes.min_nodes", 4097)]
+)
 def test_counts_that_could_never_be_met(key, value):
-    with pytest.raises(ConfigError, match=f"{key}: {value} is out of range, expected <= "
-                                          f"{value - 1}$"):
+    with pytest.raises(ConfigError, match=f"{key}: {value} is out of range, expected <= {value - 1}$"):
         load_config("kitti", {key: value})
 
 
@@ -51,6 +52,7 @@ def test_counts_that_could_never_be_met(key, value):
 def test_largest_seed_registers():
     from dipr_ros.core.pipeline import DiprPipeline
     from dipr_ros.sim import lidar_pair
+
     p = lidar_pair(seed=3, baseline=5.0, max_yaw_deg=30.0)
     res = DiprPipeline("kitti", {"pipeline.seed": INT64_MAX}).register(p["source"], p["target"])
     assert res.success
@@ -58,5 +60,6 @@ def test_largest_seed_registers():
 
 def test_training_seed_range():
     from dipr_ros.network.train import TrainConfig
+
     with pytest.raises(ConfigError, match="seed: 9223372036854775808 is out of range"):
-        TrainConfig.from_dict({"seed": 2 ** 63})
+        TrainConfig.from_dict({"seed": 2**63})

@@ -47,8 +47,12 @@ def _kabsch(p, q) -> np.ndarray:
 
 
 def _corr(p, q):
-    return {"source": p.astype(np.float32), "target": q.astype(np.float32),
-            "inliers": np.ones(len(p), bool), "scores": np.ones(len(p), np.float32)}
+    return {
+        "source": p.astype(np.float32),
+        "target": q.astype(np.float32),
+        "inliers": np.ones(len(p), bool),
+        "scores": np.ones(len(p), np.float32),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -83,8 +87,14 @@ def test_registration_covariance_matches_the_spread_of_fits(monte_carlo):
 
 def test_ros_convention_is_position_and_orientation_error(monte_carlo):
     T, fits, predicted = monte_carlo
-    errors = np.array([np.concatenate([T_hat[:3, 3] - T[:3, 3], Rotation.from_matrix(
-        T_hat[:3, :3] @ T[:3, :3].T).as_rotvec()]) for T_hat in fits])
+    errors = np.array(
+        [
+            np.concatenate(
+                [T_hat[:3, 3] - T[:3, 3], Rotation.from_matrix(T_hat[:3, :3] @ T[:3, :3].T).as_rotvec()]
+            )
+            for T_hat in fits
+        ]
+    )
     ros = cov.ros_pose_covariance(predicted, T)
     ok, why = _close(np.cov(errors.T), ros, 0.1)
     assert ok, why
@@ -117,8 +127,7 @@ def test_adjoint_identity():
     rng = np.random.default_rng(3)
     E = _transform(rng.normal(size=3), rng.normal(size=3) * 2)
     xi = rng.normal(size=6) * 0.1
-    np.testing.assert_allclose(_exp(cov.adjoint(E) @ xi), E @ _exp(xi) @ np.linalg.inv(E),
-                               atol=1e-10)
+    np.testing.assert_allclose(_exp(cov.adjoint(E) @ xi), E @ _exp(xi) @ np.linalg.inv(E), atol=1e-10)
 
 
 def test_compose_against_sampled_poses():
@@ -139,8 +148,7 @@ def test_change_frame_and_body_covariance():
     E, T = _transform([0.0, 0.3, 0.2], [0.5, 0.0, 1.8]), _transform([0.1, 0.0, 0.4], [4.0, 1.0, 0.0])
     L = np.diag([2e-2, 1e-2, 3e-2, 1e-2, 2e-2, 1e-2])
     xis = [L @ rng.normal(size=6) for _ in range(2000)]
-    base = [_log(E @ _exp(xi) @ T @ np.linalg.inv(E) @ np.linalg.inv(E @ T @ np.linalg.inv(E)))
-            for xi in xis]
+    base = [_log(E @ _exp(xi) @ T @ np.linalg.inv(E) @ np.linalg.inv(E @ T @ np.linalg.inv(E))) for xi in xis]
     assert _close(np.cov(np.array(base).T), cov.change_frame(L @ L, E), 0.08)[0]
     body = [_log(np.linalg.inv(T) @ _exp(xi) @ T) for xi in xis]  # T Exp(eta) = Exp(xi) T
     assert _close(np.cov(np.array(body).T), cov.body_covariance(L @ L, T), 0.08)[0]
@@ -148,8 +156,7 @@ def test_change_frame_and_body_covariance():
 
 def test_twist_covariance():
     rel, c = _transform([0, 0, 0.1], [1.0, 0, 0]), np.diag([4e-4] * 3 + [1e-4] * 3)
-    np.testing.assert_allclose(cov.twist_covariance(c, rel, 0.5),
-                               cov.body_covariance(c, rel) / 0.25)
+    np.testing.assert_allclose(cov.twist_covariance(c, rel, 0.5), cov.body_covariance(c, rel) / 0.25)
     np.testing.assert_array_equal(cov.twist_covariance(c, rel, 0.0), cov.unknown())
 
 

@@ -19,14 +19,21 @@ def pairs_dir(tmp_path):
     """A valid one-pair pairs.json with small clouds; `write(pairs=...)` replaces its content."""
     (tmp_path / "clouds").mkdir()
     for name in ("s", "t"):
-        np.save(tmp_path / "clouds" / f"{name}.npy",
-                np.random.default_rng(0).normal(size=(50, 3)).astype(np.float32))
+        np.save(
+            tmp_path / "clouds" / f"{name}.npy",
+            np.random.default_rng(0).normal(size=(50, 3)).astype(np.float32),
+        )
     return tmp_path
 
 
 def _pair(**change):
-    p = {"id": "p0", "source": "clouds/s.npy", "target": "clouds/t.npy",
-         "T_target_source": np.eye(4).tolist(), "benchmark": "KITTI"}
+    p = {
+        "id": "p0",
+        "source": "clouds/s.npy",
+        "target": "clouds/t.npy",
+        "T_target_source": np.eye(4).tolist(),
+        "benchmark": "KITTI",
+    }
     for k, v in change.items():
         if v is None:
             del p[k]
@@ -50,60 +57,84 @@ def test_valid_file_reads(pairs_dir):
 
 
 def test_top_level_list(pairs_dir):
-    assert _error(pairs_dir, [_pair()]) == (f"{pairs_dir}/pairs.json: expected a JSON object with "
-                                            f"a 'pairs' list at the top level, got a list")
+    assert _error(pairs_dir, [_pair()]) == (
+        f"{pairs_dir}/pairs.json: expected a JSON object with a 'pairs' list at the top level, got a list"
+    )
 
 
 def test_no_pairs_list(pairs_dir):
     assert _error(pairs_dir, {"name": "x"}) == (
         f"{pairs_dir}/pairs.json: 'pairs': expected a list of pairs (objects with id, source, "
-        f"target, T_target_source, benchmark), got nothing")
+        f"target, T_target_source, benchmark), got nothing"
+    )
     assert _error(pairs_dir, {"pairs": [3]}) == (
         f"{pairs_dir}/pairs.json: pairs[0]: expected an object with id, source, target, "
-        f"T_target_source, benchmark, got a number")
+        f"T_target_source, benchmark, got a number"
+    )
 
 
-@pytest.mark.parametrize("key, expected", [
-    ("T_target_source", MATRIX),
-    ("benchmark", "one of ['KITTI', 'LiDAR', '3DMatch', '3DLoMatch']"),
-    ("source", f"the path of {CLOUD}, relative to the pairs file"),
-    ("target", f"the path of {CLOUD}, relative to the pairs file"),
-])
+@pytest.mark.parametrize(
+    "key, expected",
+    [
+        ("T_target_source", MATRIX),
+        ("benchmark", "one of ['KITTI', 'LiDAR', '3DMatch', '3DLoMatch']"),
+        ("source", f"the path of {CLOUD}, relative to the pairs file"),
+        ("target", f"the path of {CLOUD}, relative to the pairs file"),
+    ],
+)
 def test_missing_keys(pairs_dir, key, expected):
     assert _error(pairs_dir, {"pairs": [_pair(**{key: None})]}) == (
-        f"{pairs_dir}/pairs.json: pairs[0] (id 'p0'): missing key '{key}' (expected {expected})")
+        f"{pairs_dir}/pairs.json: pairs[0] (id 'p0'): missing key '{key}' (expected {expected})"
+    )
 
 
 def test_missing_id(pairs_dir):
     assert _error(pairs_dir, {"pairs": [_pair(), _pair(id=None)]}) == (
-        f"{pairs_dir}/pairs.json: pairs[1]: missing key 'id' (expected a string naming the pair)")
+        f"{pairs_dir}/pairs.json: pairs[1]: missing key 'id' (expected a string naming the pair)"
+    )
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"T_target_source": np.eye(4)[:3].tolist()}, f"'T_target_source' has shape (3, 4), expected {MATRIX}"),
-    ({"T_target_source": [["a"] * 4] * 4},
-     f"'T_target_source' holds values that are not numbers, expected {MATRIX}"),
-    ({"T_target_source": "identity"}, f"'T_target_source' is a string, expected {MATRIX}"),
-    ({"benchmark": "Foo"},
-     "'benchmark' is 'Foo', expected one of ['KITTI', 'LiDAR', '3DMatch', '3DLoMatch']"),
-    ({"source": 7}, f"'source' is a number, expected the path of {CLOUD}, relative to the pairs file"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            {"T_target_source": np.eye(4)[:3].tolist()},
+            f"'T_target_source' has shape (3, 4), expected {MATRIX}",
+        ),
+        (
+            {"T_target_source": [["a"] * 4] * 4},
+            f"'T_target_source' holds values that are not numbers, expected {MATRIX}",
+        ),
+        ({"T_target_source": "identity"}, f"'T_target_source' is a string, expected {MATRIX}"),
+        (
+            {"benchmark": "Foo"},
+            "'benchmark' is 'Foo', expected one of ['KITTI', 'LiDAR', '3DMatch', '3DLoMatch']",
+        ),
+        ({"source": 7}, f"'source' is a number, expected the path of {CLOUD}, relative to the pairs file"),
+    ],
+)
 def test_wrong_values(pairs_dir, change, message):
-    assert _error(pairs_dir, {"pairs": [_pair(**change)]}) == \
-        f"{pairs_dir}/pairs.json: pairs[0] (id 'p0'): {message}"
+    assert (
+        _error(pairs_dir, {"pairs": [_pair(**change)]})
+        == f"{pairs_dir}/pairs.json: pairs[0] (id 'p0'): {message}"
+    )
 
 
 def test_cloud_files(pairs_dir):
     where = f"{pairs_dir}/pairs.json: pairs[0] (id 'p0')"
     assert _error(pairs_dir, {"pairs": [_pair(target="clouds/nope.npy")]}) == (
-        f"{where}: 'target' file {pairs_dir}/clouds/nope.npy not found (expected {CLOUD})")
+        f"{where}: 'target' file {pairs_dir}/clouds/nope.npy not found (expected {CLOUD})"
+    )
     (pairs_dir / "clouds" / "bad.npy").write_bytes(b"not a numpy file")
     msg = _error(pairs_dir, {"pairs": [_pair(source="clouds/bad.npy")]})
-    assert msg.startswith(f"{where}: 'source' file {pairs_dir}/clouds/bad.npy cannot be read as a "
-                          f".npy array (ValueError: ") and msg.endswith(f"); expected {CLOUD}")
+    assert msg.startswith(
+        f"{where}: 'source' file {pairs_dir}/clouds/bad.npy cannot be read as a .npy array (ValueError: "
+    ) and msg.endswith(f"); expected {CLOUD}")
     np.save(pairs_dir / "clouds" / "flat.npy", np.zeros(10))
     assert _error(pairs_dir, {"pairs": [_pair(source="clouds/flat.npy")]}) == (
         f"{where}: 'source' file {pairs_dir}/clouds/flat.npy holds an array of shape (10,) and type "
-        f"float64, expected {CLOUD}")
+        f"float64, expected {CLOUD}"
+    )
     assert _error(pairs_dir, {"pairs": [_pair(source="clouds")]}).startswith(
-        f"{where}: 'source' file {pairs_dir}/clouds cannot be read as a .npy array (IsADirectoryError: ")
+        f"{where}: 'source' file {pairs_dir}/clouds cannot be read as a .npy array (IsADirectoryError: "
+    )

@@ -24,7 +24,8 @@ def test_a_skewed_sweep_is_undone():
     scene = structured_scene(seed=1, n_points=5000)
     t = np.linspace(0.0, 0.1, len(scene))  # one sweep
     twist = np.array([8.0, 0.0, 0.0, 0.0, 0.0, 0.5])  # 8 m/s forward, 0.5 rad/s yaw
-    seen = np.stack([apply_transform(p[None], inverse_transform(se3_exp(twist * ti)))[0]
-                     for p, ti in zip(scene, t)])  # what the moving sensor measured
+    seen = np.stack(
+        [apply_transform(p[None], inverse_transform(se3_exp(twist * ti)))[0] for p, ti in zip(scene, t)]
+    )  # what the moving sensor measured
     assert np.abs(seen - scene).max() > 0.5
     np.testing.assert_allclose(deskew(seen, t, twist), scene, atol=1e-9)

@@ -24,8 +24,13 @@ sys.stdout.write(res.transform.tobytes().hex())
 
 
 def _in_fresh_process(threads: int) -> np.ndarray:
-    out = subprocess.run([sys.executable, "-c", REGISTER, str(threads)], capture_output=True,
-                         text=True, timeout=300, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", REGISTER, str(threads)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
     return np.frombuffer(bytes.fromhex(out.stdout), dtype=np.float64).reshape(4, 4)
 
 

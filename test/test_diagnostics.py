@@ -29,7 +29,7 @@ def test_warn_when_late_or_few_inliers(pair):
     res = DiprPipeline("kitti", {"classifier.enabled": False}).register(pair["source"], pair["target"])
     d = diagnose(res, late_stage_warn=2)
     assert res.stages_run == 3 and d.level == WARN and "exited late" in d.message
-    d = diagnose(DiprPipeline("kitti").register(pair["source"], pair["target"]), min_inliers_warn=10 ** 6)
+    d = diagnose(DiprPipeline("kitti").register(pair["source"], pair["target"]), min_inliers_warn=10**6)
     assert d.level == WARN and "few inliers" in d.message
 
 

@@ -3,8 +3,13 @@
 import numpy as np
 import pytest
 
-from dipr_ros.core.evaluation import (IR_RADIUS, RMSE_OVERLAP_RADIUS, evaluate, inlier_ratio,
-                                      preset_for_benchmark)
+from dipr_ros.core.evaluation import (
+    IR_RADIUS,
+    RMSE_OVERLAP_RADIUS,
+    evaluate,
+    inlier_ratio,
+    preset_for_benchmark,
+)
 from dipr_ros.core.geometry import make_transform
 
 from conftest import axis_angle_rotation, random_transform, structured_scene, transform_points
@@ -17,12 +22,15 @@ def _offset(T_gt, angle_deg=0.0, translation=(0.0, 0.0, 0.0), axis=(0, 0, 1)):
 
 
 @pytest.mark.parametrize("benchmark", ["KITTI", "LiDAR"])
-@pytest.mark.parametrize("angle, shift, ok", [
-    (4.9, 1.9, True),
-    (5.1, 0.0, False),
-    (0.0, 2.1, False),
-    (0.5, 0.1, True),
-])
+@pytest.mark.parametrize(
+    "angle, shift, ok",
+    [
+        (4.9, 1.9, True),
+        (5.1, 0.0, False),
+        (0.0, 2.1, False),
+        (0.5, 0.1, True),
+    ],
+)
 def test_lidar_success_rule(benchmark, angle, shift, ok):
     rng = np.random.default_rng(0)
     T_gt = random_transform(rng)
@@ -53,6 +61,7 @@ def rgbd_pair():
 def test_rgbd_rmse_over_overlap_only(rgbd_pair):
     source, target, T_gt = rgbd_pair
     from scipy.spatial import cKDTree
+
     d, _ = cKDTree(target).query(transform_points(source, T_gt))
     overlap = d < RMSE_OVERLAP_RADIUS
     assert 0.05 < overlap.mean() < 0.7  # a partial overlap
@@ -65,7 +74,7 @@ def test_rgbd_rmse_over_overlap_only(rgbd_pair):
     T_est = T_gt @ D
     err = np.linalg.norm(transform_points(source, T_est) - transform_points(source, T_gt), axis=1)
     rmse_overlap = np.sqrt(np.mean(err[overlap] ** 2))
-    rmse_all = np.sqrt(np.mean(err ** 2))
+    rmse_all = np.sqrt(np.mean(err**2))
     out = evaluate(T_est, T_gt, "3DMatch", source, target)
     assert out["rmse_m"] == pytest.approx(rmse_overlap, rel=1e-9)
     assert rmse_overlap < 0.2 < rmse_all  # the rule is decided by the overlap points only

@@ -26,6 +26,7 @@ def cloud():
 # ---------------------------------------------------------------------------------------------
 # independent reference (float64, per pair, PCL's computePairFeatures)
 
+
 def _pair(p1, n1, p2, n2):
     d = p2 - p1
     f4 = np.linalg.norm(d)
@@ -81,6 +82,7 @@ def _fpfh_ref(q, nq, surface, normals, radius, limit):
 
 
 # ---------------------------------------------------------------------------------------------
+
 
 def test_shape_and_three_histograms_of_100(cloud):
     pts, normals, _, d = cloud
@@ -164,8 +166,9 @@ def _corner(rng, n, size=3.0):
     b = sample_rectangle(rng, (0, 0, 0), (size, 0, 0), (0, 0, size), n)
     c = sample_rectangle(rng, (0, 0, 0), (0, size, 0), (0, 0, size), n)
     pts = np.concatenate([a, b, c])
-    nrm = np.concatenate([np.tile([0, 0, 1.0], (n, 1)), np.tile([0, 1.0, 0], (n, 1)),
-                          np.tile([1.0, 0, 0], (n, 1))])
+    nrm = np.concatenate(
+        [np.tile([0, 0, 1.0], (n, 1)), np.tile([0, 1.0, 0], (n, 1)), np.tile([1.0, 0, 0], (n, 1))]
+    )
     return pts, nrm, np.array([0.3, 0.3, 0.0]), np.array([0, 0, 1.0])
 
 
@@ -189,13 +192,18 @@ def test_distinct_geometry_is_distinguishable():
     descs = {}
     # about 50 points / m^2, so that the whole 0.8 m support is used (no neighbour truncation)
     for kind, make, n in (("plane", _plane, 1800), ("corner", _corner, 450), ("sphere", _sphere, 630)):
-        descs[kind] = [_desc_at(*make(np.random.default_rng(s), n), np.random.default_rng(100 + s))
-                       for s in range(2)]
+        descs[kind] = [
+            _desc_at(*make(np.random.default_rng(s), n), np.random.default_rng(100 + s)) for s in range(2)
+        ]
     within = max(np.abs(v[0] - v[1]).sum() for v in descs.values())
     kinds = list(descs)
-    between = min(np.abs(descs[a][i] - descs[b][j]).sum()
-                  for ai, a in enumerate(kinds) for b in kinds[ai + 1:]
-                  for i in range(2) for j in range(2))
+    between = min(
+        np.abs(descs[a][i] - descs[b][j]).sum()
+        for ai, a in enumerate(kinds)
+        for b in kinds[ai + 1 :]
+        for i in range(2)
+        for j in range(2)
+    )
     assert between > 3 * within, (between, within)
     assert between > 40.0
 
@@ -209,10 +217,12 @@ def test_isolated_query_gives_finite_descriptor():
 
 def test_blocks_of_queries_give_the_same_descriptors(cloud, monkeypatch):
     import dipr_ros.core.matchers.fpfh as mod
+
     pts, normals, _, desc = cloud
     monkeypatch.setattr(mod, "QUERY_CHUNK", 97)  # many blocks, the last one partial
-    np.testing.assert_array_equal(fpfh(pts, normals, pts, normals, RADIUS, MAX_NB, queries_are_surface=True),
-                                  desc)
+    np.testing.assert_array_equal(
+        fpfh(pts, normals, pts, normals, RADIUS, MAX_NB, queries_are_surface=True), desc
+    )
     sub = np.arange(0, len(pts), 3)
     monkeypatch.setattr(mod, "QUERY_CHUNK", 1 << 15)
     whole = fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB)

@@ -5,10 +5,19 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from dipr_ros.core.geometry import (apply_transform, inverse_transform, is_rigid, make_transform,
-                                    overlap_mask, registration_rmse, relative_rotation_error,
-                                    relative_translation_error, rotation_about_z, transform_torch,
-                                    weighted_procrustes)
+from dipr_ros.core.geometry import (
+    apply_transform,
+    inverse_transform,
+    is_rigid,
+    make_transform,
+    overlap_mask,
+    registration_rmse,
+    relative_rotation_error,
+    relative_translation_error,
+    rotation_about_z,
+    transform_torch,
+    weighted_procrustes,
+)
 
 from conftest import axis_angle_rotation, random_transform, structured_scene, transform_points
 
@@ -19,6 +28,7 @@ def _t(x):
 
 # ---------------------------------------------------------------------------------------------
 # SE(3) helpers
+
 
 def test_make_inverse_apply():
     rng = np.random.default_rng(0)
@@ -61,12 +71,14 @@ def test_transform_torch_batched_and_single():
     out = transform_torch(_t(pts), _t(Ts)).numpy()
     for b in range(4):
         np.testing.assert_allclose(out[b], transform_points(pts[b], Ts[b]), atol=1e-12)
-    np.testing.assert_allclose(transform_torch(_t(pts[0]), _t(Ts[0])).numpy(),
-                               transform_points(pts[0], Ts[0]), atol=1e-12)
+    np.testing.assert_allclose(
+        transform_torch(_t(pts[0]), _t(Ts[0])).numpy(), transform_points(pts[0], Ts[0]), atol=1e-12
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # weighted Procrustes
+
 
 def test_procrustes_recovers_exact_transform_unbatched():
     rng = np.random.default_rng(2)
@@ -158,6 +170,7 @@ def test_procrustes_degenerate_planar_set():
 # ---------------------------------------------------------------------------------------------
 # metrics
 
+
 def test_rre_rte_known_values():
     I = np.eye(4)
     for deg in (0.0, 1.0, 10.0, 45.0, 90.0, 179.0):
@@ -206,6 +219,7 @@ def test_registration_rmse():
 
 def test_quaternion_round_trip():
     from dipr_ros.core.geometry import quaternion_to_rotation, rotation_to_quaternion
+
     rng = np.random.default_rng(7)
     for _ in range(20):
         q = rng.normal(size=4)

@@ -43,12 +43,17 @@ def _imports(path: Path, package: str):
     """(imported module, imported names, line, at module level) of every dipr_ros import."""
     tree = ast.parse(path.read_text(), str(path))
     top = {id(n) for n in tree.body}
-    top |= {id(n) for stmt in tree.body if isinstance(stmt, (ast.If, ast.Try))
-            for n in ast.walk(stmt) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    top |= {
+        id(n)
+        for stmt in tree.body
+        if isinstance(stmt, (ast.If, ast.Try))
+        for n in ast.walk(stmt)
+        if isinstance(n, (ast.Import, ast.ImportFrom))
+    }
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
             if node.level:
-                base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
                 target = ".".join(base + ([node.module] if node.module else []))
             else:
                 target = node.module or ""
@@ -62,8 +67,11 @@ def _imports(path: Path, package: str):
 def _import_string_literals(path: Path):
     """importlib targets named by string literals (import_module("dipr_ros...."))."""
     for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Constant) and isinstance(node.value, str) and \
-                node.value.startswith("dipr_ros."):
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and node.value.startswith("dipr_ros.")
+        ):
             yield node.value, node.lineno
 
 
@@ -101,9 +109,13 @@ def wrong_arrows(path: Path, name: str, package: str) -> list[str]:
 def private_imports(path: Path, name: str, package: str) -> list[str]:
     """Private names (_x) that module `name` imports from another package."""
     own = _package_of(name)
-    return [f"line {line}: {target}.{n}" for target, names, line, _ in _imports(path, package)
-            if target.startswith("dipr_ros") and _package_of(target) != own
-            for n in names if n.startswith("_") and not n.startswith("__")]
+    return [
+        f"line {line}: {target}.{n}"
+        for target, names, line, _ in _imports(path, package)
+        if target.startswith("dipr_ros") and _package_of(target) != own
+        for n in names
+        if n.startswith("_") and not n.startswith("__")
+    ]
 
 
 @pytest.mark.parametrize("path, name, package", ALL, ids=[n for _, n, _ in ALL])
@@ -130,16 +142,22 @@ def test_the_contract_catches_wrong_arrows(tmp_path):
     """The checker itself finds an io module importing the app, a sideways import, the network
     imported by the core at module level, and a private name across packages."""
     bad = tmp_path / "bad.py"
-    bad.write_text("import numpy\nfrom ..app.jobs import Job\nfrom ..core.config import _check_value\n"
-                   "from .pairs import PairSample\n")
+    bad.write_text(
+        "import numpy\nfrom ..app.jobs import Job\nfrom ..core.config import _check_value\n"
+        "from .pairs import PairSample\n"
+    )
     assert wrong_arrows(bad, "dipr_ros.io.bad", "dipr_ros.io") == ["line 2: io -> app (dipr_ros.app.jobs)"]
-    assert private_imports(bad, "dipr_ros.io.bad", "dipr_ros.io") == \
-        ["line 3: dipr_ros.core.config._check_value"]
+    assert private_imports(bad, "dipr_ros.io.bad", "dipr_ros.io") == [
+        "line 3: dipr_ros.core.config._check_value"
+    ]
     bad.write_text("from ..network.config import NetworkConfig\n")
-    assert wrong_arrows(bad, "dipr_ros.sim.bad", "dipr_ros.sim") == \
-        ["line 1: sim -> network (dipr_ros.network.config)"]
-    bad.write_text("import dipr_ros.network\n\ndef f():\n    import dipr_ros.network\n"
-                   "    from ...tools import eval\n")
-    assert wrong_arrows(bad, "dipr_ros.core.matchers.bad", "dipr_ros.core.matchers") == \
-        ["line 1: dipr_ros.network imported at module level (plug-ins load on use)",
-         "line 5: core -> tools (dipr_ros.tools)"]
+    assert wrong_arrows(bad, "dipr_ros.sim.bad", "dipr_ros.sim") == [
+        "line 1: sim -> network (dipr_ros.network.config)"
+    ]
+    bad.write_text(
+        "import dipr_ros.network\n\ndef f():\n    import dipr_ros.network\n    from ...tools import eval\n"
+    )
+    assert wrong_arrows(bad, "dipr_ros.core.matchers.bad", "dipr_ros.core.matchers") == [
+        "line 1: dipr_ros.network imported at module level (plug-ins load on use)",
+        "line 5: core -> tools (dipr_ros.tools)",
+    ]

@@ -20,16 +20,16 @@ def _t(x, dtype=torch.float64):
 # ---------------------------------------------------------------------------------------------
 # mutual top-k
 
+
 def _brute_mutual(S, rm, sm, k, thr):
     C, KR, KS = S.shape
     out = np.zeros_like(S, dtype=bool)
     for c in range(C):
         for i in range(KR):
-            row_top = set(np.argsort(-S[c, i])[:min(k, KS)])
+            row_top = set(np.argsort(-S[c, i])[: min(k, KS)])
             for j in range(KS):
-                col_top = set(np.argsort(-S[c, :, j])[:min(k, KR)])
-                out[c, i, j] = (j in row_top and i in col_top and rm[c, i] and sm[c, j]
-                                and S[c, i, j] > thr)
+                col_top = set(np.argsort(-S[c, :, j])[: min(k, KR)])
+                out[c, i, j] = j in row_top and i in col_top and rm[c, i] and sm[c, j] and S[c, i, j] > thr
     return out
 
 
@@ -60,8 +60,8 @@ def test_mutual_topk_threshold_and_k_larger_than_patch():
 # ---------------------------------------------------------------------------------------------
 # synthetic patch pairs
 
-def _patch_problem(seed=0, C=8, K=24, noise=0.005,
-                   inlier_fracs=(1.0, 0.9, 0.6, 0.5, 0.35, 0.25, 0.1, 0.0)):
+
+def _patch_problem(seed=0, C=8, K=24, noise=0.005, inlier_fracs=(1.0, 0.9, 0.6, 0.5, 0.35, 0.25, 0.1, 0.0)):
     """C patch pairs of K points from the structured scene; src = T_gt^-1 ref (+ noise).
 
     In patch c a fraction inlier_fracs[c] of the ref points get their best score on their true
@@ -104,8 +104,9 @@ def _patch_problem(seed=0, C=8, K=24, noise=0.005,
 
 def _run(p, cfg, dtype=torch.float64):
     m = _t(p["masks"], torch.bool)
-    return local_to_global_registration(_t(p["ref"], dtype), _t(p["src"], dtype), m, m,
-                                        _t(p["S"], dtype), cfg)
+    return local_to_global_registration(
+        _t(p["ref"], dtype), _t(p["src"], dtype), m, m, _t(p["S"], dtype), cfg
+    )
 
 
 def test_lgr_recovers_transform_with_half_outliers():
@@ -123,8 +124,9 @@ def test_lgr_recovers_transform_with_half_outliers():
     assert relative_rotation_error(T, p["T_gt"]) < 0.2
     assert relative_translation_error(T, p["T_gt"]) < 0.01
     # inlier mask = correspondences within the acceptance radius under the ground truth
-    resid = np.linalg.norm(transform_points(res.src_corr_points.numpy(), p["T_gt"])
-                           - res.ref_corr_points.numpy(), axis=1)
+    resid = np.linalg.norm(
+        transform_points(res.src_corr_points.numpy(), p["T_gt"]) - res.ref_corr_points.numpy(), axis=1
+    )
     assert (resid[res.inlier_masks.numpy()] < 0.05).all()
     np.testing.assert_array_equal(res.inlier_masks.numpy(), resid < 0.1)
     assert res.num_inliers == int(p["truth"].sum())
@@ -159,8 +161,7 @@ def test_lgr_refinement_fixes_a_noisy_best_patch():
     p = _patch_problem(seed=3, inlier_fracs=fracs, K=32)
     base = LGRConfig(topk=1, score_threshold=0.05, acceptance_radius=0.15, num_refinement_steps=0)
     r0 = _run(p, base)
-    r5 = _run(p, LGRConfig(topk=1, score_threshold=0.05, acceptance_radius=0.15,
-                           num_refinement_steps=5))
+    r5 = _run(p, LGRConfig(topk=1, score_threshold=0.05, acceptance_radius=0.15, num_refinement_steps=5))
     e0 = relative_translation_error(r0.transform.numpy(), p["T_gt"])
     e5 = relative_translation_error(r5.transform.numpy(), p["T_gt"])
     assert e5 < 0.01
@@ -194,27 +195,34 @@ def test_lgr_respects_masks():
     rm = p["masks"].copy()
     rm[:, ::2] = False  # pad half of the ref points
     S = p["S"] * rm[:, :, None]
-    res = local_to_global_registration(_t(p["ref"]), _t(p["src"]), _t(rm, torch.bool),
-                                       _t(p["masks"], torch.bool), _t(S),
-                                       LGRConfig(topk=2, score_threshold=0.05, acceptance_radius=0.1))
+    res = local_to_global_registration(
+        _t(p["ref"]),
+        _t(p["src"]),
+        _t(rm, torch.bool),
+        _t(p["masks"], torch.bool),
+        _t(S),
+        LGRConfig(topk=2, score_threshold=0.05, acceptance_radius=0.1),
+    )
     ref_pts = res.ref_corr_points.numpy()
     allowed = p["ref"][rm]
     d = cKDTree(allowed).query(ref_pts)[0]
     assert (d < 1e-12).all()
-    assert len(ref_pts) == int(((S > 0.05)).sum())
+    assert len(ref_pts) == int((S > 0.05).sum())
 
 
 # ---------------------------------------------------------------------------------------------
 # sparse building blocks
 
+
 def test_inlier_counts_equal_brute_force():
     from dipr_ros.core.lgr import inlier_counts
+
     rng = np.random.default_rng(7)
     src = rng.uniform(-30, 30, size=(500, 3))
     hyps = np.stack([random_transform(rng, max_translation=2.0) for _ in range(20)])
     hyps[0] = np.eye(4)
     ref = src + rng.normal(scale=0.5, size=src.shape)  # identity is roughly right
-    got = inlier_counts(_t(hyps), _t(src), _t(ref), 0.6 ** 2).numpy()
+    got = inlier_counts(_t(hyps), _t(src), _t(ref), 0.6**2).numpy()
     moved = np.einsum("hij,nj->hni", hyps[:, :3, :3], src) + hyps[:, None, :3, 3]
     exp = (((moved - ref[None]) ** 2).sum(-1) < 0.36).sum(1)
     np.testing.assert_array_equal(got, exp)
@@ -224,6 +232,7 @@ def test_inlier_counts_equal_brute_force():
 def test_patch_hypotheses_equal_dense_weighted_fits():
     from dipr_ros.core.geometry import weighted_procrustes
     from dipr_ros.core.lgr import patch_correspondences, patch_hypotheses
+
     p = _patch_problem(seed=6)
     m = _t(p["masks"], torch.bool)
     cfg = LGRConfig(topk=2, score_threshold=0.05)

@@ -5,8 +5,12 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dipr_ros.core.config import LocalMapConfig
-from dipr_ros.core.geometry import (make_transform, relative_rotation_error, relative_translation_error,
-                                    rotation_about_z)
+from dipr_ros.core.geometry import (
+    make_transform,
+    relative_rotation_error,
+    relative_translation_error,
+    rotation_about_z,
+)
 from dipr_ros.core.local_map import LocalMap, voxel_keys
 from dipr_ros.core.ops import estimate_normals, voxel_grid
 
@@ -67,8 +71,13 @@ def test_refinement_recovers_a_perturbed_pose_and_is_deterministic(scene):
     assert relative_translation_error(a.transform, truth) < 0.03
     assert relative_rotation_error(a.transform, truth) < 0.1
     assert a.overlap > 0.9 and a.residual < 0.05 and 1 <= a.iterations <= m.cfg.max_iterations
-    assert set(a.values()) >= {"refine_accepted", "refine_residual_m", "refine_overlap",
-                               "refine_iterations", "time.map_refine_s"}
+    assert set(a.values()) >= {
+        "refine_accepted",
+        "refine_residual_m",
+        "refine_overlap",
+        "refine_iterations",
+        "time.map_refine_s",
+    }
 
 
 def test_a_wrong_refinement_is_rejected(scene):

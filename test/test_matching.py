@@ -17,6 +17,7 @@ def _t(x, dtype=torch.float64):
 # ---------------------------------------------------------------------------------------------
 # point-to-node partition
 
+
 @pytest.fixture(scope="module")
 def fine_and_nodes():
     pts = structured_scene(seed=4, n_points=12000)
@@ -42,7 +43,7 @@ def test_partition_matches_brute_force(fine_and_nodes, K):
         np.testing.assert_array_equal(got, expect)
         assert masks[j].sum() == min(K, len(owned))
         # masks right: a prefix; padded slots hold N
-        assert masks[j][:len(got)].all() and not masks[j][len(got):].any()
+        assert masks[j][: len(got)].all() and not masks[j][len(got) :].any()
         assert (idx[j][~masks[j]] == n).all()
         assert node_masks[j] == (len(owned) > 0)
     # every patch point belongs to its node (nearest node of the point)
@@ -67,8 +68,7 @@ def test_partition_float32_large_coordinates():
     offset = np.array([300.0, -200.0, 10.0])
     fine = rng.uniform(-20, 20, size=(3000, 3)) + offset
     nodes = rng.uniform(-20, 20, size=(40, 3)) + offset
-    node_masks, idx, masks = point_to_node_partition(_t(fine, torch.float32),
-                                                     _t(nodes, torch.float32), 16)
+    node_masks, idx, masks = point_to_node_partition(_t(fine, torch.float32), _t(nodes, torch.float32), 16)
     d = np.linalg.norm(fine[:, None] - nodes[None], axis=-1)
     idx, masks = idx.numpy(), masks.numpy()
     rows = np.nonzero(masks)[0]
@@ -80,6 +80,7 @@ def test_partition_float32_large_coordinates():
 # ---------------------------------------------------------------------------------------------
 # coarse matching
 
+
 def _unit_rows(rng, n, d):
     x = rng.normal(size=(n, d))
     return x / np.linalg.norm(x, axis=1, keepdims=True)
@@ -90,7 +91,7 @@ def _brute_coarse(rf, sf, rm, sm, T, dual):
     sq = np.array([[np.sum((rf[i] - sf[j]) ** 2) for j in sv] for i in rv])
     s = np.exp(-sq / T)
     if dual:
-        s = s ** 2 / (s.sum(1, keepdims=True) * s.sum(0, keepdims=True))
+        s = s**2 / (s.sum(1, keepdims=True) * s.sum(0, keepdims=True))
     pairs = [(s[a, b], rv[a], sv[b]) for a in range(len(rv)) for b in range(len(sv))]
     return s, rv, sv, sorted(pairs, key=lambda x: -x[0])
 
@@ -149,8 +150,7 @@ def test_coarse_matching_low_temperature_without_dual_normalisation():
     rng = np.random.default_rng(4)
     rf, sf = _unit_rows(rng, 20, 8), -_unit_rows(rng, 20, 8)
     ones = torch.ones(20, dtype=torch.bool)
-    ri, si, sc = coarse_matching(_t(rf, torch.float32), _t(sf, torch.float32), ones, ones, 5,
-                                 0.01, False)
+    ri, si, sc = coarse_matching(_t(rf, torch.float32), _t(sf, torch.float32), ones, ones, 5, 0.01, False)
     assert torch.isfinite(sc).all()
     _, _, _, pairs = _brute_coarse(rf, sf, ones.numpy(), ones.numpy(), 1.0, False)  # by distance
     assert list(zip(ri.tolist(), si.tolist())) == [(p[1], p[2]) for p in pairs[:5]]
@@ -171,8 +171,7 @@ def test_coarse_matching_dual_normalisation_low_temperature_no_nan():
     rng = np.random.default_rng(4)
     rf, sf = _unit_rows(rng, 20, 8), -_unit_rows(rng, 20, 8)
     ones = torch.ones(20, dtype=torch.bool)
-    ri, si, sc = coarse_matching(_t(rf, torch.float32), _t(sf, torch.float32), ones, ones, 5,
-                                 0.01, True)
+    ri, si, sc = coarse_matching(_t(rf, torch.float32), _t(sf, torch.float32), ones, ones, 5, 0.01, True)
     assert torch.isfinite(sc).all(), sc
     ld = _log_dual_brute(rf, sf, 0.01)
     order = np.argsort(-ld, axis=None)[:5]
@@ -182,6 +181,7 @@ def test_coarse_matching_dual_normalisation_low_temperature_no_nan():
 
 # ---------------------------------------------------------------------------------------------
 # dual softmax patch scores
+
 
 def _brute_dual_softmax(rf, sf, rm, sm, T):
     C, K, _ = rf.shape
@@ -231,8 +231,10 @@ def test_dual_softmax_peaks_on_identical_descriptors():
 # ---------------------------------------------------------------------------------------------
 # motion prior and patch groups
 
+
 def test_prior_pair_mask_and_restricted_coarse_matching():
     from dipr_ros.core.matching import prior_pair_mask
+
     rng = np.random.default_rng(8)
     ref_nodes = rng.uniform(-50, 50, size=(40, 3))
     T = np.eye(4)
@@ -245,8 +247,9 @@ def test_prior_pair_mask_and_restricted_coarse_matching():
     feats = _unit_rows(rng, 40, 16)
     ones = torch.ones(40, dtype=torch.bool)
     # descriptors alone prefer the wrong pairs; the prior leaves only the right ones
-    ri, si, _ = coarse_matching(_t(feats), _t(feats[::-1].copy()), ones, ones, 10, 0.1, True,
-                                _t(allowed, torch.bool))
+    ri, si, _ = coarse_matching(
+        _t(feats), _t(feats[::-1].copy()), ones, ones, 10, 0.1, True, _t(allowed, torch.bool)
+    )
     assert len(ri) == min(10, int(allowed.sum())) and allowed[ri.numpy(), si.numpy()].all()
     none = torch.zeros(40, 40, dtype=torch.bool)
     assert len(coarse_matching(_t(feats), _t(feats), ones, ones, 10, 0.1, True, none)[0]) == 0
@@ -254,6 +257,7 @@ def test_prior_pair_mask_and_restricted_coarse_matching():
 
 def test_group_patch_pairs_covers_every_pair_once():
     from dipr_ros.core.matching import group_patch_pairs
+
     rng = np.random.default_rng(9)
     ref_sizes = torch.as_tensor(rng.integers(0, 65, size=300))
     src_sizes = torch.as_tensor(rng.integers(0, 65, size=300))
@@ -271,15 +275,22 @@ def test_group_patch_pairs_covers_every_pair_once():
 def test_coarse_matching_in_blocks_equals_one_matrix(monkeypatch):
     """Large node sets are scored block by block: the same correspondences (and with a prior)."""
     import dipr_ros.core.matching as mod
+
     rng = np.random.default_rng(10)
     rf, sf = _unit_rows(rng, 300, 16), _unit_rows(rng, 200, 16)
     rm, sm = torch.as_tensor(rng.uniform(size=300) > 0.1), torch.as_tensor(rng.uniform(size=200) > 0.1)
     allowed = torch.as_tensor(rng.uniform(size=(300, 200)) > 0.5)
-    whole = [coarse_matching(_t(rf), _t(sf), rm, sm, 64, 0.1, dual, allowed if dual else None)
-             for dual in (True, False)]
+    whole = [
+        coarse_matching(_t(rf), _t(sf), rm, sm, 64, 0.1, dual, allowed if dual else None)
+        for dual in (True, False)
+    ]
     monkeypatch.setattr(mod, "DENSE_ENTRIES", 1000)  # blocks of 5 rows
-    blocks = [coarse_matching(_t(rf), _t(sf), rm, sm, 64, 0.1, dual,
-                              (lambda r, c: allowed[r][:, c]) if dual else None) for dual in (True, False)]
+    blocks = [
+        coarse_matching(
+            _t(rf), _t(sf), rm, sm, 64, 0.1, dual, (lambda r, c: allowed[r][:, c]) if dual else None
+        )
+        for dual in (True, False)
+    ]
     for a, b in zip(whole, blocks):
         assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
         np.testing.assert_allclose(a[2].numpy(), b[2].numpy(), rtol=1e-9)

@@ -77,12 +77,26 @@ def _fragments(root, scene="7-scenes-chess"):
 
 def test_3dmatch_geotransformer_and_predator_metadata(tmp_path):
     f0, f1, T = _fragments(tmp_path)
-    geo = [{"scene_name": "7-scenes-chess", "frag_id0": 0, "frag_id1": 1, "overlap": 0.6,
-            "pcd0": "7-scenes-chess/cloud_bin_0.pth", "pcd1": "7-scenes-chess/cloud_bin_1.npy",
-            "rotation": T[:3, :3], "translation": T[:3, 3]}]
+    geo = [
+        {
+            "scene_name": "7-scenes-chess",
+            "frag_id0": 0,
+            "frag_id1": 1,
+            "overlap": 0.6,
+            "pcd0": "7-scenes-chess/cloud_bin_0.pth",
+            "pcd1": "7-scenes-chess/cloud_bin_1.npy",
+            "rotation": T[:3, :3],
+            "translation": T[:3, 3],
+        }
+    ]
     (tmp_path / "train.pkl").write_bytes(pickle.dumps(geo))
-    pred = {"src": ["7-scenes-chess/cloud_bin_1.npy"], "tgt": ["7-scenes-chess/cloud_bin_0.pth"],
-            "rot": np.array([T[:3, :3]]), "trans": np.array([T[:3, 3:]]), "overlap": np.array([0.6])}
+    pred = {
+        "src": ["7-scenes-chess/cloud_bin_1.npy"],
+        "tgt": ["7-scenes-chess/cloud_bin_0.pth"],
+        "rot": np.array([T[:3, :3]]),
+        "trans": np.array([T[:3, 3:]]),
+        "overlap": np.array([0.6]),
+    }
     (tmp_path / "predator.pkl").write_bytes(pickle.dumps(pred))
     for meta in ("train.pkl", "predator.pkl"):
         pairs = ds.ThreeDMatchPairs(tmp_path, tmp_path / meta)
@@ -111,6 +125,7 @@ def test_3dmatch_gt_log_layout(tmp_path):
 class _Evil:
     def __reduce__(self):
         import os
+
         return (os.system, ("touch EVIL_MARKER",))
 
 
@@ -144,8 +159,9 @@ def test_augmentation_keeps_ground_truth_exact():
     rng = np.random.default_rng(0)
     src = rng.uniform(-20, 20, (5000, 3))
     T = _pose(0.7, [3.0, -1.0, 0.2])
-    sample = PairSample("t", "0", "KITTI", "lidar", src.astype(np.float32),
-                        apply_transform(src, T).astype(np.float32), T)
+    sample = PairSample(
+        "t", "0", "KITTI", "lidar", src.astype(np.float32), apply_transform(src, T).astype(np.float32), T
+    )
     aug = ds.Augmentation(max_points=0, noise=0.0, dropout=(0.0, 0.0), crop_prob=0.0)
     for seed in range(5):
         out = ds.augment_pair(sample, np.random.default_rng(seed), aug)
@@ -155,5 +171,6 @@ def test_augmentation_keeps_ground_truth_exact():
     assert len(full.source) <= 3000 and len(full.target) <= 3000
     # with noise and dropout the clouds still agree to within the noise after the GT transform
     from scipy.spatial import cKDTree
+
     d, _ = cKDTree(full.target).query(apply_transform(full.source, full.T_target_source))
     assert np.median(d) < 1.0

@@ -10,8 +10,16 @@ from dipr_ros.core.errors import ConfigError
 from dipr_ros.core.pyramid import Pyramid
 from dipr_ros.network.backbone import KPConvBackbone, backbone_inputs
 from dipr_ros.network.config import BackboneConfig, NetworkConfig
-from dipr_ros.network.kpconv import (KERNEL_POINTS, KPConv, ResidualBlock, UnaryBlock, gather_rows,
-                                     kernel_points_checksum, max_pool, nearest_upsample)
+from dipr_ros.network.kpconv import (
+    KERNEL_POINTS,
+    KPConv,
+    ResidualBlock,
+    UnaryBlock,
+    gather_rows,
+    kernel_points_checksum,
+    max_pool,
+    nearest_upsample,
+)
 
 from conftest import structured_scene
 
@@ -109,8 +117,16 @@ def small_pyramid():
 
 
 def _tiny_backbone(deeper=True, num_levels=5, fine_level=2):
-    cfg = BackboneConfig(deeper_sampling=deeper, num_levels=num_levels, voxel_size=0.5, base_radius=2.5,
-                         fine_level=fine_level, init_dim=8, output_dim=24, group_norm=2)
+    cfg = BackboneConfig(
+        deeper_sampling=deeper,
+        num_levels=num_levels,
+        voxel_size=0.5,
+        base_radius=2.5,
+        fine_level=fine_level,
+        init_dim=8,
+        output_dim=24,
+        group_norm=2,
+    )
     NetworkConfig(backbone=cfg).validate()
     torch.manual_seed(0)
     return KPConvBackbone(cfg).eval(), cfg
@@ -128,7 +144,7 @@ def test_backbone_shapes(small_pyramid, deeper, fine_level):
     sizes = pyr.sizes()
     assert fine.shape == (sizes[fine_level], 24)
     n_stages = 5 - (1 if deeper else 0)
-    assert coarse.shape == (sizes[-1], 8 * 2 ** n_stages)
+    assert coarse.shape == (sizes[-1], 8 * 2**n_stages)
     assert torch.isfinite(fine).all() and torch.isfinite(coarse).all()
 
 

@@ -12,8 +12,13 @@ from dipr_ros.core.matching import point_to_node_partition
 from dipr_ros.core.ops import voxel_grid
 from dipr_ros.network.config import LossConfig
 from dipr_ros.network.losses import OverlapAwareCircleLoss, PointMatchingLoss
-from dipr_ros.network.targets import (NodeTargets, node_correspondences, patch_point_matches, patch_points,
-                                      sample_node_pairs)
+from dipr_ros.network.targets import (
+    NodeTargets,
+    node_correspondences,
+    patch_point_matches,
+    patch_points,
+    sample_node_pairs,
+)
 
 from conftest import random_transform, structured_scene, transform_points
 
@@ -44,8 +49,11 @@ def test_circle_loss_matches_formula():
         return math.log(1 + sum(pos) * sum(neg)) / s
 
     rows = [anchor(d[i].tolist(), ov[i].tolist()) for i in (0, 1)]
-    cols = [anchor(d[:, j].tolist(), ov[:, j].tolist()) for j in range(4)
-            if (ov[:, j] > 0.1).any() and (ov[:, j] == 0).any()]
+    cols = [
+        anchor(d[:, j].tolist(), ov[:, j].tolist())
+        for j in range(4)
+        if (ov[:, j] > 0.1).any() and (ov[:, j] == 0).any()
+    ]
     expected = (np.mean(rows) + np.mean(cols)) / 2
     assert loss.item() == pytest.approx(expected, rel=1e-4)
 
@@ -131,8 +139,9 @@ def test_node_correspondences_of_a_moved_copy(patch_setup):
     assert torch.allclose(tg.overlaps[same], torch.ones(int(same.sum())))
     assert (tg.overlaps[~same] < 1).all() and (tg.overlaps > 0).all()
     # point matches of a patch with its copy: the identity on valid points
-    gt = patch_point_matches(patch_points(rf, ri[:3]), patch_points(sf, si[:3]), rm[:3], sm[:3], Tt,
-                             radius=0.05)
+    gt = patch_point_matches(
+        patch_points(rf, ri[:3]), patch_points(sf, si[:3]), rm[:3], sm[:3], Tt, radius=0.05
+    )
     for c in range(3):
         assert torch.equal(gt[c], torch.diag(rm[c]) & sm[c][None, :])
     sub = sample_node_pairs(tg, 5, torch.Generator().manual_seed(0))
@@ -148,8 +157,9 @@ def test_node_overlap_brute_force(patch_setup):
     sf, sn, si, sm = _partition(src_fine, src_nodes)
     Tt = torch.tensor(T, dtype=torch.float32)
     tg = node_correspondences(rf, sf, rn, sn, ri, rm, si, sm, Tt, radius=0.3)
-    got = {(a, b): o for a, b, o in
-           zip(tg.ref_indices.tolist(), tg.src_indices.tolist(), tg.overlaps.tolist())}
+    got = {
+        (a, b): o for a, b, o in zip(tg.ref_indices.tolist(), tg.src_indices.tolist(), tg.overlaps.tolist())
+    }
     sfT = torch.tensor(transform_points(src_fine, T), dtype=torch.float32)
     expected = {}
     for a in range(len(rn)):

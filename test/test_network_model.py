@@ -27,22 +27,31 @@ pytestmark = [pytest.mark.learned, pytest.mark.usefixtures("one_thread")]  # con
 
 VOXEL = 0.4
 PIPELINE_OVERRIDES = {  # a small KITTI-like pyramid: 0.4 ... 6.4 m, fine level 2 (1.6 m)
-    "pyramid.voxel_size": VOXEL, "pyramid.num_levels": 5, "pyramid.base_radius": 2.5,
-    "pyramid.neighbor_limits": [24] * 5, "matching.points_per_patch": 32, "matching.num_correspondences": 64,
-    "lgr.acceptance_radius": 2 * VOXEL, "lgr.score_threshold": 0.05, "refined_nodes.eps": [4 * VOXEL] * 3,
+    "pyramid.voxel_size": VOXEL,
+    "pyramid.num_levels": 5,
+    "pyramid.base_radius": 2.5,
+    "pyramid.neighbor_limits": [24] * 5,
+    "matching.points_per_patch": 32,
+    "matching.num_correspondences": 64,
+    "lgr.acceptance_radius": 2 * VOXEL,
+    "lgr.score_threshold": 0.05,
+    "refined_nodes.eps": [4 * VOXEL] * 3,
     "pipeline.min_points": 16,
 }
 
 
 def tiny_network_config(**encoder) -> NetworkConfig:
-    enc = dict(hidden_dim=32, num_heads=4, blocks=["self", "cross"], sigma_d=8 * VOXEL,
-               local_sigma_d=8 * VOXEL)
+    enc = dict(
+        hidden_dim=32, num_heads=4, blocks=["self", "cross"], sigma_d=8 * VOXEL, local_sigma_d=8 * VOXEL
+    )
     enc.update(encoder)
     return NetworkConfig(
         name="tiny",
         backbone=BackboneConfig(num_levels=5, voxel_size=VOXEL, base_radius=2.5, init_dim=16, group_norm=4),
-        encoder=EncoderConfig(**enc), head=HeadConfig(sinkhorn_iterations=10),
-        loss=LossConfig(positive_radius=2 * VOXEL, num_node_samples=32)).validate()
+        encoder=EncoderConfig(**enc),
+        head=HeadConfig(sinkhorn_iterations=10),
+        loss=LossConfig(positive_radius=2 * VOXEL, num_node_samples=32),
+    ).validate()
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +81,9 @@ def _local_indices(pair):
     rng = np.random.default_rng(0)
     out = []
     for pts, mask, pyr in ((fr, ref_in, pair["ref_pyr"]), (fs, src_in, pair["src_pyr"])):
-        rn = refine_nodes(pts[mask], np.ones(int(mask.sum())), pts, len(pyr.points[-1]), 1,
-                          cfg.refined_nodes, rng)
+        rn = refine_nodes(
+            pts[mask], np.ones(int(mask.sum())), pts, len(pyr.points[-1]), 1, cfg.refined_nodes, rng
+        )
         out.append(torch.from_numpy(rn.indices))
     return out
 
@@ -94,6 +104,7 @@ def _losses(net, pair, local_idx, generator):
 # ---------------------------------------------------------------------------------------------
 # shapes, gradients, presets
 
+
 def test_forward_shapes_and_gradients(pair):
     torch.manual_seed(0)
     net = DIPRNetwork(tiny_network_config())
@@ -110,11 +121,16 @@ def test_forward_shapes_and_gradients(pair):
     assert rf.shape == (sizes[-1], 256) and sf.shape == (len(src.node_points), 256)
     assert torch.allclose(rf.norm(dim=1), torch.ones(len(rf)), atol=1e-5)
     idx = torch.arange(0, 40)
-    rl, sl = net.encode_nodes(1, ref, src, _nodes(ref, ref.fine_points[idx], 32, idx),
-                              _nodes(src, src.fine_points[idx], 32, idx))
+    rl, sl = net.encode_nodes(
+        1, ref, src, _nodes(ref, ref.fine_points[idx], 32, idx), _nodes(src, src.fine_points[idx], 32, idx)
+    )
     assert rl.shape == (40, 256) and sl.shape == (40, 256)
-    la = net.match_patches(torch.randn(5, 32, 256), torch.randn(5, 30, 256),
-                           torch.ones(5, 32, dtype=torch.bool), torch.ones(5, 30, dtype=torch.bool))
+    la = net.match_patches(
+        torch.randn(5, 32, 256),
+        torch.randn(5, 30, 256),
+        torch.ones(5, 32, dtype=torch.bool),
+        torch.ones(5, 30, dtype=torch.bool),
+    )
     assert la.shape == (5, 33, 31)
     # every parameter is reached by the global + local stage losses
     l0, l1 = _losses(net, pair, _local_indices(pair), torch.Generator().manual_seed(0))
@@ -158,6 +174,7 @@ def test_presets():
 # ---------------------------------------------------------------------------------------------
 # checkpoints and the matcher's refusals
 
+
 def test_checkpoint_round_trip(tmp_path, pair):
     torch.manual_seed(1)
     net = DIPRNetwork(tiny_network_config()).eval()
@@ -175,10 +192,15 @@ def test_checkpoint_round_trip(tmp_path, pair):
         ckpt.save_checkpoint(tmp_path / "bad.pt", net, {"when": object()})
 
 
-@pytest.mark.parametrize("field,value,match", [("architecture", "geotransformer", "architecture"),
-                                               ("version", ckpt.VERSION + 1, "version"),
-                                               ("format", "something", "not a dipr_ros"),
-                                               ("kernel_points_sha256", "0" * 64, "kernel")])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("architecture", "geotransformer", "architecture"),
+        ("version", ckpt.VERSION + 1, "version"),
+        ("format", "something", "not a dipr_ros"),
+        ("kernel_points_sha256", "0" * 64, "kernel"),
+    ],
+)
 def test_checkpoint_refuses_other_architectures(tmp_path, field, value, match):
     net = DIPRNetwork(tiny_network_config())
     path = ckpt.save_checkpoint(tmp_path / "w.pt", net)
@@ -205,6 +227,7 @@ def test_checkpoint_refuses_pickles_and_missing_files(tmp_path):
 
 def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path, monkeypatch):
     import dipr_ros.network.matcher as learned
+
     cfg = load_config("kitti", PIPELINE_OVERRIDES)
     monkeypatch.setattr(learned, "SHIPPED_WEIGHTS", {})  # as for a preset without shipped weights
     for weights in (None, ""):
@@ -216,8 +239,9 @@ def test_learned_matcher_needs_weights_and_the_right_pyramid(tmp_path, monkeypat
     glob = ckpt.save_checkpoint(tmp_path / "g.pt", DIPRNetwork(tiny_network_config(local_stages=False)))
     with pytest.raises(ConfigError, match="max_local_iterations"):
         LearnedMatcher(cfg, "cpu", glob)
-    LearnedMatcher(load_config("kitti", {**PIPELINE_OVERRIDES, "pipeline.max_local_iterations": 0}), "cpu",
-                   glob)
+    LearnedMatcher(
+        load_config("kitti", {**PIPELINE_OVERRIDES, "pipeline.max_local_iterations": 0}), "cpu", glob
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,8 +260,11 @@ def trained(pair, tmp_path_factory):
     history = []
     t0 = time.perf_counter()
     _train(net, pair, local_idx, opt, warmup, history)
-    path = ckpt.save_checkpoint(tmp_path_factory.mktemp("weights") / "overfit.pt", net,
-                                {"steps": STEPS, "pair": "lidar_pair(3, azimuth_steps=256), 25 m crop"})
+    path = ckpt.save_checkpoint(
+        tmp_path_factory.mktemp("weights") / "overfit.pt",
+        net,
+        {"steps": STEPS, "pair": "lidar_pair(3, azimuth_steps=256), 25 m crop"},
+    )
     return np.array(history), path, time.perf_counter() - t0
 
 
@@ -256,8 +283,10 @@ def _train(net, pair, local_idx, opt, warmup, history):
 def test_overfit_one_pair_loss_drops(trained):
     history, _, seconds = trained
     first, last = history[0], history[-5:].mean(axis=0)
-    print(f"overfit: {STEPS} steps in {seconds:.1f} s; loss {first[0]:.3f} -> {last[0]:.3f}; "
-          f"global coarse/fine {last[1]:.3f}/{last[2]:.3f}, local {last[3]:.3f}/{last[4]:.3f}")
+    print(
+        f"overfit: {STEPS} steps in {seconds:.1f} s; loss {first[0]:.3f} -> {last[0]:.3f}; "
+        f"global coarse/fine {last[1]:.3f}/{last[2]:.3f}, local {last[3]:.3f}/{last[4]:.3f}"
+    )
     assert np.isfinite(history).all()
     assert last[0] < first[0] / 4  # the total loss falls by a large factor
     assert last[2] < first[2] / 5 and last[4] < first[4] / 5  # point matching NLL, both stages
@@ -273,8 +302,10 @@ def test_pipeline_with_learned_matcher_registers_the_pair(pair, trained):
     T = pair["T_target_source"]
     assert res.success, res.failure_reason
     rre, rte = relative_rotation_error(res.transform, T), relative_translation_error(res.transform, T)
-    print(f"learned pipeline on the overfit pair: {res.exit_stage}, RRE {rre:.2f} deg, RTE {rte:.3f} m, "
-          f"{res.stages[0].num_inliers} global inliers")
+    print(
+        f"learned pipeline on the overfit pair: {res.exit_stage}, RRE {rre:.2f} deg, RTE {rte:.3f} m, "
+        f"{res.stages[0].num_inliers} global inliers"
+    )
     assert rre < 2.0 and rte < 0.3
 
 
@@ -282,11 +313,15 @@ def test_network_presets_are_built_on_the_pipeline_presets_pyramids():
     """(levels, voxel, radius, fine level) of each network preset: the pipeline preset's pyramid,
     one level fewer without Deeper Sampling."""
     from dipr_ros.network.config import NETWORK_PRESETS, network_preset
-    expected = {"kitti": (6, 0.3, 4.25, 2), "geotransformer-kitti": (5, 0.3, 4.25, 1),
-                "3dmatch": (5, 0.025, 2.5, 2), "geotransformer-3dmatch": (4, 0.025, 2.5, 1)}
+
+    expected = {
+        "kitti": (6, 0.3, 4.25, 2),
+        "geotransformer-kitti": (5, 0.3, 4.25, 1),
+        "3dmatch": (5, 0.025, 2.5, 2),
+        "geotransformer-3dmatch": (4, 0.025, 2.5, 1),
+    }
     for name in NETWORK_PRESETS:
         b = network_preset(name).backbone
         got = (b.num_levels, b.voxel_size, b.base_radius, b.fine_level)
         assert got == expected[name.removesuffix("-small")], name
         assert b.start_level == (0 if name.startswith("geotransformer") else 1)
-

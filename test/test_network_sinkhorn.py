@@ -35,8 +35,10 @@ def test_marginals_with_masks(iterations):
     assert torch.allclose(p[:, k].sum(1), cm.sum(1).float(), atol=1e-2)
     assert torch.allclose(p[:, :, l].sum(1), rm.sum(1).float(), atol=1e-2)
     # padded rows / columns carry nothing
-    valid = torch.cat([rm, torch.ones(c, 1, dtype=torch.bool)], 1)[:, :, None] & \
-        torch.cat([cm, torch.ones(c, 1, dtype=torch.bool)], 1)[:, None, :]
+    valid = (
+        torch.cat([rm, torch.ones(c, 1, dtype=torch.bool)], 1)[:, :, None]
+        & torch.cat([cm, torch.ones(c, 1, dtype=torch.bool)], 1)[:, None, :]
+    )
     assert torch.isinf(out[~valid]).all() and (p[~valid] == 0).all()
     assert torch.isfinite(out[valid]).all()
 

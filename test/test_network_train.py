@@ -26,18 +26,38 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def data():
-    return (SimulatedPairs("lidar", 2, seed=11, azimuth_steps=256, baseline=(2.0, 5.0)),
-            SimulatedPairs("lidar", 1, seed=12, azimuth_steps=256, baseline=(2.0, 5.0)))
+    return (
+        SimulatedPairs("lidar", 2, seed=11, azimuth_steps=256, baseline=(2.0, 5.0)),
+        SimulatedPairs("lidar", 1, seed=12, azimuth_steps=256, baseline=(2.0, 5.0)),
+    )
 
 
 def _trainer(out, data, epochs=2, steps=2, seed=0, **kw):
     torch.manual_seed(seed)
     cfg = load_config("kitti", PIPELINE_OVERRIDES)
-    tc = TrainConfig(epochs=epochs, steps_per_epoch=steps, lr=1e-3, seed=seed, max_points=8000,
-                     lr_decay=0.5, lr_decay_epochs=1, **kw)
-    return Trainer(DIPRNetwork(tiny_network_config()), cfg, tc, data[0], data[1], out, "cpu",
-                   Augmentation(shift=1.0), {"data": "sim test", "command": f"train {epochs}"},
-                   progress=False, log=lambda *_: None)
+    tc = TrainConfig(
+        epochs=epochs,
+        steps_per_epoch=steps,
+        lr=1e-3,
+        seed=seed,
+        max_points=8000,
+        lr_decay=0.5,
+        lr_decay_epochs=1,
+        **kw,
+    )
+    return Trainer(
+        DIPRNetwork(tiny_network_config()),
+        cfg,
+        tc,
+        data[0],
+        data[1],
+        out,
+        "cpu",
+        Augmentation(shift=1.0),
+        {"data": "sim test", "command": f"train {epochs}"},
+        progress=False,
+        log=lambda *_: None,
+    )
 
 
 def test_epochs_checkpoints_and_resume(tmp_path, data):
@@ -112,18 +132,51 @@ def test_local_stages_from_the_pairs_own_result(data):
 
 def test_train_config_validation():
     from dipr_ros.core.errors import ConfigError
+
     with pytest.raises(ConfigError, match="local_stages"):
         TrainConfig.from_dict({"local_stages": 9})
     assert TrainConfig.from_dict({"epochs": 3}).epochs == 3
 
 
-TINY = ["--preset", "kitti", "--network", "kitti-small", "--data", "sim", "--train-pairs", "2",
-        "--val-pairs", "1", "--epochs", "1", "--steps-per-epoch", "2", "--threads", "1", "--no-progress",
-        "--set", f"network.backbone.voxel_size={VOXEL}", "--set", "network.backbone.num_levels=5",
-        "--set", "network.backbone.base_radius=2.5", "--set", "network.backbone.group_norm=4",
-        "--set", "network.encoder.hidden_dim=32", "--set", "network.encoder.blocks=[self, cross]",
-        "--set", "pyramid.neighbor_limits=[24, 24, 24, 24, 24]", "--set", "matching.points_per_patch=32",
-        "--set", "matching.num_correspondences=64", "--set", "train.max_points=6000"]
+TINY = [
+    "--preset",
+    "kitti",
+    "--network",
+    "kitti-small",
+    "--data",
+    "sim",
+    "--train-pairs",
+    "2",
+    "--val-pairs",
+    "1",
+    "--epochs",
+    "1",
+    "--steps-per-epoch",
+    "2",
+    "--threads",
+    "1",
+    "--no-progress",
+    "--set",
+    f"network.backbone.voxel_size={VOXEL}",
+    "--set",
+    "network.backbone.num_levels=5",
+    "--set",
+    "network.backbone.base_radius=2.5",
+    "--set",
+    "network.backbone.group_norm=4",
+    "--set",
+    "network.encoder.hidden_dim=32",
+    "--set",
+    "network.encoder.blocks=[self, cross]",
+    "--set",
+    "pyramid.neighbor_limits=[24, 24, 24, 24, 24]",
+    "--set",
+    "matching.points_per_patch=32",
+    "--set",
+    "matching.num_correspondences=64",
+    "--set",
+    "train.max_points=6000",
+]
 
 
 def _env():
@@ -134,26 +187,60 @@ def _env():
 
 def test_dipr_train_cli(tmp_path):
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "dipr_ros.tools.train", *TINY, "--out", str(out),
-                        "--export", str(tmp_path / "w.pt")], capture_output=True, text=True, env=_env(),
-                       timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dipr_ros.tools.train",
+            *TINY,
+            "--out",
+            str(out),
+            "--export",
+            str(tmp_path / "w.pt"),
+        ],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "epoch   1" in r.stdout and "val RR" in r.stdout and "1 process(es)" in r.stdout
     net, meta = ckpt.load_checkpoint(tmp_path / "w.pt")
     assert meta["command"].startswith("dipr_train --preset kitti") and meta["epoch"] == 1
     assert net.cfg.backbone.voxel_size == VOXEL and net.cfg.head.sinkhorn_iterations == 20
-    bad = subprocess.run([sys.executable, "-m", "dipr_ros.tools.train", "--data", "kitti",
-                          str(tmp_path / "none")],
-                         capture_output=True, text=True, env=_env(), timeout=120)
+    bad = subprocess.run(
+        [sys.executable, "-m", "dipr_ros.tools.train", "--data", "kitti", str(tmp_path / "none")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=120,
+    )
     assert bad.returncode == 2 and "sequences" in bad.stderr
 
 
 def test_torchrun_data_parallel(tmp_path):
     """Two gloo processes under torchrun: each takes half of the epoch's pairs, rank 0 writes."""
     out = tmp_path / "ddp"
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-                        "--master_port", str(29500 + os.getpid() % 1000), "-m", "dipr_ros.tools.train",
-                        *TINY, "--out", str(out)], capture_output=True, text=True, env=_env(), timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            str(29500 + os.getpid() % 1000),
+            "-m",
+            "dipr_ros.tools.train",
+            *TINY,
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "2 process(es)" in r.stdout
     log = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines()]

@@ -7,9 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from dipr_ros.network.transformer import (GeometricStructureEmbedding, GeometricTransformer,
-                                          GeometricTransformerEncoder, RPEMultiHeadAttention,
-                                          sinusoidal_embedding)
+from dipr_ros.network.transformer import (
+    GeometricStructureEmbedding,
+    GeometricTransformer,
+    GeometricTransformerEncoder,
+    RPEMultiHeadAttention,
+    sinusoidal_embedding,
+)
 
 from conftest import random_rotation
 
@@ -58,8 +62,12 @@ def test_structure_embedding_matches_definition():
     for k in d.argsort()[:2].tolist():
         u, v = pts[k] - pts[i], pts[j] - pts[i]
         angles.append(torch.atan2(torch.linalg.cross(u, v).norm(), u @ v))
-    a = torch.stack([emb.proj_a(sinusoidal_embedding(torch.tensor([x / math.radians(15.0)]), 8).float())[0]
-                     for x in angles])
+    a = torch.stack(
+        [
+            emb.proj_a(sinusoidal_embedding(torch.tensor([x / math.radians(15.0)]), 8).float())[0]
+            for x in angles
+        ]
+    )
     with torch.no_grad():
         assert torch.allclose(out[i, j], ref + a.max(0).values, atol=1e-4)
 
@@ -111,8 +119,9 @@ def test_cross_attention_is_sequential():
 
 def test_encoder_shapes_and_permutation_equivariance():
     torch.manual_seed(5)
-    enc = GeometricTransformerEncoder(32, 16, 24, 4, ["self", "cross"] * 2, sigma_d=3.0, sigma_a_deg=15.0,
-                                      angle_k=3).eval()
+    enc = GeometricTransformerEncoder(
+        32, 16, 24, 4, ["self", "cross"] * 2, sigma_d=3.0, sigma_a_deg=15.0, angle_k=3
+    ).eval()
     rp, sp = _points(10, 1), _points(9, 2)
     rf, sf = torch.randn(1, 10, 32), torch.randn(1, 9, 32)
     with torch.no_grad():

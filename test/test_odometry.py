@@ -66,6 +66,7 @@ def test_invalid_policy(pipe):
 
 # -- the motion prior and prepared scans ---------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def drive10():  # a 12-scan simulation: the tests using it are marked slow
     return lidar_drive(seed=5, num_scans=12, speed_mps=10.0, rate_hz=10.0)  # 1 m steps
@@ -179,7 +180,10 @@ def test_scans_prepared_ahead_are_deskewed_with_the_latest_motion(pipe):
         if k + 1 < len(scans):  # prepared before step k updates the motion
             nxt = ahead.prepare(scans[k + 1], times[k + 1])
         before = ahead._deskew_velocity(times[k])
-        redone += current.raw["velocity"] is None and before is not None or (
-            before is not None and not np.array_equal(before, current.raw["velocity"]))
+        redone += (
+            current.raw["velocity"] is None
+            and before is not None
+            or (before is not None and not np.array_equal(before, current.raw["velocity"]))
+        )
         np.testing.assert_array_equal(ahead.step(current, stamp=stamps[k]).pose, poses[k])
     assert redone >= 2  # the prefetched scans were deskewed with a stale velocity (or none)

@@ -5,13 +5,21 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dipr_ros.core.errors import InputError
-from dipr_ros.core.ops import (as_points, estimate_normals, finite_points, knn, radius_neighbors,
-                               validate_points, voxel_grid)
+from dipr_ros.core.ops import (
+    as_points,
+    estimate_normals,
+    finite_points,
+    knn,
+    radius_neighbors,
+    validate_points,
+    voxel_grid,
+)
 
 from conftest import sample_rectangle, sample_sphere, structured_scene
 
 # ---------------------------------------------------------------------------------------------
 # voxel grid
+
 
 def _brute_voxel_means(points, voxel):
     """dict: integer voxel coordinate tuple -> mean of its points (pure Python grouping)."""
@@ -75,6 +83,7 @@ def test_voxel_grid_large_offset():
 # ---------------------------------------------------------------------------------------------
 # radius neighbours / knn
 
+
 def _brute_radius(support, queries, radius, limit):
     n = len(support)
     d = np.linalg.norm(queries[:, None] - support[None], axis=-1)
@@ -82,7 +91,7 @@ def _brute_radius(support, queries, radius, limit):
     for i, row in enumerate(d):
         inside = np.nonzero(row < radius)[0]
         inside = inside[np.argsort(row[inside], kind="stable")][:limit]
-        out[i, :len(inside)] = inside
+        out[i, : len(inside)] = inside
     return out
 
 
@@ -96,8 +105,9 @@ def test_radius_neighbors_matches_brute_force():
     # the property-level checks too: padding = N, nearest first, inside the radius
     n = len(support)
     pad = idx == n
-    d = np.where(pad, np.inf, np.linalg.norm(np.concatenate([support, [[0, 0, 0]]])[idx]
-                                               - queries[:, None], axis=-1))
+    d = np.where(
+        pad, np.inf, np.linalg.norm(np.concatenate([support, [[0, 0, 0]]])[idx] - queries[:, None], axis=-1)
+    )
     assert (d[~pad] < 0.9).all()
     assert ((d[:, 1:] >= d[:, :-1]) | pad[:, 1:]).all()
     # padding only at the end of each row
@@ -145,6 +155,7 @@ def test_knn_k_larger_than_support():
 # ---------------------------------------------------------------------------------------------
 # normals
 
+
 def test_normals_on_tilted_plane_oriented_to_viewpoint():
     rng = np.random.default_rng(5)
     n_true = np.array([1.0, -2.0, 3.0]) / np.linalg.norm([1.0, -2.0, 3.0])
@@ -185,8 +196,7 @@ def test_normals_on_sphere_are_radial():
 def test_normals_invalid_when_too_few_neighbours():
     support = np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [10.0, 10, 10], [10.1, 10, 10]])
     queries = np.array([[0.2, 0.2, 0.0], [10.0, 10, 10]])
-    normals, valid = estimate_normals(support, cKDTree(support), queries, 2.0, 8,
-                                      viewpoint=(0, 0, 5))
+    normals, valid = estimate_normals(support, cKDTree(support), queries, 2.0, 8, viewpoint=(0, 0, 5))
     assert valid.tolist() == [True, False]
     np.testing.assert_allclose(np.abs(normals[0]), [0, 0, 1], atol=1e-9)
     assert normals[0, 2] > 0
@@ -198,6 +208,7 @@ def test_normals_invalid_when_too_few_neighbours():
 # ---------------------------------------------------------------------------------------------
 # input checks
 
+
 def test_as_points_converts():
     a = as_points([[1, 2, 3], [4, 5, 6]])
     assert a.dtype == np.float64 and a.flags.c_contiguous and a.shape == (2, 3)
@@ -206,11 +217,21 @@ def test_as_points_converts():
     assert as_points(np.zeros((0, 3))).shape == (0, 3)
 
 
-@pytest.mark.parametrize("bad", [
-    np.zeros((5, 2)), np.zeros(3), np.zeros((2, 3, 1)), np.zeros((4, 4)),
-    np.array([[1, 2, 3]], dtype=object), np.array([["a", "b", "c"]]),
-    np.ones((2, 3), dtype=bool), np.ones((2, 3), dtype=complex), [[1, 2, 3], [4, 5]], "abc",
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.zeros((5, 2)),
+        np.zeros(3),
+        np.zeros((2, 3, 1)),
+        np.zeros((4, 4)),
+        np.array([[1, 2, 3]], dtype=object),
+        np.array([["a", "b", "c"]]),
+        np.ones((2, 3), dtype=bool),
+        np.ones((2, 3), dtype=complex),
+        [[1, 2, 3], [4, 5]],
+        "abc",
+    ],
+)
 def test_as_points_rejects(bad):
     with pytest.raises(InputError):
         as_points(bad, name="cloud")

@@ -29,9 +29,12 @@ def file_size_limit(nbytes: int):
 def test_links_are_refused(victim, tmp_path):
     out = tmp_path / "out"
     os.symlink(victim, out / "poses_tum.txt")
-    with pytest.raises(OutputError, match=f"{out}/poses_tum.txt is a symbolic link \\(to {victim}\\); "
-                                          "refusing to write through it: remove it or choose "
-                                          "another output folder"):
+    with pytest.raises(
+        OutputError,
+        match=f"{out}/poses_tum.txt is a symbolic link \\(to {victim}\\); "
+        "refusing to write through it: remove it or choose "
+        "another output folder",
+    ):
         LineFile(out / "poses_tum.txt")
     with pytest.raises(OutputError, match="is a symbolic link"):
         OutputFolder(out).refuse_links(["summary.json", "poses_tum.txt"])
@@ -71,8 +74,9 @@ def test_trajectory_writer_keeps_the_poses_written_before(tmp_path):
     with file_size_limit(90), pytest.raises(OutputError) as err:
         w.add(1, np.eye(4))
     w.close()
-    assert str(err.value) == (f"{tmp_path}/k.txt: cannot write (File too large); the 1 pose(s) "
-                              f"written before are kept")
+    assert str(err.value) == (
+        f"{tmp_path}/k.txt: cannot write (File too large); the 1 pose(s) written before are kept"
+    )
     assert len(traj.read_tum(tmp_path / "t.txt")) == len(traj.read_kitti(tmp_path / "k.txt")) == 1
 
 
@@ -88,6 +92,9 @@ def test_atomic_write_that_fails_keeps_the_previous_content(tmp_path):
 
 
 def test_a_file_that_cannot_be_created_is_named(tmp_path):
-    with pytest.raises(OutputError, match=f"{tmp_path}/no/such.txt: cannot write "
-                                          r"\(No such file or directory\)"):
+    with pytest.raises(
+        OutputError,
+        match=f"{tmp_path}/no/such.txt: cannot write "
+        r"\(No such file or directory\)",
+    ):
         LineFile(tmp_path / "no" / "such.txt")

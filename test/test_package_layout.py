@@ -23,13 +23,27 @@ from colcon_build import CONSOLE_SCRIPTS, EXECUTABLES, PKG, REPO, SETUP, colcon_
 # library). A module missing here fails test_package_xml_declares_what_the_code_imports: add it to
 # package.xml and here.
 ROSDEP_KEYS = {
-    'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces', 'builtin_interfaces': 'builtin_interfaces',
-    'ament_index_python': 'ament_index_python', 'sensor_msgs': 'sensor_msgs',
-    'geometry_msgs': 'geometry_msgs', 'nav_msgs': 'nav_msgs', 'diagnostic_msgs': 'diagnostic_msgs',
-    'std_msgs': 'std_msgs', 'std_srvs': 'std_srvs', 'rosgraph_msgs': 'rosgraph_msgs',
-    'tf2_msgs': 'tf2_msgs', 'tf2_ros': 'tf2_ros_py', 'launch': 'launch', 'launch_ros': 'launch_ros',
-    'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
-    'ruamel': 'python3-ruamel.yaml', 'torch': 'python3-torch', 'rosbags': 'python3-rosbags',
+    'rclpy': 'rclpy',
+    'rcl_interfaces': 'rcl_interfaces',
+    'builtin_interfaces': 'builtin_interfaces',
+    'ament_index_python': 'ament_index_python',
+    'sensor_msgs': 'sensor_msgs',
+    'geometry_msgs': 'geometry_msgs',
+    'nav_msgs': 'nav_msgs',
+    'diagnostic_msgs': 'diagnostic_msgs',
+    'std_msgs': 'std_msgs',
+    'std_srvs': 'std_srvs',
+    'rosgraph_msgs': 'rosgraph_msgs',
+    'tf2_msgs': 'tf2_msgs',
+    'tf2_ros': 'tf2_ros_py',
+    'launch': 'launch',
+    'launch_ros': 'launch_ros',
+    'numpy': 'python3-numpy',
+    'scipy': 'python3-scipy',
+    'yaml': 'python3-yaml',
+    'ruamel': 'python3-ruamel.yaml',
+    'torch': 'python3-torch',
+    'rosbags': 'python3-rosbags',
 }
 OPTIONAL_IMPORTS = {'matplotlib'}  # used when installed (dipr_replay's plot), not a dependency
 
@@ -53,10 +67,9 @@ def _imported_modules() -> dict:
     return found
 
 
-
-
 # ---------------------------------------------------------------------------------------------
 # package.xml and setup.py, statically
+
 
 def test_package_xml():
     root = ET.parse(REPO / 'package.xml').getroot()
@@ -77,8 +90,9 @@ def test_package_xml_declares_what_the_code_imports():
     declared = [e.text.strip() for e in root.findall('exec_depend')]
     assert len(declared) == len(set(declared)), declared
     imported = _imported_modules()
-    unknown = {m: sorted(f) for m, f in imported.items()
-               if m not in ROSDEP_KEYS and m not in OPTIONAL_IMPORTS}
+    unknown = {
+        m: sorted(f) for m, f in imported.items() if m not in ROSDEP_KEYS and m not in OPTIONAL_IMPORTS
+    }
     assert not unknown, f'imports without a rosdep key (add to package.xml and ROSDEP_KEYS): {unknown}'
     needed = {ROSDEP_KEYS[m] for m in imported if m in ROSDEP_KEYS}
     assert needed - set(declared) == set(), f'missing in package.xml: {needed - set(declared)}'
@@ -88,6 +102,7 @@ def test_package_xml_declares_what_the_code_imports():
 def test_one_version_everywhere():
     """package.xml, setup.py and dipr_ros.__version__ name the same version (the CHANGELOG's newest)."""
     import dipr_ros
+
     version = ET.parse(REPO / 'package.xml').getroot().findtext('version')
     assert version == SETUP['VERSION'] == dipr_ros.__version__
     changelog = (REPO / 'CHANGELOG.rst').read_text()
@@ -116,6 +131,7 @@ def test_setup_py_console_scripts():
 
 # ---------------------------------------------------------------------------------------------
 # colcon build + ros2 run lookup
+
 
 @pytest.fixture(scope='module')
 def colcon_install(tmp_path_factory):
@@ -150,8 +166,13 @@ def lookup(colcon_install):
     """ros2cli's lookup, in a fresh interpreter whose AMENT_PREFIX_PATH is only the install."""
     _, install = colcon_install
     env = dict(os.environ, AMENT_PREFIX_PATH=str(install / PKG))
-    proc = subprocess.run([sys.executable, '-c', _LOOKUP, PKG, *EXECUTABLES], env=env,
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, '-c', _LOOKUP, PKG, *EXECUTABLES],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -196,14 +217,26 @@ def test_installed_executable_help(colcon_install, exe):
     env = dict(os.environ, PYTHONPATH=site, AMENT_PREFIX_PATH=str(install / PKG))
     # The code that runs is the installed copy, not the repo's (the venv has an editable install;
     # cwd is outside the repo because `python -c` puts the cwd first on sys.path).
-    where = subprocess.run([sys.executable, '-c', f'import {PKG}; print({PKG}.__file__)'],
-                           cwd=tmp, env=env, capture_output=True, text=True, timeout=60)
+    where = subprocess.run(
+        [sys.executable, '-c', f'import {PKG}; print({PKG}.__file__)'],
+        cwd=tmp,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert where.returncode == 0, where.stderr
     assert Path(where.stdout.strip()).is_relative_to(site), where.stdout
-    proc = subprocess.run([str(path), '--help'], cwd=tmp, env=env, capture_output=True,
-                          text=True, timeout=120, stdin=subprocess.DEVNULL)
-    assert proc.returncode == 0, \
-        f'{exe} --help exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}'
+    proc = subprocess.run(
+        [str(path), '--help'],
+        cwd=tmp,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+    )
+    assert proc.returncode == 0, f'{exe} --help exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}'
     assert proc.stdout.strip(), f'{exe} --help printed nothing on stdout'
 
 

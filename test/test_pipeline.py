@@ -59,10 +59,12 @@ def test_register_leaves_the_global_random_state_alone(kitti_pipe, sim_pair):
     """The pipeline draws from its own seeded generators only: torch's and numpy's global state
     are the caller's."""
     import torch
+
     torch_state, np_state = torch.get_rng_state(), np.random.get_state()
     kitti_pipe.register(sim_pair["source"], sim_pair["target"], prior=sim_pair["T_target_source"])
     DiprPipeline("kitti", {"classifier.enabled": False, "refined_nodes.method": "random"}).register(
-        sim_pair["source"], sim_pair["target"])
+        sim_pair["source"], sim_pair["target"]
+    )
     assert torch.equal(torch_state, torch.get_rng_state())
     assert all(np.array_equal(a, b) for a, b in zip(np_state, np.random.get_state()))
 
@@ -77,8 +79,7 @@ def test_swapped_pair_gives_inverse(kitti_pipe, sim_pair):
 @pytest.mark.slow
 @pytest.mark.parametrize("iterations", [0, 1, 2, 3, 4])
 def test_max_local_iterations_without_classifier(sim_pair, iterations):
-    pipe = DiprPipeline("kitti", {"pipeline.max_local_iterations": iterations,
-                                  "classifier.enabled": False})
+    pipe = DiprPipeline("kitti", {"pipeline.max_local_iterations": iterations, "classifier.enabled": False})
     res = pipe.register(sim_pair["source"], sim_pair["target"])
     assert [s.name for s in res.stages] == ["global"] + [f"local_{i}" for i in range(1, iterations + 1)]
     assert res.exit_stage == res.stages[-1].name  # nothing stops early without the classifier
@@ -98,8 +99,9 @@ def test_classifier_exits_after_global_when_score_is_high(sim_pair):
 
 def test_local_stop_keeps_previous_stage(sim_pair):
     # a drop of more than -1e9 always counts: the first local stage is run, then rejected
-    pipe = DiprPipeline("kitti", {"classifier.global_threshold": 1e9,
-                                  "classifier.local_thresholds": [-1e9, -1e9, -1e9, -1e9]})
+    pipe = DiprPipeline(
+        "kitti", {"classifier.global_threshold": 1e9, "classifier.local_thresholds": [-1e9, -1e9, -1e9, -1e9]}
+    )
     res = pipe.register(sim_pair["source"], sim_pair["target"])
     assert [s.name for s in res.stages] == ["global", "local_1"]
     assert res.exit_stage == "global" and res.stages[0].accepted and not res.stages[1].accepted
@@ -108,8 +110,10 @@ def test_local_stop_keeps_previous_stage(sim_pair):
 
 @pytest.mark.parametrize("method", ["dbscan", "random", "average"])
 def test_node_selection_ablation(sim_pair, method):
-    pipe = DiprPipeline("kitti", {"refined_nodes.method": method, "classifier.enabled": False,
-                                  "pipeline.max_local_iterations": 1})
+    pipe = DiprPipeline(
+        "kitti",
+        {"refined_nodes.method": method, "classifier.enabled": False, "pipeline.max_local_iterations": 1},
+    )
     res = pipe.register(sim_pair["source"], sim_pair["target"])
     assert [s.name for s in res.stages] == ["global", "local_1"]
     n_global_nodes = res.stages[0].num_nodes
@@ -136,8 +140,13 @@ def test_icp_refinement_improves_sim_pair(sim_pair):
 def test_sim_rgbd_pair_3dmatch_preset():
     pair = rgbd_pair(seed=3, overlap=(0.5, 0.7))
     res = register(pair["source"], pair["target"], "3dmatch")
-    m = evaluate(res.transform, pair["T_target_source"], "3DMatch", pair["source"].astype(float),
-                 pair["target"].astype(float))
+    m = evaluate(
+        res.transform,
+        pair["T_target_source"],
+        "3DMatch",
+        pair["source"].astype(float),
+        pair["target"].astype(float),
+    )
     assert res.success and m["success"], m
 
 
@@ -145,25 +154,32 @@ def test_sim_rgbd_pair_3dmatch_preset():
 def test_simulated_lidar_recall():
     """A small slice of the 100-pair evaluation (2-10 m, up to 60 deg yaw): at most one failure."""
     from dipr_ros.sim.samples import simulated_pairs
+
     pipe = DiprPipeline("kitti")
     samples = simulated_pairs("lidar", 8, seed=5)
-    ok = [evaluate(pipe.register(s.source, s.target).transform, s.T_target_source, "KITTI")["success"]
-          for s in samples]
+    ok = [
+        evaluate(pipe.register(s.source, s.target).transform, s.T_target_source, "KITTI")["success"]
+        for s in samples
+    ]
     assert sum(ok) >= 7, ok
 
 
 # -- bad inputs ---------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("bad, message", [
-    (np.zeros((0, 3)), "no finite points"),
-    (np.full((50, 3), np.nan), "no finite points"),
-    (np.full((50, 3), np.inf), "no finite points"),
-    (np.ones((5000, 3)), "at least"),
-    (np.zeros((10, 2)), "shape (N, 3)"),
-    (np.array([["a", "b", "c"]]), "numeric"),
-    (np.random.default_rng(0).normal(size=(20, 3)), "at least"),
-    ([[0.0, 1.0]], "shape (N, 3)"),
-])
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (np.zeros((0, 3)), "no finite points"),
+        (np.full((50, 3), np.nan), "no finite points"),
+        (np.full((50, 3), np.inf), "no finite points"),
+        (np.ones((5000, 3)), "at least"),
+        (np.zeros((10, 2)), "shape (N, 3)"),
+        (np.array([["a", "b", "c"]]), "numeric"),
+        (np.random.default_rng(0).normal(size=(20, 3)), "at least"),
+        ([[0.0, 1.0]], "shape (N, 3)"),
+    ],
+)
 def test_bad_inputs_raise_input_error(kitti_pipe, sim_pair, bad, message):
     with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
         kitti_pipe.register(bad, sim_pair["target"])
@@ -210,6 +226,7 @@ def test_unrelated_clouds_do_not_pass_the_global_exit(kitti_pipe, seeds):
 
 def test_cuda_requested_without_cuda_is_a_clear_error():
     import torch
+
     if torch.cuda.is_available():
         pytest.skip("CUDA present")
     with pytest.raises(ConfigError, match="device 'cuda' requested but torch sees no CUDA device"):
@@ -218,6 +235,7 @@ def test_cuda_requested_without_cuda_is_a_clear_error():
 
 # -- real data (skipped without ../shared/data) ---------------------------------------------------
 
+
 @pytest.mark.slow
 @pytest.mark.parametrize("dataset", ["lidar_kitti00_f0_f1", "lidar_koide_pair", "rgbd_3dmatch_dev"])
 def test_real_dev_pairs(dataset):
@@ -225,8 +243,9 @@ def test_real_dev_pairs(dataset):
     for s in read_pairs(path):
         preset = "kitti" if s.kind == "lidar" else "3dmatch"
         res = register(s.source, s.target, preset)
-        m = evaluate(res.transform, s.T_target_source, s.benchmark, s.source.astype(float),
-                     s.target.astype(float))
+        m = evaluate(
+            res.transform, s.T_target_source, s.benchmark, s.source.astype(float), s.target.astype(float)
+        )
         assert res.success and m["success"], (s.id, m)
         if s.kind == "lidar":
             assert m["rre_deg"] < 1.0 and m["rte_m"] < 0.5, (s.id, m)
@@ -236,8 +255,10 @@ def test_real_dev_pairs(dataset):
 
 # -- motion prior and cancellation ----------------------------------------------------------------
 
+
 def _offset(T, angle_deg, translation_m, seed=0):
     from conftest import perturbation
+
     return T @ perturbation(angle_deg, translation_m, seed)
 
 
@@ -278,7 +299,8 @@ def test_cancel_between_stages(kitti_pipe, sim_pair):
     late = SetAfter(2)  # passes the checks before the global stage, stops before a local one
     with pytest.raises(Cancelled):
         DiprPipeline("kitti", {"classifier.enabled": False}).register(
-            sim_pair["source"], sim_pair["target"], cancel=late)
+            sim_pair["source"], sim_pair["target"], cancel=late
+        )
     assert late.calls == 3
-    never = SetAfter(10 ** 6)
+    never = SetAfter(10**6)
     assert kitti_pipe.register(sim_pair["source"], sim_pair["target"], cancel=never).success

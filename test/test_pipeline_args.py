@@ -9,8 +9,11 @@ from dipr_ros.tools import eval as dipr_eval
 from dipr_ros.tools.pipeline_args import overrides_from_args
 from dipr_ros.tools.replay import cli as replay_cli
 
-PARSERS = {"dipr_eval": dipr_eval.build_parser, "dipr_replay": replay_cli.build_parser,
-           "dipr_demo": demo.build_parser}
+PARSERS = {
+    "dipr_eval": dipr_eval.build_parser,
+    "dipr_replay": replay_cli.build_parser,
+    "dipr_demo": demo.build_parser,
+}
 SWITCHES = {"--matcher": "matcher.name", "--refine": "pipeline.refine", "--device": "pipeline.device"}
 
 
@@ -21,8 +24,16 @@ def _actions(parser) -> dict:
 @pytest.mark.parametrize("tool", PARSERS)
 def test_every_tool_has_the_pipeline_switches_of_the_config(tool):
     actions = _actions(PARSERS[tool]())
-    for flag in ("--matcher", "--weights", "--max-iterations", "--no-classifier", "--refine", "--device",
-                 "--threads", "--set"):
+    for flag in (
+        "--matcher",
+        "--weights",
+        "--max-iterations",
+        "--no-classifier",
+        "--refine",
+        "--device",
+        "--threads",
+        "--set",
+    ):
         assert flag in actions, (tool, flag)
     for flag, key in SWITCHES.items():
         assert tuple(actions[flag].choices) == tuple(config_field(key).metadata["choices"]), (tool, flag)
@@ -39,10 +50,35 @@ def test_train_device_choices_are_the_configs():
 
 def test_switches_become_dotted_overrides():
     args = dipr_eval.build_parser().parse_args(
-        ["x.json", "--matcher", "learned", "--weights", "w.pt", "--max-iterations", "3", "--no-classifier",
-         "--node-selection", "random", "--refine", "icp", "--device", "cpu", "--threads", "2",
-         "--set", "lgr.topk=4"])
+        [
+            "x.json",
+            "--matcher",
+            "learned",
+            "--weights",
+            "w.pt",
+            "--max-iterations",
+            "3",
+            "--no-classifier",
+            "--node-selection",
+            "random",
+            "--refine",
+            "icp",
+            "--device",
+            "cpu",
+            "--threads",
+            "2",
+            "--set",
+            "lgr.topk=4",
+        ]
+    )
     assert overrides_from_args(args) == {
-        "matcher.name": "learned", "pipeline.max_local_iterations": 3, "classifier.enabled": False,
-        "refined_nodes.method": "random", "pipeline.refine": "icp", "pipeline.device": "cpu",
-        "lgr.topk": 4, "matcher.weights": "w.pt", "pipeline.threads": 2}
+        "matcher.name": "learned",
+        "pipeline.max_local_iterations": 3,
+        "classifier.enabled": False,
+        "refined_nodes.method": "random",
+        "pipeline.refine": "icp",
+        "pipeline.device": "cpu",
+        "lgr.topk": 4,
+        "matcher.weights": "w.pt",
+        "pipeline.threads": 2,
+    }

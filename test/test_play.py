@@ -40,22 +40,39 @@ def _raw_messages(path):
 def test_message_class_and_qos():
     assert play.message_class(bagio.CLOUD_TYPE).__name__ == "PointCloud2"
     assert play.message_class(bagio.CLOCK).__name__ == "Clock"
-    with pytest.raises(DiprError, match="vendor_msgs/msg/Scan: vendor_msgs is not one of the ROS 2 "
-                                        "Jazzy message packages dipr_play publishes"):
+    with pytest.raises(
+        DiprError,
+        match="vendor_msgs/msg/Scan: vendor_msgs is not one of the ROS 2 "
+        "Jazzy message packages dipr_play publishes",
+    ):
         play.message_class("vendor_msgs/msg/Scan")
     with pytest.raises(DiprError, match="module sensor_msgs.msg has no Nope"):
         play.message_class("sensor_msgs/msg/Nope")
-    with pytest.raises(DiprError, match="'PointCloud2' is not a ROS 2 type name: expected "
-                                        "'package/msg/Name'"):
+    with pytest.raises(
+        DiprError, match="'PointCloud2' is not a ROS 2 type name: expected 'package/msg/Name'"
+    ):
         play.message_class("PointCloud2")
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
     t0 = QosTime(0, 0)
-    latched = Qos(QosHistory.KEEP_LAST, 1, QosReliability.BEST_EFFORT, QosDurability.TRANSIENT_LOCAL,
-                  t0, t0, QosLiveliness.AUTOMATIC, t0, False)
+    latched = Qos(
+        QosHistory.KEEP_LAST,
+        1,
+        QosReliability.BEST_EFFORT,
+        QosDurability.TRANSIENT_LOCAL,
+        t0,
+        t0,
+        QosLiveliness.AUTOMATIC,
+        t0,
+        False,
+    )
     q = play.qos_of([latched])
-    assert (q.depth, q.reliability, q.durability) == (1, ReliabilityPolicy.BEST_EFFORT,
-                                                      DurabilityPolicy.TRANSIENT_LOCAL)
+    assert (q.depth, q.reliability, q.durability) == (
+        1,
+        ReliabilityPolicy.BEST_EFFORT,
+        DurabilityPolicy.TRANSIENT_LOCAL,
+    )
     q = play.qos_of([])
     assert (q.depth, q.reliability) == (10, ReliabilityPolicy.RELIABLE)
 
@@ -68,6 +85,7 @@ def test_play_publishes_recorded_bytes_timing_and_clock(drive_bag):
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import PointCloud2
+
     recorded = _raw_messages(drive_bag.path)
     start, end = drive_bag.stamps_ns[0], drive_bag.stamps_ns[-1]
     ctx = rclpy.Context()
@@ -78,14 +96,29 @@ def test_play_publishes_recorded_bytes_timing_and_clock(drive_bag):
     got = {CLOUD: [], GT: []}
     clocks = []
     for topic, typ in ((CLOUD, PointCloud2), (GT, PoseStamped)):
-        node.create_subscription(typ, topic, lambda raw, t=topic: got[t].append(
-            (time.monotonic(), raw)), 10, raw=True)
-    node.create_subscription(Clock, "/clock", lambda m: clocks.append(
-        m.clock.sec * 1_000_000_000 + m.clock.nanosec), 10)
+        node.create_subscription(
+            typ, topic, lambda raw, t=topic: got[t].append((time.monotonic(), raw)), 10, raw=True
+        )
+    node.create_subscription(
+        Clock, "/clock", lambda m: clocks.append(m.clock.sec * 1_000_000_000 + m.clock.nanosec), 10
+    )
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "dipr_ros.tools.play", str(drive_bag.path),
-                             "--rate", "2", "--wait-for-subscribers", "30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "dipr_ros.tools.play",
+            str(drive_bag.path),
+            "--rate",
+            "2",
+            "--wait-for-subscribers",
+            "30",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         deadline, ended = time.monotonic() + 60, None
         while time.monotonic() < deadline:
@@ -115,6 +148,7 @@ def test_play_publishes_recorded_bytes_timing_and_clock(drive_bag):
 
 def test_play_skips_unknown_types_and_corrupt_messages(drive_bag, tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
+
     ts = bagio.typestore()
     with Writer(tmp_path / "b", version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
         c = w.add_connection(CLOUD, bagio.CLOUD_TYPE, typestore=ts)
@@ -127,8 +161,11 @@ def test_play_skips_unknown_types_and_corrupt_messages(drive_bag, tmp_path):
         w.write(c, 2000, b"\x00\x01\x00\x00\xff\xff\xff\x7f garbage")
     stats = play.Player(play.PlayOptions(bag=tmp_path / "b", rate=100.0, clock=False)).run()
     assert stats.published == {CLOUD: 3} and stats.skipped == {CLOUD: 1}
-    assert any("/vendor skipped: message type vendor_msgs/msg/Scan: vendor_msgs is not one of "
-               "the ROS 2 Jazzy message packages" in p for p in stats.problems)
+    assert any(
+        "/vendor skipped: message type vendor_msgs/msg/Scan: vendor_msgs is not one of "
+        "the ROS 2 Jazzy message packages" in p
+        for p in stats.problems
+    )
     assert any("is corrupt, not published" in p for p in stats.problems)
     text = play.format_stats(stats, play.PlayOptions(bag=tmp_path / "b"))
     assert "1 corrupt skipped" in text and "problem:" in text
@@ -141,6 +178,7 @@ def _hostile_bag(path, marker):
     """A bag whose types name Python modules (this: prints the Zen of Python; pwnmod: a module in
     the bag folder that writes `marker`; os.path.join: a function), and one std_msgs/String."""
     from rosbags.rosbag2 import StoragePlugin, Writer
+
     ts = bagio.typestore()
     with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
         for topic, typ in HOSTILE_TYPES.items():
@@ -156,9 +194,11 @@ def test_message_class_imports_no_module_a_bag_names(tmp_path, monkeypatch):
     _hostile_bag(tmp_path / "b", marker)
     monkeypatch.syspath_prepend(str(tmp_path / "b"))
     before = set(sys.modules)
-    for typ, why in (("this/msg/X", "this is not one of the ROS 2 Jazzy message packages"),
-                     ("pwnmod/msg/X", "pwnmod is not one of the ROS 2 Jazzy message packages"),
-                     ("os/path/join", "'os/path/join' is not a ROS 2 type name")):
+    for typ, why in (
+        ("this/msg/X", "this is not one of the ROS 2 Jazzy message packages"),
+        ("pwnmod/msg/X", "pwnmod is not one of the ROS 2 Jazzy message packages"),
+        ("os/path/join", "'os/path/join' is not a ROS 2 type name"),
+    ):
         with pytest.raises(DiprError, match=why):
             play.message_class(typ)
     assert not {"this", "pwnmod"} & (set(sys.modules) - before) and not marker.exists()
@@ -170,19 +210,28 @@ def test_play_skips_types_that_name_python_modules(tmp_path):
     marker = tmp_path / "marker"
     _hostile_bag(tmp_path / "b", marker)
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.run([sys.executable, "-m", "dipr_ros.tools.play", ".", "--rate", "100",
-                           "--no-clock", "--linger", "0"], cwd=tmp_path / "b", env=env,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dipr_ros.tools.play", ".", "--rate", "100", "--no-clock", "--linger", "0"],
+        cwd=tmp_path / "b",
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert not marker.exists()
     assert "Beautiful is better than ugly" not in proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr and proc.returncode == 1, proc.stdout + proc.stderr
     assert "published 1 messages" in proc.stdout
     problems = [line for line in proc.stdout.splitlines() if line.startswith("problem: ")]
-    assert "problem: topic /zen skipped: message type this/msg/X: this is not one of the ROS 2 " \
+    assert (
+        "problem: topic /zen skipped: message type this/msg/X: this is not one of the ROS 2 "
         "Jazzy message packages dipr_play publishes (action_msgs, " in proc.stdout
+    )
     assert "problem: topic /pwn skipped: message type pwnmod/msg/X: pwnmod is not one of" in proc.stdout
-    assert "problem: topic /join skipped: message type 'os/path/join' is not a ROS 2 type name: " \
+    assert (
+        "problem: topic /join skipped: message type 'os/path/join' is not a ROS 2 type name: "
         "expected 'package/msg/Name' of letters, digits and '_'" in proc.stdout
+    )
     assert len(problems) == 4  # the three above and the reader's note on /join's definition
 
 
@@ -198,6 +247,7 @@ def test_play_errors(drive_bag, tmp_path, capsys):
 
 # ---------------------------------------------------------------------------------------------
 # dipr_play -> register_node (use_sim_time) against the offline dipr_replay
+
 
 def _node_available() -> bool:
     try:
@@ -220,9 +270,12 @@ def test_live_node_through_play_matches_offline_replay(tmp_path):
     from dipr_ros.tools import replay
 
     from ros_fixtures import running_node
-    offline = replay.replay(replay.ReplayOptions(bag=drive_bag.path, topic=CLOUD,
-                                                 out=tmp_path / "offline", progress=False,
-                                                 plot=False))
+
+    offline = replay.replay(
+        replay.ReplayOptions(
+            bag=drive_bag.path, topic=CLOUD, out=tmp_path / "offline", progress=False, plot=False
+        )
+    )
     est = traj.read_tum(tmp_path / "offline" / "poses_tum.txt")
     keys = [f"{s // 1_000_000_000}.{s % 1_000_000_000:09d}" for s in drive_bag.stamps_ns]
     setup_ros_environ()
@@ -235,13 +288,31 @@ def test_live_node_through_play_matches_offline_replay(tmp_path):
             ns = c.namespace
             env = dict(os.environ, PYTHONPATH=str(REPO))
             player = subprocess.run(
-                [sys.executable, "-m", "dipr_ros.tools.play", str(drive_bag.path), "--topics",
-                 CLOUD, "--wait-for-subscribers", "30", "--ros-args", "-r",
-                 f"{CLOUD}:={ns}/points", "-r", f"/clock:={ns}/clock"],
-                capture_output=True, text=True, env=env, timeout=120)
+                [
+                    sys.executable,
+                    "-m",
+                    "dipr_ros.tools.play",
+                    str(drive_bag.path),
+                    "--topics",
+                    CLOUD,
+                    "--wait-for-subscribers",
+                    "30",
+                    "--ros-args",
+                    "-r",
+                    f"{CLOUD}:={ns}/points",
+                    "-r",
+                    f"/clock:={ns}/clock",
+                ],
+                capture_output=True,
+                text=True,
+                env=env,
+                timeout=120,
+            )
             assert player.returncode == 0, player.stdout + player.stderr
-            assert c.wait_until(lambda: all(k in c.diag_by_stamp for k in keys), 120.0), \
-                (sorted(c.diag_by_stamp), node.output())
+            assert c.wait_until(lambda: all(k in c.diag_by_stamp for k in keys), 120.0), (
+                sorted(c.diag_by_stamp),
+                node.output(),
+            )
             assert c.wait_until(lambda: all(k in c.pose_by_stamp for k in keys), 10.0)
             live = {k: pose_matrix(c.pose_by_stamp[k][1]) for k in keys}
             values = c.diag_by_stamp[keys[-1]][0][2]

@@ -37,6 +37,7 @@ def cloud_listener(topic: str):
     from sensor_msgs.msg import PointCloud2
 
     from dipr_ros.ros.harness import setup_ros_environ
+
     setup_ros_environ()
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -57,9 +58,20 @@ def cloud_listener(topic: str):
 
 def test_wait_for_subscribers_ignores_the_ground_truth_topic(bag_with_gt):
     with cloud_listener(CLOUD) as got:
-        proc = subprocess.run([sys.executable, "-m", "dipr_ros.tools.play", str(bag_with_gt.path),
-                               "--wait-for-subscribers", "60"], capture_output=True, text=True,
-                              env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=180)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "dipr_ros.tools.play",
+                str(bag_with_gt.path),
+                "--wait-for-subscribers",
+                "60",
+            ],
+            capture_output=True,
+            text=True,
+            env=dict(os.environ, PYTHONPATH=str(REPO)),
+            timeout=180,
+        )
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out  # was 1 after 60 s: "no subscriber ... on [gt topic]"
     assert "no subscriber" not in out

@@ -12,8 +12,9 @@ from conftest import structured_scene
 
 @pytest.fixture(scope="module")
 def pyr():
-    cfg = PyramidConfig(voxel_size=0.25, num_levels=5, base_radius=2.5,
-                        neighbor_limits=[20, 24, 28, 30, 16], fine_level=2)
+    cfg = PyramidConfig(
+        voxel_size=0.25, num_levels=5, base_radius=2.5, neighbor_limits=[20, 24, 28, 30, 16], fine_level=2
+    )
     return Pyramid(structured_scene(seed=2, n_points=15000), cfg)
 
 
@@ -25,7 +26,7 @@ def test_levels_are_successive_grid_subsamplings(pyr):
     raw = structured_scene(seed=2, n_points=15000)
     cur = raw
     for l in range(pyr.num_levels):
-        cur = voxel_grid(cur, 0.25 * 2 ** l)
+        cur = voxel_grid(cur, 0.25 * 2**l)
         np.testing.assert_array_equal(pyr.points[l], cur)
     sizes = pyr.sizes()
     assert sizes == [len(p) for p in pyr.points]
@@ -35,8 +36,8 @@ def test_levels_are_successive_grid_subsamplings(pyr):
 
 def test_voxel_sizes_double_and_radius(pyr):
     for l in range(pyr.num_levels):
-        assert pyr.voxel_size(l) == pytest.approx(0.25 * 2 ** l)
-        assert pyr.radius(l) == pytest.approx(2.5 * 0.25 * 2 ** l)
+        assert pyr.voxel_size(l) == pytest.approx(0.25 * 2**l)
+        assert pyr.radius(l) == pytest.approx(2.5 * 0.25 * 2**l)
     # one point per occupied voxel of its level
     for l in range(pyr.num_levels):
         keys = np.floor(pyr.points[l] / pyr.voxel_size(l)).astype(int)
@@ -64,7 +65,7 @@ def test_neighbors_match_brute_force(pyr, level):
     for row, i, drow in zip(idx[sub], sub, d):
         inside = np.sort(drow[drow < r])[:limit]
         ok = row < n
-        assert ok.sum() == len(inside) and ok[:len(inside)].all()
+        assert ok.sum() == len(inside) and ok[: len(inside)].all()
         got = np.linalg.norm(padded[row[ok]] - pts[i], axis=1)
         np.testing.assert_allclose(got, inside, rtol=0, atol=1e-12)
         assert len(np.unique(row[ok])) == ok.sum()

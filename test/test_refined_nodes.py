@@ -1,18 +1,25 @@
 """dipr_ros.core.refined_nodes: weighted / adaptive DBSCAN, centroids, augmentation, refine_nodes."""
 
-
 import numpy as np
 import pytest
 
 from dipr_ros.core.config import RefinedNodesConfig
 from dipr_ros.core.ops import voxel_grid
-from dipr_ros.core.refined_nodes import (adaptive_dbscan, augment, cluster_centroids, dedupe_matches,
-                                         refine_nodes, score_weights, weighted_dbscan)
+from dipr_ros.core.refined_nodes import (
+    adaptive_dbscan,
+    augment,
+    cluster_centroids,
+    dedupe_matches,
+    refine_nodes,
+    score_weights,
+    weighted_dbscan,
+)
 
 from conftest import structured_scene
 
 # ---------------------------------------------------------------------------------------------
 # a tiny brute-force DBSCAN for the weighted distance D[i, j] = ||p_i - p_j|| / w_i
+
 
 def ref_dbscan(points, weights, eps, min_pts):
     """Brute-force DBSCAN (Ester et al.) on the asymmetric distance D[i, j] = ||p_i - p_j|| / w_i.
@@ -124,6 +131,7 @@ def test_score_weights():
 # ---------------------------------------------------------------------------------------------
 # adaptive DBSCAN
 
+
 def _count(labels):
     return int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0
 
@@ -140,14 +148,20 @@ def test_adaptive_dbscan_grows_while_clusters_increase():
     cluster throughout, B (0.265) from step 1, C (0.29) from step 2, D (0.32) from step 3 ->
     counts 1, 2, 3, 4; at step 4 minPts 8 > 7 kills B, C and D -> 1: stop, keep step 3.
     """
-    pts = np.concatenate([_grid_blob((0, 0, 0), 0.2), _grid_blob((10, 0, 0), 0.265),
-                          _grid_blob((0, 10, 0), 0.29), _grid_blob((0, 0, 10), 0.32)])
+    pts = np.concatenate(
+        [
+            _grid_blob((0, 0, 0), 0.2),
+            _grid_blob((10, 0, 0), 0.265),
+            _grid_blob((0, 10, 0), 0.29),
+            _grid_blob((0, 0, 10), 0.32),
+        ]
+    )
     w = np.ones(len(pts))
     eps0, m0 = 0.25, 4
-    counts = [_count(weighted_dbscan(pts, w, eps0 * 1.1 ** s, m0 + s)) for s in range(5)]
+    counts = [_count(weighted_dbscan(pts, w, eps0 * 1.1**s, m0 + s)) for s in range(5)]
     assert counts == [1, 2, 3, 4, 1]
     labels, eps, min_pts = adaptive_dbscan(pts, w, eps0, m0, max_steps=10)
-    assert eps == pytest.approx(eps0 * 1.1 ** 3)
+    assert eps == pytest.approx(eps0 * 1.1**3)
     assert min_pts == m0 + 3
     assert _count(labels) == 4
     # each blob is one cluster (grid corners may be noise)
@@ -175,6 +189,7 @@ def test_adaptive_dbscan_max_steps_and_no_clusters():
 
 # ---------------------------------------------------------------------------------------------
 # centroids, augmentation, dedupe
+
 
 def test_cluster_centroids():
     rng = np.random.default_rng(5)
@@ -234,6 +249,7 @@ def test_dedupe_keeps_highest_score():
 
 # ---------------------------------------------------------------------------------------------
 # refine_nodes
+
 
 @pytest.fixture(scope="module")
 def fine():

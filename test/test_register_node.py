@@ -27,14 +27,28 @@ from ros_fixtures import ANSWER_TIMEOUT, running_node
 pytestmark = pytest.mark.ros
 
 PAIR_TOPICS = ("source_points", "target_points")
-DIAG_KEYS = {"exit_stage", "stages_run", "inliers", "latency_s", "queue_drops", "matcher", "preset",
-             "mode", "processing_s", "stamp", "frame_id", "queue_wait_s", "input_delay_s",
-             "time.total_s"}
+DIAG_KEYS = {
+    "exit_stage",
+    "stages_run",
+    "inliers",
+    "latency_s",
+    "queue_drops",
+    "matcher",
+    "preset",
+    "mode",
+    "processing_s",
+    "stamp",
+    "frame_id",
+    "queue_wait_s",
+    "input_delay_s",
+    "time.total_s",
+}
 
 
 @pytest.fixture(scope="module")
 def drive():
     from dipr_ros.sim import lidar_drive
+
     return lidar_drive(seed=0, num_scans=6, speed_mps=10.0, rate_hz=2.0)
 
 
@@ -45,6 +59,7 @@ def _gt(drive, k):
 # -- pair mode --------------------------------------------------------------------------------------
 def test_pair_mode_kitti_pair(ros_context):
     from dipr_ros.io.pairs import read_pairs
+
     s = read_pairs(shared_dataset("lidar_kitti00_f0_f1"))[0]
     with running_node(ros_context, {"mode": "pair", "sync_slop": 0.05}, PAIR_TOPICS) as (node, c):
         t_src = c.now()
@@ -52,8 +67,9 @@ def test_pair_mode_kitti_pair(ros_context):
         tgt = c.cloud(s.target, "velodyne_000000", t_tgt)
         src = c.cloud(s.source, "velodyne_000001", t_src)
         key = stamp_key(t_src)
-        got = c.send_until_processed([("target_points", tgt), ("source_points", src)],
-                                     ANSWER_TIMEOUT, key=key)
+        got = c.send_until_processed(
+            [("target_points", tgt), ("source_points", src)], ANSWER_TIMEOUT, key=key
+        )
         assert got is not None, node.output()
         _, status, values = got
         assert c.wait_until(lambda: key in c.pose_by_stamp, 10.0)
@@ -63,9 +79,11 @@ def test_pair_mode_kitti_pair(ros_context):
         T = pose_matrix(pose)
         rre = relative_rotation_error(T, s.T_target_source)
         rte = relative_translation_error(T, s.T_target_source)
-        print(f"\nKITTI 00 0<-1 through pair mode: RRE {rre:.3f} deg, RTE {rte:.3f} m, exit "
-              f"{values['exit_stage']}, processing {values['processing_s']} s, latency "
-              f"{values['latency_s']} s")
+        print(
+            f"\nKITTI 00 0<-1 through pair mode: RRE {rre:.3f} deg, RTE {rte:.3f} m, exit "
+            f"{values['exit_stage']}, processing {values['processing_s']} s, latency "
+            f"{values['latency_s']} s"
+        )
         assert rre < 5.0 and rte < 2.0
         assert values["exit_stage"] == "global" or values["exit_stage"].startswith("local_")
         assert status.level[0] in (OK, WARN), status.message
@@ -85,8 +103,7 @@ def test_pair_mode_kitti_pair(ros_context):
         base = t_src.sec + 10
         c.publish(c.cloud(s.target, "velodyne_000000", sec_to_stamp(base)), "target_points")
         far = c.publish(c.cloud(s.source, "velodyne_000001", sec_to_stamp(base + 0.5)), "source_points")
-        key2 = c.publish(c.cloud(s.source, "velodyne_000001", sec_to_stamp(base + 0.03)),
-                         "source_points")
+        key2 = c.publish(c.cloud(s.source, "velodyne_000001", sec_to_stamp(base + 0.03)), "source_points")
         got2 = c.wait_diag(key2, ANSWER_TIMEOUT)
         assert got2 is not None and got2[2]["target_stamp"] == stamp_key(sec_to_stamp(base))
         assert int(got2[2]["jobs_queued"]) == queued + 1
@@ -100,6 +117,7 @@ def test_pair_mode_latest_target_with_sim_time(ros_context):
     from rosgraph_msgs.msg import Clock
 
     from dipr_ros.sim import lidar_pair
+
     pair = lidar_pair(5, baseline=(3.0, 6.0), max_yaw_deg=15.0)
     params = {"mode": "pair", "pair_policy": "latest_target", "use_sim_time": True}
     with running_node(ros_context, params, PAIR_TOPICS, remaps={"/clock": "clock"}) as (node, c):
@@ -110,8 +128,9 @@ def test_pair_mode_latest_target_with_sim_time(ros_context):
             time.sleep(0.05)
         tgt = c.cloud(pair["target"], "map", sec_to_stamp(1000.0))
         src_a = c.cloud(pair["source"], "velodyne", sec_to_stamp(1000.2))
-        got_a = c.send_until_processed([("target_points", tgt), ("source_points", src_a)],
-                                       ANSWER_TIMEOUT, key="1000.200000000")
+        got_a = c.send_until_processed(
+            [("target_points", tgt), ("source_points", src_a)], ANSWER_TIMEOUT, key="1000.200000000"
+        )
         assert got_a is not None, node.output()
         key_b = c.publish(c.cloud(pair["source"], "velodyne", sec_to_stamp(1000.4)), "source_points")
         got_b = c.wait_diag(key_b, ANSWER_TIMEOUT)
@@ -132,8 +151,12 @@ def test_pair_mode_latest_target_with_sim_time(ros_context):
 
 # -- consecutive mode -------------------------------------------------------------------------------
 def test_consecutive_mode_drive(ros_context, drive):
-    params = {"odom_frame": "odom_test", "path_max_length": 4, "keyframe_policy": "distance",
-              "keyframe_distance": 1.0}
+    params = {
+        "odom_frame": "odom_test",
+        "path_max_length": 4,
+        "keyframe_policy": "distance",
+        "keyframe_distance": 1.0,
+    }
     scans = drive["scans"]
     with running_node(ros_context, params) as (node, c):
         keys, diags = [], []
@@ -148,8 +171,12 @@ def test_consecutive_mode_drive(ros_context, drive):
             assert got is not None, f"scan {k}: no diagnostic\n{node.output()}"
             keys.append(key)
             diags.append(got)
-        assert c.wait_until(lambda: len(c.poses) >= len(scans) and len(c.odometry) >= len(scans)
-                            and len(c.paths) >= len(scans), 10.0)
+        assert c.wait_until(
+            lambda: (
+                len(c.poses) >= len(scans) and len(c.odometry) >= len(scans) and len(c.paths) >= len(scans)
+            ),
+            10.0,
+        )
         errors = []
         for k, key in enumerate(keys):
             pose = c.pose_by_stamp[key][1]
@@ -179,10 +206,12 @@ def test_consecutive_mode_drive(ros_context, drive):
         assert all(s in ("prior", "global") or s.startswith("local_") for s in stages[1:])
         assert all(d[1].level[0] in (OK, WARN) for d in diags)
         lat = [float(d[2]["latency_s"]) for d in diags[1:]]
-        print(f"\nconsecutive drive, {len(scans)} scans over "
-              f"{np.linalg.norm(_gt(drive, len(scans) - 1)[:3, 3]):.1f} m: pose error per scan "
-              f"{[round(e, 3) for e in errors]} m; exit stages {stages}; latency median "
-              f"{np.median(lat):.3f} s")
+        print(
+            f"\nconsecutive drive, {len(scans)} scans over "
+            f"{np.linalg.norm(_gt(drive, len(scans) - 1)[:3, 3]):.1f} m: pose error per scan "
+            f"{[round(e, 3) for e in errors]} m; exit stages {stages}; latency median "
+            f"{np.median(lat):.3f} s"
+        )
         assert max(errors) < 0.5
 
         res = c.call_reset()
@@ -207,8 +236,7 @@ def test_malformed_clouds_give_errors_and_the_node_keeps_working(ros_context, dr
     variants = malformed_variants()
     assert len(variants) >= 15
     with running_node(ros_context) as (node, c):
-        first = c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))],
-                                       ANSWER_TIMEOUT)
+        first = c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
         assert first is not None and first[1].level[0] == OK, node.output()
         for name, cf, words in variants:
             msg = cloud_fields_to_msg(cf, f"bad_{name}", c.now())
@@ -239,11 +267,26 @@ def test_malformed_clouds_give_errors_and_the_node_keeps_working(ros_context, dr
 def test_parameters_from_file_and_validated_on_set(ros_context, drive):
     params_file = str(REPO / "config" / "register_node.yaml")
     with running_node(ros_context, {"keyframe_distance": 2.5}, params_file=params_file) as (node, c):
-        got = c.get_parameters(["mode", "preset", "keyframe_distance", "queue_size", "overrides",
-                                "keyframe_policy", "use_sim_time"])
-        assert got == {"mode": "consecutive", "preset": "kitti", "keyframe_distance": 2.5,
-                       "queue_size": 1, "overrides": [""], "keyframe_policy": "distance",
-                       "use_sim_time": False}
+        got = c.get_parameters(
+            [
+                "mode",
+                "preset",
+                "keyframe_distance",
+                "queue_size",
+                "overrides",
+                "keyframe_policy",
+                "use_sim_time",
+            ]
+        )
+        assert got == {
+            "mode": "consecutive",
+            "preset": "kitti",
+            "keyframe_distance": 2.5,
+            "queue_size": 1,
+            "overrides": [""],
+            "keyframe_policy": "distance",
+            "use_sim_time": False,
+        }
         desc = c.describe_parameters(["keyframe_distance", "queue_size", "mode", "keyframe_policy"])
         kd = desc["keyframe_distance"]
         assert kd.description and not kd.read_only
@@ -252,9 +295,19 @@ def test_parameters_from_file_and_validated_on_set(ros_context, drive):
         assert qs.read_only and (qs.integer_range[0].from_value, qs.integer_range[0].to_value) == (1, 100)
         assert desc["mode"].read_only and "consecutive" in desc["mode"].additional_constraints
         assert "always" in desc["keyframe_policy"].additional_constraints
-        results = dict((n, (ok, why)) for n, ok, why in c.set_parameters({
-            "keyframe_distance": -1.0, "keyframe_angle_deg": 3, "mode": "pair",
-            "keyframe_policy": "sometimes", "max_local_iterations": 6, "odom_frame": ""}))
+        results = dict(
+            (n, (ok, why))
+            for n, ok, why in c.set_parameters(
+                {
+                    "keyframe_distance": -1.0,
+                    "keyframe_angle_deg": 3,
+                    "mode": "pair",
+                    "keyframe_policy": "sometimes",
+                    "max_local_iterations": 6,
+                    "odom_frame": "",
+                }
+            )
+        )
         assert results["keyframe_distance"][0] is False and "out of range" in results["keyframe_distance"][1]
         assert results["keyframe_angle_deg"][0] is False and "type" in results["keyframe_angle_deg"][1]
         assert results["mode"][0] is False and "read-only" in results["mode"][1]
@@ -263,13 +316,23 @@ def test_parameters_from_file_and_validated_on_set(ros_context, drive):
         assert results["max_local_iterations"][0] is False
         assert "max_local_iterations = 6" in results["max_local_iterations"][1]
         assert results["odom_frame"][0] is False and "empty" in results["odom_frame"][1]
-        ok = c.set_parameters({"keyframe_policy": "always", "max_local_iterations": 0,
-                               "classifier_enabled": False, "odom_frame": "world"})
+        ok = c.set_parameters(
+            {
+                "keyframe_policy": "always",
+                "max_local_iterations": 0,
+                "classifier_enabled": False,
+                "odom_frame": "world",
+            }
+        )
         assert all(r[1] for r in ok), ok
-        assert c.get_parameters(["keyframe_policy", "max_local_iterations"]) == \
-            {"keyframe_policy": "always", "max_local_iterations": 0}
-        assert c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))],
-                                      ANSWER_TIMEOUT) is not None
+        assert c.get_parameters(["keyframe_policy", "max_local_iterations"]) == {
+            "keyframe_policy": "always",
+            "max_local_iterations": 0,
+        }
+        assert (
+            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            is not None
+        )
         key = c.publish(c.cloud(drive["scans"][1], "velodyne"))
         got = c.wait_diag(key, ANSWER_TIMEOUT)
         assert got is not None and got[2]["stages_run"] == "1"  # max_local_iterations 0
@@ -278,17 +341,21 @@ def test_parameters_from_file_and_validated_on_set(ros_context, drive):
     assert node.last_rc == 0
 
 
-@pytest.mark.parametrize("args,words", [
-    (["-p", "mode:=bogus"], "mode: 'bogus' is not one of ['consecutive', 'pair']"),
-    (["-p", "queue_size:=0"], "queue_size out of range"),
-    (["-p", "max_local_iterations:=6"], "max_local_iterations = 6"),
-    (["-p", "keyframe_distance:=1"], "keyframe_distance"),
-    (["--params-file", "/nonexistent/params.yaml"], "params.yaml"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["-p", "mode:=bogus"], "mode: 'bogus' is not one of ['consecutive', 'pair']"),
+        (["-p", "queue_size:=0"], "queue_size out of range"),
+        (["-p", "max_local_iterations:=6"], "max_local_iterations = 6"),
+        (["-p", "keyframe_distance:=1"], "keyframe_distance"),
+        (["--params-file", "/nonexistent/params.yaml"], "params.yaml"),
+    ],
+)
 def test_bad_start_parameters_exit_2_with_the_reason(args, words):
     cmd = node_command() + args
-    proc = subprocess.run(cmd, env=ros_env(), capture_output=True, text=True, timeout=120,
-                          stdin=subprocess.DEVNULL)
+    proc = subprocess.run(
+        cmd, env=ros_env(), capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL
+    )
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
     assert words in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -307,8 +374,7 @@ def test_overload_keeps_queue_bounded_and_latency_low(ros_context, drive):
     order = list(range(len(scans))) + list(range(len(scans) - 2, 0, -1))  # 0..5..1 ping-pong
     with running_node(ros_context, {"keyframe_policy": "always", "queue_size": 1}) as (node, c):
         # 1. the processing period, one scan at a time
-        assert c.send_until_processed([("points", c.cloud(scans[0], "velodyne"))],
-                                      ANSWER_TIMEOUT) is not None
+        assert c.send_until_processed([("points", c.cloud(scans[0], "velodyne"))], ANSWER_TIMEOUT) is not None
         proc_seen = []
         for k in (1, 2, 3):
             got = c.wait_diag(c.publish(c.cloud(scans[k], "velodyne")), ANSWER_TIMEOUT)
@@ -324,8 +390,7 @@ def test_overload_keeps_queue_bounded_and_latency_low(ros_context, drive):
         while time.monotonic() - t_start < 20.0:
             c.publish(c.cloud(scans[order[sent % len(order)]], "velodyne"))
             sent += 1
-            period = float(np.median(proc_seen + [float(r[2]["processing_s"])
-                                                  for r in c.diagnostics[n0:]]))
+            period = float(np.median(proc_seen + [float(r[2]["processing_s"]) for r in c.diagnostics[n0:]]))
             t_next += period / 3.0
             time.sleep(max(0.0, t_next - time.monotonic()))
         t_end = time.monotonic()
@@ -349,23 +414,26 @@ def test_overload_keeps_queue_bounded_and_latency_low(ros_context, drive):
         assert all(r[2]["queue_size"] == "1" for r in recs)
         proc = np.array([proc_seen[-1]] + [float(r[2]["processing_s"]) for r in recs])
         lat = np.array([float(r[2]["latency_s"]) for r in recs])  # message stamp -> publish
-        in_node = np.array([float(r[2]["queue_wait_s"]) + float(r[2]["processing_s"])
-                            for r in recs])  # callback -> publish
+        in_node = np.array(
+            [float(r[2]["queue_wait_s"]) + float(r[2]["processing_s"]) for r in recs]
+        )  # callback -> publish
         period = float(np.median(proc[1:]))
         rate_ratio = sent / (t_end - t_start) * period
         ratios = lat / period
         # with queue_size 1 a job waits at most for the one in progress: its time in the node is
         # under its own plus the previous job's processing period
         two_periods = proc[1:] + proc[:-1]
-        print(f"\noverload: processing period {period0:.3f} s before, {period:.3f} s during; sent "
-              f"{sent} at {sent / (t_end - t_start):.2f} Hz = {rate_ratio:.1f}x the processing "
-              f"rate; node received {received}, processed {len(recs)}, dropped {drops}; "
-              f"latency / period: median {np.median(ratios):.2f}, p90 "
-              f"{np.percentile(ratios, 90):.2f}, max {ratios.max():.2f} (stamp to callback: "
-              f"median {np.median([float(r[2]['input_delay_s']) for r in recs]):.3f} s, max "
-              f"{max(float(r[2]['input_delay_s']) for r in recs):.3f} s); time in node / (own + "
-              f"previous period) max {np.max(in_node / two_periods):.2f}; RSS "
-              f"{rss0 / 2**20:.0f} -> {rss1 / 2**20:.0f} MiB")
+        print(
+            f"\noverload: processing period {period0:.3f} s before, {period:.3f} s during; sent "
+            f"{sent} at {sent / (t_end - t_start):.2f} Hz = {rate_ratio:.1f}x the processing "
+            f"rate; node received {received}, processed {len(recs)}, dropped {drops}; "
+            f"latency / period: median {np.median(ratios):.2f}, p90 "
+            f"{np.percentile(ratios, 90):.2f}, max {ratios.max():.2f} (stamp to callback: "
+            f"median {np.median([float(r[2]['input_delay_s']) for r in recs]):.3f} s, max "
+            f"{max(float(r[2]['input_delay_s']) for r in recs):.3f} s); time in node / (own + "
+            f"previous period) max {np.max(in_node / two_periods):.2f}; RSS "
+            f"{rss0 / 2**20:.0f} -> {rss1 / 2**20:.0f} MiB"
+        )
         assert drops > 0  # it really was overloaded: the queue dropped
         assert received >= 0.5 * sent  # best-effort transport may lose a few
         assert processed + drops <= int(last["jobs_queued"]) <= received + received0
@@ -378,8 +446,10 @@ def test_overload_keeps_queue_bounded_and_latency_low(ros_context, drive):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_while_processing_exits_0(ros_context, drive, sig):
     with running_node(ros_context) as (node, c):
-        assert c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))],
-                                      ANSWER_TIMEOUT) is not None
+        assert (
+            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            is not None
+        )
         c.publish(c.cloud(drive["scans"][1], "velodyne"))
         time.sleep(0.3)  # the worker is registering now
         t = time.monotonic()
@@ -397,10 +467,17 @@ def test_live_demo_runs_over_dds(tmp_path):
     """`make run`'s job, shortened: a 3-scan drive through a register_node subprocess."""
     import json
     import sys
+
     out = tmp_path / "demo.json"
-    proc = subprocess.run([sys.executable, "-m", "dipr_ros.ros.live_demo", "--scans", "3",
-                           "--json", str(out)], env=ros_env(), capture_output=True, text=True,
-                          timeout=300, stdin=subprocess.DEVNULL, cwd=REPO)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dipr_ros.ros.live_demo", "--scans", "3", "--json", str(out)],
+        env=ros_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+        cwd=REPO,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "register_node exited with code 0; OK" in proc.stdout
     assert "latency s" in proc.stdout and "exit" in proc.stdout
@@ -415,11 +492,19 @@ def test_several_parameter_changes_before_a_scan_all_apply(ros_context, drive):
     """refine icp, then other parameters before the next scan: every change reaches the worker
     (the last one used to replace the pending pipeline)."""
     with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
-        assert c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))],
-                                      ANSWER_TIMEOUT) is not None
-        results = c.set_parameters({"refine": "icp", "classifier_enabled": False,
-                                    "max_local_iterations": 1, "keyframe_distance": 2.0,
-                                    "min_inliers_warn": 5})
+        assert (
+            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            is not None
+        )
+        results = c.set_parameters(
+            {
+                "refine": "icp",
+                "classifier_enabled": False,
+                "max_local_iterations": 1,
+                "keyframe_distance": 2.0,
+                "min_inliers_warn": 5,
+            }
+        )
         assert all(ok for _, ok, _ in results), results
         got = c.wait_diag(c.publish(c.cloud(drive["scans"][1], "velodyne")), ANSWER_TIMEOUT)
         assert got is not None, node.output()
@@ -445,8 +530,9 @@ def test_stamp_problems_are_diagnosed_and_old_scans_not_integrated(ros_context, 
             else:
                 seen = len(c.diag_by_stamp.get(key, []))
                 c.publish(msg)
-                assert c.wait_until(lambda: len(c.diag_by_stamp.get(key, [])) > seen,
-                                    ANSWER_TIMEOUT), node.output()
+                assert c.wait_until(lambda: len(c.diag_by_stamp.get(key, [])) > seen, ANSWER_TIMEOUT), (
+                    node.output()
+                )
             _, status, values = c.diag_by_stamp[key][-1]
             return status.level[0], status.message, values, key
 
@@ -488,8 +574,7 @@ def test_pair_mode_reports_every_cloud_dropped_unpaired(ros_context, drive):
         a = c.cloud(scan, "velodyne", sec_to_stamp(T))
         b = c.cloud(scan, "velodyne", sec_to_stamp(T + 1.0))
         c.publish(a, "source_points")
-        got = c.send_until_processed([("source_points", b)], ANSWER_TIMEOUT,
-                                     key=stamp_key(a.header.stamp))
+        got = c.send_until_processed([("source_points", b)], ANSWER_TIMEOUT, key=stamp_key(a.header.stamp))
         assert got is not None, node.output()
         _, status, v = got
         assert status.level[0] == WARN and v["exit_stage"] == "unpaired"
@@ -501,8 +586,9 @@ def test_pair_mode_reports_every_cloud_dropped_unpaired(ros_context, drive):
         assert got is not None and got[1].level[0] == WARN
         assert "target cloud" in got[1].message and "nearest source cloud 0.500 s away" in got[1].message
         assert got[2]["stamp_gap_s"] == "0.5000" and got[2]["frame_id"] == "map"
-        pair = c.wait_diag(c.publish(c.cloud(scan, "velodyne", sec_to_stamp(T + 3.02)),
-                                     "source_points"), ANSWER_TIMEOUT)
+        pair = c.wait_diag(
+            c.publish(c.cloud(scan, "velodyne", sec_to_stamp(T + 3.02)), "source_points"), ANSWER_TIMEOUT
+        )
         assert pair is not None and pair[2]["exit_stage"] != "unpaired"
         assert int(pair[2]["sync_drops"]) >= 2 and int(pair[2]["unpaired_drops"]) >= 2
     assert node.last_rc == 0
@@ -517,8 +603,10 @@ def test_idle_node_sends_a_heartbeat_with_its_counters(ros_context, drive):
         assert status.name == c.status_name and status.level[0] == OK
         assert v["state"] == "idle" and v["messages_received"] == "0"
         assert {"jobs_processed", "queue_drops", "queue_depth", "input_problem_count"} <= set(v)
-        assert c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))],
-                                      ANSWER_TIMEOUT) is not None
+        assert (
+            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            is not None
+        )
         n = len(c.heartbeats)
         assert c.wait_until(lambda: len(c.heartbeats) >= n + 2, 30.0)
         v = c.heartbeats[-1][2]
@@ -531,16 +619,24 @@ def test_idle_node_sends_a_heartbeat_with_its_counters(ros_context, drive):
 # -- REP 105 base frame with the parameter extrinsic (issue 11) -------------------------------------
 def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
     from dipr_ros.ros.frames import extrinsic_matrix
+
     extrinsic = [1.2, 0.0, 1.8, 0.0, 0.05, 0.3]
     E = extrinsic_matrix(extrinsic)
-    params = {"base_frame": "base_link", "base_to_sensor": extrinsic, "tf_timeout": 0.2,
-              "keyframe_policy": "always"}
+    params = {
+        "base_frame": "base_link",
+        "base_to_sensor": extrinsic,
+        "tf_timeout": 0.2,
+        "keyframe_policy": "always",
+    }
     with running_node(ros_context, params) as (node, c):
         keys = []
         for k in range(3):
             msg = c.cloud(drive["scans"][k], "velodyne")
-            got = (c.send_until_processed([("points", msg)], ANSWER_TIMEOUT) if k == 0
-                   else c.wait_diag(c.publish(msg), ANSWER_TIMEOUT))
+            got = (
+                c.send_until_processed([("points", msg)], ANSWER_TIMEOUT)
+                if k == 0
+                else c.wait_diag(c.publish(msg), ANSWER_TIMEOUT)
+            )
             assert got is not None and got[1].level[0] in (OK, WARN), node.output()
             assert got[2]["child_frame_id"] == "base_link"
             keys.append(stamp_key(msg.header.stamp))
@@ -552,6 +648,7 @@ def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
             assert relative_translation_error(pose_matrix(odo[key]), expected) < 0.5
         # another sensor frame with neither TF nor the parameter: an ERROR names what is missing
         from rclpy.parameter import Parameter
+
         empty = Parameter("base_to_sensor", Parameter.Type.DOUBLE_ARRAY, [])
         assert all(ok for _, ok, _ in c.set_parameters({"base_to_sensor": empty}))
         got = c.wait_diag(c.publish(c.cloud(drive["scans"][3], "lidar_2")), ANSWER_TIMEOUT)
@@ -578,24 +675,34 @@ DiprPipeline.register = slow_register
 '''
 
 
-@pytest.mark.parametrize("honours_cancel,said", [
-    (True, "worker joined"),  # the pipeline checks its cancel event between stages
-    (False, "abandoned after shutdown_timeout = 2 s"),  # a step that never returns
-], ids=["cancelled", "abandoned"])
-def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive,
-                                                                   honours_cancel, said):
+@pytest.mark.parametrize(
+    "honours_cancel,said",
+    [
+        (True, "worker joined"),  # the pipeline checks its cancel event between stages
+        (False, "abandoned after shutdown_timeout = 2 s"),  # a step that never returns
+    ],
+    ids=["cancelled", "abandoned"],
+)
+def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive, honours_cancel, said):
     import os
 
     from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
+
     ns = unique_namespace("slow")
-    node = NodeProcess(ns, {"shutdown_timeout": 2.0}, prelude=SLOW_REGISTER,
-                       env=dict(os.environ, SLOW_HONOURS_CANCEL=str(int(honours_cancel))))
+    node = NodeProcess(
+        ns,
+        {"shutdown_timeout": 2.0},
+        prelude=SLOW_REGISTER,
+        env=dict(os.environ, SLOW_HONOURS_CANCEL=str(int(honours_cancel))),
+    )
     node.start()
     client = RegistrationClient(ns, context=ros_context)
     try:
         assert client.wait_connected(("points",), 120.0, node=node), node.output()
-        assert client.send_until_processed([("points", client.cloud(drive["scans"][0]))],
-                                           ANSWER_TIMEOUT) is not None  # no registration yet
+        assert (
+            client.send_until_processed([("points", client.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
+            is not None
+        )  # no registration yet
         client.publish(client.cloud(drive["scans"][1]))
         assert node.wait_for_output("slow registration started", ANSWER_TIMEOUT), node.output()
         t = time.monotonic()
@@ -620,18 +727,35 @@ def test_reliable_full_size_clouds_arrive_with_the_qos_override(ros_context):
     import sys
 
     from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")}
+
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+    }
     ns = unique_namespace("rel")
-    node = NodeProcess(ns, {f"qos_overrides.{ns}/points.subscription.reliability": "reliable"},
-                       env=env).start()
+    node = NodeProcess(
+        ns, {f"qos_overrides.{ns}/points.subscription.reliability": "reliable"}, env=env
+    ).start()
     client = RegistrationClient(ns, context=ros_context)
     try:
         assert client.wait_until(lambda: len(client.heartbeats) > 0, 120.0), node.output()
-        pub = subprocess.run([sys.executable, str(REPO / "test" / "cloud_publisher.py"),
-                              f"{ns}/points", "--count", "10", "--points", "120000"],
-                             env=ros_env(env), capture_output=True, text=True, timeout=300,
-                             stdin=subprocess.DEVNULL)
+        pub = subprocess.run(
+            [
+                sys.executable,
+                str(REPO / "test" / "cloud_publisher.py"),
+                f"{ns}/points",
+                "--count",
+                "10",
+                "--points",
+                "120000",
+            ],
+            env=ros_env(env),
+            capture_output=True,
+            text=True,
+            timeout=300,
+            stdin=subprocess.DEVNULL,
+        )
         assert pub.returncode == 0, pub.stdout + pub.stderr
         n = len(client.heartbeats)
         assert client.wait_until(lambda: len(client.heartbeats) > n + 1, 120.0)

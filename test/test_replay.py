@@ -54,6 +54,7 @@ def _summary(out: Path) -> dict:
 # ---------------------------------------------------------------------------------------------
 # bag round trips
 
+
 @pytest.mark.slow
 @pytest.mark.parametrize("storage, version", [("sqlite3", 9), ("mcap", 9), ("sqlite3", 8)])
 def test_round_trip_bit_exact(drive, tmp_path, storage, version):
@@ -62,7 +63,9 @@ def test_round_trip_bit_exact(drive, tmp_path, storage, version):
         assert r.problems == [] and not r.damaged
         assert r.storage == storage
         assert {t: (i.msgtype, i.count) for t, i in r.topics.items()} == {
-            CLOUD: (bagio.CLOUD_TYPE, 5), GT: (bagio.POSE_STAMPED, 5)}
+            CLOUD: (bagio.CLOUD_TYPE, 5),
+            GT: (bagio.POSE_STAMPED, 5),
+        }
         clouds, poses = [], []
         for m in r.messages():
             msg = r.deserialize(m)
@@ -103,9 +106,12 @@ def test_reader_errors_are_clear(tmp_path, bags):
     with bagio.BagReader(bags["mcap"].path) as r:
         with pytest.raises(bagio.BagError, match=r"'/x' is not in the bag.*Topics: /velodyne_points"):
             r.require_topic("/x", [bagio.CLOUD_TYPE], "cloud")
-        with pytest.raises(bagio.BagError, match=r"is geometry_msgs/msg/PoseStamped, expected "
-                                                 r"sensor_msgs/msg/PointCloud2; topics of that "
-                                                 r"type in this bag: \['/velodyne_points'\]"):
+        with pytest.raises(
+            bagio.BagError,
+            match=r"is geometry_msgs/msg/PoseStamped, expected "
+            r"sensor_msgs/msg/PointCloud2; topics of that "
+            r"type in this bag: \['/velodyne_points'\]",
+        ):
             r.require_topic(GT, [bagio.CLOUD_TYPE], "cloud")
         bad = bagio.BagMessage(CLOUD, bagio.CLOUD_TYPE, 0, b"\x00\x01\x00\x00garbage")
         with pytest.raises(bagio.BagError, match="cannot be deserialised.*corrupt"):
@@ -119,6 +125,7 @@ def test_reader_errors_are_clear(tmp_path, bags):
 def test_unknown_type_defined_in_the_bag_is_registered(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
     ts = get_typestore(Stores.EMPTY)
     ts.register(get_types_from_msg("int32 x\nstring label", "my_test_msgs/msg/Thing"))
     Thing = ts.types["my_test_msgs/msg/Thing"]
@@ -134,12 +141,14 @@ def test_unknown_type_defined_in_the_bag_is_registered(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # replay of a simulated drive
 
+
 @pytest.fixture(scope="module")
 def full(bags, tmp_path_factory):
     """The sqlite3 bag replayed with ground truth (4 pairs)."""
     out = tmp_path_factory.mktemp("replay") / "out"
-    opts = replay.ReplayOptions(bag=bags["sqlite3"].path, topic=CLOUD, out=out, gt_topic=GT,
-                                progress=False, plot=False)
+    opts = replay.ReplayOptions(
+        bag=bags["sqlite3"].path, topic=CLOUD, out=out, gt_topic=GT, progress=False, plot=False
+    )
     return replay.replay(opts), out
 
 
@@ -181,8 +190,7 @@ def test_replay_trajectory_files(full, drive):
     # per pair: relative GT between target (keyframe) and source scans
     for r in summary["pairs"]:
         T_gt = inverse_transform(drive["poses"][r["target_index"]]) @ drive["poses"][r["index"]]
-        assert np.linalg.norm(np.array(r["transform"])[:3, 3] - T_gt[:3, 3]) == \
-            pytest.approx(r["rte_m"])
+        assert np.linalg.norm(np.array(r["transform"])[:3, 3] - T_gt[:3, 3]) == pytest.approx(r["rte_m"])
 
 
 def test_replay_output_bag(full):
@@ -192,8 +200,11 @@ def test_replay_output_bag(full):
         assert not r.damaged
         topics = {t: (i.msgtype, i.count) for t, i in r.topics.items()}
         # register_node's topics; a diagnostic after every scan, the first one included
-        assert topics == {"/pose": (bagio.POSE_STAMPED, 5), "/odometry": (bagio.ODOMETRY, 5),
-                          "/diagnostics": (bagio.DIAGNOSTIC_ARRAY, 5)}
+        assert topics == {
+            "/pose": (bagio.POSE_STAMPED, 5),
+            "/odometry": (bagio.ODOMETRY, 5),
+            "/diagnostics": (bagio.DIAGNOSTIC_ARRAY, 5),
+        }
         msgs = {t: [r.deserialize(m) for m in r.messages([t])] for t in topics}
     for k, (p, o) in enumerate(zip(msgs["/pose"], msgs["/odometry"])):
         _, T, frame = bagio.pose_of(p, bagio.POSE_STAMPED)
@@ -221,8 +232,10 @@ def test_replay_output_bag(full):
 def test_replay_mcap_is_deterministic(full, bags, tmp_path, capsys):
     """The mcap copy of the same drive, output as mcap: the same poses (3 scans)."""
     summary, out = full
-    rc, stdout, _ = _run([bags["mcap"].path, "--topic", CLOUD, "--out", tmp_path / "o",
-                          "--storage", "mcap", "--max-scans", 3], capsys)
+    rc, stdout, _ = _run(
+        [bags["mcap"].path, "--topic", CLOUD, "--out", tmp_path / "o", "--storage", "mcap", "--max-scans", 3],
+        capsys,
+    )
     assert rc == 0, stdout
     a = traj.read_tum(tmp_path / "o" / "poses_tum.txt")
     b = traj.read_tum(out / "poses_tum.txt")
@@ -252,9 +265,24 @@ def test_pair_mode_with_odometry_gt(drive, tmp_path, capsys):
             w.write("/scan", stamps[k], bagio.pointcloud(stamps[k], "lidar", drive["scans"][k]))
         w.write("/gt", stamps[k], bagio.odometry(stamps[k], "world", "lidar", drive["poses"][k]))
     w.close()
-    rc, stdout, err = _run([tmp_path / "b", "--mode", "pair", "--topic", "/scan", "--target-topic",
-                            "/map", "--pair-policy", "latest_target", "--gt-topic", "/gt",
-                            "--out", tmp_path / "o"], capsys)
+    rc, stdout, err = _run(
+        [
+            tmp_path / "b",
+            "--mode",
+            "pair",
+            "--topic",
+            "/scan",
+            "--target-topic",
+            "/map",
+            "--pair-policy",
+            "latest_target",
+            "--gt-topic",
+            "/gt",
+            "--out",
+            tmp_path / "o",
+        ],
+        capsys,
+    )
     assert rc == 0, stdout + err
     s = _summary(tmp_path / "o")
     assert s["counts"]["pairs"] == 2 and [r["target_index"] for r in s["pairs"]] == [0, 0]
@@ -271,6 +299,7 @@ def test_pair_mode_with_odometry_gt(drive, tmp_path, capsys):
 
 def test_progress_bar_line():
     import io
+
     buf = io.StringIO()
     bar = replay.Progress(4, stream=buf, enabled=True)
     bar.update(2, "2 ok", force=True)
@@ -285,12 +314,12 @@ def test_progress_bar_line():
 # ---------------------------------------------------------------------------------------------
 # the real KITTI bag
 
+
 def test_kitti_bag_replay(tmp_path, capsys):
     root = shared_data_root() / "rosbag_kitti00_f0_f1"
     if not (root / "metadata.yaml").is_file():
         pytest.skip(f"real data not available: {root} (set DIPR_SHARED_DATA)")
-    rc, stdout, err = _run([root, "--topic", CLOUD, "--gt-topic", GT, "--out", tmp_path / "o"],
-                           capsys)
+    rc, stdout, err = _run([root, "--topic", CLOUD, "--gt-topic", GT, "--out", tmp_path / "o"], capsys)
     assert rc == 0, stdout + err
     s = _summary(tmp_path / "o")
     (row,) = s["pairs"]
@@ -302,6 +331,7 @@ def test_kitti_bag_replay(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------------
 # wrong input
 
+
 def test_replay_missing_bag_and_wrong_topics(bags, tmp_path, capsys):
     rc, _, err = _run([tmp_path / "nope", "--topic", CLOUD, "--out", tmp_path / "o"], capsys)
     assert rc == 2 and "bag not found" in err and "metadata.yaml" in err
@@ -310,17 +340,20 @@ def test_replay_missing_bag_and_wrong_topics(bags, tmp_path, capsys):
     assert "['/velodyne_points']" in err
     rc, _, err = _run([bags["sqlite3"].path, "--topic", "/points", "--out", tmp_path / "o"], capsys)
     assert rc == 2 and "'/points' is not in the bag" in err and "/velodyne_points (sensor_msgs" in err
-    rc, _, err = _run([bags["sqlite3"].path, "--topic", CLOUD, "--gt-topic", CLOUD,
-                       "--out", tmp_path / "o"], capsys)
+    rc, _, err = _run(
+        [bags["sqlite3"].path, "--topic", CLOUD, "--gt-topic", CLOUD, "--out", tmp_path / "o"], capsys
+    )
     assert rc == 2 and "ground-truth (--gt-topic) topic" in err and "PoseStamped" in err
-    rc, _, err = _run([bags["sqlite3"].path, "--topic", CLOUD, "--mode", "pair",
-                       "--out", tmp_path / "o"], capsys)
+    rc, _, err = _run(
+        [bags["sqlite3"].path, "--topic", CLOUD, "--mode", "pair", "--out", tmp_path / "o"], capsys
+    )
     assert rc == 2 and "needs --target-topic" in err
     assert not (tmp_path / "o" / "summary.json").exists()  # nothing written for unusable input
 
 
 def test_replay_unknown_message_type(tmp_path, capsys):
     from rosbags.rosbag2 import StoragePlugin, Writer
+
     with Writer(tmp_path / "b", version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
         c = w.add_connection("/points", "vendor_msgs/msg/Scan", msgdef="", rihs01="RIHS01_" + "0" * 64)
         w.write(c, 1, b"\x00\x01\x00\x00")
@@ -342,8 +375,7 @@ def test_replay_skips_unusable_clouds(drive, tmp_path, capsys):
             w.write(CLOUD, ns + 100_000_000, bad)
             w.write_raw(CLOUD, ns + 200_000_000, b"\x00\x01\x00\x00\xff\xff\xff\xff")
     w.close()
-    rc, stdout, _ = _run([tmp_path / "b", "--topic", CLOUD, "--out", tmp_path / "o"] + FAST,
-                         capsys)
+    rc, stdout, _ = _run([tmp_path / "b", "--topic", CLOUD, "--out", tmp_path / "o"] + FAST, capsys)
     assert rc == 0
     s = _summary(tmp_path / "o")
     assert s["counts"]["clouds"] == 4 and s["counts"]["cloud_errors"] == 2
@@ -359,6 +391,7 @@ def test_replay_skips_unusable_clouds(drive, tmp_path, capsys):
 
 # ---------------------------------------------------------------------------------------------
 # damaged bags
+
 
 def _mcap_chunks(path: Path) -> list[int]:
     """Byte offsets of the top-level chunk records of an mcap file."""
@@ -382,25 +415,31 @@ def _damage(src: Path, dst: Path, kind: str) -> None:
     elif f.suffix == ".db3":  # 4 KiB of garbage half-way: b-tree pages of the messages table
         rng = np.random.default_rng(0)
         o = len(data) // 2
-        data[o:o + 4096] = rng.integers(0, 256, 4096, dtype=np.uint8).tobytes()
+        data[o : o + 4096] = rng.integers(0, 256, 4096, dtype=np.uint8).tobytes()
     else:  # garbage over the header of the first chunk record (scans 0-2, schemas, channels)
         o = _mcap_chunks(f)[0]
-        data[o:o + 48] = b"\xa5" * 48
+        data[o : o + 48] = b"\xa5" * 48
     f.write_bytes(bytes(data))
 
 
-@pytest.mark.parametrize("storage, kind, problem", [
-    ("sqlite3", "garbage", "1 message row(s) unreadable"),
-    ("sqlite3", "cut", "corrupt or truncated"),
-    ("mcap", "garbage", "corrupt data; skipped"),
-    ("mcap", "cut", "truncated"),
-])
+@pytest.mark.parametrize(
+    "storage, kind, problem",
+    [
+        ("sqlite3", "garbage", "1 message row(s) unreadable"),
+        ("sqlite3", "cut", "corrupt or truncated"),
+        ("mcap", "garbage", "corrupt data; skipped"),
+        ("mcap", "cut", "truncated"),
+    ],
+)
 def test_damaged_bag_partial_results(bags, tmp_path, capsys, storage, kind, problem):
     """What is readable is registered (2 scans: 1 pair) and written; the problems are listed."""
     _damage(bags[storage].path, tmp_path / "b", kind)
     clouds = 2
-    rc, stdout, err = _run([tmp_path / "b", "--topic", CLOUD, "--gt-topic", GT, "--out",
-                            tmp_path / "o", "--max-scans", clouds] + FAST, capsys)
+    rc, stdout, err = _run(
+        [tmp_path / "b", "--topic", CLOUD, "--gt-topic", GT, "--out", tmp_path / "o", "--max-scans", clouds]
+        + FAST,
+        capsys,
+    )
     assert rc == 1, stdout + err  # finished, with problems
     s = _summary(tmp_path / "o")
     assert s["status"] == "partial" and s["bag_damaged"]
@@ -415,6 +454,7 @@ def test_damaged_bag_partial_results(bags, tmp_path, capsys, storage, kind, prob
 
 # ---------------------------------------------------------------------------------------------
 # Ctrl-C
+
 
 class _FakePyplot:
     """Stands in for matplotlib.pyplot (not a dependency): savefig writes a file."""
@@ -434,6 +474,7 @@ class _FakePyplot:
 
 def test_interrupt_keeps_outputs(bags, tmp_path, monkeypatch):
     import types
+
     mpl = types.ModuleType("matplotlib")
     mpl.use = lambda *a, **k: None
     monkeypatch.setitem(sys.modules, "matplotlib", mpl)
@@ -443,9 +484,14 @@ def test_interrupt_keeps_outputs(bags, tmp_path, monkeypatch):
         if index == 1:
             raise KeyboardInterrupt
 
-    opts = replay.ReplayOptions(bag=bags["sqlite3"].path, topic=CLOUD, out=tmp_path / "o",
-                                gt_topic=GT, progress=False,
-                                overrides={"pipeline.max_local_iterations": 0})
+    opts = replay.ReplayOptions(
+        bag=bags["sqlite3"].path,
+        topic=CLOUD,
+        out=tmp_path / "o",
+        gt_topic=GT,
+        progress=False,
+        overrides={"pipeline.max_local_iterations": 0},
+    )
     s = replay.replay(opts, hooks={"after_scan": hook})
     assert s["status"] == "interrupted" and _summary(tmp_path / "o")["status"] == "interrupted"
     assert s["counts"]["poses"] == 2 and s["counts"]["pairs"] == 1
@@ -462,10 +508,25 @@ def test_interrupt_keeps_outputs(bags, tmp_path, monkeypatch):
 def test_sigint_subprocess_keeps_outputs(bags, tmp_path):
     out = tmp_path / "o"
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "dipr_ros.tools.replay", str(bags["mcap"].path),
-                             "--topic", CLOUD, "--out", str(out), "--no-progress",
-                             "--max-iterations", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "dipr_ros.tools.replay",
+            str(bags["mcap"].path),
+            "--topic",
+            CLOUD,
+            "--out",
+            str(out),
+            "--no-progress",
+            "--max-iterations",
+            "0",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         rows = out / "pairs.jsonl"

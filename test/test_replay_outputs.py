@@ -40,8 +40,7 @@ def _run(argv, capsys):
 
 
 @pytest.mark.slow
-def test_old_temporary_names_planted_as_links_are_not_written_through(bag, tmp_path, victim,
-                                                                        capsys):
+def test_old_temporary_names_planted_as_links_are_not_written_through(bag, tmp_path, victim, capsys):
     out = tmp_path / "o"
     out.mkdir()
     for name in ("summary.json.tmp", "pairs.jsonl.tmp"):
@@ -53,8 +52,9 @@ def test_old_temporary_names_planted_as_links_are_not_written_through(bag, tmp_p
     assert json.loads((out / "summary.json").read_text())["status"] == "complete"
 
 
-@pytest.mark.parametrize("name", ["poses_tum.txt", "pairs.jsonl", "summary.json", "bag",
-                                  "gt_kitti.txt", "trajectory.png"])
+@pytest.mark.parametrize(
+    "name", ["poses_tum.txt", "pairs.jsonl", "summary.json", "bag", "gt_kitti.txt", "trajectory.png"]
+)
 def test_an_output_name_that_is_a_link_is_refused(bag, tmp_path, victim, capsys, name):
     out = tmp_path / "o"
     out.mkdir()
@@ -62,9 +62,11 @@ def test_an_output_name_that_is_a_link_is_refused(bag, tmp_path, victim, capsys,
     for extra in ([], ["--overwrite"]):
         rc, stdout, err = _run([bag, "--topic", CLOUD, "--out", out] + extra, capsys)
         assert rc == 2 and stdout == ""
-        assert err == (f"dipr_replay: error: {out}/{name} is a symbolic link (to {victim}); "
-                       f"refusing to write through it: remove it or choose another output "
-                       f"folder\n")
+        assert err == (
+            f"dipr_replay: error: {out}/{name} is a symbolic link (to {victim}); "
+            f"refusing to write through it: remove it or choose another output "
+            f"folder\n"
+        )
     assert victim.read_text() == "keep me" and sorted(os.listdir(out)) == [name]
 
 
@@ -76,6 +78,7 @@ def _fail_line_after(monkeypatch, file_name: str, lines: int, error: OSError) ->
         if self.path.name == file_name and self.lines >= lines:
             raise error
         write_line(self, text)
+
     monkeypatch.setattr(LineFile, "write_line", full)
 
 
@@ -85,11 +88,14 @@ def test_disk_full_while_writing_poses(bag, tmp_path, capsys, monkeypatch):
     _fail_line_after(monkeypatch, "poses_tum.txt", 2, OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
     out = tmp_path / "o"
     rc, stdout, err = _run([bag, "--topic", CLOUD, "--gt-topic", GT, "--out", out], capsys)
-    reason = f"{out}/poses_tum.txt: cannot write (No space left on device); the 2 pose(s) " \
-             f"written before are kept"
+    reason = (
+        f"{out}/poses_tum.txt: cannot write (No space left on device); the 2 pose(s) written before are kept"
+    )
     assert rc == 2 and stdout == ""
-    assert err == (f"dipr_replay: error: {reason}; stopped after 3 cloud(s), the outputs in {out} "
-                   f"keep what was written before and summary.json says failed\n")
+    assert err == (
+        f"dipr_replay: error: {reason}; stopped after 3 cloud(s), the outputs in {out} "
+        f"keep what was written before and summary.json says failed\n"
+    )
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "failed" and s["failure"] == reason
     assert s["counts"]["poses"] == 2 and s["counts"]["pairs"] == 1
@@ -106,6 +112,7 @@ def test_disk_full_in_the_bag_that_then_cannot_be_closed(bag, tmp_path, capsys, 
     """sqlite says the disk is full, also when closing: the bag, which then does not read back,
     is removed; the other outputs are finalised, summary.json says failed."""
     from rosbags.rosbag2 import Writer
+
     write = Writer.write
 
     def full_write(self, connection, timestamp, data):
@@ -115,63 +122,80 @@ def test_disk_full_in_the_bag_that_then_cannot_be_closed(bag, tmp_path, capsys, 
 
     def full_close(self):
         raise sqlite3.OperationalError("database or disk is full")
+
     monkeypatch.setattr(Writer, "write", full_write)
     monkeypatch.setattr(Writer, "close", full_close)
     out = tmp_path / "o"
     rc, stdout, err = _run([bag, "--topic", CLOUD, "--out", out], capsys)
-    reason = f"{out}/bag: writing the bag failed (OperationalError: database or disk is full) " \
-             f"after 4 message(s)"
+    reason = (
+        f"{out}/bag: writing the bag failed (OperationalError: database or disk is full) after 4 message(s)"
+    )
     assert rc == 2 and stdout == "" and err.startswith(f"dipr_replay: error: {reason}; stopped after")
     assert err.endswith("summary.json says failed\n") and err.count("\n") == 1
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "failed" and s["failure"] == reason
-    assert f"output failed: {out}/bag: closing the bag failed (OperationalError: database or " \
-           f"disk is full) after 4 message(s)" in s["problems"]
-    assert f"output failed: {out}/bag: the unfinished bag did not read back complete and has " \
-           f"been removed" in s["problems"]
+    assert (
+        f"output failed: {out}/bag: closing the bag failed (OperationalError: database or "
+        f"disk is full) after 4 message(s)" in s["problems"]
+    )
+    assert (
+        f"output failed: {out}/bag: the unfinished bag did not read back complete and has "
+        f"been removed" in s["problems"]
+    )
     assert not (out / "bag").exists()
     # scan 1's /odometry was the message that failed: its pose is in no file, scan 0's in all
     assert len(traj.read_tum(out / "poses_tum.txt")) == s["counts"]["poses"] == 1
 
 
-def test_summary_that_does_not_fit_is_written_without_its_rows(bag, tmp_path, capsys,
-                                                               monkeypatch):
+def test_summary_that_does_not_fit_is_written_without_its_rows(bag, tmp_path, capsys, monkeypatch):
     from dipr_ros.tools.replay import outputs
+
     write_summary = outputs.ReplayOutputs.write_summary
 
     def full(self, summary):
         if summary["status"] != "running" and summary["pairs"]:
-            raise outputs.OutputError(f"{self.folder.root}/summary.json: cannot write (No space "
-                                      f"left on device); its previous content is kept")
+            raise outputs.OutputError(
+                f"{self.folder.root}/summary.json: cannot write (No space "
+                f"left on device); its previous content is kept"
+            )
         write_summary(self, summary)
+
     monkeypatch.setattr(outputs.ReplayOutputs, "write_summary", full)
     out = tmp_path / "o"
     rc, stdout, err = _run([bag, "--topic", CLOUD, "--out", out], capsys)
     assert rc == 0, err
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "complete" and s["pairs"] == [] and s["counts"]["pairs"] == 3
-    assert s["problems"] == [f"summary.json holds no pair rows (see pairs.jsonl): {out}/summary.json: "
-                             f"cannot write (No space left on device); its previous content is kept"]
+    assert s["problems"] == [
+        f"summary.json holds no pair rows (see pairs.jsonl): {out}/summary.json: "
+        f"cannot write (No space left on device); its previous content is kept"
+    ]
     assert len((out / "pairs.jsonl").read_text().splitlines()) == 3
 
 
 def test_json_copy_that_cannot_be_written(bag, tmp_path, capsys):
-    rc, stdout, err = _run([bag, "--topic", CLOUD, "--out", tmp_path / "o", "--json",
-                            tmp_path / "no" / "s.json"], capsys)
+    rc, stdout, err = _run(
+        [bag, "--topic", CLOUD, "--out", tmp_path / "o", "--json", tmp_path / "no" / "s.json"], capsys
+    )
     assert rc == 2 and "status complete" in stdout
-    assert err == (f"dipr_replay: error: --json {tmp_path}/no/s.json: cannot write (No such file "
-                   f"or directory); nothing was written\n")
+    assert err == (
+        f"dipr_replay: error: --json {tmp_path}/no/s.json: cannot write (No such file "
+        f"or directory); nothing was written\n"
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # a real full disk: a tmpfs of a few pages in a user and mount namespace of its own
 
+
 def _tmpfs_available(tmp_path) -> bool:
     if shutil.which("unshare") is None:
         return False
-    probe = subprocess.run(["unshare", "-r", "-m", "sh", "-c",
-                            f"mount -t tmpfs -o size=16k tmpfs {tmp_path}"],
-                           capture_output=True, timeout=30)
+    probe = subprocess.run(
+        ["unshare", "-r", "-m", "sh", "-c", f"mount -t tmpfs -o size=16k tmpfs {tmp_path}"],
+        capture_output=True,
+        timeout=30,
+    )
     return probe.returncode == 0
 
 
@@ -186,11 +210,18 @@ def test_replay_on_a_full_tmpfs(bag, tmp_path, size):
     if not _tmpfs_available(mnt):
         pytest.skip("no tmpfs in a user namespace here (unshare -r -m not permitted)")
     out, keep = mnt / "o", tmp_path / "kept"
-    cmd = (f"mount -t tmpfs -o size={size} tmpfs {mnt} && {sys.executable} -m dipr_ros.tools.replay "
-           f"{bag} --topic {CLOUD} --gt-topic {GT} --out {out} {' '.join(FAST)}; rc=$?; "
-           f"cp -a {out} {keep}; exit $rc")
-    proc = subprocess.run(["unshare", "-r", "-m", "sh", "-c", cmd], capture_output=True,
-                          text=True, timeout=300, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    cmd = (
+        f"mount -t tmpfs -o size={size} tmpfs {mnt} && {sys.executable} -m dipr_ros.tools.replay "
+        f"{bag} --topic {CLOUD} --gt-topic {GT} --out {out} {' '.join(FAST)}; rc=$?; "
+        f"cp -a {out} {keep}; exit $rc"
+    )
+    proc = subprocess.run(
+        ["unshare", "-r", "-m", "sh", "-c", cmd],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=dict(os.environ, PYTHONPATH=str(REPO)),
+    )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert proc.stdout == "" and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.startswith(f"dipr_replay: error: {out}/")
@@ -203,5 +234,4 @@ def test_replay_on_a_full_tmpfs(bag, tmp_path, size):
         json.loads(line)
     if (keep / "bag").exists():
         with bagio.BagReader(keep / "bag") as r:
-            assert not r.damaged and len(list(r.messages())) == sum(
-                t.count for t in r.topics.values())
+            assert not r.damaged and len(list(r.messages())) == sum(t.count for t in r.topics.values())

@@ -25,8 +25,9 @@ E = _transform(Rotation.from_euler("xyz", [0.0, 0.087, np.pi / 2]).as_rotvec(), 
 
 def _world_T_base(t: float) -> np.ndarray:
     """A robot driving a left curve at 2 m/s, 0.3 rad/s, on a slight slope."""
-    return _transform([0.0, 0.02 * t, 0.3 * t], [2.0 * np.sin(0.3 * t) / 0.3,
-                                                 2.0 * (1 - np.cos(0.3 * t)) / 0.3, 0.1 * t])
+    return _transform(
+        [0.0, 0.02 * t, 0.3 * t], [2.0 * np.sin(0.3 * t) / 0.3, 2.0 * (1 - np.cos(0.3 * t)) / 0.3, 0.1 * t]
+    )
 
 
 def test_base_pose_from_sensor_odometry():
@@ -70,14 +71,20 @@ def test_extrinsic_parameter_forms_agree():
     np.testing.assert_allclose(a[:3, :3], Rz @ Ry @ Rx, atol=1e-12)
 
 
-@pytest.mark.parametrize("values,words", [
-    ([], ""),
-    ([0.0] * 6, ""),
-    ([0.0] * 7 + [1.0], "8 values given, expected 6 values (x, y, z, roll, pitch, yaw (m, rad)) "
-                        "or 7 values (x, y, z, qx, qy, qz, qw)"),
-    ([0.0, 0.0, 1.0, 0.0, 0.0, float("nan")], "non-finite"),
-    ([0.0] * 7, "quaternion [0.0, 0.0, 0.0, 0.0] has zero length"),
-])
+@pytest.mark.parametrize(
+    "values,words",
+    [
+        ([], ""),
+        ([0.0] * 6, ""),
+        (
+            [0.0] * 7 + [1.0],
+            "8 values given, expected 6 values (x, y, z, roll, pitch, yaw (m, rad)) "
+            "or 7 values (x, y, z, qx, qy, qz, qw)",
+        ),
+        ([0.0, 0.0, 1.0, 0.0, 0.0, float("nan")], "non-finite"),
+        ([0.0] * 7, "quaternion [0.0, 0.0, 0.0, 0.0] has zero length"),
+    ],
+)
 def test_extrinsic_problems(values, words):
     reason = extrinsic_problem(values)
     assert (reason == "") == (words == "")

@@ -62,10 +62,15 @@ def test_decode_padding_and_odd_offsets():
     """Unaligned float32 x/y/z after a uint8 flag, a float64 field in between, trailing padding."""
     n = 700
     pts = base_points(n)
-    fields = [Field("flag", 0, UINT8), Field("x", 1, FLOAT32), Field("range", 5, FLOAT64),
-              Field("y", 13, FLOAT32), Field("z", 21, FLOAT32), Field("ring", 25, UINT16)]
-    cols = dict(_xyz_columns(pts), flag=np.ones(n), range=np.linalg.norm(pts, axis=1),
-                ring=np.arange(n) % 64)
+    fields = [
+        Field("flag", 0, UINT8),
+        Field("x", 1, FLOAT32),
+        Field("range", 5, FLOAT64),
+        Field("y", 13, FLOAT32),
+        Field("z", 21, FLOAT32),
+        Field("ring", 25, UINT16),
+    ]
+    cols = dict(_xyz_columns(pts), flag=np.ones(n), range=np.linalg.norm(pts, axis=1), ring=np.arange(n) % 64)
     cf = layout(cols, fields, point_step=31)  # 4 bytes of padding at the end of each point
     out = decode(_msg(cf))
     np.testing.assert_array_equal(out.points, pts)
@@ -80,8 +85,12 @@ def test_decode_organised_cloud_with_nans_and_row_padding():
     pts[bad, 1] = np.nan
     pts[3, 2] = np.inf
     bad[3] = True
-    fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32),
-              Field("intensity", 16, FLOAT32)]
+    fields = [
+        Field("x", 0, FLOAT32),
+        Field("y", 4, FLOAT32),
+        Field("z", 8, FLOAT32),
+        Field("intensity", 16, FLOAT32),
+    ]
     cols = dict(_xyz_columns(pts), intensity=np.arange(h * w, dtype=np.float32))
     cf = layout(cols, fields, point_step=32, height=h, row_pad=24)
     assert cf.row_step == w * 32 + 24 and cf.height == h and cf.width == w
@@ -96,13 +105,20 @@ def test_decode_intensity_and_time_fields(big_endian):
     """An Ouster-like layout: x y z (float32), padding, intensity, t (uint32 ns), reflectivity."""
     n = 640
     pts = base_points(n)
-    fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32),
-              Field("intensity", 16, FLOAT32), Field("time", 20, FLOAT32),
-              Field("reflectivity", 24, UINT16), Field("ring", 26, UINT8)]
+    fields = [
+        Field("x", 0, FLOAT32),
+        Field("y", 4, FLOAT32),
+        Field("z", 8, FLOAT32),
+        Field("intensity", 16, FLOAT32),
+        Field("time", 20, FLOAT32),
+        Field("reflectivity", 24, UINT16),
+        Field("ring", 26, UINT8),
+    ]
     inten = np.linspace(0, 1000, n, dtype=np.float32)
     t = np.linspace(0, 0.1, n, dtype=np.float32)
-    cols = dict(_xyz_columns(pts), intensity=inten, time=t, reflectivity=np.arange(n),
-                ring=np.arange(n) % 128)
+    cols = dict(
+        _xyz_columns(pts), intensity=inten, time=t, reflectivity=np.arange(n), ring=np.arange(n) % 128
+    )
     out = decode(_msg(layout(cols, fields, point_step=48, big_endian=big_endian)))
     np.testing.assert_array_equal(out.points, pts)
     np.testing.assert_array_equal(out.intensity, inten)
@@ -112,8 +128,12 @@ def test_decode_intensity_and_time_fields(big_endian):
 def test_decode_float64_xyz_mixed_with_float32_intensity():
     n = 300
     pts = base_points(n).astype(np.float64)
-    fields = [Field("x", 0, FLOAT64), Field("y", 8, FLOAT64), Field("z", 16, FLOAT64),
-              Field("intensity", 24, FLOAT32)]
+    fields = [
+        Field("x", 0, FLOAT64),
+        Field("y", 8, FLOAT64),
+        Field("z", 16, FLOAT64),
+        Field("intensity", 24, FLOAT32),
+    ]
     cols = dict(_xyz_columns(pts), intensity=np.full(n, 7.0))
     out = decode(_msg(layout(cols, fields, point_step=32)))
     np.testing.assert_array_equal(out.points, pts.astype(np.float32))
@@ -144,8 +164,9 @@ def test_pose_round_trip_and_quaternion_convention():
     assert pose.header.frame_id == "odom" and pose.header.stamp.sec == 5
     assert pose.header.stamp.nanosec == 250_000_000
     q = pose.pose.orientation
-    np.testing.assert_allclose([q.x, q.y, q.z, q.w], [0, 0, np.sin(np.radians(15)), np.cos(np.radians(15))],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        [q.x, q.y, q.z, q.w], [0, 0, np.sin(np.radians(15)), np.cos(np.radians(15))], atol=1e-12
+    )
     np.testing.assert_allclose(m.pose_to_transform(pose.pose), T, atol=1e-12)
 
 
@@ -170,6 +191,7 @@ def test_stamps_are_exact():
     st = m.sec_to_stamp(1797188955.818058012)
     assert m.stamp_key(st).startswith("1797188955.8180")
     from builtin_interfaces.msg import Time
+
     assert m.stamp_key(Time(sec=3, nanosec=7)) == "3.000000007"
     assert m.stamp_to_sec(Time(sec=3, nanosec=500_000_000)) == 3.5
 
@@ -188,8 +210,7 @@ def test_decode_time_units_are_seconds_from_the_stamp():
     """uint32 nanosecond offsets (Ouster `t`) and absolute float64 times (`timestamp`)."""
     n = 200
     pts = base_points(n)
-    fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32),
-              Field("t", 12, UINT32)]
+    fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32), Field("t", 12, UINT32)]
     ns = np.linspace(0, 99_000_000, n).astype(np.uint32)
     msg = _msg(layout(dict(_xyz_columns(pts), t=ns), fields, point_step=16))
     np.testing.assert_allclose(decode(msg).time, ns * 1e-9)

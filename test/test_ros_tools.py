@@ -24,9 +24,12 @@ pytest.importorskip("rclpy")
 ROS2 = Path(sys.executable).parent / "ros2"
 _MISSING = [m for m in ("tf2_ros", "launch_ros", "ros2cli") if importlib.util.find_spec(m) is None]
 if _MISSING or not ROS2.is_file():
-    pytest.skip(f"the ROS 2 tools are not in this venv ({', '.join(_MISSING) or ROS2} missing): "
-                f"`make ros-tools` builds them from ../shared/vendor/ros2_jazzy, and skips when "
-                f"that folder is absent", allow_module_level=True)
+    pytest.skip(
+        f"the ROS 2 tools are not in this venv ({', '.join(_MISSING) or ROS2} missing): "
+        f"`make ros-tools` builds them from ../shared/vendor/ros2_jazzy, and skips when "
+        f"that folder is absent",
+        allow_module_level=True,
+    )
 
 from dipr_ros.core.diagnostics import ERROR
 from dipr_ros.core.geometry import inverse_transform, relative_translation_error
@@ -44,6 +47,7 @@ CLI_SPIN = "5"  # s of discovery for each `ros2 ... --no-daemon` call (generous 
 @pytest.fixture(scope="module")
 def drive():
     from dipr_ros.sim import lidar_drive
+
     return lidar_drive(seed=0, num_scans=4, speed_mps=10.0, rate_hz=2.0)
 
 
@@ -54,8 +58,14 @@ def install(tmp_path_factory):
 
 def ros2(*args, env=None, timeout=120) -> subprocess.CompletedProcess:
     """`ros2 ARGS` (no daemon: nothing outlives the test)."""
-    return subprocess.run([str(ROS2), *args], env=ros_env(env), capture_output=True, text=True,
-                          timeout=timeout, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [str(ROS2), *args],
+        env=ros_env(env),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _next_diag(c, msg):
@@ -78,21 +88,34 @@ def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_
     env = ros_env(installed_env(install))
     env["ROS_LOG_DIR"] = str(tmp_path / "log")
     log = open(tmp_path / "launch.out", "w+")
-    proc = subprocess.Popen([str(ROS2), "launch", "dipr_ros", "register_node.launch.py",
-                             f"namespace:={ns}", "points_topic:=cloud_in", "preset:=kitti",
-                             "base_frame:=base_link"], env=env, stdout=log,
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            str(ROS2),
+            "launch",
+            "dipr_ros",
+            "register_node.launch.py",
+            f"namespace:={ns}",
+            "points_topic:=cloud_in",
+            "preset:=kitti",
+            "base_frame:=base_link",
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+    )
     client = RegistrationClient(ns, context=ros_context)
     try:
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import PointCloud2
-        client.pubs["points"] = client.node.create_publisher(PointCloud2, "cloud_in",
-                                                             qos_profile_sensor_data)
+
+        client.pubs["points"] = client.node.create_publisher(PointCloud2, "cloud_in", qos_profile_sensor_data)
         assert client.wait_connected(("points",), DISCOVERY_TIMEOUT), log.read()
-        assert client.get_parameters(["base_frame", "mode"]) == {"base_frame": "base_link",
-                                                                 "mode": "consecutive"}
-        got = client.send_until_processed([("points", client.cloud(drive["scans"][0]))],
-                                          ANSWER_TIMEOUT)
+        assert client.get_parameters(["base_frame", "mode"]) == {
+            "base_frame": "base_link",
+            "mode": "consecutive",
+        }
+        got = client.send_until_processed([("points", client.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
         assert got is not None
         # base_frame reached the node: no extrinsic for it yet, said as an ERROR
         assert got[1].level[0] == ERROR and "no transform base_link -> 'velodyne'" in got[1].message
@@ -112,26 +135,27 @@ def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_
     with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
         fqn = c.node_fqn
         assert c.send_until_processed([("points", c.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
-        for name, value in (("refine", "icp"), ("keyframe_distance", "2.0"),
-                            ("min_inliers_warn", "10")):
+        for name, value in (("refine", "icp"), ("keyframe_distance", "2.0"), ("min_inliers_warn", "10")):
             proc = ros2("param", "set", "--no-daemon", "--spin-time", CLI_SPIN, fqn, name, value)
-            assert proc.returncode == 0 and "Set parameter successful" in proc.stdout, \
+            assert proc.returncode == 0 and "Set parameter successful" in proc.stdout, (
                 proc.stdout + proc.stderr
+            )
         bad = ros2("param", "set", "--no-daemon", "--spin-time", CLI_SPIN, fqn, "refine", "gicp")
         assert "refine: 'gicp' is not one of ['none', 'icp']" in bad.stdout + bad.stderr
         values = _next_diag(c, c.cloud(drive["scans"][1]))
         assert "time.refine_s" in values, values  # refine icp survived the later sets
         params = tmp_path / "params.yaml"
-        params.write_text(f"{fqn}:\n  ros__parameters:\n    refine: none\n"
-                          f"    classifier_enabled: false\n    max_local_iterations: 1\n")
+        params.write_text(
+            f"{fqn}:\n  ros__parameters:\n    refine: none\n"
+            f"    classifier_enabled: false\n    max_local_iterations: 1\n"
+        )
         proc = ros2("param", "load", "--no-daemon", "--spin-time", CLI_SPIN, fqn, str(params))
         assert proc.returncode == 0, proc.stdout + proc.stderr
         values = _next_diag(c, c.cloud(drive["scans"][2]))
         assert "time.refine_s" not in values and values["stages_run"] == "2", values
         got = ros2("param", "get", "--no-daemon", "--spin-time", CLI_SPIN, fqn, "refine")
         assert "String value is: none" in got.stdout, got.stdout + got.stderr
-        info = ros2("topic", "info", "--no-daemon", "--spin-time", CLI_SPIN, "-v",
-                    f"{c.namespace}/points")
+        info = ros2("topic", "info", "--no-daemon", "--spin-time", CLI_SPIN, "-v", f"{c.namespace}/points")
         assert "Reliability: BEST_EFFORT" in info.stdout, info.stdout  # the default: sensor data
     assert node.last_rc == 0
 
@@ -139,9 +163,12 @@ def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_
 def test_ros2_topic_info_shows_the_qos_overrides(ros_context):
     ns = unique_namespace("qos")
     # (the depth does not travel with discovery: topic info shows it as UNKNOWN)
-    params = {f"qos_overrides.{ns}/points.subscription.reliability": "reliable",
-              f"qos_overrides.{ns}/pose.publisher.reliability": "best_effort"}
+    params = {
+        f"qos_overrides.{ns}/points.subscription.reliability": "reliable",
+        f"qos_overrides.{ns}/pose.publisher.reliability": "best_effort",
+    }
     from dipr_ros.ros.harness import NodeProcess
+
     node = NodeProcess(ns, params).start()
     try:
         assert node.wait_for_output("ready:", DISCOVERY_TIMEOUT), node.output()
@@ -162,10 +189,10 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
 
     from dipr_ros.ros.frames import extrinsic_matrix
     from dipr_ros.ros.messages import transform_to_matrix
+
     E = extrinsic_matrix([1.2, 0.0, 1.8, 0.0, 0.05, 0.3])
     odom = f"odom_{uuid.uuid4().hex[:8]}"  # /tf is global: nothing of another test's node
-    params = {"base_frame": "base_link", "tf_timeout": 10.0, "keyframe_policy": "always",
-              "odom_frame": odom}
+    params = {"base_frame": "base_link", "tf_timeout": 10.0, "keyframe_policy": "always", "odom_frame": odom}
     with running_node(ros_context, params) as (node, c):
         static = StaticTransformBroadcaster(c.node)
         static.sendTransform(c.m.transform_stamped(E, "base_link", "velodyne", c.now()))
@@ -174,8 +201,11 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
         keys = []
         for k in range(3):
             msg = c.cloud(drive["scans"][k])
-            got = (c.send_until_processed([("points", msg)], ANSWER_TIMEOUT) if k == 0
-                   else c.wait_diag(c.publish(msg), ANSWER_TIMEOUT))
+            got = (
+                c.send_until_processed([("points", msg)], ANSWER_TIMEOUT)
+                if k == 0
+                else c.wait_diag(c.publish(msg), ANSWER_TIMEOUT)
+            )
             assert got is not None and got[1].level[0] != ERROR, got and got[1].message
             keys.append(stamp_key(msg.header.stamp))
         assert c.wait_until(lambda: keys[-1] in c.pose_by_stamp, 10.0)
@@ -184,8 +214,11 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
         while not buffer.can_transform(odom, "base_link", Time.from_msg(pose.header.stamp)):
             assert time.monotonic() < deadline, "odom -> base_link never reached the listener"
             time.sleep(0.1)
-        seen = transform_to_matrix(buffer.lookup_transform(
-            odom, "base_link", Time.from_msg(pose.header.stamp), Duration(seconds=1)).transform)
+        seen = transform_to_matrix(
+            buffer.lookup_transform(
+                odom, "base_link", Time.from_msg(pose.header.stamp), Duration(seconds=1)
+            ).transform
+        )
     np.testing.assert_allclose(seen, pose_matrix(pose), atol=1e-6)
     expected = E @ inverse_transform(drive["poses"][0]) @ drive["poses"][2] @ inverse_transform(E)
     assert relative_translation_error(seen, expected) < 0.5
@@ -200,15 +233,21 @@ def test_tf_through_tf2_msgs_alone(ros_context, drive):
 
     from dipr_ros.ros.harness import NodeProcess
     from dipr_ros.ros.messages import transform_to_matrix
+
     ns = unique_namespace("tfmsgs")
     odom = f"odom_{ns[1:]}"  # /tf is global: nothing of another test's node
-    node = NodeProcess(ns, {"odom_frame": odom},
-                       prelude="import sys\nsys.modules['tf2_ros'] = None  # not importable\n")
+    node = NodeProcess(
+        ns, {"odom_frame": odom}, prelude="import sys\nsys.modules['tf2_ros'] = None  # not importable\n"
+    )
     node.start()
     c = RegistrationClient(ns, context=ros_context)
     seen = []
-    c.node.create_subscription(TFMessage, "/tf", lambda m: seen.extend(
-        t for t in m.transforms if t.header.frame_id == odom), QoSProfile(depth=100))
+    c.node.create_subscription(
+        TFMessage,
+        "/tf",
+        lambda m: seen.extend(t for t in m.transforms if t.header.frame_id == odom),
+        QoSProfile(depth=100),
+    )
     try:
         assert c.wait_connected(("points",), DISCOVERY_TIMEOUT, node=node), node.output()
         assert c.send_until_processed([("points", c.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
@@ -217,8 +256,9 @@ def test_tf_through_tf2_msgs_alone(ros_context, drive):
         assert c.wait_until(lambda: any(stamp_key(t.header.stamp) == key for t in seen), 10.0)
         tf = next(t for t in seen if stamp_key(t.header.stamp) == key)
         assert tf.child_frame_id == "velodyne"
-        np.testing.assert_allclose(transform_to_matrix(tf.transform),
-                                   pose_matrix(c.pose_by_stamp[key][1]), atol=1e-6)
+        np.testing.assert_allclose(
+            transform_to_matrix(tf.transform), pose_matrix(c.pose_by_stamp[key][1]), atol=1e-6
+        )
     finally:
         c.close()
         assert node.stop() == 0, node.output()

@@ -8,8 +8,13 @@ import torch
 
 from dipr_ros.core.config import ClassifierConfig, load_config
 from dipr_ros.core.lgr import LGRResult
-from dipr_ros.core.sc_classifier import (METRICS, SCClassifier, inlier_ratio_metric, sc_metric,
-                                         spatial_consistency_score)
+from dipr_ros.core.sc_classifier import (
+    METRICS,
+    SCClassifier,
+    inlier_ratio_metric,
+    sc_metric,
+    spatial_consistency_score,
+)
 
 from conftest import random_transform, structured_scene, transform_points
 
@@ -30,8 +35,11 @@ def _correspondences(n_in, n_out, seed=0, noise=0.0, far_outliers=False):
     src_in = scene[rng.choice(len(scene), size=n_in, replace=False)]
     ref_in = transform_points(src_in, T) + rng.normal(scale=noise, size=src_in.shape)
     ref_out = rng.uniform(-20, 20, size=(n_out, 3))
-    src_out = rng.uniform(-20, 20, size=(n_out, 3)) if not far_outliers else \
-        rng.uniform(5e3, 1.5e4, size=(n_out, 3))
+    src_out = (
+        rng.uniform(-20, 20, size=(n_out, 3))
+        if not far_outliers
+        else rng.uniform(5e3, 1.5e4, size=(n_out, 3))
+    )
     return np.concatenate([ref_in, ref_out]), np.concatenate([src_in, src_out])
 
 
@@ -80,8 +88,15 @@ def test_sc_tolerance_and_small_inputs():
 
 
 def _result(ref, src, scores, inliers, valid=True):
-    return LGRResult(torch.eye(4, dtype=torch.float64), _t(ref), _t(src), _t(scores),
-                     torch.as_tensor(np.asarray(inliers, dtype=bool)), 1, valid)
+    return LGRResult(
+        torch.eye(4, dtype=torch.float64),
+        _t(ref),
+        _t(src),
+        _t(scores),
+        torch.as_tensor(np.asarray(inliers, dtype=bool)),
+        1,
+        valid,
+    )
 
 
 def test_sc_metric_uses_inliers_and_the_cap():

@@ -4,10 +4,30 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dipr_ros.sim import (DepthCamera, Ground, Scene, fragment, hdl64, lidar_drive, lidar_pair, lidar_pairs,
-                          make_room, make_street_scene, os1_64, overlap_ratio, raycast, relative_yaw_deg,
-                          render_depth, rgbd_pair, rgbd_pairs, sample_view, scan, sensor_pose,
-                          view_trajectory, voxel_downsample)
+from dipr_ros.sim import (
+    DepthCamera,
+    Ground,
+    Scene,
+    fragment,
+    hdl64,
+    lidar_drive,
+    lidar_pair,
+    lidar_pairs,
+    make_room,
+    make_street_scene,
+    os1_64,
+    overlap_ratio,
+    raycast,
+    relative_yaw_deg,
+    render_depth,
+    rgbd_pair,
+    rgbd_pairs,
+    sample_view,
+    scan,
+    sensor_pose,
+    view_trajectory,
+    voxel_downsample,
+)
 from dipr_ros.sim.lidar import beam_directions
 from dipr_ros.sim.scene import KIND_GROUND
 
@@ -65,7 +85,7 @@ def test_culling_matches_brute_force(street):
     origin = np.array([120.0, 1.0, street.ground_height(120.0, 1.0) + 1.7])
     fast = raycast(street, origin, dirs, t_max=120.0)
     # A single sector means no azimuth culling at all.
-    slow = raycast(street, origin, dirs, t_max=120.0, rays_per_sector=10 ** 9)
+    slow = raycast(street, origin, dirs, t_max=120.0, rays_per_sector=10**9)
     np.testing.assert_array_equal(fast.t, slow.t)
     np.testing.assert_array_equal(fast.kind, slow.kind)
 

@@ -18,17 +18,29 @@ def test_grouped_patch_correspondences_equal_padded_ones():
     ref, src = pipe.prepare(pair["target"]), pipe.prepare(pair["source"])
     m = pipe.matching
     ref_f, src_f = pipe.matcher.encode_nodes(0, ref.features, src.features, ref.nodes, src.nodes)
-    ri, si, _ = coarse_matching(ref_f, src_f, ref.nodes.node_masks, src.nodes.node_masks,
-                                pipe.cfg.matching.num_correspondences,
-                                pipe.matcher.coarse_temperature(0))
+    ri, si, _ = coarse_matching(
+        ref_f,
+        src_f,
+        ref.nodes.node_masks,
+        src.nodes.node_masks,
+        pipe.cfg.matching.num_correspondences,
+        pipe.matcher.coarse_temperature(0),
+    )
     grouped = m.patch_correspondences(0, ref.features, src.features, ref.nodes, src.nodes, ri, si)
     # the reference: every pair padded to K x K, as one batch
     rk, sk = ref.nodes.knn_indices[ri], src.nodes.knn_indices[si]
     rm, sm = ref.nodes.knn_masks[ri], src.nodes.knn_masks[si]
-    scores = pipe.matcher.patch_scores(0, _padded(ref.features.fine_feats)[rk],
-                                       _padded(src.features.fine_feats)[sk], rm, sm)
-    dense = patch_correspondences(_padded(ref.features.fine_points)[rk],
-                                  _padded(src.features.fine_points)[sk], rm, sm, scores, pipe.cfg.lgr)
+    scores = pipe.matcher.patch_scores(
+        0, _padded(ref.features.fine_feats)[rk], _padded(src.features.fine_feats)[sk], rm, sm
+    )
+    dense = patch_correspondences(
+        _padded(ref.features.fine_points)[rk],
+        _padded(src.features.fine_points)[sk],
+        rm,
+        sm,
+        scores,
+        pipe.cfg.lgr,
+    )
     assert len(grouped) == len(dense) > 1000
     assert torch.equal(grouped.patch, dense.patch)  # both in patch-pair order
 

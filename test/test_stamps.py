@@ -5,8 +5,18 @@ from __future__ import annotations
 import pytest
 
 from dipr_ros.core.diagnostics import ERROR, OK, WARN, Diagnosis
-from dipr_ros.io.stamps import (INTEGRATE, NS, RESET, SKIP, StreamChecker, delay, keyframe_rule, ns_text,
-                                stamp_ns, with_issues)
+from dipr_ros.io.stamps import (
+    INTEGRATE,
+    NS,
+    RESET,
+    SKIP,
+    StreamChecker,
+    delay,
+    keyframe_rule,
+    ns_text,
+    stamp_ns,
+    with_issues,
+)
 
 T0 = stamp_ns(1_700_000_000, 250_000_000)
 
@@ -26,12 +36,15 @@ def test_a_steady_stream_has_no_issues():
     assert c.counts == {}
 
 
-@pytest.mark.parametrize("second,expected,words", [
-    (T0 - NS // 2, [(ERROR, "backwards")], "went backwards by 0.500 s"),
-    (T0, [(WARN, "repeated")], "repeats the previous"),
-    (T0 + 3 * NS, [(WARN, "gap")], "jumped 3.000 s forward (more than max_stamp_gap = 1 s)"),
-    (0, [(ERROR, "zero")], "stamp is zero"),
-])
+@pytest.mark.parametrize(
+    "second,expected,words",
+    [
+        (T0 - NS // 2, [(ERROR, "backwards")], "went backwards by 0.500 s"),
+        (T0, [(WARN, "repeated")], "repeats the previous"),
+        (T0 + 3 * NS, [(WARN, "gap")], "jumped 3.000 s forward (more than max_stamp_gap = 1 s)"),
+        (0, [(ERROR, "zero")], "stamp is zero"),
+    ],
+)
 def test_stamp_problems_are_named(second, expected, words):
     c = StreamChecker("points", max_gap=1.0)
     assert c.check(T0, "velodyne") == []
@@ -74,15 +87,18 @@ def test_with_issues_raises_the_level_and_names_the_problems_first():
     assert with_issues(same, []) is same
 
 
-@pytest.mark.parametrize("stamp,keyframe,verdict,words", [
-    (T0, None, INTEGRATE, ""),
-    (T0 + 1, T0, INTEGRATE, ""),
-    (T0, T0, SKIP, "repeats the keyframe's"),
-    (T0 - NS // 4, T0, SKIP, "0.250 s older than the keyframe's"),
-    (T0 - 5 * NS, T0, RESET, "time went back, odometry reset"),
-    (0, None, SKIP, "stamp is zero"),
-    (0, T0, SKIP, "stamp is zero"),
-])
+@pytest.mark.parametrize(
+    "stamp,keyframe,verdict,words",
+    [
+        (T0, None, INTEGRATE, ""),
+        (T0 + 1, T0, INTEGRATE, ""),
+        (T0, T0, SKIP, "repeats the keyframe's"),
+        (T0 - NS // 4, T0, SKIP, "0.250 s older than the keyframe's"),
+        (T0 - 5 * NS, T0, RESET, "time went back, odometry reset"),
+        (0, None, SKIP, "stamp is zero"),
+        (0, T0, SKIP, "stamp is zero"),
+    ],
+)
 def test_keyframe_rule(stamp, keyframe, verdict, words):
     got, why = keyframe_rule(stamp, keyframe, max_gap=1.0)
     assert got == verdict and words in why
@@ -92,14 +108,17 @@ def test_keyframe_rule_never_resets_without_a_gap():
     assert keyframe_rule(T0 - 3600 * NS, T0, max_gap=0.0)[0] == SKIP
 
 
-@pytest.mark.parametrize("now,stamp,value,words", [
-    (T0 + NS // 5, T0, 0.2, ""),
-    (T0, T0, 0.0, ""),
-    (T0, 0, None, "the stamp is zero"),
-    (0, T0, None, "node clock is zero"),
-    (T0, T0 + 3 * NS, None, "3.000 s ahead of the node clock"),
-    (T0, 1000 * NS, None, "comes from another clock"),
-])
+@pytest.mark.parametrize(
+    "now,stamp,value,words",
+    [
+        (T0 + NS // 5, T0, 0.2, ""),
+        (T0, T0, 0.0, ""),
+        (T0, 0, None, "the stamp is zero"),
+        (0, T0, None, "node clock is zero"),
+        (T0, T0 + 3 * NS, None, "3.000 s ahead of the node clock"),
+        (T0, 1000 * NS, None, "comes from another clock"),
+    ],
+)
 def test_delay_is_reported_only_when_meaningful(now, stamp, value, words):
     d, why = delay(now, stamp)
     assert (d is None) == (value is None)

@@ -25,11 +25,20 @@ def pairs_json(tmp_path_factory):
         p = lidar_pair(seed=seed, baseline=5.0, max_yaw_deg=30.0)
         np.save(root / "clouds" / f"s{i}.npy", p["source"])
         np.save(root / "clouds" / f"t{i}.npy", p["target"])
-        pairs.append({"id": f"pair{i}", "target": f"clouds/t{i}.npy", "source": f"clouds/s{i}.npy",
-                      "T_target_source": p["T_target_source"].tolist(), "benchmark": "KITTI",
-                      "overlap": None, "notes": ""})
-    (root / "pairs.json").write_text(json.dumps({"name": "simset", "kind": "lidar", "units": "m",
-                                                 "pairs": pairs}))
+        pairs.append(
+            {
+                "id": f"pair{i}",
+                "target": f"clouds/t{i}.npy",
+                "source": f"clouds/s{i}.npy",
+                "T_target_source": p["T_target_source"].tolist(),
+                "benchmark": "KITTI",
+                "overlap": None,
+                "notes": "",
+            }
+        )
+    (root / "pairs.json").write_text(
+        json.dumps({"name": "simset", "kind": "lidar", "units": "m", "pairs": pairs})
+    )
     return root / "pairs.json"
 
 
@@ -57,8 +66,18 @@ def test_dipr_eval_json_schema(pairs_json, tmp_path, capsys):
     report = json.loads(out.read_text())
     assert len(report["pairs"]) == 2
     for row in report["pairs"]:
-        for key in ("dataset", "id", "benchmark", "rre_deg", "rte_m", "rmse_m", "success", "time_s",
-                    "exit_stage", "stages"):
+        for key in (
+            "dataset",
+            "id",
+            "benchmark",
+            "rre_deg",
+            "rte_m",
+            "rmse_m",
+            "success",
+            "time_s",
+            "exit_stage",
+            "stages",
+        ):
             assert key in row
         assert row["success"] and row["rre_deg"] < 5 and row["rte_m"] < 2
         assert row["exit_stage"] in ("global", "local_1")
@@ -72,8 +91,9 @@ def test_dipr_eval_json_schema(pairs_json, tmp_path, capsys):
 @pytest.mark.slow
 def test_dipr_eval_no_classifier_runs_every_stage(pairs_json, tmp_path):
     out = tmp_path / "r.json"
-    assert dipr_eval.main([str(pairs_json), "--no-classifier", "--max-iterations", "2",
-                           "--json", str(out)]) == 0
+    assert (
+        dipr_eval.main([str(pairs_json), "--no-classifier", "--max-iterations", "2", "--json", str(out)]) == 0
+    )
     rows = json.loads(out.read_text())["pairs"]
     assert all(len(r["stages"]) == 3 and r["exit_stage"] == "local_2" for r in rows)
 
@@ -99,14 +119,17 @@ def test_demo_reports_errors_and_exit_stages(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_core_imports_without_rclpy():
-    code = ("import sys, dipr_ros.core, dipr_ros.sim, dipr_ros.tools.eval; "
-            "assert 'rclpy' not in sys.modules, 'rclpy imported'")
+    code = (
+        "import sys, dipr_ros.core, dipr_ros.sim, dipr_ros.tools.eval; "
+        "assert 'rclpy' not in sys.modules, 'rclpy imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 @pytest.mark.learned
 def test_learned_matcher_uses_the_shipped_weights_or_refuses(pairs_json, capsys, monkeypatch, tmp_path):
     import dipr_ros.network.matcher as learned
+
     if learned.default_weights("kitti") is not None:  # the shipped checkpoint registers the sim pairs
         out = tmp_path / "learned.json"
         assert dipr_eval.main([str(pairs_json), "--matcher", "learned", "--json", str(out)]) == 0

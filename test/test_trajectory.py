@@ -15,6 +15,7 @@ def _pose(x, y, z, yaw_deg=0.0):
 
 def _random_poses(n, seed=0):
     from dipr_ros.core.geometry import quaternion_to_rotation
+
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
@@ -39,8 +40,9 @@ def test_tum_round_trip_is_exact(tmp_path):
 
 def test_kitti_round_trip_with_times(tmp_path):
     poses = _random_poses(4, seed=1)
-    traj.write_kitti(tmp_path / "k.txt", poses, stamps=[0.0, 0.1, 0.2, 0.3],
-                     times_path=tmp_path / "times.txt")
+    traj.write_kitti(
+        tmp_path / "k.txt", poses, stamps=[0.0, 0.1, 0.2, 0.3], times_path=tmp_path / "times.txt"
+    )
     lines = (tmp_path / "k.txt").read_text().splitlines()
     assert len(lines) == 4 and all(len(line.split()) == 12 for line in lines)
     back = traj.read_kitti(tmp_path / "k.txt", tmp_path / "times.txt")
@@ -59,12 +61,15 @@ def test_writer_flushes_each_line(tmp_path):
     w.close()
 
 
-@pytest.mark.parametrize("text, match", [
-    ("1.0 0 0 0 0 0 0\n", r"a\.txt:1: 7 values, expected 8"),
-    ("# comment\n1.0 0 0 0 0 0 0 x\n", r"a\.txt:2: not a number"),
-    ("1.0 0 0 0 0 0 0 0\n", r"zero quaternion"),
-    ("1.0 nan 0 0 0 0 0 1\n", r"non-finite"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("1.0 0 0 0 0 0 0\n", r"a\.txt:1: 7 values, expected 8"),
+        ("# comment\n1.0 0 0 0 0 0 0 x\n", r"a\.txt:2: not a number"),
+        ("1.0 0 0 0 0 0 0 0\n", r"zero quaternion"),
+        ("1.0 nan 0 0 0 0 0 1\n", r"non-finite"),
+    ],
+)
 def test_tum_parse_errors_name_file_and_line(tmp_path, text, match):
     (tmp_path / "a.txt").write_text(text)
     with pytest.raises(traj.TrajectoryFormatError, match=match):
@@ -86,8 +91,10 @@ def test_kitti_parse_errors(tmp_path):
 def test_umeyama_recovers_a_known_similarity():
     rng = np.random.default_rng(2)
     src = rng.normal(size=(20, 3)) * 5
-    R = _pose(0, 0, 0, 37.0)[:3, :3] @ make_transform(
-        np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]), (0, 0, 0))[:3, :3]
+    R = (
+        _pose(0, 0, 0, 37.0)[:3, :3]
+        @ make_transform(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]), (0, 0, 0))[:3, :3]
+    )
     t = np.array([3.0, -2.0, 0.5])
     dst = 2.5 * src @ R.T + t
     R1, t1, s1 = traj.umeyama_alignment(src, dst, with_scale=True)
@@ -180,8 +187,9 @@ def test_relative_to_first():
     poses = [_pose(1, 2, 3, 30), _pose(2, 2, 3, 30)]
     rel = traj.relative_to_first(poses)
     np.testing.assert_allclose(rel[0], np.eye(4), atol=1e-12)
-    np.testing.assert_allclose(rel[1][:3, 3], [math.cos(math.radians(30)),
-                                               -math.sin(math.radians(30)), 0], atol=1e-12)
+    np.testing.assert_allclose(
+        rel[1][:3, 3], [math.cos(math.radians(30)), -math.sin(math.radians(30)), 0], atol=1e-12
+    )
 
 
 def test_kitti_drift_scale_error_and_rotation_drift():

@@ -30,6 +30,7 @@ from .jobs import Job
 @dataclass
 class Outcome:
     """The result of one job: what to publish (transform may be None) and its diagnosis."""
+
     job: Job
     diagnosis: Diagnosis
     transform: np.ndarray | None = None  # odom_T_sensor (consecutive) / T_target_source (pair)
@@ -46,6 +47,7 @@ class Outcome:
 @dataclass
 class PreparedJob:
     """A job after its first phase: decoded and prepared clouds, or the outcome of a failure."""
+
     job: Job
     cloud: DecodedCloud | None = None  # the scan / the source
     scan: PreparedCloud | None = None
@@ -62,8 +64,9 @@ def decode_points(msg, what: str = "") -> DecodedCloud:
     except CloudDecodeError as exc:
         raise CloudDecodeError(f"{prefix}{exc}") from exc
     if len(cloud.points) == 0:
-        raise CloudDecodeError(f"{prefix}no finite points: all {cloud.num_total} points have "
-                               f"NaN/Inf coordinates")
+        raise CloudDecodeError(
+            f"{prefix}no finite points: all {cloud.num_total} points have NaN/Inf coordinates"
+        )
     return cloud
 
 
@@ -72,6 +75,7 @@ def twist_between(pose_a: np.ndarray, pose_b: np.ndarray, dt: float) -> tuple | 
     if not dt > 0:
         return None
     from scipy.spatial.transform import Rotation
+
     rel = inverse_transform(pose_a) @ pose_b
     return rel[:3, 3] / dt, Rotation.from_matrix(rel[:3, :3]).as_rotvec() / dt
 
@@ -80,8 +84,12 @@ def _failure(job: Job, exc: Exception) -> Outcome:
     """The ERROR outcome of an exception raised while working on `job`."""
     if isinstance(exc, (CloudDecodeError, DiprError)):  # bad input: named by the decoder / core
         return Outcome(job, diagnose(None, error=str(exc)))
-    return Outcome(job, Diagnosis(ERROR, f"internal error: {type(exc).__name__}: {exc}",
-                                  {"exit_stage": "failed", "stages_run": "0"}))
+    return Outcome(
+        job,
+        Diagnosis(
+            ERROR, f"internal error: {type(exc).__name__}: {exc}", {"exit_stage": "failed", "stages_run": "0"}
+        ),
+    )
 
 
 class Frontend:
@@ -89,8 +97,12 @@ class Frontend:
 
     mode = ""
 
-    def __init__(self, pipeline: DiprPipeline, min_inliers_warn: int = MIN_INLIERS_WARN,
-                 late_stage_warn: int = LATE_STAGE_WARN):
+    def __init__(
+        self,
+        pipeline: DiprPipeline,
+        min_inliers_warn: int = MIN_INLIERS_WARN,
+        late_stage_warn: int = LATE_STAGE_WARN,
+    ):
         self.pipeline = pipeline
         self.min_inliers_warn = min_inliers_warn
         self.late_stage_warn = late_stage_warn
@@ -99,8 +111,9 @@ class Frontend:
         self.pipeline = pipeline
 
     def _diagnose(self, result, extra: dict) -> Diagnosis:
-        return diagnose(result, min_inliers_warn=self.min_inliers_warn,
-                        late_stage_warn=self.late_stage_warn, extra=extra)
+        return diagnose(
+            result, min_inliers_warn=self.min_inliers_warn, late_stage_warn=self.late_stage_warn, extra=extra
+        )
 
     def process(self, job: Job, cancel=None) -> Outcome:
         """Run one job (both phases); never raises (failures become ERROR diagnoses)."""
@@ -158,10 +171,17 @@ class ConsecutiveFrontend(Frontend):
 
     mode = "consecutive"
 
-    def __init__(self, pipeline: DiprPipeline, keyframe_policy: str | None = None,
-                 keyframe_distance: float | None = None, keyframe_angle_deg: float | None = None,
-                 odom_frame: str = "odom", sensor_frame: str = "", max_stamp_gap: float = 0.0,
-                 **kwargs):
+    def __init__(
+        self,
+        pipeline: DiprPipeline,
+        keyframe_policy: str | None = None,
+        keyframe_distance: float | None = None,
+        keyframe_angle_deg: float | None = None,
+        odom_frame: str = "odom",
+        sensor_frame: str = "",
+        max_stamp_gap: float = 0.0,
+        **kwargs,
+    ):
         super().__init__(pipeline, **kwargs)
         self.odometry = ScanOdometry(pipeline)
         self.configure(keyframe_policy, keyframe_distance, keyframe_angle_deg)
@@ -177,13 +197,21 @@ class ConsecutiveFrontend(Frontend):
         super().set_pipeline(pipeline)
         self.odometry.set_pipeline(pipeline)
 
-    def configure(self, keyframe_policy: str | None = None, keyframe_distance: float | None = None,
-                  keyframe_angle_deg: float | None = None) -> None:
+    def configure(
+        self,
+        keyframe_policy: str | None = None,
+        keyframe_distance: float | None = None,
+        keyframe_angle_deg: float | None = None,
+    ) -> None:
         """New keyframe rules (None keeps a value; validated by ScanOdometry)."""
-        given = {"keyframe_policy": keyframe_policy, "keyframe_distance": keyframe_distance,
-                 "keyframe_angle_deg": keyframe_angle_deg}
-        self.odometry.configure(**{k: (float(v) if k != "keyframe_policy" else v)
-                                   for k, v in given.items() if v is not None})
+        given = {
+            "keyframe_policy": keyframe_policy,
+            "keyframe_distance": keyframe_distance,
+            "keyframe_angle_deg": keyframe_angle_deg,
+        }
+        self.odometry.configure(
+            **{k: (float(v) if k != "keyframe_policy" else v) for k, v in given.items() if v is not None}
+        )
 
     def reset(self) -> None:
         """Forget the trajectory: the next scan becomes the first keyframe at identity."""
@@ -201,8 +229,13 @@ class ConsecutiveFrontend(Frontend):
     def _count(self, result) -> None:
         if result is None:
             return
-        key = ("no_prior" if not result.prior else
-               "prior_accepted" if result.prior == "accepted" else "prior_rejected")
+        key = (
+            "no_prior"
+            if not result.prior
+            else "prior_accepted"
+            if result.prior == "accepted"
+            else "prior_rejected"
+        )
         self.counters[key] += 1
 
     def _finish(self, prepared: PreparedJob, cancel) -> Outcome:
@@ -216,17 +249,23 @@ class ConsecutiveFrontend(Frontend):
             self.reset()
         upd = self.odometry.step(prepared.scan, stamp=job.stamp, cancel=cancel)
         self._count(upd.result)
-        extra = {"scan_index": upd.index, "keyframe": str(upd.keyframe).lower(),
-                 "points.decoded": len(cloud.points), "points.invalid": cloud.num_invalid}
+        extra = {
+            "scan_index": upd.index,
+            "keyframe": str(upd.keyframe).lower(),
+            "points.decoded": len(cloud.points),
+            "points.invalid": cloud.num_invalid,
+        }
         extra.update({f"odometry.{k}": v for k, v in self.counters.items()})
         if upd.refinement is not None:
             extra.update(upd.refinement.values())
         if upd.result is None:  # the first scan: it defines the odom frame
             values = {"exit_stage": "none", "stages_run": "0", "stop_reason": "first_scan"}
             values.update({k: str(v) for k, v in extra.items()})
-            diag = Diagnosis(WARN if rule == RESET else OK,
-                             f"{why + '; ' if rule == RESET else ''}first scan: keyframe set, "
-                             f"pose = identity", values)
+            diag = Diagnosis(
+                WARN if rule == RESET else OK,
+                f"{why + '; ' if rule == RESET else ''}first scan: keyframe set, pose = identity",
+                values,
+            )
         else:
             diag = self._diagnose(upd.result, extra)
         if upd.rejected:  # registered, but not a plausible step: the trajectory holds
@@ -290,10 +329,23 @@ class PairFrontend(Frontend):
         if tgt_prepared.key != self.pipeline.key:
             tgt_prepared = self.pipeline.prepare(tgt_prepared.points, "target")
         res = self.pipeline.register(source, tgt_prepared, cancel=cancel)
-        extra = {"target_stamp": job.target_stamp_str, "target_frame_id": job.target_frame_id,
-                 "points.source_decoded": len(src.points), "points.source_invalid": src.num_invalid,
-                 "points.target_decoded": len(tgt.points), "points.target_invalid": tgt.num_invalid}
+        extra = {
+            "target_stamp": job.target_stamp_str,
+            "target_frame_id": job.target_frame_id,
+            "points.source_decoded": len(src.points),
+            "points.source_invalid": src.num_invalid,
+            "points.target_decoded": len(tgt.points),
+            "points.target_invalid": tgt.num_invalid,
+        }
         diag = self._diagnose(res, extra)
-        return Outcome(job, diag, res.transform if res.success else None, job.target_frame_id,
-                       job.frame_id, result=res, covariance=cov.registration_covariance(
-                           res.transform, res.correspondences) if res.success else None)
+        return Outcome(
+            job,
+            diag,
+            res.transform if res.success else None,
+            job.target_frame_id,
+            job.frame_id,
+            result=res,
+            covariance=cov.registration_covariance(res.transform, res.correspondences)
+            if res.success
+            else None,
+        )

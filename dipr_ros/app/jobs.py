@@ -20,6 +20,7 @@ class Job:
 
     `msg` / `target_msg` are the raw PointCloud2 messages (decoded in the worker).
     """
+
     kind: str  # "scan" | "pair"
     msg: Any
     stamp: float  # header stamp (s) of `msg` (the source in pair mode)

@@ -26,6 +26,7 @@ EXTRINSIC_LENGTHS = {6: "x, y, z, roll, pitch, yaw (m, rad)", 7: "x, y, z, qx, q
 @dataclass(frozen=True)
 class Param:
     """One declared parameter."""
+
     name: str
     default: Any  # its type is the parameter's type; a list is an array of `item_type`
     description: str
@@ -46,68 +47,190 @@ def config_param(name: str, key: str, description: str, **kwargs) -> Param:
 
 
 PARAMS: tuple[Param, ...] = (
-    Param("mode", MODES[0], "consecutive: scan-to-keyframe odometry on `points`; pair: "
-          "register `source_points` into `target_points`", choices=MODES, read_only=True),
-    Param("preset", field_default(config_field("name")), f"DIPR preset: one of {list(PRESETS)} or "
-          "a path to a preset YAML", read_only=True, pipeline=True),
-    config_param("matcher", "matcher.name", "matcher of the pipeline (fpfh: training-free; learned: "
-                 "the shipped network, or matcher.weights=PATH in overrides)", read_only=True, pipeline=True),
-    config_param("device", "pipeline.device", "torch device of the dense stages (cpu, cuda, auto)",
-                 read_only=True, pipeline=True),
-    Param("overrides", [], "extra pipeline settings as 'dotted.key=yaml-value' strings, e.g. "
-          "['lgr.acceptance_radius=1.0'] (empty strings are ignored)", read_only=True,
-          pipeline=True),
-    Param("max_local_iterations", -1, "local stages after the global one (-1: the preset's "
-          "value)", lo=-1, hi=config_field("pipeline.max_local_iterations").metadata["hi"], pipeline=True),
-    config_param("classifier_enabled", "classifier.enabled", "SC Classifier early exit; false runs "
-                 "every local stage", pipeline=True),
-    config_param("refine", "pipeline.refine", "final refinement: none or icp (point-to-plane)",
-                 pipeline=True),
-    Param("queue_size", 1, "bounded queue between the callbacks and the worker; when full the "
-          "oldest entry is dropped (counted)", lo=1, hi=100, read_only=True),
-    config_param("threads", "pipeline.threads", "CPU threads of torch and the KD-tree queries (0 = "
-                 "all cores); set before torch starts its thread pool", read_only=True, pipeline=True),
-    Param("prefetch", True, "decode and prepare the next cloud on a second thread while one is "
-          "registered (uses a second core when clouds arrive faster than they are processed)",
-          read_only=True),
-    Param("warm_up", True, "at start, run a small synthetic drive through every stage once (about "
-          "0.5-1 s) so that the first scans are not slowed by first-call costs", read_only=True),
-    Param("sync_slop", SYNC_SLOP_S, "pair mode, pair_policy stamp: largest source/target stamp "
-          "difference (s)", lo=0.0, hi=10.0),
-    Param("pair_policy", PAIR_POLICIES[0], "pair mode: 'stamp' (pair by header stamp within "
-          "sync_slop) or 'latest_target' (every source against the newest target, e.g. a map)",
-          choices=PAIR_POLICIES, read_only=True),
-    Param("sync_buffer", SYNC_BUFFER, "pair mode: unmatched clouds kept per side while waiting for a "
-          "partner (oldest dropped, counted as sync_drops)", lo=1, hi=1000, read_only=True),
-    config_param("keyframe_policy", "odometry.keyframe_policy", "consecutive mode: new keyframe when "
-                 "moved >= keyframe_distance or turned >= keyframe_angle_deg (distance), when turned "
-                 "(angle), or every registered scan (always)"),
-    config_param("keyframe_distance", "odometry.keyframe_distance",
-                 "consecutive mode: keyframe distance (m)"),
-    config_param("keyframe_angle_deg", "odometry.keyframe_angle_deg",
-                 "consecutive mode: keyframe angle (deg)"),
+    Param(
+        "mode",
+        MODES[0],
+        "consecutive: scan-to-keyframe odometry on `points`; pair: "
+        "register `source_points` into `target_points`",
+        choices=MODES,
+        read_only=True,
+    ),
+    Param(
+        "preset",
+        field_default(config_field("name")),
+        f"DIPR preset: one of {list(PRESETS)} or a path to a preset YAML",
+        read_only=True,
+        pipeline=True,
+    ),
+    config_param(
+        "matcher",
+        "matcher.name",
+        "matcher of the pipeline (fpfh: training-free; learned: "
+        "the shipped network, or matcher.weights=PATH in overrides)",
+        read_only=True,
+        pipeline=True,
+    ),
+    config_param(
+        "device",
+        "pipeline.device",
+        "torch device of the dense stages (cpu, cuda, auto)",
+        read_only=True,
+        pipeline=True,
+    ),
+    Param(
+        "overrides",
+        [],
+        "extra pipeline settings as 'dotted.key=yaml-value' strings, e.g. "
+        "['lgr.acceptance_radius=1.0'] (empty strings are ignored)",
+        read_only=True,
+        pipeline=True,
+    ),
+    Param(
+        "max_local_iterations",
+        -1,
+        "local stages after the global one (-1: the preset's value)",
+        lo=-1,
+        hi=config_field("pipeline.max_local_iterations").metadata["hi"],
+        pipeline=True,
+    ),
+    config_param(
+        "classifier_enabled",
+        "classifier.enabled",
+        "SC Classifier early exit; false runs every local stage",
+        pipeline=True,
+    ),
+    config_param(
+        "refine", "pipeline.refine", "final refinement: none or icp (point-to-plane)", pipeline=True
+    ),
+    Param(
+        "queue_size",
+        1,
+        "bounded queue between the callbacks and the worker; when full the oldest entry is dropped (counted)",
+        lo=1,
+        hi=100,
+        read_only=True,
+    ),
+    config_param(
+        "threads",
+        "pipeline.threads",
+        "CPU threads of torch and the KD-tree queries (0 = "
+        "all cores); set before torch starts its thread pool",
+        read_only=True,
+        pipeline=True,
+    ),
+    Param(
+        "prefetch",
+        True,
+        "decode and prepare the next cloud on a second thread while one is "
+        "registered (uses a second core when clouds arrive faster than they are processed)",
+        read_only=True,
+    ),
+    Param(
+        "warm_up",
+        True,
+        "at start, run a small synthetic drive through every stage once (about "
+        "0.5-1 s) so that the first scans are not slowed by first-call costs",
+        read_only=True,
+    ),
+    Param(
+        "sync_slop",
+        SYNC_SLOP_S,
+        "pair mode, pair_policy stamp: largest source/target stamp difference (s)",
+        lo=0.0,
+        hi=10.0,
+    ),
+    Param(
+        "pair_policy",
+        PAIR_POLICIES[0],
+        "pair mode: 'stamp' (pair by header stamp within "
+        "sync_slop) or 'latest_target' (every source against the newest target, e.g. a map)",
+        choices=PAIR_POLICIES,
+        read_only=True,
+    ),
+    Param(
+        "sync_buffer",
+        SYNC_BUFFER,
+        "pair mode: unmatched clouds kept per side while waiting for a "
+        "partner (oldest dropped, counted as sync_drops)",
+        lo=1,
+        hi=1000,
+        read_only=True,
+    ),
+    config_param(
+        "keyframe_policy",
+        "odometry.keyframe_policy",
+        "consecutive mode: new keyframe when "
+        "moved >= keyframe_distance or turned >= keyframe_angle_deg (distance), when turned "
+        "(angle), or every registered scan (always)",
+    ),
+    config_param(
+        "keyframe_distance", "odometry.keyframe_distance", "consecutive mode: keyframe distance (m)"
+    ),
+    config_param(
+        "keyframe_angle_deg", "odometry.keyframe_angle_deg", "consecutive mode: keyframe angle (deg)"
+    ),
     Param("odom_frame", "odom", "consecutive mode: frame_id of pose / odometry / path / TF"),
-    Param("base_frame", "", "consecutive mode: the robot's base frame (REP 105): pose, odometry "
-          "and TF are odom_frame -> base_frame ('' = the sensor frame itself)"),
+    Param(
+        "base_frame",
+        "",
+        "consecutive mode: the robot's base frame (REP 105): pose, odometry "
+        "and TF are odom_frame -> base_frame ('' = the sensor frame itself)",
+    ),
     Param("sensor_frame", "", "consecutive mode: the clouds' frame ('' = their header.frame_id)"),
-    Param("base_to_sensor", [], "consecutive mode: base_frame -> sensor frame when TF has none: "
-          "[x, y, z, roll, pitch, yaw] (m, rad) or [x, y, z, qx, qy, qz, qw] ([] = TF only)",
-          item_type=float),
-    Param("tf_timeout", 1.0, "consecutive mode: how long a scan waits for the base_frame -> "
-          "sensor transform from TF (s; found once, then cached)", lo=0.0, hi=60.0),
-    Param("path_max_length", 1000, "consecutive mode: poses kept in `path` (oldest dropped)",
-          lo=1, hi=1000000),
-    Param("publish_tf", True, "consecutive mode: broadcast odom_frame -> base frame on /tf "
-          "(with tf2_ros, else tf2_msgs; with neither, logged once)"),
-    Param("max_stamp_gap", 1.0, "input stamps: WARN when a stream's stamp jumps forward by more "
-          "than this (s); a consecutive-mode scan more than this older than its keyframe resets "
-          "the odometry (0 = neither)", lo=0.0, hi=86400.0),
-    Param("shutdown_timeout", 5.0, "SIGINT / SIGTERM: the longest wait for the job in progress "
-          "before the node exits anyway (s)", lo=0.1, hi=600.0),
-    Param("min_inliers_warn", MIN_INLIERS_WARN, "diagnostics: WARN below this many inliers in the "
-          "kept stage", lo=0, hi=1000000),
-    Param("late_stage_warn", LATE_STAGE_WARN, "diagnostics: WARN when more stages than this ran "
-          "(exited late)", lo=1, hi=9),
+    Param(
+        "base_to_sensor",
+        [],
+        "consecutive mode: base_frame -> sensor frame when TF has none: "
+        "[x, y, z, roll, pitch, yaw] (m, rad) or [x, y, z, qx, qy, qz, qw] ([] = TF only)",
+        item_type=float,
+    ),
+    Param(
+        "tf_timeout",
+        1.0,
+        "consecutive mode: how long a scan waits for the base_frame -> "
+        "sensor transform from TF (s; found once, then cached)",
+        lo=0.0,
+        hi=60.0,
+    ),
+    Param(
+        "path_max_length", 1000, "consecutive mode: poses kept in `path` (oldest dropped)", lo=1, hi=1000000
+    ),
+    Param(
+        "publish_tf",
+        True,
+        "consecutive mode: broadcast odom_frame -> base frame on /tf "
+        "(with tf2_ros, else tf2_msgs; with neither, logged once)",
+    ),
+    Param(
+        "max_stamp_gap",
+        1.0,
+        "input stamps: WARN when a stream's stamp jumps forward by more "
+        "than this (s); a consecutive-mode scan more than this older than its keyframe resets "
+        "the odometry (0 = neither)",
+        lo=0.0,
+        hi=86400.0,
+    ),
+    Param(
+        "shutdown_timeout",
+        5.0,
+        "SIGINT / SIGTERM: the longest wait for the job in progress before the node exits anyway (s)",
+        lo=0.1,
+        hi=600.0,
+    ),
+    Param(
+        "min_inliers_warn",
+        MIN_INLIERS_WARN,
+        "diagnostics: WARN below this many inliers in the kept stage",
+        lo=0,
+        hi=1000000,
+    ),
+    Param(
+        "late_stage_warn",
+        LATE_STAGE_WARN,
+        "diagnostics: WARN when more stages than this ran (exited late)",
+        lo=1,
+        hi=9,
+    ),
 )
 
 BY_NAME = {p.name: p for p in PARAMS}
@@ -118,10 +241,14 @@ def pipeline_overrides(values: dict) -> dict:
     """Dotted DiprPipeline overrides of the node parameters (raises DiprError on a bad entry)."""
     extra = [s for s in (values.get("overrides") or []) if str(s).strip()]
     mli = int(values["max_local_iterations"])
-    ov = overrides_from_switches(matcher=values["matcher"], device=values["device"],
-                                 max_iterations=None if mli < 0 else mli,
-                                 no_classifier=not values["classifier_enabled"],
-                                 refine=values["refine"], source="overrides")
+    ov = overrides_from_switches(
+        matcher=values["matcher"],
+        device=values["device"],
+        max_iterations=None if mli < 0 else mli,
+        no_classifier=not values["classifier_enabled"],
+        refine=values["refine"],
+        source="overrides",
+    )
     ov["pipeline.threads"] = int(values["threads"])
     ov.update(parse_overrides(extra, "overrides"))
     return ov

@@ -28,8 +28,15 @@ class PipelinedWorker:
     raise (e.g. core Cancelled), which ends the worker.
     """
 
-    def __init__(self, jobs, prepare: Callable, finish: Callable, publish: Callable,
-                 overlap: bool = True, poll_s: float = 0.2):
+    def __init__(
+        self,
+        jobs,
+        prepare: Callable,
+        finish: Callable,
+        publish: Callable,
+        overlap: bool = True,
+        poll_s: float = 0.2,
+    ):
         self.jobs, self.prepare, self.finish, self.publish = jobs, prepare, finish, publish
         self.overlap, self.poll_s = overlap, poll_s
         self.stopping = threading.Event()
@@ -42,8 +49,9 @@ class PipelinedWorker:
     def start(self) -> None:
         targets = [self._prepare_loop, self._finish_loop] if self.overlap else [self._serial_loop]
         for target in targets:
-            t = threading.Thread(target=self._guard(target), name=f"dipr_{target.__name__.strip('_')}",
-                                 daemon=True)
+            t = threading.Thread(
+                target=self._guard(target), name=f"dipr_{target.__name__.strip('_')}", daemon=True
+            )
             t.start()
             self._threads.append(t)
 
@@ -64,6 +72,7 @@ class PipelinedWorker:
                 if not self.stopping.is_set():
                     self.error = exc
                 self.stopping.set()
+
         return run
 
     def _next_job(self):

@@ -13,9 +13,20 @@ _FROM_PIPELINE = ("DiprPipeline", "Result", "StageRecord", "register")
 def __getattr__(name: str):
     if name in _FROM_PIPELINE:
         from . import pipeline
+
         return getattr(pipeline, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["PRESETS", "ConfigError", "DiprConfig", "DiprError", "DiprPipeline", "InputError", "Result",
-           "StageRecord", "load_config", "register"]
+__all__ = [
+    "PRESETS",
+    "ConfigError",
+    "DiprConfig",
+    "DiprError",
+    "DiprPipeline",
+    "InputError",
+    "Result",
+    "StageRecord",
+    "load_config",
+    "register",
+]

@@ -16,6 +16,7 @@ from .geometry import apply_transform
 @dataclass
 class Acceptance:
     """The measures of one result (all computed whether or not a check fails)."""
+
     inliers: int  # LGR inliers of the kept stage
     inlier_ratio: float  # inliers / correspondences of the kept stage
     sc_score: float  # SC score of the kept stage's inliers
@@ -27,13 +28,28 @@ class Acceptance:
 
     def values(self) -> dict:
         """Diagnostic key / values (acceptance.*)."""
-        return {f"acceptance.{k}": (f"{v:.4g}" if isinstance(v, float) else
-                                    " ".join(f"{x:.3f}" for x in v) if isinstance(v, tuple) else str(v))
-                for k, v in asdict(self).items()}
+        return {
+            f"acceptance.{k}": (
+                f"{v:.4g}"
+                if isinstance(v, float)
+                else " ".join(f"{x:.3f}" for x in v)
+                if isinstance(v, tuple)
+                else str(v)
+            )
+            for k, v in asdict(self).items()
+        }
 
 
-def measure(lgr, sc: float, T: np.ndarray, ref_fine: np.ndarray, ref_tree, ref_normals: np.ndarray,
-            src_fine: np.ndarray, cfg: AcceptanceConfig) -> Acceptance:
+def measure(
+    lgr,
+    sc: float,
+    T: np.ndarray,
+    ref_fine: np.ndarray,
+    ref_tree,
+    ref_normals: np.ndarray,
+    src_fine: np.ndarray,
+    cfg: AcceptanceConfig,
+) -> Acceptance:
     """The measures of transform T (4, 4) between the (centred) fine levels of source and target;
     `sc` is the SC score of the stage's inliers."""
     n_corr = int(len(lgr.corr_scores))
@@ -45,8 +61,16 @@ def measure(lgr, sc: float, T: np.ndarray, ref_fine: np.ndarray, ref_tree, ref_n
     residual = float(np.sqrt(np.mean(dist[near] ** 2))) if near.any() else float("inf")
     constraint, weak = translational_constraint(ref_normals[idx[near]])
     smaller = max(1, min(len(ref_fine), len(src_fine)))
-    return Acceptance(inliers, inliers / n_corr if n_corr else 0.0, float(sc), float(sc) / smaller,
-                      overlap, residual, constraint, weak)
+    return Acceptance(
+        inliers,
+        inliers / n_corr if n_corr else 0.0,
+        float(sc),
+        float(sc) / smaller,
+        overlap,
+        residual,
+        constraint,
+        weak,
+    )
 
 
 def translational_constraint(normals: np.ndarray) -> tuple[float, tuple]:
@@ -63,16 +87,21 @@ def translational_constraint(normals: np.ndarray) -> tuple[float, tuple]:
 def check(acc: Acceptance, cfg: AcceptanceConfig) -> str:
     """The first failed check, named with its value and threshold, or ''."""
     if acc.inlier_ratio < cfg.min_inlier_ratio:
-        return (f"inlier ratio {acc.inlier_ratio:.3f} of the final correspondences < "
-                f"acceptance.min_inlier_ratio {cfg.min_inlier_ratio:g}")
+        return (
+            f"inlier ratio {acc.inlier_ratio:.3f} of the final correspondences < "
+            f"acceptance.min_inlier_ratio {cfg.min_inlier_ratio:g}"
+        )
     if acc.sc_fraction < cfg.min_sc_fraction:
-        return (f"SC score {acc.sc_score:.0f} ({acc.sc_fraction:.3f} of the fine points) < "
-                f"acceptance.min_sc_fraction {cfg.min_sc_fraction:g}")
+        return (
+            f"SC score {acc.sc_score:.0f} ({acc.sc_fraction:.3f} of the fine points) < "
+            f"acceptance.min_sc_fraction {cfg.min_sc_fraction:g}"
+        )
     if acc.overlap < cfg.min_overlap:
-        return (f"overlap {acc.overlap:.3f} of the aligned clouds < acceptance.min_overlap "
-                f"{cfg.min_overlap:g}")
+        return f"overlap {acc.overlap:.3f} of the aligned clouds < acceptance.min_overlap {cfg.min_overlap:g}"
     if acc.constraint < cfg.min_constraint:
         w = ", ".join(f"{x:.2f}" for x in acc.weak_direction)
-        return (f"degenerate geometry: the overlap barely constrains translation along ({w}) "
-                f"(constraint {acc.constraint:.4f} < acceptance.min_constraint {cfg.min_constraint:g})")
+        return (
+            f"degenerate geometry: the overlap barely constrains translation along ({w}) "
+            f"(constraint {acc.constraint:.4f} < acceptance.min_constraint {cfg.min_constraint:g})"
+        )
     return ""

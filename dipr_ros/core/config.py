@@ -16,7 +16,7 @@ from .errors import ConfigError
 
 PRESETS = ("kitti", "3dmatch", "3dlomatch")
 KEYFRAME_POLICIES = ("distance", "angle", "always")
-INT64_MAX = 2 ** 63 - 1  # integers go to numpy / torch as int64: none may be larger
+INT64_MAX = 2**63 - 1  # integers go to numpy / torch as int64: none may be larger
 
 
 def setting(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
@@ -46,11 +46,17 @@ def field_default(f: dataclasses.Field):
 # a comment says otherwise; the training-free matcher's values were chosen by measurement. The
 # other presets (config/3dmatch.yaml, config/3dlomatch.yaml) override what differs.
 
+
 @dataclass
 class PyramidConfig:
     """Deeper Sampling voxel pyramid."""
-    voxel_size: float = setting(0.3, lo=0.0, lo_open=True,  # 6 levels: 0.3 ... 9.6 m
-                                doc="level-0 voxel (m); each level doubles it")
+
+    voxel_size: float = setting(
+        0.3,
+        lo=0.0,
+        lo_open=True,  # 6 levels: 0.3 ... 9.6 m
+        doc="level-0 voxel (m); each level doubles it",
+    )
     num_levels: int = setting(6, lo=3, hi=8, doc="pyramid depth (KITTI 6, 3DMatch 5)")
     base_radius: float = setting(4.25, lo=0.0, lo_open=True, doc="neighbour radius in voxels of the level")
     neighbor_limits: list = setting([65, 63, 70, 74, 69, 58], doc="max neighbours per level")
@@ -61,20 +67,24 @@ class PyramidConfig:
 @dataclass
 class FPFHConfig:
     """Training-free matcher: FPFH at fine points, pooled FPFH at nodes."""
+
     normal_level: int = setting(1, lo=0, hi=7, doc="pyramid level used to estimate normals")
     normal_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="normal estimation radius (m)")
     feature_radius: float = setting(4.8, lo=0.0, lo_open=True, doc="FPFH support radius (m)")
     max_neighbors: int = setting(64, lo=4, hi=512, doc="neighbours per FPFH histogram")
     # dual-normalised exp(-d^2 / T) on unit Hellinger-FPFH node descriptors
-    coarse_temperature: float = setting(0.03, lo=0.0, lo_open=True,
-                                        doc="node similarity exp(-d^2 / T) on unit descriptors")
-    fine_temperature: float = setting(0.01, lo=0.0, lo_open=True,
-                                      doc="dual-softmax temperature of patch point scores")
+    coarse_temperature: float = setting(
+        0.03, lo=0.0, lo_open=True, doc="node similarity exp(-d^2 / T) on unit descriptors"
+    )
+    fine_temperature: float = setting(
+        0.01, lo=0.0, lo_open=True, doc="dual-softmax temperature of patch point scores"
+    )
 
 
 @dataclass
 class MatcherConfig:
     """Which descriptors feed the basic matching module."""
+
     name: str = setting("fpfh", choices=("fpfh", "learned"), doc="matcher (fpfh = training-free)")
     # empty = the checkpoint shipped for the preset (dipr_ros/weights)
     weights: str = setting("", doc="checkpoint of the learned matcher (weights-only torch file)")
@@ -84,6 +94,7 @@ class MatcherConfig:
 @dataclass
 class MatchingConfig:
     """Coarse node matching and point-to-node patches."""
+
     # paper 256 (learned); FPFH node matching needs more hypotheses (sim RR 99 % vs 97 %)
     num_correspondences: int = setting(512, lo=1, hi=4096, doc="global top-k node correspondences")
     points_per_patch: int = setting(64, lo=4, hi=512, doc="K fine points per node patch")
@@ -93,19 +104,21 @@ class MatchingConfig:
 @dataclass
 class LGRConfig:
     """Local-to-Global Registration."""
+
     topk: int = setting(2, lo=1, hi=16, doc="mutual top-k inside each patch pair")
     score_threshold: float = setting(0.01, lo=0.0, hi=1.0, doc="minimum point-match score")
     # paper 0.6 (learned); = the fine voxel for FPFH
     acceptance_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="inlier radius (m)")
-    min_local_correspondences: int = setting(3, lo=3, hi=8192,
-                                             doc="correspondences for a patch hypothesis (at most "
-                                                 "points_per_patch x topk)")
+    min_local_correspondences: int = setting(
+        3, lo=3, hi=8192, doc="correspondences for a patch hypothesis (at most points_per_patch x topk)"
+    )
     num_refinement_steps: int = setting(5, lo=0, hi=50, doc="re-weighted global Procrustes steps")
 
 
 @dataclass
 class ClassifierConfig:
     """SC Classifier: global exit threshold N_g and local stop thresholds N_l^i."""
+
     enabled: bool = setting(True, doc="early exit on; off runs every local stage")
     metric: str = setting("sc", choices=("sc", "inlier_ratio"), doc="exit metric")
     sc_distance: float = setting(0.3, lo=0.0, lo_open=True, doc="hard SC length tolerance (m)")
@@ -120,6 +133,7 @@ class ClassifierConfig:
 @dataclass
 class RefinedNodesConfig:
     """Refined Nodes: adaptive DBSCAN, centroids, neighbourhood augmentation."""
+
     method: str = setting("dbscan", choices=("dbscan", "random", "average"), doc="node selection")
     eps: list = setting([3.0, 3.0, 3.0, 3.0], doc="DBSCAN radius per local iteration (m)")
     min_pts: int = setting(5, lo=1, doc="DBSCAN density threshold")
@@ -133,6 +147,7 @@ class RefinedNodesConfig:
 @dataclass
 class ICPConfig:
     """Optional point-to-plane ICP seeded by the pipeline's transform."""
+
     voxel_size: float = setting(0.3, lo=0.0, lo_open=True, doc="ICP voxel (m)")
     max_correspondence_distance: float = setting(1.0, lo=0.0, lo_open=True, doc="max pair distance (m)")
     max_iterations: int = setting(30, lo=1, hi=500, doc="Gauss-Newton iterations")
@@ -144,81 +159,110 @@ class ICPConfig:
 class AcceptanceConfig:
     """Checks a registration must pass to be reported as a success (calibrated per preset:
     benchmarks/bench_acceptance.py)."""
+
     min_inlier_ratio: float = setting(0.0, lo=0.0, hi=1.0, doc="inliers / correspondences of the kept stage")
     # right results >= 0.071, wrong ones <= 0.044
-    min_sc_fraction: float = setting(0.055, lo=0.0, hi=1.0,
-                                     doc="SC score of the kept stage / fine points of the smaller cloud")
+    min_sc_fraction: float = setting(
+        0.055, lo=0.0, hi=1.0, doc="SC score of the kept stage / fine points of the smaller cloud"
+    )
     # right >= 0.71, wrong <= 0.58 (a second guard)
-    min_overlap: float = setting(0.45, lo=0.0, hi=1.0,
-                                 doc="fraction of source fine points near a target one after alignment")
-    overlap_radius: float = setting(1.2, lo=0.0, lo_open=True,  # the fine voxel
-                                    doc="distance of an overlapping point (m)")
+    min_overlap: float = setting(
+        0.45, lo=0.0, hi=1.0, doc="fraction of source fine points near a target one after alignment"
+    )
+    overlap_radius: float = setting(
+        1.2,
+        lo=0.0,
+        lo_open=True,  # the fine voxel
+        doc="distance of an overlapping point (m)",
+    )
     # right >= 0.25; a corridor 0.002, a tunnel 0.0003
-    min_constraint: float = setting(0.05, lo=0.0, hi=1.0,
-                                    doc="weakest / strongest translational constraint of the overlap")
+    min_constraint: float = setting(
+        0.05, lo=0.0, hi=1.0, doc="weakest / strongest translational constraint of the overlap"
+    )
 
 
 @dataclass
 class PriorConfig:
     """A motion prior (predicted T_target_source) restricting coarse matching, gated by a check."""
+
     # the local map refines the estimate: 64 node pairs suffice (RPE equal, 128 costs +15 %)
     num_correspondences: int = setting(64, lo=1, hi=4096, doc="node correspondences under a prior")
-    node_radius: float = setting(12.0, lo=0.0, lo_open=True,
-                                 doc="node pairs farther apart than this under the prior are not matched (m)")
+    node_radius: float = setting(
+        12.0,
+        lo=0.0,
+        lo_open=True,
+        doc="node pairs farther apart than this under the prior are not matched (m)",
+    )
     # else the global stage runs; real KITTI-raw steps score 0.15-0.27
-    min_sc_fraction: float = setting(0.065, lo=0.0, hi=1.0,
-                                     doc="SC score / fine points the prior stage needs to be accepted")
-    max_translation: float = setting(0.5, lo=0.0, lo_open=True,
-                                     doc="largest accepted distance from the prediction (m)")
-    max_rotation_deg: float = setting(2.0, lo=0.0, lo_open=True,
-                                      doc="largest accepted rotation from the prediction (deg)")
+    min_sc_fraction: float = setting(
+        0.065, lo=0.0, hi=1.0, doc="SC score / fine points the prior stage needs to be accepted"
+    )
+    max_translation: float = setting(
+        0.5, lo=0.0, lo_open=True, doc="largest accepted distance from the prediction (m)"
+    )
+    max_rotation_deg: float = setting(
+        2.0, lo=0.0, lo_open=True, doc="largest accepted rotation from the prediction (deg)"
+    )
 
 
 @dataclass
 class LocalMapConfig:
     """Consecutive mode: refinement of each DIPR estimate against a map of the last keyframes."""
+
     enabled: bool = setting(True, doc="point-to-plane ICP against the local map after DIPR")
     voxel_size: float = setting(0.6, lo=0.0, lo_open=True, doc="map voxel: one point and normal each (m)")
     map_level: int = setting(1, lo=0, hi=7, doc="pyramid level of the keyframe points put in the map")
     source_level: int = setting(2, lo=0, hi=7, doc="pyramid level of the scan points registered to the map")
-    normal_radius: float = setting(1.2, lo=0.0, lo_open=True,
-                                   doc="normal estimation radius of map points (m)")
-    max_range: float = setting(100.0, lo=0.0, lo_open=True,
-                               doc="map points farther from the sensor are dropped (m)")
+    normal_radius: float = setting(
+        1.2, lo=0.0, lo_open=True, doc="normal estimation radius of map points (m)"
+    )
+    max_range: float = setting(
+        100.0, lo=0.0, lo_open=True, doc="map points farther from the sensor are dropped (m)"
+    )
     max_keyframes: int = setting(20, lo=1, hi=100000, doc="points inserted more keyframes ago are dropped")
     max_points: int = setting(300000, lo=100, doc="map size bound (the oldest points go first)")
     max_iterations: int = setting(15, lo=1, hi=500, doc="Gauss-Newton iterations")
     convergence: float = setting(1e-3, lo=0.0, lo_open=True, doc="stop when the update is below this")
-    initial_threshold: float = setting(0.9, lo=0.0, lo_open=True,
-                                       doc="correspondence distance until deviations are known (m)")
+    initial_threshold: float = setting(
+        0.9, lo=0.0, lo_open=True, doc="correspondence distance until deviations are known (m)"
+    )
     min_threshold: float = setting(0.1, lo=0.0, lo_open=True, doc="lower bound of the adaptive distance (m)")
-    max_correction: float = setting(0.5, lo=0.0, lo_open=True,
-                                    doc="a refinement moving the DIPR estimate more is rejected (m)")
-    max_correction_deg: float = setting(2.0, lo=0.0, lo_open=True,
-                                        doc="a refinement turning the DIPR estimate more is rejected (deg)")
+    max_correction: float = setting(
+        0.5, lo=0.0, lo_open=True, doc="a refinement moving the DIPR estimate more is rejected (m)"
+    )
+    max_correction_deg: float = setting(
+        2.0, lo=0.0, lo_open=True, doc="a refinement turning the DIPR estimate more is rejected (deg)"
+    )
     min_overlap: float = setting(0.0, lo=0.0, hi=1.0, doc="fraction of scan points that need a map neighbour")
 
 
 @dataclass
 class OdometryConfig:
     """Consecutive mode: scan-to-keyframe odometry."""
-    keyframe_policy: str = setting("distance", choices=KEYFRAME_POLICIES,
-                                   doc="new keyframe when moved / turned enough (distance), turned "
-                                       "(angle), or every registered scan (always)")
+
+    keyframe_policy: str = setting(
+        "distance",
+        choices=KEYFRAME_POLICIES,
+        doc="new keyframe when moved / turned enough (distance), turned "
+        "(angle), or every registered scan (always)",
+    )
     keyframe_distance: float = setting(1.0, lo=0.0, hi=1000.0, doc="keyframe distance (m)")
     keyframe_angle_deg: float = setting(10.0, lo=0.0, hi=180.0, doc="keyframe angle (deg)")
     motion_prior: bool = setting(True, doc="constant-velocity prediction as a gated prior")
     deskew: bool = setting(True, doc="deskew scans that carry per-point time by the constant velocity")
-    max_speed: float = setting(70.0, lo=0.0, lo_open=True,
-                               doc="a step implying a faster motion is retried, then rejected (m/s)")
-    max_turn_rate_deg: float = setting(180.0, lo=0.0, lo_open=True,
-                                       doc="a step implying a faster turn is retried, then rejected (deg/s)")
+    max_speed: float = setting(
+        70.0, lo=0.0, lo_open=True, doc="a step implying a faster motion is retried, then rejected (m/s)"
+    )
+    max_turn_rate_deg: float = setting(
+        180.0, lo=0.0, lo_open=True, doc="a step implying a faster turn is retried, then rejected (deg/s)"
+    )
     local_map: LocalMapConfig = field(default_factory=LocalMapConfig)
 
 
 @dataclass
 class PipelineConfig:
     """Dynamic iteration and run-time options."""
+
     max_local_iterations: int = setting(2, lo=0, hi=8, doc="local stages after the global one")
     refine: str = setting("none", choices=("none", "icp"), doc="final refinement")
     device: str = setting("cpu", choices=("cpu", "cuda", "auto"), doc="torch device for dense stages")
@@ -226,17 +270,20 @@ class PipelineConfig:
     seed: int = setting(0, lo=0, hi=INT64_MAX, doc="seed of every random choice")
     min_inliers: int = setting(6, lo=3, doc="fewer inliers in the kept stage = failed")
     min_points: int = setting(32, lo=4, doc="fewer fine points in a cloud = input error")
-    max_extent: float = setting(2000.0, lo=0.0, lo_open=True,
-                                doc="a cloud wider than this (m) is an input error (wrong units?)")
+    max_extent: float = setting(
+        2000.0, lo=0.0, lo_open=True, doc="a cloud wider than this (m) is an input error (wrong units?)"
+    )
     max_memory_mb: float = setting(4096.0, lo=1.0, doc="bound on the working memory one call may need (MiB)")
 
 
 @dataclass
 class DiprConfig:
     """The whole configuration of one registration setup (the defaults: preset `kitti`)."""
+
     name: str = setting("kitti", doc="preset name")
-    benchmark: str = setting("KITTI", choices=("KITTI", "3DMatch", "3DLoMatch", "LiDAR"),
-                             doc="success rule used by evaluations")
+    benchmark: str = setting(
+        "KITTI", choices=("KITTI", "3DMatch", "3DLoMatch", "LiDAR"), doc="success rule used by evaluations"
+    )
     pyramid: PyramidConfig = field(default_factory=PyramidConfig)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
@@ -257,30 +304,41 @@ class DiprConfig:
         """Cross-field checks; returns self or raises ConfigError naming the key."""
         p = self.pyramid
         if len(p.neighbor_limits) != p.num_levels:
-            raise ConfigError(f"pyramid.neighbor_limits: {len(p.neighbor_limits)} values for "
-                              f"pyramid.num_levels = {p.num_levels}; expected one per level")
+            raise ConfigError(
+                f"pyramid.neighbor_limits: {len(p.neighbor_limits)} values for "
+                f"pyramid.num_levels = {p.num_levels}; expected one per level"
+            )
         if any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in p.neighbor_limits):
             raise ConfigError("pyramid.neighbor_limits: expected positive integers")
         if not p.fine_level < p.num_levels - 1:
-            raise ConfigError(f"pyramid.fine_level = {p.fine_level}: must be below the last "
-                              f"level ({p.num_levels - 1}), which holds the coarse nodes")
+            raise ConfigError(
+                f"pyramid.fine_level = {p.fine_level}: must be below the last "
+                f"level ({p.num_levels - 1}), which holds the coarse nodes"
+            )
         f = self.matcher.fpfh
         if f.normal_level >= p.num_levels:
-            raise ConfigError(f"matcher.fpfh.normal_level = {f.normal_level}: pyramid has "
-                              f"{p.num_levels} levels")
+            raise ConfigError(
+                f"matcher.fpfh.normal_level = {f.normal_level}: pyramid has {p.num_levels} levels"
+            )
         it = self.pipeline.max_local_iterations
         if len(self.refined_nodes.eps) < it:
-            raise ConfigError(f"refined_nodes.eps: {len(self.refined_nodes.eps)} values, "
-                              f"pipeline.max_local_iterations = {it} needs at least {it}")
+            raise ConfigError(
+                f"refined_nodes.eps: {len(self.refined_nodes.eps)} values, "
+                f"pipeline.max_local_iterations = {it} needs at least {it}"
+            )
         if not all(_is_number(e) and 0 < e < float("inf") for e in self.refined_nodes.eps):
-            raise ConfigError(f"refined_nodes.eps: {self.refined_nodes.eps}: expected finite "
-                              f"positive numbers")
+            raise ConfigError(
+                f"refined_nodes.eps: {self.refined_nodes.eps}: expected finite positive numbers"
+            )
         if len(self.classifier.local_thresholds) < it:
-            raise ConfigError(f"classifier.local_thresholds: {len(self.classifier.local_thresholds)}"
-                              f" values, pipeline.max_local_iterations = {it} needs at least {it}")
+            raise ConfigError(
+                f"classifier.local_thresholds: {len(self.classifier.local_thresholds)}"
+                f" values, pipeline.max_local_iterations = {it} needs at least {it}"
+            )
         if not all(_is_number(e) and abs(e) < float("inf") for e in self.classifier.local_thresholds):
-            raise ConfigError(f"classifier.local_thresholds: {self.classifier.local_thresholds}: "
-                              f"expected finite numbers")
+            raise ConfigError(
+                f"classifier.local_thresholds: {self.classifier.local_thresholds}: expected finite numbers"
+            )
         return self
 
 
@@ -316,8 +374,10 @@ def _check_value(key: str, value, f: dataclasses.Field, typ):
         hi = INT64_MAX
     if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
         op = ">" if meta.get("lo_open") else ">="
-        raise ConfigError(f"{key}: {value!r} is out of range, expected {op} {lo}"
-                          + (f" and <= {hi}" if hi is not None else ""))
+        raise ConfigError(
+            f"{key}: {value!r} is out of range, expected {op} {lo}"
+            + (f" and <= {hi}" if hi is not None else "")
+        )
     if hi is not None and value > hi:
         raise ConfigError(f"{key}: {value!r} is out of range, expected <= {hi}")
     return value
@@ -329,8 +389,7 @@ T = typing.TypeVar("T")
 def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
     """Build dataclass `cls` from a nested dict; unknown keys and bad values raise ConfigError."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got "
-                          f"{type(data).__name__}")
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
@@ -379,6 +438,7 @@ def config_dirs() -> list[Path]:
     dirs.append(Path(__file__).resolve().parents[2] / "config")  # source checkout
     try:  # colcon / ament install
         from ament_index_python.packages import get_package_share_directory
+
         dirs.append(Path(get_package_share_directory("dipr_ros")) / "config")
     except Exception:  # ament is optional for the core
         pass
@@ -424,14 +484,16 @@ def load_preset_file(path: str | os.PathLike, _seen: tuple = ()) -> dict:
     if base is None:
         return data
     if not isinstance(base, str) or not base:
-        raise ConfigError(f"{path}: '{BASE_KEY}': expected a preset name ({list(PRESETS)}) or a "
-                          f".yaml path, got {base!r}")
+        raise ConfigError(
+            f"{path}: '{BASE_KEY}': expected a preset name ({list(PRESETS)}) or a .yaml path, got {base!r}"
+        )
     base_path = preset_path(base) if base in PRESETS else path.parent / base
     return merge(load_preset_file(base_path, _seen + (path.resolve(),)), data)
 
 
-def load_config(preset: str | os.PathLike | dict | DiprConfig = "kitti",
-                overrides: dict | None = None) -> DiprConfig:
+def load_config(
+    preset: str | os.PathLike | dict | DiprConfig = "kitti", overrides: dict | None = None
+) -> DiprConfig:
     """A validated DiprConfig from a preset name, a YAML path, a dict or a config.
 
     `overrides` is a nested dict or dotted keys ({"pipeline.max_local_iterations": 0}). What a
@@ -446,8 +508,7 @@ def load_config(preset: str | os.PathLike | dict | DiprConfig = "kitti",
     elif Path(preset).suffix in (".yaml", ".yml"):
         data = load_preset_file(preset)
     else:
-        raise ConfigError(f"unknown preset '{preset}'; expected one of {list(PRESETS)} "
-                          f"or a .yaml file")
+        raise ConfigError(f"unknown preset '{preset}'; expected one of {list(PRESETS)} or a .yaml file")
     if overrides:
         data = merge(data, dotted_to_nested(overrides))
     return from_dict(DiprConfig, data).validate()

@@ -60,13 +60,13 @@ def registration_covariance(transform: np.ndarray, correspondences: dict) -> np.
         return unknown()
     T = np.asarray(transform, dtype=np.float64)
     y = src @ T[:3, :3].T + T[:3, 3]  # (n, 3) source in the target frame
-    sigma2 = max(float(((tgt - y) ** 2).sum()) / (3 * n - 6), MIN_SIGMA_M ** 2)
+    sigma2 = max(float(((tgt - y) ** 2).sum()) / (3 * n - 6), MIN_SIGMA_M**2)
     s = skew(y.sum(0))
     H = np.zeros((6, 6))
     H[:3, :3] = n * np.eye(3)
     H[:3, 3:] = -s
     H[3:, :3] = s
-    H[3:, 3:] = float((y ** 2).sum()) * np.eye(3) - y.T @ y
+    H[3:, 3:] = float((y**2).sum()) * np.eye(3) - y.T @ y
     return _scaled_inverse(H, sigma2)
 
 

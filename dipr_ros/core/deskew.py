@@ -23,8 +23,7 @@ def deskew(points: np.ndarray, times: np.ndarray, twist: np.ndarray) -> np.ndarr
     theta = rate * t  # (N, 1) rotation angle of each point
     sin, cos = np.sin(theta), np.cos(theta)
     # R p = p cos + (a x p) sin + a (a . p)(1 - cos)
-    rotated = (pts * cos + np.cross(axis, pts) * sin
-               + axis * (pts @ axis)[:, None] * (1.0 - cos))
+    rotated = pts * cos + np.cross(axis, pts) * sin + axis * (pts @ axis)[:, None] * (1.0 - cos)
     # V (v t) with V = I + (1 - cos) / theta [a]x + (theta - sin) / theta [a]x^2, [a]x^2 x = a (a.x) - x
     x = v * t  # (N, 3)
     safe = np.where(np.abs(theta) < 1e-12, 1.0, theta)

@@ -18,13 +18,20 @@ LATE_STAGE_WARN = 2  # default: WARN when more stages than this ran
 @dataclass
 class Diagnosis:
     """One status: level, message and ordered string values."""
+
     level: int
     message: str
     values: dict = field(default_factory=dict)
 
 
-def diagnose(result: Result | None, *, error: str | None = None, min_inliers_warn: int = MIN_INLIERS_WARN,
-             late_stage_warn: int = LATE_STAGE_WARN, extra: dict | None = None) -> Diagnosis:
+def diagnose(
+    result: Result | None,
+    *,
+    error: str | None = None,
+    min_inliers_warn: int = MIN_INLIERS_WARN,
+    late_stage_warn: int = LATE_STAGE_WARN,
+    extra: dict | None = None,
+) -> Diagnosis:
     """Diagnosis of a registration result, or of an error that prevented it.
 
     ERROR: bad input (`error`) or a failed registration. WARN: the classifier exited late

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import (apply_transform, overlap_mask, registration_rmse, relative_rotation_error,
-                       relative_translation_error)
+from .geometry import (
+    apply_transform,
+    overlap_mask,
+    registration_rmse,
+    relative_rotation_error,
+    relative_translation_error,
+)
 
 LIDAR_BENCHMARKS = ("KITTI", "LiDAR")
 RGBD_BENCHMARKS = ("3DMatch", "3DLoMatch")
@@ -19,8 +24,7 @@ def preset_for_benchmark(benchmark: str) -> str:
     return {"KITTI": "kitti", "LiDAR": "kitti", "3DMatch": "3dmatch", "3DLoMatch": "3dlomatch"}[benchmark]
 
 
-def inlier_ratio(corr_source: np.ndarray, corr_target: np.ndarray, T_gt: np.ndarray,
-                 radius: float) -> float:
+def inlier_ratio(corr_source: np.ndarray, corr_target: np.ndarray, T_gt: np.ndarray, radius: float) -> float:
     """Fraction of correspondences within `radius` after ground-truth alignment."""
     if len(corr_source) == 0:
         return 0.0
@@ -28,9 +32,16 @@ def inlier_ratio(corr_source: np.ndarray, corr_target: np.ndarray, T_gt: np.ndar
     return float((err < radius).mean())
 
 
-def evaluate(T_est: np.ndarray, T_gt: np.ndarray, benchmark: str, source: np.ndarray | None = None,
-             target: np.ndarray | None = None, corr_source: np.ndarray | None = None,
-             corr_target: np.ndarray | None = None, registered: bool = True) -> dict:
+def evaluate(
+    T_est: np.ndarray,
+    T_gt: np.ndarray,
+    benchmark: str,
+    source: np.ndarray | None = None,
+    target: np.ndarray | None = None,
+    corr_source: np.ndarray | None = None,
+    corr_target: np.ndarray | None = None,
+    registered: bool = True,
+) -> dict:
     """RRE (deg), RTE (m), RMSE (m, rgbd), IR and success by the benchmark's rule.
 
     LiDAR / KITTI: success = RRE < 5 deg and RTE < 2 m. 3DMatch / 3DLoMatch: RMSE < 0.2 m over
@@ -38,8 +49,12 @@ def evaluate(T_est: np.ndarray, T_gt: np.ndarray, benchmark: str, source: np.nda
     """
     if benchmark not in LIDAR_BENCHMARKS + RGBD_BENCHMARKS:
         raise ValueError(f"unknown benchmark '{benchmark}'")
-    out = {"rre_deg": relative_rotation_error(T_est, T_gt),
-           "rte_m": relative_translation_error(T_est, T_gt), "rmse_m": None, "ir": None}
+    out = {
+        "rre_deg": relative_rotation_error(T_est, T_gt),
+        "rte_m": relative_translation_error(T_est, T_gt),
+        "rmse_m": None,
+        "ir": None,
+    }
     if source is not None and target is not None:
         mask = overlap_mask(source, target, T_gt, RMSE_OVERLAP_RADIUS)
         out["rmse_m"] = registration_rmse(source, T_est, T_gt, mask if mask.any() else None)

@@ -37,12 +37,17 @@ def rotation_about_z(angle_rad: float) -> np.ndarray:
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w), w >= 0, of a (3, 3) rotation matrix."""
     R = np.asarray(R, dtype=np.float64)
-    m = np.array([
-        [R[0, 0] - R[1, 1] - R[2, 2], R[1, 0] + R[0, 1], R[2, 0] + R[0, 2], R[2, 1] - R[1, 2]],
-        [R[1, 0] + R[0, 1], R[1, 1] - R[0, 0] - R[2, 2], R[2, 1] + R[1, 2], R[0, 2] - R[2, 0]],
-        [R[2, 0] + R[0, 2], R[2, 1] + R[1, 2], R[2, 2] - R[0, 0] - R[1, 1], R[1, 0] - R[0, 1]],
-        [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1], R[0, 0] + R[1, 1] + R[2, 2]],
-    ]) / 3.0  # Bar-Itzhack: the eigenvector of the largest eigenvalue is the quaternion
+    m = (
+        np.array(
+            [
+                [R[0, 0] - R[1, 1] - R[2, 2], R[1, 0] + R[0, 1], R[2, 0] + R[0, 2], R[2, 1] - R[1, 2]],
+                [R[1, 0] + R[0, 1], R[1, 1] - R[0, 0] - R[2, 2], R[2, 1] + R[1, 2], R[0, 2] - R[2, 0]],
+                [R[2, 0] + R[0, 2], R[2, 1] + R[1, 2], R[2, 2] - R[0, 0] - R[1, 1], R[1, 0] - R[0, 1]],
+                [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1], R[0, 0] + R[1, 1] + R[2, 2]],
+            ]
+        )
+        / 3.0
+    )  # Bar-Itzhack: the eigenvector of the largest eigenvalue is the quaternion
     vals, vecs = np.linalg.eigh(m)
     q = vecs[:, np.argmax(vals)]
     return q if q[3] >= 0 else -q
@@ -51,11 +56,13 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
 def quaternion_to_rotation(q) -> np.ndarray:
     """(3, 3) rotation of a quaternion (x, y, z, w) (normalised first)."""
     x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def is_rigid(T: np.ndarray, tol: float = 1e-6) -> bool:
@@ -64,12 +71,16 @@ def is_rigid(T: np.ndarray, tol: float = 1e-6) -> bool:
     if T.shape != (4, 4) or not np.isfinite(T).all():
         return False
     R = T[:3, :3]
-    return (np.allclose(R.T @ R, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1.0) < tol
-            and np.allclose(T[3], [0, 0, 0, 1], atol=tol))
+    return (
+        np.allclose(R.T @ R, np.eye(3), atol=tol)
+        and abs(np.linalg.det(R) - 1.0) < tol
+        and np.allclose(T[3], [0, 0, 0, 1], atol=tol)
+    )
 
 
-def weighted_procrustes(src: torch.Tensor, ref: torch.Tensor, weights: torch.Tensor | None = None,
-                        eps: float = 1e-8) -> torch.Tensor:
+def weighted_procrustes(
+    src: torch.Tensor, ref: torch.Tensor, weights: torch.Tensor | None = None, eps: float = 1e-8
+) -> torch.Tensor:
     """Batched weighted rigid fit: the T (B, 4, 4) minimising sum_i w_i ||R src_i + t - ref_i||^2.
 
     src, ref: (B, N, 3) or (N, 3); weights: (B, N) or (N,) (zero weight = ignored).
@@ -121,19 +132,22 @@ def relative_translation_error(T_est: np.ndarray, T_gt: np.ndarray) -> float:
     return float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]))
 
 
-def overlap_mask(source: np.ndarray, target: np.ndarray, T_gt: np.ndarray,
-                 radius: float = 0.0375) -> np.ndarray:
+def overlap_mask(
+    source: np.ndarray, target: np.ndarray, T_gt: np.ndarray, radius: float = 0.0375
+) -> np.ndarray:
     """Source points whose nearest target point after GT alignment is within `radius`: (N,) bool."""
-    dist, _ = cKDTree(target).query(apply_transform(source, T_gt), k=1, distance_upper_bound=radius,
-                                    workers=threads.workers())
+    dist, _ = cKDTree(target).query(
+        apply_transform(source, T_gt), k=1, distance_upper_bound=radius, workers=threads.workers()
+    )
     return np.isfinite(dist)
 
 
-def registration_rmse(source: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray,
-                      mask: np.ndarray | None = None) -> float:
+def registration_rmse(
+    source: np.ndarray, T_est: np.ndarray, T_gt: np.ndarray, mask: np.ndarray | None = None
+) -> float:
     """RMSE of ||T_est p - T_gt p|| over the (masked) source points."""
     pts = source if mask is None else source[mask]
     if len(pts) == 0:
         return float("nan")
     diff = apply_transform(pts, T_est) - apply_transform(pts, T_gt)
-    return float(np.sqrt((diff ** 2).sum(axis=1).mean()))
+    return float(np.sqrt((diff**2).sum(axis=1).mean()))

@@ -21,6 +21,7 @@ RESCORE_HYPOTHESES = 16  # the best ones of those are counted on all of them
 @dataclass
 class Correspondences:
     """Point correspondences of C patch pairs (tensors on the pipeline device)."""
+
     ref: torch.Tensor  # (L, 3) target points
     src: torch.Tensor  # (L, 3) source points
     scores: torch.Tensor  # (L,) match scores in [0, 1]
@@ -30,20 +31,27 @@ class Correspondences:
     @classmethod
     def empty(cls, like: torch.Tensor, num_patches: int = 0) -> "Correspondences":
         z = like.new_zeros((0, 3))
-        return cls(z, z.clone(), like.new_zeros(0), torch.zeros(0, dtype=torch.long, device=like.device),
-                   num_patches)
+        return cls(
+            z, z.clone(), like.new_zeros(0), torch.zeros(0, dtype=torch.long, device=like.device), num_patches
+        )
 
     @classmethod
     def cat(cls, parts: list["Correspondences"], like: torch.Tensor, num_patches: int) -> "Correspondences":
         """Concatenation of several groups' correspondences, in (patch, row, column) order."""
         if not parts:
             return cls.empty(like, num_patches)
-        return cls(torch.cat([p.ref for p in parts]), torch.cat([p.src for p in parts]),
-                   torch.cat([p.scores for p in parts]), torch.cat([p.patch for p in parts]), num_patches)
+        return cls(
+            torch.cat([p.ref for p in parts]),
+            torch.cat([p.src for p in parts]),
+            torch.cat([p.scores for p in parts]),
+            torch.cat([p.patch for p in parts]),
+            num_patches,
+        )
 
     def take(self, index: torch.Tensor) -> "Correspondences":
-        return Correspondences(self.ref[index], self.src[index], self.scores[index], self.patch[index],
-                               self.num_patches)
+        return Correspondences(
+            self.ref[index], self.src[index], self.scores[index], self.patch[index], self.num_patches
+        )
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])
@@ -52,6 +60,7 @@ class Correspondences:
 @dataclass
 class LGRResult:
     """Output of one LGR run (tensors on the pipeline device)."""
+
     transform: torch.Tensor  # (4, 4) float64 T_ref_src
     ref_corr_points: torch.Tensor  # (L, 3)
     src_corr_points: torch.Tensor  # (L, 3)
@@ -66,8 +75,9 @@ class LGRResult:
         return int(self.inlier_masks.sum())
 
 
-def mutual_topk_correspondences(score_mat: torch.Tensor, ref_masks: torch.Tensor,
-                                src_masks: torch.Tensor, topk: int, threshold: float) -> torch.Tensor:
+def mutual_topk_correspondences(
+    score_mat: torch.Tensor, ref_masks: torch.Tensor, src_masks: torch.Tensor, topk: int, threshold: float
+) -> torch.Tensor:
     """Mutual top-k entries above `threshold` of each patch-pair score matrix.
 
     score_mat (C, K, L), ref_masks (C, K), src_masks (C, L) -> corr mask (C, K, L) bool.
@@ -82,16 +92,23 @@ def mutual_topk_correspondences(score_mat: torch.Tensor, ref_masks: torch.Tensor
     return row_top & col_top & valid & (score_mat > threshold)
 
 
-def patch_correspondences(ref_pts: torch.Tensor, src_pts: torch.Tensor, ref_masks: torch.Tensor,
-                          src_masks: torch.Tensor, score_mat: torch.Tensor, cfg: LGRConfig,
-                          patch_ids: torch.Tensor | None = None) -> Correspondences:
+def patch_correspondences(
+    ref_pts: torch.Tensor,
+    src_pts: torch.Tensor,
+    ref_masks: torch.Tensor,
+    src_masks: torch.Tensor,
+    score_mat: torch.Tensor,
+    cfg: LGRConfig,
+    patch_ids: torch.Tensor | None = None,
+) -> Correspondences:
     """Mutual top-k point correspondences of C patch pairs.
 
     ref_pts (C, K, 3), src_pts (C, L, 3), masks (C, K) / (C, L), score_mat (C, K, L);
     patch_ids (C,) numbers the pairs (default 0..C-1).
     """
-    corr = mutual_topk_correspondences(score_mat, ref_masks, src_masks, cfg.topk,
-                                       cfg.score_threshold)  # (C, K, L)
+    corr = mutual_topk_correspondences(
+        score_mat, ref_masks, src_masks, cfg.topk, cfg.score_threshold
+    )  # (C, K, L)
     b, i, j = torch.nonzero(corr, as_tuple=True)
     patch = b if patch_ids is None else patch_ids[b]
     return Correspondences(ref_pts[b, i], src_pts[b, j], score_mat[b, i, j], patch, len(score_mat))
@@ -138,10 +155,18 @@ def inlier_counts(hyps: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: 
     """
     R, t = hyps[:, :3, :3], hyps[:, :3, 3]  # (H, 3, 3), (H, 3)
     s, r = src.double(), ref.double()  # (L, 3)
-    coeff = torch.cat([-2.0 * R.reshape(-1, 9), 2.0 * (R.transpose(1, 2) @ t[:, :, None])[:, :, 0],
-                       -2.0 * t, (t * t).sum(1, keepdim=True)], dim=1)  # (H, 16)
-    terms = torch.cat([(r[:, :, None] * s[:, None, :]).reshape(-1, 9), s, r,
-                       torch.ones_like(s[:, :1])], dim=1)  # (L, 16)
+    coeff = torch.cat(
+        [
+            -2.0 * R.reshape(-1, 9),
+            2.0 * (R.transpose(1, 2) @ t[:, :, None])[:, :, 0],
+            -2.0 * t,
+            (t * t).sum(1, keepdim=True),
+        ],
+        dim=1,
+    )  # (H, 16)
+    terms = torch.cat(
+        [(r[:, :, None] * s[:, None, :]).reshape(-1, 9), s, r, torch.ones_like(s[:, :1])], dim=1
+    )  # (L, 16)
     d2 = coeff @ terms.T + ((s * s).sum(1) + (r * r).sum(1))[None]  # (H, L)
     return (d2 < r2).sum(dim=1)
 
@@ -150,20 +175,30 @@ def _residual_inliers(T: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2:
     return ((src @ T[:3, :3].T + T[:3, 3] - ref) ** 2).sum(-1) < r2
 
 
-def register_correspondences(corr: Correspondences, cfg: LGRConfig,
-                             prescore: int = PRESCORE_CORRESPONDENCES,
-                             rescore: int = RESCORE_HYPOTHESES) -> LGRResult:
+def register_correspondences(
+    corr: Correspondences,
+    cfg: LGRConfig,
+    prescore: int = PRESCORE_CORRESPONDENCES,
+    rescore: int = RESCORE_HYPOTHESES,
+) -> LGRResult:
     """LGR over the correspondences of C patch pairs."""
     dev = corr.scores.device
     eye = torch.eye(4, dtype=torch.float64, device=dev)
     # 1. one hypothesis per patch pair with enough correspondences
     hyps = patch_hypotheses(corr, cfg.min_local_correspondences)  # (H, 4, 4)
     if len(hyps) == 0:
-        return LGRResult(eye, corr.ref, corr.src, corr.scores,
-                         torch.zeros(len(corr), dtype=torch.bool, device=dev), 0, False)
+        return LGRResult(
+            eye,
+            corr.ref,
+            corr.src,
+            corr.scores,
+            torch.zeros(len(corr), dtype=torch.bool, device=dev),
+            0,
+            False,
+        )
     # 2. the hypothesis with the most global inliers (preemptive: all hypotheses on an evenly
     #    strided subset, the best few on everything)
-    r2 = cfg.acceptance_radius ** 2
+    r2 = cfg.acceptance_radius**2
     src, ref = corr.src.double(), corr.ref.double()
     stride = max(1, len(corr) // prescore)
     counts = inlier_counts(hyps, src[::stride], ref[::stride], r2)
@@ -183,10 +218,14 @@ def register_correspondences(corr: Correspondences, cfg: LGRConfig,
     return LGRResult(T, corr.ref, corr.src, corr.scores, inliers, len(hyps), True)
 
 
-def local_to_global_registration(ref_knn_points: torch.Tensor, src_knn_points: torch.Tensor,
-                                 ref_knn_masks: torch.Tensor, src_knn_masks: torch.Tensor,
-                                 score_mat: torch.Tensor, cfg: LGRConfig) -> LGRResult:
+def local_to_global_registration(
+    ref_knn_points: torch.Tensor,
+    src_knn_points: torch.Tensor,
+    ref_knn_masks: torch.Tensor,
+    src_knn_masks: torch.Tensor,
+    score_mat: torch.Tensor,
+    cfg: LGRConfig,
+) -> LGRResult:
     """LGR over C dense patch pairs: points (C, K, 3) / (C, L, 3), masks, scores (C, K, L)."""
-    corr = patch_correspondences(ref_knn_points, src_knn_points, ref_knn_masks, src_knn_masks,
-                                 score_mat, cfg)
+    corr = patch_correspondences(ref_knn_points, src_knn_points, ref_knn_masks, src_knn_masks, score_mat, cfg)
     return register_correspondences(corr, cfg)

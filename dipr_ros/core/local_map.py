@@ -28,6 +28,7 @@ def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
 @dataclass
 class Refinement:
     """What the scan-to-map ICP did."""
+
     transform: np.ndarray  # (4, 4) odom_T_sensor: refined when accepted, else the initial one
     accepted: bool
     reason: str  # why it was rejected, or ''
@@ -40,12 +41,17 @@ class Refinement:
 
     def values(self) -> dict:
         """Diagnostic key / values."""
-        return {"refine_accepted": str(self.accepted).lower(), "refine_reason": self.reason or "-",
-                "refine_residual_m": f"{self.residual:.4f}", "refine_overlap": f"{self.overlap:.3f}",
-                "refine_iterations": str(self.iterations), "refine_threshold_m": f"{self.threshold:.3f}",
-                "refine_correction_m": f"{self.correction[0]:.4f}",
-                "refine_correction_deg": f"{self.correction[1]:.4f}",
-                "time.map_refine_s": f"{self.time_s:.4f}"}
+        return {
+            "refine_accepted": str(self.accepted).lower(),
+            "refine_reason": self.reason or "-",
+            "refine_residual_m": f"{self.residual:.4f}",
+            "refine_overlap": f"{self.overlap:.3f}",
+            "refine_iterations": str(self.iterations),
+            "refine_threshold_m": f"{self.threshold:.3f}",
+            "refine_correction_m": f"{self.correction[0]:.4f}",
+            "refine_correction_deg": f"{self.correction[1]:.4f}",
+            "time.map_refine_s": f"{self.time_s:.4f}",
+        }
 
 
 class LocalMap:
@@ -100,10 +106,11 @@ class LocalMap:
 
     def _prune(self, sensor: np.ndarray) -> None:
         c = self.cfg
-        keep = ((self.keyframes - self.born) < c.max_keyframes) & \
-            (((self.points - sensor) ** 2).sum(1) <= c.max_range ** 2)
+        keep = ((self.keyframes - self.born) < c.max_keyframes) & (
+            ((self.points - sensor) ** 2).sum(1) <= c.max_range**2
+        )
         if keep.sum() > c.max_points:  # the newest points survive
-            order = np.argsort(-self.born[keep], kind="stable")[:c.max_points]
+            order = np.argsort(-self.born[keep], kind="stable")[: c.max_points]
             idx = np.nonzero(keep)[0][np.sort(order)]
             keep = np.zeros(len(keep), dtype=bool)
             keep[idx] = True
@@ -132,8 +139,9 @@ class LocalMap:
         c = self.cfg
         thr = self.threshold()
         if self._tree is None or len(source) < 6:
-            return Refinement(initial, False, "empty map", 0.0, 0.0, 0, thr, (0.0, 0.0),
-                              time.perf_counter() - t0)
+            return Refinement(
+                initial, False, "empty map", 0.0, 0.0, 0, thr, (0.0, 0.0), time.perf_counter() - t0
+            )
         T, its = initial.copy(), 0
         kernel = thr / 3.0
         for its in range(1, c.max_iterations + 1):  # noqa: B007 - the count is used after the loop
@@ -145,7 +153,7 @@ class LocalMap:
             p, q, n = moved[ok], self.points[idx[ok]], self.normals[idx[ok]]
             r = ((p - q) * n).sum(1)  # (L,) point-to-plane residuals
             J = np.concatenate([np.cross(p, n), n], axis=1)  # (L, 6) d r / d (omega, v)
-            w = kernel ** 2 / (kernel + r * r) ** 2  # Geman-McClure
+            w = kernel**2 / (kernel + r * r) ** 2  # Geman-McClure
             H = J.T @ (J * w[:, None])
             g = J.T @ (w * r)
             try:
@@ -171,12 +179,23 @@ class LocalMap:
         if overlap < c.min_overlap:
             reason = f"overlap {overlap:.2f} < {c.min_overlap:g}"
         elif corr[0] > c.max_correction or corr[1] > c.max_correction_deg:
-            reason = (f"moved the estimate by {corr[0]:.2f} m / {corr[1]:.2f} deg (limits "
-                      f"{c.max_correction:g} m / {c.max_correction_deg:g} deg)")
+            reason = (
+                f"moved the estimate by {corr[0]:.2f} m / {corr[1]:.2f} deg (limits "
+                f"{c.max_correction:g} m / {c.max_correction_deg:g} deg)"
+            )
         elif not residual <= thr / 2.0:
             reason = f"residual {residual:.3f} m > {thr / 2.0:.3f} m"
         accepted = not reason
         if accepted:
             self._deviations = (self._deviations + [self._deviation(initial, T)])[-100:]
-        return Refinement(T if accepted else initial, accepted, reason, residual, overlap, its, thr, corr,
-                          time.perf_counter() - t0)
+        return Refinement(
+            T if accepted else initial,
+            accepted,
+            reason,
+            residual,
+            overlap,
+            its,
+            thr,
+            corr,
+            time.perf_counter() - t0,
+        )

@@ -39,8 +39,9 @@ def point_to_node_partition(points: torch.Tensor, nodes: torch.Tensor, points_pe
     return as_t(knn_masks.any(axis=1)), as_t(knn_indices), as_t(knn_masks)
 
 
-def prior_pair_mask(ref_nodes: torch.Tensor, src_nodes: torch.Tensor, prior: torch.Tensor,
-                    radius: float) -> torch.Tensor:
+def prior_pair_mask(
+    ref_nodes: torch.Tensor, src_nodes: torch.Tensor, prior: torch.Tensor, radius: float
+) -> torch.Tensor:
     """(M, N) bool: node pairs within `radius` of each other when the source is moved by `prior`.
 
     ref_nodes (M, 3), src_nodes (N, 3), prior (4, 4) T_ref_src.
@@ -57,9 +58,16 @@ def _log_scores(rf: torch.Tensor, sf: torch.Tensor, temperature: float) -> torch
     return -(2.0 - 2.0 * rf @ sf.T).clamp(min=0.0) / temperature  # log s_ij
 
 
-def coarse_matching(ref_feats: torch.Tensor, src_feats: torch.Tensor, ref_masks: torch.Tensor,
-                    src_masks: torch.Tensor, num_correspondences: int, temperature: float = 1.0,
-                    dual_normalization: bool = True, allowed=None):
+def coarse_matching(
+    ref_feats: torch.Tensor,
+    src_feats: torch.Tensor,
+    ref_masks: torch.Tensor,
+    src_masks: torch.Tensor,
+    num_correspondences: int,
+    temperature: float = 1.0,
+    dual_normalization: bool = True,
+    allowed=None,
+):
     """Top-k node correspondences from unit node descriptors.
 
     ref_feats (M, D), src_feats (N, D) L2-normalised; masks drop nodes with empty patches;
@@ -116,6 +124,7 @@ def coarse_matching(ref_feats: torch.Tensor, src_feats: torch.Tensor, ref_masks:
 @dataclass
 class PatchGroup:
     """Patch pairs whose patches fit `ref_size` x `src_size` slots."""
+
     pairs: torch.Tensor  # (G,) positions in the coarse correspondence list
     ref_size: int
     src_size: int
@@ -127,22 +136,26 @@ def group_patch_pairs(ref_sizes: torch.Tensor, src_sizes: torch.Tensor, max_size
     ref_sizes, src_sizes (C,) valid points of each pair's patches. Padding to 64 x 64 for patches
     of ~17 points wastes ~90 % of the work; the buckets keep it to under 4x per side.
     """
-    buckets = torch.tensor([b for b in PATCH_BUCKETS if b < max_size] + [max_size],
-                           device=ref_sizes.device)
+    buckets = torch.tensor([b for b in PATCH_BUCKETS if b < max_size] + [max_size], device=ref_sizes.device)
     ref_b = torch.bucketize(ref_sizes.clamp(max=max_size), buckets)  # (C,) bucket index
     src_b = torch.bucketize(src_sizes.clamp(max=max_size), buckets)
     key = ref_b * len(buckets) + src_b
     groups = []
     for value in torch.unique(key).tolist():
         pairs = torch.nonzero(key == value, as_tuple=True)[0]
-        groups.append(PatchGroup(pairs, int(buckets[value // len(buckets)]),
-                                 int(buckets[value % len(buckets)])))
+        groups.append(
+            PatchGroup(pairs, int(buckets[value // len(buckets)]), int(buckets[value % len(buckets)]))
+        )
     return groups
 
 
-def dual_softmax_scores(ref_patch_feats: torch.Tensor, src_patch_feats: torch.Tensor,
-                        ref_masks: torch.Tensor, src_masks: torch.Tensor,
-                        temperature: float) -> torch.Tensor:
+def dual_softmax_scores(
+    ref_patch_feats: torch.Tensor,
+    src_patch_feats: torch.Tensor,
+    ref_masks: torch.Tensor,
+    src_masks: torch.Tensor,
+    temperature: float,
+) -> torch.Tensor:
     """Training-free point scores inside patch pairs: row-softmax x column-softmax of similarity.
 
     ref_patch_feats (C, K, D), src_patch_feats (C, L, D) unit descriptors; masks (C, K) / (C, L).

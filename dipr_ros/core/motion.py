@@ -19,9 +19,9 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     if theta < 1e-9:
         R, V = np.eye(3) + K, np.eye(3) + 0.5 * K
     else:
-        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta ** 2
+        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta**2
         R = np.eye(3) + a * K + b * K @ K
-        V = np.eye(3) + b * K + (1.0 - a) / theta ** 2 * K @ K
+        V = np.eye(3) + b * K + (1.0 - a) / theta**2 * K @ K
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, V @ rho
     return T
@@ -37,11 +37,14 @@ def se3_log(T: np.ndarray) -> np.ndarray:
         K = _hat(phi)
         V_inv = np.eye(3) - 0.5 * K
     else:
-        phi = theta / (2.0 * np.sin(theta)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0],
-                                                         R[1, 0] - R[0, 1]])
+        phi = (
+            theta
+            / (2.0 * np.sin(theta))
+            * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        )
         K = _hat(phi)
-        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta ** 2
-        V_inv = np.eye(3) - 0.5 * K + (1.0 - a / (2.0 * b)) / theta ** 2 * K @ K
+        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta**2
+        V_inv = np.eye(3) - 0.5 * K + (1.0 - a / (2.0 * b)) / theta**2 * K @ K
     return np.concatenate([V_inv @ t, phi])
 
 

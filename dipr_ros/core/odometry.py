@@ -26,6 +26,7 @@ from .pipeline import DiprPipeline, PreparedCloud, Result
 @dataclass
 class OdometryUpdate:
     """What one scan did to the trajectory."""
+
     pose: np.ndarray  # (4, 4) odom_T_sensor of this scan
     relative: np.ndarray | None  # (4, 4) keyframe_T_sensor, None for the first scan / a failure
     result: Result | None  # the registration (None for the first scan)
@@ -84,8 +85,9 @@ class ScanOdometry:
         are moved to the stamp by the current constant velocity.
         """
         velocity = self._deskew_velocity(times)
-        prepared = self.pipeline.prepare(points if velocity is None else deskew(points, times, velocity),
-                                         "scan")
+        prepared = self.pipeline.prepare(
+            points if velocity is None else deskew(points, times, velocity), "scan"
+        )
         if times is not None:
             prepared.raw = {"points": points, "times": times, "velocity": velocity}
         return prepared
@@ -101,7 +103,8 @@ class ScanOdometry:
         if raw is not None:
             velocity = self._deskew_velocity(raw["times"])
             same = (velocity is None) == (raw["velocity"] is None) and (
-                velocity is None or np.array_equal(velocity, raw["velocity"]))
+                velocity is None or np.array_equal(velocity, raw["velocity"])
+            )
             if not same or scan.key != self.pipeline.key:
                 return self.prepare(raw["points"], raw["times"])
         elif scan.key != self.pipeline.key:
@@ -145,8 +148,9 @@ class ScanOdometry:
         pose = self.motion.predict(stamp)
         return None if pose is None else inverse_transform(self._keyframe_pose) @ pose
 
-    def step(self, scan, stamp: float | None = None, cancel=None,
-             times: np.ndarray | None = None) -> OdometryUpdate:
+    def step(
+        self, scan, stamp: float | None = None, cancel=None, times: np.ndarray | None = None
+    ) -> OdometryUpdate:
         """Process one scan: (N, 3) points in the sensor frame (with per-point `times`, see
         `prepare`), or `prepare(points)`.
 
@@ -176,8 +180,9 @@ class ScanOdometry:
             result = self.pipeline.register(scan, self._keyframe, cancel=cancel)
             why = self._implausible(result.transform, stamp) if result.success else result.failure_reason
         if why:
-            return OdometryUpdate(self.pose.copy(), None, result, False, False, index, predicted,
-                                  rejected=why)
+            return OdometryUpdate(
+                self.pose.copy(), None, result, False, False, index, predicted, rejected=why
+            )
         # 3. refinement against the local map, then the keyframe rule
         refinement = self._refine(scan, self._keyframe_pose @ result.transform)
         self.pose = self._keyframe_pose @ result.transform if refinement is None else refinement.transform
@@ -200,11 +205,15 @@ class ScanOdometry:
         turn = relative_rotation_error(step, np.eye(4)) / dt
         c = self.config
         if speed > c.max_speed:
-            return (f"step of {speed * dt:.2f} m in {dt:.3f} s ({speed:.1f} m/s) is faster than "
-                    f"odometry.max_speed {c.max_speed:g} m/s")
+            return (
+                f"step of {speed * dt:.2f} m in {dt:.3f} s ({speed:.1f} m/s) is faster than "
+                f"odometry.max_speed {c.max_speed:g} m/s"
+            )
         if turn > c.max_turn_rate_deg:
-            return (f"turn of {turn * dt:.1f} deg in {dt:.3f} s ({turn:.0f} deg/s) is faster than "
-                    f"odometry.max_turn_rate_deg {c.max_turn_rate_deg:g} deg/s")
+            return (
+                f"turn of {turn * dt:.1f} deg in {dt:.3f} s ({turn:.0f} deg/s) is faster than "
+                f"odometry.max_turn_rate_deg {c.max_turn_rate_deg:g} deg/s"
+            )
         return ""
 
 

@@ -15,8 +15,9 @@ def as_points(points, name: str = "points") -> np.ndarray:
         arr = np.asarray(points)
     except Exception as exc:  # any conversion failure is a bad input
         raise InputError(f"{name}: cannot be read as an array ({exc})") from exc
-    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating)
-                                   or np.issubdtype(arr.dtype, np.integer)):
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    ):
         raise InputError(f"{name}: expected a numeric (N, 3) array, got dtype {arr.dtype}")
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InputError(f"{name}: expected shape (N, 3), got {arr.shape}")
@@ -29,8 +30,10 @@ def validate_points(points, name: str = "points", min_points: int = 1) -> np.nda
     if arr.shape[0] < min_points:
         raise InputError(f"{name}: {arr.shape[0]} points, at least {min_points} needed")
     if not np.isfinite(arr).all():
-        raise InputError(f"{name}: contains NaN or Inf coordinates; drop them first "
-                         f"(e.g. points[np.isfinite(points).all(1)])")
+        raise InputError(
+            f"{name}: contains NaN or Inf coordinates; drop them first "
+            f"(e.g. points[np.isfinite(points).all(1)])"
+        )
     return arr
 
 
@@ -87,12 +90,20 @@ def knn(tree: cKDTree, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndar
     """k nearest support points of each query: distances (M, k) and indices (M, k)."""
     k_eff = min(k, tree.n)
     dist, idx = tree.query(queries, k=k_eff, workers=threads.workers())
-    return (np.asarray(dist, dtype=np.float64).reshape(len(queries), k_eff),
-            np.asarray(idx, dtype=np.int64).reshape(len(queries), k_eff))
+    return (
+        np.asarray(dist, dtype=np.float64).reshape(len(queries), k_eff),
+        np.asarray(idx, dtype=np.int64).reshape(len(queries), k_eff),
+    )
 
 
-def estimate_normals(support: np.ndarray, tree: cKDTree, queries: np.ndarray, radius: float,
-                     max_neighbors: int = 32, viewpoint=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+def estimate_normals(
+    support: np.ndarray,
+    tree: cKDTree,
+    queries: np.ndarray,
+    radius: float,
+    max_neighbors: int = 32,
+    viewpoint=(0.0, 0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
     """PCA normals at `queries` from support points within `radius`, oriented towards `viewpoint`.
 
     Returns normals (M, 3) and a validity mask (M,) (False where fewer than 3 neighbours exist;
@@ -115,8 +126,9 @@ def estimate_normals(support: np.ndarray, tree: cKDTree, queries: np.ndarray, ra
     return normals, valid
 
 
-def neighbourhood_covariances(support: np.ndarray, idx: np.ndarray, mask: np.ndarray,
-                              cnt: np.ndarray) -> np.ndarray:
+def neighbourhood_covariances(
+    support: np.ndarray, idx: np.ndarray, mask: np.ndarray, cnt: np.ndarray
+) -> np.ndarray:
     """Covariance (M, 3, 3) of each query's neighbours: support (N, 3), padded idx / mask (M, K)."""
     safe = np.maximum(cnt, 1).astype(np.float64)  # (M,)
     coords = [np.where(mask, np.append(support[:, d], 0.0)[idx], 0.0) for d in range(3)]  # 3 x (M, K)

@@ -31,9 +31,11 @@ def parse_override(item, source: str = "override") -> tuple[str, object]:
     try:
         value = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{source} {item!r}: the value {text!r} is not valid YAML "
-                          f"({yaml_problem(exc)}); expected KEY=VALUE with a YAML value, "
-                          f"{EXAMPLE}") from None
+        raise ConfigError(
+            f"{source} {item!r}: the value {text!r} is not valid YAML "
+            f"({yaml_problem(exc)}); expected KEY=VALUE with a YAML value, "
+            f"{EXAMPLE}"
+        ) from None
     return key.strip(), value
 
 
@@ -42,10 +44,16 @@ def parse_overrides(items: Iterable, source: str = "override") -> dict:
     return dict(parse_override(item, source) for item in items)
 
 
-def overrides_from_switches(matcher: str | None = None, max_iterations: int | None = None,
-                            no_classifier: bool = False, node_selection: str | None = None,
-                            refine: str | None = None, device: str | None = None,
-                            extra: Iterable[str] = (), source: str = "override") -> dict:
+def overrides_from_switches(
+    matcher: str | None = None,
+    max_iterations: int | None = None,
+    no_classifier: bool = False,
+    node_selection: str | None = None,
+    refine: str | None = None,
+    device: str | None = None,
+    extra: Iterable[str] = (),
+    source: str = "override",
+) -> dict:
     """Dotted config overrides of the pipeline switches, then of the `extra` items."""
     ov: dict = {}
     if matcher:

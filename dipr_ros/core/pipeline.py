@@ -29,6 +29,7 @@ PRIOR_STAGE = "prior"
 @dataclass
 class Result:
     """Registration of source into target: p_target = R p_source + t."""
+
     transform: np.ndarray  # (4, 4) float64 T_target_source
     success: bool  # False: no trustworthy transform (see failure_reason); transform is then identity
     exit_stage: str  # stage whose transform is returned ("prior", "global", "local_i"), or "failed"
@@ -49,13 +50,21 @@ class Result:
         return sum(s.name != PRIOR_STAGE for s in self.stages)
 
     def to_dict(self, with_correspondences: bool = False) -> dict:
-        d = {"transform": self.transform.tolist(), "success": self.success,
-             "exit_stage": self.exit_stage, "stop_reason": self.stop_reason,
-             "stages_run": self.stages_run, "stages": [s.to_dict() for s in self.stages],
-             "timings": self.timings, "num_points": self.num_points,
-             "failure_reason": self.failure_reason, "refined": self.refined, "prior": self.prior,
-             "warnings": list(self.warnings),
-             "acceptance": None if self.acceptance is None else asdict(self.acceptance)}
+        d = {
+            "transform": self.transform.tolist(),
+            "success": self.success,
+            "exit_stage": self.exit_stage,
+            "stop_reason": self.stop_reason,
+            "stages_run": self.stages_run,
+            "stages": [s.to_dict() for s in self.stages],
+            "timings": self.timings,
+            "num_points": self.num_points,
+            "failure_reason": self.failure_reason,
+            "refined": self.refined,
+            "prior": self.prior,
+            "warnings": list(self.warnings),
+            "acceptance": None if self.acceptance is None else asdict(self.acceptance),
+        }
         if with_correspondences:
             d["correspondences"] = {k: v.tolist() for k, v in self.correspondences.items()}
         return d
@@ -92,8 +101,12 @@ class DiprPipeline:
     Constructing one applies its thread policy (pipeline.threads) to the process.
     """
 
-    def __init__(self, config: DiprConfig | str | dict = "kitti", overrides: dict | None = None,
-                 matcher: Matcher | None = None):
+    def __init__(
+        self,
+        config: DiprConfig | str | dict = "kitti",
+        overrides: dict | None = None,
+        matcher: Matcher | None = None,
+    ):
         """`matcher` replaces the one the config names (e.g. a network being trained)."""
         self.cfg = load_config(config, overrides)
         if matcher is None:
@@ -130,8 +143,9 @@ class DiprPipeline:
         """Nodes at `points` (M, 3) with their patches of the cloud's fine points."""
         return make_nodes(cloud, points, self.cfg.matching.points_per_patch, fine_index)
 
-    def run_stage(self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes,
-                  src_nodes: Nodes) -> LGRResult:
+    def run_stage(
+        self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes, src_nodes: Nodes
+    ) -> LGRResult:
         """One Basic Matching Module pass (node encoding, coarse + point matching, LGR)."""
         return self.matching(stage, ref, src, ref_nodes, src_nodes)
 
@@ -155,8 +169,9 @@ class DiprPipeline:
         counts = {**_prefixed("target", ref.counts), **_prefixed("source", src.counts)}
         for name, cloud in (("target", ref), ("source", src)):
             if cloud.degenerate:
-                return self._failed_input(f"{name}: {cloud.degenerate}", timings, counts, t_start,
-                                          ref.warnings + src.warnings)
+                return self._failed_input(
+                    f"{name}: {cloud.degenerate}", timings, counts, t_start, ref.warnings + src.warnings
+                )
         check_memory(self._matching_mib(ref, src), "matching these clouds", "source/target", self.cfg)
         stages: list[Stage] = []
         # 2. with a prior: the stage it restricts, kept when it passes the check
@@ -168,8 +183,9 @@ class DiprPipeline:
             stages.append(stage)
             why = self._prior_check(stage, prior, ref, src)
             if not why:
-                return self._finish(ref, src, stages, stage, StopReason.PRIOR_ACCEPTED, timings,
-                                    counts, t_start, "accepted")
+                return self._finish(
+                    ref, src, stages, stage, StopReason.PRIOR_ACCEPTED, timings, counts, t_start, "accepted"
+                )
             prior_note = f"rejected: {why}"
         # 3. the global stage, and the SC Classifier's early exit
         _check_cancel(cancel)
@@ -198,8 +214,10 @@ class DiprPipeline:
     def _prepared(self, cloud, name: str, timings: dict) -> PreparedCloud:
         if isinstance(cloud, PreparedCloud):
             if cloud.key != self.key:
-                raise InputError(f"{name}: prepared by a pipeline with other pyramid / matcher "
-                                 f"settings; prepare it with this pipeline")
+                raise InputError(
+                    f"{name}: prepared by a pipeline with other pyramid / matcher "
+                    f"settings; prepare it with this pipeline"
+                )
             return cloud
         prepared = self.prepare(cloud, name)
         for k in ("pyramid", "features"):
@@ -217,12 +235,14 @@ class DiprPipeline:
         def allowed(rows, cols):  # (R, N') block of node pairs the prior puts near each other
             return prior_pair_mask(ref_nodes[rows], src_nodes[cols], T, radius)
 
-        lgr = self.matching(0, ref.features, src.features, ref.nodes, src.nodes,
-                            self.cfg.prior.num_correspondences, allowed)
+        lgr = self.matching(
+            0, ref.features, src.features, ref.nodes, src.nodes, self.cfg.prior.num_correspondences, allowed
+        )
         score = self.classifier.score(lgr)
         self._sync()
-        return Stage(ref.nodes, src.nodes, lgr,
-                     stage_record(PRIOR_STAGE, lgr, score, ref.nodes, src.nodes, t))
+        return Stage(
+            ref.nodes, src.nodes, lgr, stage_record(PRIOR_STAGE, lgr, score, ref.nodes, src.nodes, t)
+        )
 
     def _prior_check(self, stage: Stage, prior, ref: PreparedCloud, src: PreparedCloud) -> str:
         """Why the prior stage's transform is not to be trusted, or ''."""
@@ -232,14 +252,18 @@ class DiprPipeline:
         fine = self.cfg.pyramid.fine_level
         smaller = max(1, min(len(ref.pyramid.points[fine]), len(src.pyramid.points[fine])))
         if stage.score / smaller < p.min_sc_fraction:
-            return (f"SC score {stage.score:.0f} ({stage.score / smaller:.3f} of the fine points) < "
-                    f"prior.min_sc_fraction {p.min_sc_fraction:g}")
+            return (
+                f"SC score {stage.score:.0f} ({stage.score / smaller:.3f} of the fine points) < "
+                f"prior.min_sc_fraction {p.min_sc_fraction:g}"
+            )
         T = stage.lgr.transform.double().cpu().numpy()
         prior = np.asarray(prior, dtype=np.float64)
         dt, dr = relative_translation_error(T, prior), relative_rotation_error(T, prior)
         if dt > p.max_translation or dr > p.max_rotation_deg:
-            return (f"{dt:.2f} m / {dr:.2f} deg from the prediction (limits {p.max_translation:g} m / "
-                    f"{p.max_rotation_deg:g} deg)")
+            return (
+                f"{dt:.2f} m / {dr:.2f} deg from the prediction (limits {p.max_translation:g} m / "
+                f"{p.max_rotation_deg:g} deg)"
+            )
         _, why, _ = self._accept(stage, T, ref, src)
         return why
 
@@ -250,8 +274,9 @@ class DiprPipeline:
         self._sync()
         return Stage(ref.nodes, src.nodes, lgr, stage_record("global", lgr, score, ref.nodes, src.nodes, t))
 
-    def _local_stages(self, ref: PreparedCloud, src: PreparedCloud, kept: Stage, stages: list,
-                      cancel) -> tuple[Stage, StopReason]:
+    def _local_stages(
+        self, ref: PreparedCloud, src: PreparedCloud, kept: Stage, stages: list, cancel
+    ) -> tuple[Stage, StopReason]:
         """Local stages on the Refined Nodes of the stage kept so far, until the classifier stops."""
         rng = np.random.default_rng(self.cfg.pipeline.seed)
         for it in range(1, self.cfg.pipeline.max_local_iterations + 1):
@@ -266,8 +291,12 @@ class DiprPipeline:
             lgr = self.matching(it, ref.features, src.features, ref_nodes, src_nodes)
             score = self.classifier.score(lgr)
             self._sync()
-            stage = Stage(ref_nodes, src_nodes, lgr,
-                          stage_record(f"local_{it}", lgr, score, ref_nodes, src_nodes, t, info))
+            stage = Stage(
+                ref_nodes,
+                src_nodes,
+                lgr,
+                stage_record(f"local_{it}", lgr, score, ref_nodes, src_nodes, t, info),
+            )
             stages.append(stage)
             if not lgr.valid:
                 return kept, StopReason.NO_HYPOTHESIS
@@ -276,8 +305,15 @@ class DiprPipeline:
             kept = stage
         return kept, StopReason.MAX_ITERATIONS
 
-    def refined_nodes(self, it: int, ref: CloudFeatures, src: CloudFeatures, matched: tuple,
-                      scores: tuple, rng: np.random.Generator) -> tuple[Nodes, Nodes, dict] | None:
+    def refined_nodes(
+        self,
+        it: int,
+        ref: CloudFeatures,
+        src: CloudFeatures,
+        matched: tuple,
+        scores: tuple,
+        rng: np.random.Generator,
+    ) -> tuple[Nodes, Nodes, dict] | None:
         """The nodes of local stage `it`: Refined Nodes of each cloud seeded by its matched points.
 
         `matched` = (target points (L, 3), source points (L', 3)) and `scores` their weights
@@ -286,21 +322,44 @@ class DiprPipeline:
         record info), or None when a cloud has fewer than refined_nodes.min_nodes.
         """
         cfg, fine = self.cfg, self.cfg.pyramid.fine_level
-        ref_rn, src_rn = [refine_nodes(points, weights, cloud.pyramid.points[fine], len(cloud.node_points),
-                                       it, cfg.refined_nodes, rng)  # target first: one rng, in order
-                          for cloud, points, weights in zip((ref, src), matched, scores)]
+        ref_rn, src_rn = [
+            refine_nodes(
+                points,
+                weights,
+                cloud.pyramid.points[fine],
+                len(cloud.node_points),
+                it,
+                cfg.refined_nodes,
+                rng,
+            )  # target first: one rng, in order
+            for cloud, points, weights in zip((ref, src), matched, scores)
+        ]
         if min(len(ref_rn.indices), len(src_rn.indices)) < cfg.refined_nodes.min_nodes:
             return None
         nodes = []
         for cloud, rn in ((ref, ref_rn), (src, src_rn)):
             idx = torch.from_numpy(rn.indices).to(cloud.fine_points.device)
             nodes.append(self.make_nodes(cloud, cloud.fine_points[idx], idx))
-        info = {"clusters": [ref_rn.num_clusters, src_rn.num_clusters], "eps": [ref_rn.eps, src_rn.eps],
-                "min_pts": [ref_rn.min_pts, src_rn.min_pts], "radius": [ref_rn.radius, src_rn.radius]}
+        info = {
+            "clusters": [ref_rn.num_clusters, src_rn.num_clusters],
+            "eps": [ref_rn.eps, src_rn.eps],
+            "min_pts": [ref_rn.min_pts, src_rn.min_pts],
+            "radius": [ref_rn.radius, src_rn.radius],
+        }
         return nodes[0], nodes[1], info
 
-    def _finish(self, ref: PreparedCloud, src: PreparedCloud, stages: list, kept: Stage,
-                stop: StopReason, timings: dict, counts: dict, t_start: float, prior_note: str) -> Result:
+    def _finish(
+        self,
+        ref: PreparedCloud,
+        src: PreparedCloud,
+        stages: list,
+        kept: Stage,
+        stop: StopReason,
+        timings: dict,
+        counts: dict,
+        t_start: float,
+        prior_note: str,
+    ) -> Result:
         """Acceptance of the kept stage, optional ICP, and the Result."""
         cfg = self.cfg
         for s in stages:
@@ -308,42 +367,75 @@ class DiprPipeline:
         kept.record.accepted = True
         best = kept.lgr
         T = best.transform.double().cpu().numpy()  # between the centred clouds
-        corr = {"target": best.ref_corr_points.cpu().numpy().astype(np.float64) + ref.origin,
-                "source": best.src_corr_points.cpu().numpy().astype(np.float64) + src.origin,
-                "scores": best.corr_scores.cpu().numpy(), "inliers": best.inlier_masks.cpu().numpy()}
+        corr = {
+            "target": best.ref_corr_points.cpu().numpy().astype(np.float64) + ref.origin,
+            "source": best.src_corr_points.cpu().numpy().astype(np.float64) + src.origin,
+            "scores": best.corr_scores.cpu().numpy(),
+            "inliers": best.inlier_masks.cpu().numpy(),
+        }
         success, reason, acceptance = self._accept(kept, T, ref, src)
         refined = False
         if success and cfg.pipeline.refine == "icp":
             t = time.perf_counter()
-            T = point_to_plane_icp(src.icp_points(cfg.icp), ref.icp_target(cfg.icp), T, cfg.icp,
-                                   source_voxelised=True)
+            T = point_to_plane_icp(
+                src.icp_points(cfg.icp), ref.icp_target(cfg.icp), T, cfg.icp, source_voxelised=True
+            )
             timings["refine"] = time.perf_counter() - t
             refined = True
         timings["total"] = time.perf_counter() - t_start
         T = _shift(ref.origin) @ T @ _shift(-src.origin) if success else np.eye(4)
-        return Result(transform=T, success=success, exit_stage=kept.record.name if success else "failed",
-                      stop_reason=stop.value, stages=[s.record for s in stages], timings=timings,
-                      num_points=counts, correspondences=corr, failure_reason=reason, refined=refined,
-                      prior=prior_note, warnings=ref.warnings + src.warnings, acceptance=acceptance)
+        return Result(
+            transform=T,
+            success=success,
+            exit_stage=kept.record.name if success else "failed",
+            stop_reason=stop.value,
+            stages=[s.record for s in stages],
+            timings=timings,
+            num_points=counts,
+            correspondences=corr,
+            failure_reason=reason,
+            refined=refined,
+            prior=prior_note,
+            warnings=ref.warnings + src.warnings,
+            acceptance=acceptance,
+        )
 
-    def _failed_input(self, reason: str, timings: dict, counts: dict, t_start: float,
-                      warnings: list) -> Result:
+    def _failed_input(
+        self, reason: str, timings: dict, counts: dict, t_start: float, warnings: list
+    ) -> Result:
         timings["total"] = time.perf_counter() - t_start
-        return Result(transform=np.eye(4), success=False, exit_stage="failed",
-                      stop_reason=StopReason.DEGENERATE_INPUT.value, stages=[], timings=timings,
-                      num_points=counts, correspondences=_empty_correspondences(), failure_reason=reason,
-                      warnings=warnings)
+        return Result(
+            transform=np.eye(4),
+            success=False,
+            exit_stage="failed",
+            stop_reason=StopReason.DEGENERATE_INPUT.value,
+            stages=[],
+            timings=timings,
+            num_points=counts,
+            correspondences=_empty_correspondences(),
+            failure_reason=reason,
+            warnings=warnings,
+        )
 
-    def _accept(self, stage: Stage, T: np.ndarray, ref: PreparedCloud,
-                src: PreparedCloud) -> tuple[bool, str, Acceptance | None]:
+    def _accept(
+        self, stage: Stage, T: np.ndarray, ref: PreparedCloud, src: PreparedCloud
+    ) -> tuple[bool, str, Acceptance | None]:
         """(success, failure reason, measures) of a stage's transform T (centred clouds)."""
         ok, why = self._judge(stage.lgr, T)
         if not stage.lgr.valid:
             return ok, why, None
         fine = self.cfg.pyramid.fine_level
         sc = stage.score if self.cfg.classifier.metric == "sc" else sc_metric(stage.lgr, self.cfg.classifier)
-        acc = measure(stage.lgr, sc, T, ref.pyramid.points[fine], ref.pyramid.tree(fine),
-                      ref.fine_normals(self.cfg), src.pyramid.points[fine], self.cfg.acceptance)
+        acc = measure(
+            stage.lgr,
+            sc,
+            T,
+            ref.pyramid.points[fine],
+            ref.pyramid.tree(fine),
+            ref.fine_normals(self.cfg),
+            src.pyramid.points[fine],
+            self.cfg.acceptance,
+        )
         if ok:
             why = check(acc, self.cfg.acceptance)
         return not why, why, acc
@@ -354,8 +446,10 @@ class DiprPipeline:
             return False, "no patch pair produced a transform hypothesis (no matches)"
         n_in = best.num_inliers
         if n_in < self.cfg.pipeline.min_inliers:
-            return False, (f"{n_in} inlier correspondences, fewer than pipeline.min_inliers = "
-                           f"{self.cfg.pipeline.min_inliers}")
+            return False, (
+                f"{n_in} inlier correspondences, fewer than pipeline.min_inliers = "
+                f"{self.cfg.pipeline.min_inliers}"
+            )
         src_in = best.src_corr_points[best.inlier_masks].double()
         centred = src_in - src_in.mean(0)
         ev = torch.linalg.eigvalsh(centred.T @ centred / len(src_in))
@@ -371,22 +465,30 @@ def inlier_matches(lgr: LGRResult) -> tuple[tuple, tuple]:
     float64 points and float32 scores (numpy): the seeds of the next stage's Refined Nodes."""
     inl = lgr.inlier_masks
     scores = lgr.corr_scores[inl].cpu().numpy()
-    points = tuple(p[inl].cpu().numpy().astype(np.float64)
-                   for p in (lgr.ref_corr_points, lgr.src_corr_points))
+    points = tuple(
+        p[inl].cpu().numpy().astype(np.float64) for p in (lgr.ref_corr_points, lgr.src_corr_points)
+    )
     return points, (scores, scores)
 
 
 def _empty_correspondences() -> dict:
     z = np.zeros((0, 3), dtype=np.float32)
-    return {"target": z, "source": z.copy(), "scores": np.zeros(0, np.float32),
-            "inliers": np.zeros(0, bool)}
+    return {"target": z, "source": z.copy(), "scores": np.zeros(0, np.float32), "inliers": np.zeros(0, bool)}
 
 
-def register(source, target, config: DiprConfig | str | dict = "kitti",
-             overrides: dict | None = None) -> Result:
+def register(
+    source, target, config: DiprConfig | str | dict = "kitti", overrides: dict | None = None
+) -> Result:
     """One-shot `DiprPipeline(config, overrides).register(source, target)`."""
     return DiprPipeline(config, overrides).register(source, target)
 
 
-__all__ = ["DiprPipeline", "PreparedCloud", "Result", "StageRecord", "StopReason", "register",
-           "resolve_device"]
+__all__ = [
+    "DiprPipeline",
+    "PreparedCloud",
+    "Result",
+    "StageRecord",
+    "StopReason",
+    "register",
+    "resolve_device",
+]

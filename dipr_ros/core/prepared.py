@@ -23,8 +23,14 @@ from .refine import IcpTarget, icp_target
 
 def settings_key(cfg: DiprConfig, device: torch.device) -> tuple:
     """What a prepared cloud depends on: two pipelines with equal keys can share prepared clouds."""
-    return (dataclasses.astuple(cfg.pyramid), dataclasses.astuple(cfg.matcher),
-            cfg.matching.points_per_patch, cfg.pipeline.min_points, cfg.pipeline.seed, str(device))
+    return (
+        dataclasses.astuple(cfg.pyramid),
+        dataclasses.astuple(cfg.matcher),
+        cfg.matching.points_per_patch,
+        cfg.pipeline.min_points,
+        cfg.pipeline.seed,
+        str(device),
+    )
 
 
 @dataclass
@@ -33,6 +39,7 @@ class PreparedCloud:
 
     Everything but `points` is in centred coordinates: the cloud's frame shifted by -`origin`.
     """
+
     points: np.ndarray  # (N, 3) float64 finite input points (after the pyramid.max_points cap)
     origin: np.ndarray  # (3,) float64 offset subtracted from the points before anything else
     pyramid: Pyramid
@@ -54,9 +61,13 @@ class PreparedCloud:
             given = self.features.extra.get("fine_normals") if self.features is not None else None
             if given is None:
                 f, level = cfg.matcher.fpfh, cfg.matcher.fpfh.normal_level
-                given, _ = estimate_normals(self.pyramid.points[level], self.pyramid.tree(level),
-                                            self.pyramid.points[cfg.pyramid.fine_level], f.normal_radius,
-                                            viewpoint=self.pyramid.viewpoint)
+                given, _ = estimate_normals(
+                    self.pyramid.points[level],
+                    self.pyramid.tree(level),
+                    self.pyramid.points[cfg.pyramid.fine_level],
+                    f.normal_radius,
+                    viewpoint=self.pyramid.viewpoint,
+                )
             self._icp["fine_normals"] = given
         return self._icp["fine_normals"]
 
@@ -90,9 +101,11 @@ def float32_warning(dtype, points: np.ndarray, name: str, cfg: DiprConfig) -> st
     resolution = float(np.spacing(np.float32(reach)))
     if resolution <= 0.01 * cfg.pyramid.voxel_size:
         return ""
-    return (f"{name}: float32 coordinates up to {reach:.3g} m have a resolution of {resolution:.3g} m "
-            f"(> 1 % of the {cfg.pyramid.voxel_size:g} m voxel); pass float64 points, or points in a "
-            f"local frame")
+    return (
+        f"{name}: float32 coordinates up to {reach:.3g} m have a resolution of {resolution:.3g} m "
+        f"(> 1 % of the {cfg.pyramid.voxel_size:g} m voxel); pass float64 points, or points in a "
+        f"local frame"
+    )
 
 
 CENTRE_RESOLUTION = 1e-4  # clouds whose float32 resolution is coarser (in voxels) are centred
@@ -119,16 +132,20 @@ def check_extent(points: np.ndarray, name: str, cfg: DiprConfig) -> None:
     limit = cfg.pipeline.max_extent
     if span > limit:
         hint = " (millimetres? divide by 1000)" if span / 1000.0 <= limit else ""
-        raise InputError(f"{name}: the cloud spans {span:.4g} m, more than pipeline.max_extent = "
-                         f"{limit:g} m for preset '{cfg.name}'; are the points in metres{hint}?")
+        raise InputError(
+            f"{name}: the cloud spans {span:.4g} m, more than pipeline.max_extent = "
+            f"{limit:g} m for preset '{cfg.name}'; are the points in metres{hint}?"
+        )
 
 
 def check_memory(need_mib: float, what: str, name: str, cfg: DiprConfig) -> None:
     """InputError when a step would need more working memory than pipeline.max_memory_mb."""
     if need_mib > cfg.pipeline.max_memory_mb:
-        raise InputError(f"{name}: {what} would need about {need_mib:.0f} MiB, more than "
-                         f"pipeline.max_memory_mb = {cfg.pipeline.max_memory_mb:g}; the cloud is too large "
-                         f"or too dense for preset '{cfg.name}' (subsample it, or set pyramid.max_points)")
+        raise InputError(
+            f"{name}: {what} would need about {need_mib:.0f} MiB, more than "
+            f"pipeline.max_memory_mb = {cfg.pipeline.max_memory_mb:g}; the cloud is too large "
+            f"or too dense for preset '{cfg.name}' (subsample it, or set pyramid.max_points)"
+        )
 
 
 def clean_points(points, name: str, cfg: DiprConfig, counts: dict) -> np.ndarray:
@@ -148,8 +165,9 @@ def clean_points(points, name: str, cfg: DiprConfig, counts: dict) -> np.ndarray
     return arr
 
 
-def build_pyramid(points: np.ndarray, origin: np.ndarray, name: str, cfg: DiprConfig,
-                  counts: dict) -> Pyramid:
+def build_pyramid(
+    points: np.ndarray, origin: np.ndarray, name: str, cfg: DiprConfig, counts: dict
+) -> Pyramid:
     """The Deeper Sampling pyramid of the centred points, or InputError when it is too small (or
     too large) for the preset."""
     pyr = Pyramid(points - origin, cfg.pyramid, origin)
@@ -157,15 +175,19 @@ def build_pyramid(points: np.ndarray, origin: np.ndarray, name: str, cfg: DiprCo
     counts["fine"] = fine
     counts["nodes"] = len(pyr.points[-1])
     if fine < cfg.pipeline.min_points:
-        raise InputError(f"{name}: {fine} points at pyramid level {cfg.pyramid.fine_level} "
-                         f"(voxel {pyr.voxel_size(cfg.pyramid.fine_level):.3g} m) from "
-                         f"{len(points)} finite input points; at least "
-                         f"{cfg.pipeline.min_points} needed (pipeline.min_points). The "
-                         f"cloud is too small or too sparse for preset '{cfg.name}'.")
+        raise InputError(
+            f"{name}: {fine} points at pyramid level {cfg.pyramid.fine_level} "
+            f"(voxel {pyr.voxel_size(cfg.pyramid.fine_level):.3g} m) from "
+            f"{len(points)} finite input points; at least "
+            f"{cfg.pipeline.min_points} needed (pipeline.min_points). The "
+            f"cloud is too small or too sparse for preset '{cfg.name}'."
+        )
     if len(pyr.points[-1]) < 2:
-        raise InputError(f"{name}: the cloud spans fewer than 2 coarse nodes "
-                         f"(voxel {pyr.voxel_size(pyr.num_levels - 1):.3g} m); it is too "
-                         f"small in extent for preset '{cfg.name}'")
+        raise InputError(
+            f"{name}: the cloud spans fewer than 2 coarse nodes "
+            f"(voxel {pyr.voxel_size(pyr.num_levels - 1):.3g} m); it is too "
+            f"small in extent for preset '{cfg.name}'"
+        )
     nb = cfg.matcher.fpfh.max_neighbors
     chunk = min(fine, QUERY_CHUNK) * nb * 160  # pair features of one block of queries
     kept = fine * (nb * 24 + DIM * 4 * 4 + cfg.matching.points_per_patch * 16)  # pairs, descriptors
@@ -181,20 +203,24 @@ def degeneracy(pyr: Pyramid, fine_level: int) -> str:
     if sv[1] < tol:
         return f"degenerate geometry: the points lie (nearly) on a line (std {sv[1]:.3g} m across)"
     if sv[0] < tol:
-        return (f"degenerate geometry: the points lie (nearly) on one plane (std {sv[0]:.3g} m "
-                f"off it); no rigid transform can be trusted")
+        return (
+            f"degenerate geometry: the points lie (nearly) on one plane (std {sv[0]:.3g} m "
+            f"off it); no rigid transform can be trusted"
+        )
     return ""
 
 
-def make_nodes(cloud: CloudFeatures, points: torch.Tensor, points_per_patch: int,
-               fine_index: torch.Tensor | None = None) -> Nodes:
+def make_nodes(
+    cloud: CloudFeatures, points: torch.Tensor, points_per_patch: int, fine_index: torch.Tensor | None = None
+) -> Nodes:
     """Nodes at `points` (M, 3) with their patches of the cloud's fine points."""
     masks, knn_idx, knn_masks = point_to_node_partition(cloud.fine_points, points, points_per_patch)
     return Nodes(points, fine_index, masks, knn_idx, knn_masks)
 
 
-def prepare_cloud(points, name: str, cfg: DiprConfig, matcher: Matcher, key: tuple,
-                  sync=lambda: None) -> PreparedCloud:
+def prepare_cloud(
+    points, name: str, cfg: DiprConfig, matcher: Matcher, key: tuple, sync=lambda: None
+) -> PreparedCloud:
     """Steps: clean, centred points -> pyramid -> degeneracy -> descriptors -> coarse nodes."""
     counts: dict = {}
     timings: dict = {}

@@ -41,7 +41,7 @@ class Pyramid:
 
     def voxel_size(self, level: int) -> float:
         """Voxel edge (m) of `level`."""
-        return self.cfg.voxel_size * (2.0 ** level)
+        return self.cfg.voxel_size * (2.0**level)
 
     def radius(self, level: int) -> float:
         """Neighbour search radius (m) of `level`."""
@@ -70,13 +70,17 @@ class Pyramid:
 
     @cached_property
     def _neighbors(self) -> list[np.ndarray]:
-        return [radius_neighbors(self.tree(l), self.points[l], self.radius(l),
-                                 self.cfg.neighbor_limits[l]) for l in range(self.num_levels)]
+        return [
+            radius_neighbors(self.tree(l), self.points[l], self.radius(l), self.cfg.neighbor_limits[l])
+            for l in range(self.num_levels)
+        ]
 
     @cached_property
     def _subsampling(self) -> list[np.ndarray]:
-        return [radius_neighbors(self.tree(l), self.points[l + 1], self.radius(l),
-                                 self.cfg.neighbor_limits[l]) for l in range(self.num_levels - 1)]
+        return [
+            radius_neighbors(self.tree(l), self.points[l + 1], self.radius(l), self.cfg.neighbor_limits[l])
+            for l in range(self.num_levels - 1)
+        ]
 
     @cached_property
     def _upsampling(self) -> list[np.ndarray]:

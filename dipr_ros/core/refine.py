@@ -26,6 +26,7 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
 @dataclass
 class IcpTarget:
     """What ICP needs of its target, built once per target cloud and reusable."""
+
     points: np.ndarray  # (M, 3) voxelised target
     tree: cKDTree
     normals: np.ndarray  # (M, 3)
@@ -40,8 +41,13 @@ def icp_target(target: np.ndarray, cfg: ICPConfig) -> IcpTarget:
     return IcpTarget(tgt, tree, normals, valid)
 
 
-def point_to_plane_icp(source: np.ndarray, target: np.ndarray | IcpTarget, T_init: np.ndarray,
-                       cfg: ICPConfig, source_voxelised: bool = False) -> np.ndarray:
+def point_to_plane_icp(
+    source: np.ndarray,
+    target: np.ndarray | IcpTarget,
+    T_init: np.ndarray,
+    cfg: ICPConfig,
+    source_voxelised: bool = False,
+) -> np.ndarray:
     """T_target_source refined by Gauss-Newton point-to-plane ICP (Huber-weighted).
 
     source (N, 3), target (M, 3) or its cached `IcpTarget`, T_init (4, 4). Returns T_init when too
@@ -54,8 +60,9 @@ def point_to_plane_icp(source: np.ndarray, target: np.ndarray | IcpTarget, T_ini
     huber = cfg.max_correspondence_distance / 3.0
     for _ in range(cfg.max_iterations):
         moved = apply_transform(src, T)  # (N, 3)
-        dist, idx = tree.query(moved, k=1, distance_upper_bound=cfg.max_correspondence_distance,
-                               workers=threads.workers())
+        dist, idx = tree.query(
+            moved, k=1, distance_upper_bound=cfg.max_correspondence_distance, workers=threads.workers()
+        )
         ok = np.isfinite(dist)
         ok[ok] &= valid[idx[ok]]
         if ok.sum() < 6:

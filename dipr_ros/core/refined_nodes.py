@@ -32,8 +32,9 @@ def score_weights(scores: np.ndarray) -> np.ndarray:
     return 0.5 + 0.5 * (scores - lo) / (hi - lo)
 
 
-def weighted_dbscan(points: np.ndarray, weights: np.ndarray, eps: float, min_pts: int,
-                    tree: cKDTree | None = None) -> np.ndarray:
+def weighted_dbscan(
+    points: np.ndarray, weights: np.ndarray, eps: float, min_pts: int, tree: cKDTree | None = None
+) -> np.ndarray:
     """DBSCAN where j is a neighbour of i when ||p_i - p_j|| / w_i <= eps.
 
     points (U, 3), weights (U,) in (0, 1] -> labels (U,) int, -1 = noise. Deterministic.
@@ -67,8 +68,9 @@ def weighted_dbscan(points: np.ndarray, weights: np.ndarray, eps: float, min_pts
     return labels
 
 
-def adaptive_dbscan(points: np.ndarray, weights: np.ndarray, eps: float, min_pts: int,
-                    max_steps: int) -> tuple[np.ndarray, float, int]:
+def adaptive_dbscan(
+    points: np.ndarray, weights: np.ndarray, eps: float, min_pts: int, max_steps: int
+) -> tuple[np.ndarray, float, int]:
     """Algorithm 1 of the paper: while the cluster count grows, eps x 1.1 and minPts + 1.
 
     Returns the labels with the most clusters found, and the eps / minPts that produced them.
@@ -94,13 +96,15 @@ def cluster_centroids(points: np.ndarray, labels: np.ndarray) -> np.ndarray:
         return points.mean(axis=0, keepdims=True)
     k = int(labels.max()) + 1
     cnt = np.bincount(labels[valid], minlength=k).astype(np.float64)
-    out = np.stack([np.bincount(labels[valid], weights=points[valid, d], minlength=k)
-                    for d in range(3)], axis=1)
+    out = np.stack(
+        [np.bincount(labels[valid], weights=points[valid, d], minlength=k) for d in range(3)], axis=1
+    )
     return out / cnt[:, None]
 
 
-def augment(fine_points: np.ndarray, centroids: np.ndarray, num_nodes: int, radius: float,
-            growth: float) -> tuple[np.ndarray, float]:
+def augment(
+    fine_points: np.ndarray, centroids: np.ndarray, num_nodes: int, radius: float, growth: float
+) -> tuple[np.ndarray, float]:
     """Indices of the `num_nodes` fine points nearest to the centroids and the radius reached.
 
     Equivalent to growing the radius from `radius` by `growth` until enough points lie within it,
@@ -111,12 +115,13 @@ def augment(fine_points: np.ndarray, centroids: np.ndarray, num_nodes: int, radi
     order = np.argsort(dist, kind="stable")[:num_nodes]
     reach = float(dist[order[-1]]) if num_nodes else 0.0
     steps = 0 if reach <= radius else int(np.ceil(np.log(reach / radius) / np.log(growth)))
-    return np.sort(order), radius * growth ** steps
+    return np.sort(order), radius * growth**steps
 
 
 @dataclass
 class RefinedNodes:
     """Next stage's coarse nodes of one cloud."""
+
     indices: np.ndarray  # (M,) indices into the fine level
     centroids: np.ndarray  # (C, 3)
     num_clusters: int
@@ -125,9 +130,15 @@ class RefinedNodes:
     radius: float
 
 
-def refine_nodes(matched_points: np.ndarray, matched_scores: np.ndarray, fine_points: np.ndarray,
-                 num_nodes: int, iteration: int, cfg: RefinedNodesConfig,
-                 rng: np.random.Generator) -> RefinedNodes:
+def refine_nodes(
+    matched_points: np.ndarray,
+    matched_scores: np.ndarray,
+    fine_points: np.ndarray,
+    num_nodes: int,
+    iteration: int,
+    cfg: RefinedNodesConfig,
+    rng: np.random.Generator,
+) -> RefinedNodes:
     """Refined nodes (indices into `fine_points`) from one side's matched points and scores.
 
     matched_points (L, 3), matched_scores (L,), fine_points (N_f, 3); iteration is 1-based.
@@ -141,8 +152,7 @@ def refine_nodes(matched_points: np.ndarray, matched_scores: np.ndarray, fine_po
     if cfg.method == "average" or len(pts) == 0:
         labels = np.full(len(pts), -1, dtype=np.int64)
     else:
-        labels, eps, min_pts = adaptive_dbscan(pts, score_weights(sc), eps, min_pts,
-                                               cfg.max_adapt_steps)
+        labels, eps, min_pts = adaptive_dbscan(pts, score_weights(sc), eps, min_pts, cfg.max_adapt_steps)
     centroids = cluster_centroids(pts, labels) if len(pts) else fine_points.mean(0, keepdims=True)
     idx, radius = augment(fine_points, centroids, num_nodes, cfg.augment_radius, cfg.augment_growth)
     n_clusters = int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0

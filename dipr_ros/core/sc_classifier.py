@@ -10,8 +10,7 @@ from .config import ClassifierConfig
 from .lgr import LGRResult
 
 
-def spatial_consistency_score(ref_points: torch.Tensor, src_points: torch.Tensor,
-                              tolerance: float) -> int:
+def spatial_consistency_score(ref_points: torch.Tensor, src_points: torch.Tensor, tolerance: float) -> int:
     """Size of the largest consistent star: max_i sum_j [| |x_i - x_j| - |y_i - y_j| | < tol].
 
     ref_points, src_points: (L, 3) corresponding points; the pair (i, i) is not counted.
@@ -24,9 +23,11 @@ def spatial_consistency_score(ref_points: torch.Tensor, src_points: torch.Tensor
 
 
 def _top_inliers(result: LGRResult, cap: int):
-    ref, src, score = (result.ref_corr_points[result.inlier_masks],
-                       result.src_corr_points[result.inlier_masks],
-                       result.corr_scores[result.inlier_masks])
+    ref, src, score = (
+        result.ref_corr_points[result.inlier_masks],
+        result.src_corr_points[result.inlier_masks],
+        result.corr_scores[result.inlier_masks],
+    )
     if len(score) > cap:
         keep = score.topk(cap).indices
         ref, src = ref[keep], src[keep]

@@ -17,6 +17,7 @@ from .matching import coarse_matching, group_patch_pairs
 
 class StopReason(str, Enum):
     """Why `register` returned the stage it returned."""
+
     GLOBAL_THRESHOLD = "global_threshold"  # the global stage scored >= N_g
     LOCAL_THRESHOLD = "local_threshold"  # a local stage dropped by more than N_l^i: previous kept
     MAX_ITERATIONS = "max_iterations"  # every local stage ran
@@ -30,6 +31,7 @@ class StopReason(str, Enum):
 @dataclass
 class StageRecord:
     """What one stage did."""
+
     name: str  # "prior", "global", "local_1", ...
     score: float  # exit metric (SC by default)
     num_nodes: tuple  # (target, source) coarse nodes
@@ -49,6 +51,7 @@ class StageRecord:
 @dataclass
 class Stage:
     """One stage's nodes, LGR result and record."""
+
     ref_nodes: Nodes
     src_nodes: Nodes
     lgr: LGRResult
@@ -59,15 +62,28 @@ class Stage:
         return self.record.score
 
 
-def stage_record(name: str, lgr: LGRResult, score: float, ref_nodes: Nodes, src_nodes: Nodes,
-                 t0: float, info: dict | None = None) -> StageRecord:
+def stage_record(
+    name: str,
+    lgr: LGRResult,
+    score: float,
+    ref_nodes: Nodes,
+    src_nodes: Nodes,
+    t0: float,
+    info: dict | None = None,
+) -> StageRecord:
     """The record of a stage that started at perf_counter() `t0`."""
-    return StageRecord(name=name, score=float(score),
-                       num_nodes=(int(ref_nodes.points.shape[0]), int(src_nodes.points.shape[0])),
-                       num_node_correspondences=lgr.num_node_correspondences,
-                       num_correspondences=int(len(lgr.corr_scores)), num_inliers=lgr.num_inliers,
-                       num_hypotheses=lgr.num_hypotheses, time_s=time.perf_counter() - t0,
-                       valid=lgr.valid, info=info or {})
+    return StageRecord(
+        name=name,
+        score=float(score),
+        num_nodes=(int(ref_nodes.points.shape[0]), int(src_nodes.points.shape[0])),
+        num_node_correspondences=lgr.num_node_correspondences,
+        num_correspondences=int(len(lgr.corr_scores)),
+        num_inliers=lgr.num_inliers,
+        num_hypotheses=lgr.num_hypotheses,
+        time_s=time.perf_counter() - t0,
+        valid=lgr.valid,
+        info=info or {},
+    )
 
 
 def _padded(x: torch.Tensor) -> torch.Tensor:
@@ -81,19 +97,32 @@ class BasicMatchingModule:
     def __init__(self, cfg: DiprConfig, matcher: Matcher):
         self.cfg, self.matcher = cfg, matcher
 
-    def __call__(self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes,
-                 src_nodes: Nodes, num_correspondences: int | None = None,
-                 allowed: torch.Tensor | None = None) -> LGRResult:
+    def __call__(
+        self,
+        stage: int,
+        ref: CloudFeatures,
+        src: CloudFeatures,
+        ref_nodes: Nodes,
+        src_nodes: Nodes,
+        num_correspondences: int | None = None,
+        allowed: torch.Tensor | None = None,
+    ) -> LGRResult:
         """LGR result of stage `stage` (0 = global) on these nodes; `allowed` (M, N) restricts
         the node pairs (a motion prior)."""
         m = self.cfg.matching
         # 1. node descriptors
         ref_f, src_f = self.matcher.encode_nodes(stage, ref, src, ref_nodes, src_nodes)
         # 2. top-k node correspondences
-        ref_idx, src_idx, _ = coarse_matching(ref_f, src_f, ref_nodes.node_masks, src_nodes.node_masks,
-                                              num_correspondences or m.num_correspondences,
-                                              self.matcher.coarse_temperature(stage),
-                                              m.dual_normalization, allowed)  # (C,), (C,)
+        ref_idx, src_idx, _ = coarse_matching(
+            ref_f,
+            src_f,
+            ref_nodes.node_masks,
+            src_nodes.node_masks,
+            num_correspondences or m.num_correspondences,
+            self.matcher.coarse_temperature(stage),
+            m.dual_normalization,
+            allowed,
+        )  # (C,), (C,)
         # 3. point correspondences inside the C patch pairs
         corr = self.patch_correspondences(stage, ref, src, ref_nodes, src_nodes, ref_idx, src_idx)
         # 4. local-to-global registration
@@ -101,9 +130,16 @@ class BasicMatchingModule:
         result.num_node_correspondences = len(ref_idx)
         return result
 
-    def patch_correspondences(self, stage: int, ref: CloudFeatures, src: CloudFeatures,
-                              ref_nodes: Nodes, src_nodes: Nodes, ref_idx: torch.Tensor,
-                              src_idx: torch.Tensor) -> Correspondences:
+    def patch_correspondences(
+        self,
+        stage: int,
+        ref: CloudFeatures,
+        src: CloudFeatures,
+        ref_nodes: Nodes,
+        src_nodes: Nodes,
+        ref_idx: torch.Tensor,
+        src_idx: torch.Tensor,
+    ) -> Correspondences:
         """Mutual top-k point matches of the patch pairs (ref_idx[c], src_idx[c]), computed per group
         of similar patch sizes, returned in (patch pair, target point, source point) order."""
         ref_pts, src_pts = _padded(ref.fine_points), _padded(src.fine_points)  # (N_f + 1, 3)
@@ -113,13 +149,23 @@ class BasicMatchingModule:
         parts = []
         for group in group_patch_pairs(ref_sizes, src_sizes, ref_nodes.knn_indices.shape[1]):
             ri, si = ref_idx[group.pairs], src_idx[group.pairs]  # (G,)
-            ref_knn = ref_nodes.knn_indices[ri, :group.ref_size]  # (G, K)
-            src_knn = src_nodes.knn_indices[si, :group.src_size]  # (G, L)
-            ref_masks = ref_nodes.knn_masks[ri, :group.ref_size]
-            src_masks = src_nodes.knn_masks[si, :group.src_size]
-            scores = self.matcher.patch_scores(stage, ref_feats[ref_knn], src_feats[src_knn],
-                                               ref_masks, src_masks)  # (G, K, L)
-            parts.append(patch_correspondences(ref_pts[ref_knn], src_pts[src_knn], ref_masks, src_masks,
-                                               scores, self.cfg.lgr, group.pairs))
+            ref_knn = ref_nodes.knn_indices[ri, : group.ref_size]  # (G, K)
+            src_knn = src_nodes.knn_indices[si, : group.src_size]  # (G, L)
+            ref_masks = ref_nodes.knn_masks[ri, : group.ref_size]
+            src_masks = src_nodes.knn_masks[si, : group.src_size]
+            scores = self.matcher.patch_scores(
+                stage, ref_feats[ref_knn], src_feats[src_knn], ref_masks, src_masks
+            )  # (G, K, L)
+            parts.append(
+                patch_correspondences(
+                    ref_pts[ref_knn],
+                    src_pts[src_knn],
+                    ref_masks,
+                    src_masks,
+                    scores,
+                    self.cfg.lgr,
+                    group.pairs,
+                )
+            )
         corr = Correspondences.cat(parts, ref.fine_points, len(ref_idx))
         return corr.take(torch.argsort(corr.patch, stable=True))

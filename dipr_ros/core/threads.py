@@ -22,6 +22,7 @@ def resolve(threads: int) -> int:
 def apply(threads: int) -> int:
     """Use `threads` threads (0 = all cores) for torch intra-op work and KD-tree queries."""
     import torch
+
     n = resolve(threads)
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)

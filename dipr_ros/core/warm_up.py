@@ -26,10 +26,12 @@ def synthetic_scan(seed: int = 0) -> np.ndarray:
     plane: the ground, a wall along it and two across, 40 box-shaped clusters (42k points)."""
     rng = np.random.default_rng(seed)
     ground = np.c_[rng.uniform(-30.0, 30.0, (20000, 2)), rng.normal(-1.7, 0.02, 20000)]
-    side = np.c_[rng.uniform(-30.0, 30.0, 5000), rng.normal(8.0, 0.02, 5000),
-                 rng.uniform(-1.7, 3.0, 5000)]
-    front = np.c_[rng.choice([-15.0, 12.0], 10000) + rng.normal(0.0, 0.02, 10000),
-                  rng.uniform(-8.0, 8.0, 10000), rng.uniform(-1.7, 3.0, 10000)]
+    side = np.c_[rng.uniform(-30.0, 30.0, 5000), rng.normal(8.0, 0.02, 5000), rng.uniform(-1.7, 3.0, 5000)]
+    front = np.c_[
+        rng.choice([-15.0, 12.0], 10000) + rng.normal(0.0, 0.02, 10000),
+        rng.uniform(-8.0, 8.0, 10000),
+        rng.uniform(-1.7, 3.0, 10000),
+    ]
     centres = np.c_[rng.uniform(-20.0, 20.0, (40, 2)), np.full(40, -1.0)]  # (40, 3)
     boxes = (centres[:, None, :] + rng.uniform(-0.5, 0.5, (40, 300, 3))).reshape(-1, 3)
     return np.concatenate([ground, side, front, boxes])

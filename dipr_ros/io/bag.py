@@ -12,16 +12,62 @@ what the modules below provide.
 * `drive_bag.write_drive_bag`: a simulated drive as a bag, for tests and benchmarks.
 """
 
-from .bag_messages import (clock, diagnostic_array, make_header, make_pose, make_time, odometry, pointcloud,
-                           pose_of, pose_stamped)
+from .bag_messages import (
+    clock,
+    diagnostic_array,
+    make_header,
+    make_pose,
+    make_time,
+    odometry,
+    pointcloud,
+    pose_of,
+    pose_stamped,
+)
 from .bag_reader import BagMessage, BagReader, TopicInfo
 from .bag_writer import STORAGES, BagWriter
 from .drive_bag import DriveBag, write_drive_bag
-from .ros_types import (CLOCK, CLOUD_TYPE, DIAGNOSTIC_ARRAY, ODOMETRY, POSE_COV_STAMPED, POSE_STAMPED,
-                        POSE_TYPES, TRANSFORM_STAMPED, BagError, ns_to_sec, stamp_to_ns, typestore)
+from .ros_types import (
+    CLOCK,
+    CLOUD_TYPE,
+    DIAGNOSTIC_ARRAY,
+    ODOMETRY,
+    POSE_COV_STAMPED,
+    POSE_STAMPED,
+    POSE_TYPES,
+    TRANSFORM_STAMPED,
+    BagError,
+    ns_to_sec,
+    stamp_to_ns,
+    typestore,
+)
 
-__all__ = ["BagError", "BagMessage", "BagReader", "BagWriter", "CLOCK", "CLOUD_TYPE",
-           "DIAGNOSTIC_ARRAY", "DriveBag", "ODOMETRY", "POSE_COV_STAMPED", "POSE_STAMPED",
-           "POSE_TYPES", "STORAGES", "TRANSFORM_STAMPED", "TopicInfo", "clock",
-           "diagnostic_array", "make_header", "make_pose", "make_time", "ns_to_sec", "odometry",
-           "pointcloud", "pose_of", "pose_stamped", "stamp_to_ns", "typestore", "write_drive_bag"]
+__all__ = [
+    "BagError",
+    "BagMessage",
+    "BagReader",
+    "BagWriter",
+    "CLOCK",
+    "CLOUD_TYPE",
+    "DIAGNOSTIC_ARRAY",
+    "DriveBag",
+    "ODOMETRY",
+    "POSE_COV_STAMPED",
+    "POSE_STAMPED",
+    "POSE_TYPES",
+    "STORAGES",
+    "TRANSFORM_STAMPED",
+    "TopicInfo",
+    "clock",
+    "diagnostic_array",
+    "make_header",
+    "make_pose",
+    "make_time",
+    "ns_to_sec",
+    "odometry",
+    "pointcloud",
+    "pose_of",
+    "pose_stamped",
+    "stamp_to_ns",
+    "typestore",
+    "write_drive_bag",
+]

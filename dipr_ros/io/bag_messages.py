@@ -10,8 +10,19 @@ import numpy as np
 
 from ..core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from . import pointcloud2
-from .ros_types import (CLOCK, CLOUD_TYPE, DIAGNOSTIC_ARRAY, ODOMETRY, POSE_COV_STAMPED, POSE_STAMPED,
-                        POSE_TYPES, TRANSFORM_STAMPED, BagError, stamp_to_ns, typestore)
+from .ros_types import (
+    CLOCK,
+    CLOUD_TYPE,
+    DIAGNOSTIC_ARRAY,
+    ODOMETRY,
+    POSE_COV_STAMPED,
+    POSE_STAMPED,
+    POSE_TYPES,
+    TRANSFORM_STAMPED,
+    BagError,
+    stamp_to_ns,
+    typestore,
+)
 
 
 def _types():
@@ -36,8 +47,10 @@ def make_pose(T: np.ndarray):
     p = np.asarray(T, dtype=np.float64)[:3, 3]
     return t["geometry_msgs/msg/Pose"](
         position=t["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
-        orientation=t["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]),
-                                                      z=float(q[2]), w=float(q[3])))
+        orientation=t["geometry_msgs/msg/Quaternion"](
+            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+        ),
+    )
 
 
 def pose_stamped(stamp_ns: int, frame_id: str, T: np.ndarray):
@@ -45,19 +58,30 @@ def pose_stamped(stamp_ns: int, frame_id: str, T: np.ndarray):
     return _types()[POSE_STAMPED](header=make_header(stamp_ns, frame_id), pose=make_pose(T))
 
 
-def odometry(stamp_ns: int, frame_id: str, child_frame_id: str, T: np.ndarray,
-             linear=(0.0, 0.0, 0.0), angular=(0.0, 0.0, 0.0)):
+def odometry(
+    stamp_ns: int,
+    frame_id: str,
+    child_frame_id: str,
+    T: np.ndarray,
+    linear=(0.0, 0.0, 0.0),
+    angular=(0.0, 0.0, 0.0),
+):
     """nav_msgs/Odometry: pose T of child in frame, twist in the child frame, zero covariances."""
     t = _types()
+
     def vec(v):
         return t["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
     cov = np.zeros(36, dtype=np.float64)
     return t[ODOMETRY](
-        header=make_header(stamp_ns, frame_id), child_frame_id=str(child_frame_id),
+        header=make_header(stamp_ns, frame_id),
+        child_frame_id=str(child_frame_id),
         pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=make_pose(T), covariance=cov),
         twist=t["geometry_msgs/msg/TwistWithCovariance"](
             twist=t["geometry_msgs/msg/Twist"](linear=vec(linear), angular=vec(angular)),
-            covariance=cov.copy()))
+            covariance=cov.copy(),
+        ),
+    )
 
 
 def diagnostic_array(stamp_ns: int, statuses: Sequence[tuple]):
@@ -66,9 +90,15 @@ def diagnostic_array(stamp_ns: int, statuses: Sequence[tuple]):
     out = []
     for level, name, message, hardware_id, values in statuses:
         kv = [t["diagnostic_msgs/msg/KeyValue"](key=str(k), value=str(v)) for k, v in values.items()]
-        out.append(t["diagnostic_msgs/msg/DiagnosticStatus"](
-            level=int(level), name=str(name),
-            message=str(message), hardware_id=str(hardware_id), values=kv))
+        out.append(
+            t["diagnostic_msgs/msg/DiagnosticStatus"](
+                level=int(level),
+                name=str(name),
+                message=str(message),
+                hardware_id=str(hardware_id),
+                values=kv,
+            )
+        )
     return t[DIAGNOSTIC_ARRAY](header=make_header(stamp_ns, ""), status=out)
 
 
@@ -85,12 +115,21 @@ def pointcloud(stamp_ns: int, frame_id: str, points: np.ndarray, intensity: np.n
 def cloud_message(stamp_ns: int, frame_id: str, lay: pointcloud2.CloudFields):
     """sensor_msgs/PointCloud2 of any layout (invalid ones too, for tests)."""
     t = _types()
-    fields = [t["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset, datatype=f.datatype,
-                                              count=f.count) for f in lay.fields]
-    return t[CLOUD_TYPE](header=make_header(stamp_ns, frame_id), height=lay.height,
-                         width=lay.width, fields=fields, is_bigendian=lay.is_bigendian,
-                         point_step=lay.point_step, row_step=lay.row_step,
-                         data=np.frombuffer(lay.data, dtype=np.uint8), is_dense=lay.is_dense)
+    fields = [
+        t["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset, datatype=f.datatype, count=f.count)
+        for f in lay.fields
+    ]
+    return t[CLOUD_TYPE](
+        header=make_header(stamp_ns, frame_id),
+        height=lay.height,
+        width=lay.width,
+        fields=fields,
+        is_bigendian=lay.is_bigendian,
+        point_step=lay.point_step,
+        row_step=lay.row_step,
+        data=np.frombuffer(lay.data, dtype=np.uint8),
+        is_dense=lay.is_dense,
+    )
 
 
 def _pose_matrix(pose) -> np.ndarray:

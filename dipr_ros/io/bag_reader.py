@@ -18,6 +18,7 @@ SUFFIX_STORAGE = {".db3": "sqlite3", ".mcap": "mcap"}
 @dataclass
 class TopicInfo:
     """One topic of a bag."""
+
     name: str
     msgtype: str
     count: int  # message count according to the bag's index (may be wrong for a damaged bag)
@@ -27,6 +28,7 @@ class TopicInfo:
 @dataclass
 class BagMessage:
     """One serialised message, in the order the bag yields them."""
+
     topic: str
     msgtype: str
     timestamp: int  # bag (receive) time, ns
@@ -80,14 +82,16 @@ class BagReader:
         if not files and not meta.is_file():
             raise BagError(f"{p}: no metadata.yaml and no .db3 / .mcap file in it ({expect})")
         if not files:
-            raise BagError(f"{p}: metadata.yaml lists no storage file that exists "
-                           f"(the .db3 / .mcap files are missing)")
+            raise BagError(
+                f"{p}: metadata.yaml lists no storage file that exists (the .db3 / .mcap files are missing)"
+            )
         kinds = {SUFFIX_STORAGE[f.suffix] for f in files}
         self.files, self.storage = files, "+".join(sorted(kinds))
 
     def _metadata_files(self, meta: Path) -> list[str]:
         try:
             from ruamel.yaml import YAML
+
             info = YAML(typ="safe").load(meta.read_text())["rosbag2_bagfile_information"]
             self.metadata_version = int(info.get("version"))
             self._expected = int(info.get("message_count") or 0)
@@ -97,6 +101,7 @@ class BagReader:
 
     def open(self) -> "BagReader":
         from rosbags.rosbag2 import Reader
+
         try:
             reader = Reader(self.path)
             reader.open()
@@ -106,8 +111,10 @@ class BagReader:
                 hint = " - the mcap file is truncated (or its writer never closed it)"
             elif "malformed" in str(exc):
                 hint = " - the sqlite3 file is corrupt or truncated"
-            self._mark(f"the bag cannot be opened normally ({type(exc).__name__}: {exc}{hint}); "
-                       f"scanning its storage file(s) for readable messages")
+            self._mark(
+                f"the bag cannot be opened normally ({type(exc).__name__}: {exc}{hint}); "
+                f"scanning its storage file(s) for readable messages"
+            )
             self._open_salvage()
             return self
         self._reader = reader
@@ -162,8 +169,10 @@ class BagReader:
 
     def topic_table(self) -> str:
         """'name (type, N msgs)' lines for messages."""
-        return "; ".join(f"{t.name} ({t.msgtype}, {t.count} msgs)" for t in self.topics.values()) \
+        return (
+            "; ".join(f"{t.name} ({t.msgtype}, {t.count} msgs)" for t in self.topics.values())
             or "(no topics)"
+        )
 
     def require_topic(self, topic: str, types: Sequence[str], role: str) -> TopicInfo:
         """The TopicInfo of `topic`, or BagError saying it is missing / of the wrong type."""
@@ -171,14 +180,20 @@ class BagReader:
         if info is None:
             matching = [t.name for t in self.topics.values() if t.msgtype in types]
             hint = f"; {' / '.join(types)} topics in this bag: {matching}" if matching else ""
-            raise BagError(f"{role} topic {topic!r} is not in the bag {self.path}. Topics: "
-                           f"{self.topic_table()}{hint}")
+            raise BagError(
+                f"{role} topic {topic!r} is not in the bag {self.path}. Topics: {self.topic_table()}{hint}"
+            )
         if info.msgtype not in types:
             matching = [t.name for t in self.topics.values() if t.msgtype in types]
-            raise BagError(f"{role} topic {topic!r} is {info.msgtype}, expected "
-                           f"{' or '.join(types)}"
-                           + (f"; topics of that type in this bag: {matching}" if matching else
-                              "; the bag has no topic of that type"))
+            raise BagError(
+                f"{role} topic {topic!r} is {info.msgtype}, expected "
+                f"{' or '.join(types)}"
+                + (
+                    f"; topics of that type in this bag: {matching}"
+                    if matching
+                    else "; the bag has no topic of that type"
+                )
+            )
         return info
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
@@ -199,16 +214,17 @@ class BagReader:
             except (KeyboardInterrupt, GeneratorExit):
                 raise
             except Exception as exc:  # apsw.CorruptError, ReaderError, struct...
-                self._mark(f"reading stopped after {count} message(s): {type(exc).__name__}: "
-                           f"{exc}; scanning the storage file(s) for the rest")
+                self._mark(
+                    f"reading stopped after {count} message(s): {type(exc).__name__}: "
+                    f"{exc}; scanning the storage file(s) for the rest"
+                )
         yield from self._salvage_messages(wanted, seen)
 
     def _salvage_messages(self, wanted, seen) -> Iterator[BagMessage]:
         for f in self.files:
             before = len(self.problems)
             if f.suffix == ".db3":
-                _, it = salvage_sqlite(f, self.problems, self._salvage_topics.get(f),
-                                        self._expected)
+                _, it = salvage_sqlite(f, self.problems, self._salvage_topics.get(f), self._expected)
             else:
                 _, it = salvage_mcap(f, self.problems)
             if it is None:
@@ -228,11 +244,15 @@ class BagReader:
         """The message as a rosbags dataclass; BagError when its bytes or type are unusable."""
         ts = typestore()
         if msg.msgtype not in ts.fielddefs:
-            raise BagError(f"topic {msg.topic}: unknown message type {msg.msgtype} (not in the "
-                           f"ROS 2 Jazzy typestore and no usable definition in the bag)")
+            raise BagError(
+                f"topic {msg.topic}: unknown message type {msg.msgtype} (not in the "
+                f"ROS 2 Jazzy typestore and no usable definition in the bag)"
+            )
         try:
             return ts.deserialize_cdr(msg.data, msg.msgtype)
         except Exception as exc:  # SerdeError, struct.error, AssertionError...
-            raise BagError(f"topic {msg.topic}: message at t={msg.timestamp} ns cannot be "
-                           f"deserialised as {msg.msgtype} ({type(exc).__name__}: {exc}); "
-                           f"the message is corrupt") from None
+            raise BagError(
+                f"topic {msg.topic}: message at t={msg.timestamp} ns cannot be "
+                f"deserialised as {msg.msgtype} ({type(exc).__name__}: {exc}); "
+                f"the message is corrupt"
+            ) from None

@@ -12,8 +12,9 @@ from pathlib import Path
 from typing import Iterator
 
 
-def salvage_sqlite(path: Path, problems: list, topic_names: dict | None = None,
-                    expected: int = 0) -> tuple[dict, Iterator | None]:
+def salvage_sqlite(
+    path: Path, problems: list, topic_names: dict | None = None, expected: int = 0
+) -> tuple[dict, Iterator | None]:
     """(topics by id {id: (name, type)}, message iterator) from a damaged .db3, row by row.
 
     A truncated file is opened with writable_schema (SQLite then accepts a file shorter than its
@@ -30,8 +31,10 @@ def salvage_sqlite(path: Path, problems: list, topic_names: dict | None = None,
         for tid, name, typ in conn.execute("SELECT id, name, type FROM topics"):
             topics[int(tid)] = (str(name), str(typ))
     except sqlite3.Error as exc:
-        problems.append(f"{path.name}: topics table unreadable ({exc}): not a rosbag2 sqlite3 "
-                        f"file, or its first pages are damaged")
+        problems.append(
+            f"{path.name}: topics table unreadable ({exc}): not a rosbag2 sqlite3 "
+            f"file, or its first pages are damaged"
+        )
         if topic_names:
             topics = dict(topic_names)
     try:
@@ -49,8 +52,9 @@ def salvage_sqlite(path: Path, problems: list, topic_names: dict | None = None,
                 if max_id < 0 and i > expected and fails >= 256:
                     break
                 try:
-                    row = conn.execute("SELECT topic_id, timestamp, data FROM messages WHERE id=?",
-                                       (i,)).fetchone()
+                    row = conn.execute(
+                        "SELECT topic_id, timestamp, data FROM messages WHERE id=?", (i,)
+                    ).fetchone()
                 except sqlite3.Error:
                     row = False
                 if row is None:  # a gap (deleted row), not damage
@@ -67,8 +71,11 @@ def salvage_sqlite(path: Path, problems: list, topic_names: dict | None = None,
             conn.close()
             bad = [b for b in bad if max_id >= 0 or b <= max(expected, 0) or b < i - fails]
             if bad:
-                problems.append(f"{path.name}: {len(bad)} message row(s) unreadable "
-                                f"(ids {_ranges(bad)}): the file is corrupt or truncated")
+                problems.append(
+                    f"{path.name}: {len(bad)} message row(s) unreadable "
+                    f"(ids {_ranges(bad)}): the file is corrupt or truncated"
+                )
+
     return topics, rows()
 
 
@@ -100,7 +107,7 @@ def _plausible_chunk(buf: bytes, pos: int, end: int) -> bool:
     t0, t1, _usize, _crc, clen = struct.unpack_from("<QQQII", buf, pos + 9)
     if t0 > t1 or clen > 8 or pos + 9 + 32 + clen + 8 > end:
         return False
-    comp = bytes(buf[pos + 9 + 32: pos + 9 + 32 + clen])
+    comp = bytes(buf[pos + 9 + 32 : pos + 9 + 32 + clen])
     if comp not in (b"", b"zstd", b"lz4"):
         return False
     (csize,) = struct.unpack_from("<Q", buf, pos + 9 + 32 + clen)
@@ -115,8 +122,7 @@ def _chunk_header_ok(buf: bytes, pos: int, end: int) -> bool:
     return t0 <= t1 and clen == 0
 
 
-def _mcap_records(buf: bytes, start: int, end: int, where: str, problems: list,
-                  resync: bool = False):
+def _mcap_records(buf: bytes, start: int, end: int, where: str, problems: list, resync: bool = False):
     """(opcode, content offset, length) of the records in buf[start:end]. A record that does not
     fit (truncation or garbage) is reported in `problems`; with resync the scan goes on at the
     next plausible chunk record, else it stops."""
@@ -124,27 +130,40 @@ def _mcap_records(buf: bytes, start: int, end: int, where: str, problems: list,
     while pos < end:
         op = buf[pos]
         length = struct.unpack_from("<Q", buf, pos + 1)[0] if pos + 9 <= end else None
-        if resync and length is not None and op == 0x06 and pos + 9 + length > end \
-                and _chunk_header_ok(buf, pos, end):
-            problems.append(f"{where}: the chunk at byte {pos} is cut off after {end - pos - 9} "
-                            f"of {length} bytes: the file is truncated; reading what is there")
+        if (
+            resync
+            and length is not None
+            and op == 0x06
+            and pos + 9 + length > end
+            and _chunk_header_ok(buf, pos, end)
+        ):
+            problems.append(
+                f"{where}: the chunk at byte {pos} is cut off after {end - pos - 9} "
+                f"of {length} bytes: the file is truncated; reading what is there"
+            )
             yield op, pos + 9, end - pos - 9
             return
         if length is None or op == 0 or pos + 9 + length > end:
-            what = (f"truncated record header at byte {pos}" if length is None else
-                    f"record at byte {pos} (opcode 0x{op:02x}, length {length}) runs past the "
-                    f"end of the data ({end} bytes)")
+            what = (
+                f"truncated record header at byte {pos}"
+                if length is None
+                else f"record at byte {pos} (opcode 0x{op:02x}, length {length}) runs past the "
+                f"end of the data ({end} bytes)"
+            )
             nxt = -1
             if resync:
                 nxt = buf.find(b"\x06", pos + 1, end)
                 while nxt >= 0 and not _plausible_chunk(buf, nxt, end):
                     nxt = buf.find(b"\x06", nxt + 1, end)
             if nxt < 0:
-                problems.append(f"{where}: {what}: the file is truncated or corrupt; the rest "
-                                f"({end - pos} bytes) is unreadable")
+                problems.append(
+                    f"{where}: {what}: the file is truncated or corrupt; the rest "
+                    f"({end - pos} bytes) is unreadable"
+                )
                 return
-            problems.append(f"{where}: {what}: corrupt data; skipped {nxt - pos} bytes to the "
-                            f"next chunk at byte {nxt}")
+            problems.append(
+                f"{where}: {what}: corrupt data; skipped {nxt - pos} bytes to the next chunk at byte {nxt}"
+            )
             pos = nxt
             continue
         yield op, pos + 9, length
@@ -153,7 +172,7 @@ def _mcap_records(buf: bytes, start: int, end: int, where: str, problems: list,
 
 def _mcap_string(buf: bytes, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
-    return bytes(buf[pos + 4: pos + 4 + n]).decode("utf-8"), pos + 4 + n
+    return bytes(buf[pos + 4 : pos + 4 + n]).decode("utf-8"), pos + 4 + n
 
 
 def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
@@ -161,6 +180,7 @@ def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
     records (a first pass collects the schemas and channels, wherever they are); unreadable
     records and chunks are skipped and reported."""
     import mmap
+
     try:
         with open(path, "rb") as f:
             size = os.fstat(f.fileno()).st_size
@@ -175,8 +195,7 @@ def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
     channels: dict = {}
 
     def parse(data, start: int, end: int, where: str, report: list, messages: bool):
-        for op, off, length in _mcap_records(data, start, end, where, report,
-                                             resync=data is buf):
+        for op, off, length in _mcap_records(data, start, end, where, report, resync=data is buf):
             try:
                 if op == 0x03:  # schema
                     (sid,) = struct.unpack_from("<H", data, off)
@@ -189,8 +208,12 @@ def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
                 elif op == 0x05 and messages:  # message
                     cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", data, off)
                     if cid in channels:
-                        yield channels[cid][0], channels[cid][1], int(log_time), \
-                            bytes(data[off + 22: off + length])
+                        yield (
+                            channels[cid][0],
+                            channels[cid][1],
+                            int(log_time),
+                            bytes(data[off + 22 : off + length]),
+                        )
                 elif op == 0x06 and data is buf:  # chunk
                     _t0, _t1, usize, crc = struct.unpack_from("<QQQI", data, off)
                     comp, p = _mcap_string(data, off + 28)
@@ -198,13 +221,15 @@ def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
                     cut = p + 8 + csize > off + length
                     if cut and comp:
                         raise ValueError("compressed chunk data exceeds the chunk record")
-                    raw = bytes(data[p + 8: min(p + 8 + csize, off + length)])
+                    raw = bytes(data[p + 8 : min(p + 8 + csize, off + length)])
                     if cut:  # uncompressed and truncated: parse the records that are complete
-                        yield from parse(raw, 0, len(raw), f"{where}: cut-off chunk at byte "
-                                                            f"{off - 9}", report, messages)
+                        yield from parse(
+                            raw, 0, len(raw), f"{where}: cut-off chunk at byte {off - 9}", report, messages
+                        )
                         continue
                     if comp:
                         from rosbags.rosbag2.storage_mcap import decompress
+
                         inner = decompress(raw, comp, usize, crc)
                     else:
                         inner = raw
@@ -212,13 +237,16 @@ def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
                             raise ValueError(f"chunk size {len(inner)} != {usize}")
                         if crc and zlib.crc32(inner) != crc:
                             raise ValueError("chunk checksum mismatch")
-                    yield from parse(inner, 0, len(inner), f"{where}: chunk at byte {off - 9}",
-                                     report, messages)
+                    yield from parse(
+                        inner, 0, len(inner), f"{where}: chunk at byte {off - 9}", report, messages
+                    )
                 elif op == 0x02:  # footer
                     return
             except Exception as exc:  # a garbage record, whatever the parser says
-                report.append(f"{where}: record at byte {off - 9} (opcode 0x{op:02x}) is "
-                              f"corrupt ({type(exc).__name__}: {exc}); skipped")
+                report.append(
+                    f"{where}: record at byte {off - 9} (opcode 0x{op:02x}) is "
+                    f"corrupt ({type(exc).__name__}: {exc}); skipped"
+                )
 
     for _ in parse(buf, len(_MCAP_MAGIC), len(buf), path.name, [], False):
         pass  # first pass: schemas and channels only
@@ -229,6 +257,7 @@ def salvage_mcap(path: Path, problems: list) -> tuple[dict, Iterator | None]:
         finally:
             if isinstance(buf, mmap.mmap):
                 buf.close()
+
     return dict(channels), messages()
 
 

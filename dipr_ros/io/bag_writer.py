@@ -23,6 +23,7 @@ class BagWriter:
 
     def __init__(self, path: str | Path, storage: str = "sqlite3", version: int = 9):
         from rosbags.rosbag2 import StoragePlugin, Writer
+
         if storage not in STORAGES:
             raise BagError(f"storage {storage!r}: expected one of {list(STORAGES)}")
         self.path = Path(path)
@@ -41,8 +42,7 @@ class BagWriter:
         """Declare a topic (idempotent for the same type)."""
         if topic not in self._conns:
             with self._storage("declaring a topic in"):
-                self._conns[topic] = self._writer.add_connection(topic, msgtype,
-                                                                 typestore=typestore())
+                self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=typestore())
 
     def write(self, topic: str, timestamp_ns: int, msg, msgtype: str | None = None) -> None:
         """Serialise a rosbags message and write it (declaring the topic on first use)."""
@@ -76,8 +76,10 @@ class BagWriter:
         try:
             yield
         except (OSError, sqlite3.Error) as exc:
-            raise OutputError(f"{self.path}: {doing} the bag failed ({type(exc).__name__}: "
-                              f"{exc}) after {self.count} message(s)") from None
+            raise OutputError(
+                f"{self.path}: {doing} the bag failed ({type(exc).__name__}: "
+                f"{exc}) after {self.count} message(s)"
+            ) from None
 
     def __enter__(self) -> "BagWriter":
         return self

@@ -39,8 +39,10 @@ def refuse_link(path: Path) -> Path:
     """`path`, or OutputError when it is a symbolic link (written through, it would put the
     output wherever the link points)."""
     if path.is_symlink():
-        raise OutputError(f"{path} is a symbolic link (to {os.readlink(path)}); refusing to write "
-                          f"through it: remove it or choose another output folder")
+        raise OutputError(
+            f"{path} is a symbolic link (to {os.readlink(path)}); refusing to write "
+            f"through it: remove it or choose another output folder"
+        )
     return path
 
 
@@ -120,8 +122,9 @@ class LineFile:
     a line that cannot be written is cut off again, so that the file always ends with a
     complete line. New (truncated), or with `append` continued."""
 
-    def __init__(self, path: str | os.PathLike, encoding: str = "utf-8", fsync: bool = False,
-                 append: bool = False):
+    def __init__(
+        self, path: str | os.PathLike, encoding: str = "utf-8", fsync: bool = False, append: bool = False
+    ):
         self.path = refuse_link(Path(path))
         self.encoding, self.fsync = encoding, fsync
         flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | (0 if append else os.O_TRUNC)
@@ -137,7 +140,7 @@ class LineFile:
         data = memoryview(raw)
         try:
             while data:
-                data = data[os.write(self._fd, data):]
+                data = data[os.write(self._fd, data) :]
             if self.fsync:
                 os.fsync(self._fd)
         except OSError:

@@ -15,6 +15,7 @@ from ..core.evaluation import LIDAR_BENCHMARKS, RGBD_BENCHMARKS
 @dataclass
 class PairSample:
     """One scan pair with ground truth."""
+
     dataset: str
     id: str
     benchmark: str
@@ -46,11 +47,14 @@ def _load(path: Path) -> dict:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise PairsFileError(f"{path}: cannot read pairs file ({exc})") from exc
     if not isinstance(meta, dict):
-        raise PairsFileError(f"{path}: expected a JSON object with a 'pairs' list at the top "
-                             f"level, got {_kind(meta)}")
+        raise PairsFileError(
+            f"{path}: expected a JSON object with a 'pairs' list at the top level, got {_kind(meta)}"
+        )
     if not isinstance(meta.get("pairs"), list):
-        raise PairsFileError(f"{path}: 'pairs': expected a list of pairs (objects with {_KEYS}), "
-                             f"got {'nothing' if 'pairs' not in meta else _kind(meta['pairs'])}")
+        raise PairsFileError(
+            f"{path}: 'pairs': expected a list of pairs (objects with {_KEYS}), "
+            f"got {'nothing' if 'pairs' not in meta else _kind(meta['pairs'])}"
+        )
     return meta
 
 
@@ -68,13 +72,18 @@ def _sample(path: Path, meta: dict, i: int, p) -> PairSample:
     T = _transform(p, where)
     benchmark = _value(p, "benchmark", where, str, f"one of {list(_BENCHMARKS)}")
     if benchmark not in _BENCHMARKS:
-        raise PairsFileError(f"{where}: 'benchmark' is {benchmark!r}, expected one of "
-                             f"{list(_BENCHMARKS)}")
+        raise PairsFileError(f"{where}: 'benchmark' is {benchmark!r}, expected one of {list(_BENCHMARKS)}")
     root = path.parent
-    return PairSample(dataset=meta.get("name", root.name), id=str(pair_id), benchmark=benchmark,
-                      kind=meta.get("kind", "lidar"), source=_cloud(root, p, "source", where),
-                      target=_cloud(root, p, "target", where), T_target_source=T,
-                      overlap=p.get("overlap"))
+    return PairSample(
+        dataset=meta.get("name", root.name),
+        id=str(pair_id),
+        benchmark=benchmark,
+        kind=meta.get("kind", "lidar"),
+        source=_cloud(root, p, "source", where),
+        target=_cloud(root, p, "target", where),
+        T_target_source=T,
+        overlap=p.get("overlap"),
+    )
 
 
 def _value(p: dict, key: str, where: str, types, expected: str):
@@ -91,14 +100,13 @@ def _transform(p: dict, where: str) -> np.ndarray:
     try:
         T = np.asarray(rows, dtype=np.float64)
     except (TypeError, ValueError):
-        raise PairsFileError(f"{where}: 'T_target_source' holds values that are not numbers, "
-                             f"expected {expected}") from None
+        raise PairsFileError(
+            f"{where}: 'T_target_source' holds values that are not numbers, expected {expected}"
+        ) from None
     if T.shape != (4, 4):
-        raise PairsFileError(f"{where}: 'T_target_source' has shape {T.shape}, expected "
-                             f"{expected}")
+        raise PairsFileError(f"{where}: 'T_target_source' has shape {T.shape}, expected {expected}")
     if not np.isfinite(T).all():
-        raise PairsFileError(f"{where}: 'T_target_source' holds non-finite values, expected "
-                             f"{expected}")
+        raise PairsFileError(f"{where}: 'T_target_source' holds non-finite values, expected {expected}")
     return T
 
 
@@ -110,15 +118,23 @@ def _cloud(root: Path, p: dict, key: str, where: str) -> np.ndarray:
     try:
         cloud = np.load(file)
     except FileNotFoundError:
-        raise PairsFileError(f"{where}: '{key}' file {file} not found (expected {expected})") \
-            from None
+        raise PairsFileError(f"{where}: '{key}' file {file} not found (expected {expected})") from None
     except (OSError, ValueError, EOFError) as exc:
-        raise PairsFileError(f"{where}: '{key}' file {file} cannot be read as a .npy array "
-                             f"({type(exc).__name__}: {exc}); expected {expected}") from None
-    if not isinstance(cloud, np.ndarray) or cloud.ndim != 2 or cloud.shape[1] != 3 \
-            or cloud.dtype.kind not in "fiu":
-        got = f"an array of shape {cloud.shape} and type {cloud.dtype}" \
-            if isinstance(cloud, np.ndarray) else "an .npz archive"
+        raise PairsFileError(
+            f"{where}: '{key}' file {file} cannot be read as a .npy array "
+            f"({type(exc).__name__}: {exc}); expected {expected}"
+        ) from None
+    if (
+        not isinstance(cloud, np.ndarray)
+        or cloud.ndim != 2
+        or cloud.shape[1] != 3
+        or cloud.dtype.kind not in "fiu"
+    ):
+        got = (
+            f"an array of shape {cloud.shape} and type {cloud.dtype}"
+            if isinstance(cloud, np.ndarray)
+            else "an .npz archive"
+        )
         raise PairsFileError(f"{where}: '{key}' file {file} holds {got}, expected {expected}")
     return cloud
 
@@ -129,5 +145,6 @@ def _kind(value) -> str:
         return "true/false"
     if isinstance(value, (int, float)):
         return "a number"
-    return {dict: "an object", list: "a list", str: "a string",
-            type(None): "null"}.get(type(value), type(value).__name__)
+    return {dict: "an object", list: "a list", str: "a string", type(None): "null"}.get(
+        type(value), type(value).__name__
+    )

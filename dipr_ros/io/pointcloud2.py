@@ -11,8 +11,16 @@ from ..core.errors import InputError
 
 # sensor_msgs/PointField datatypes
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
-_NUMPY = {INT8: "i1", UINT8: "u1", INT16: "i2", UINT16: "u2", INT32: "i4", UINT32: "u4",
-          FLOAT32: "f4", FLOAT64: "f8"}
+_NUMPY = {
+    INT8: "i1",
+    UINT8: "u1",
+    INT16: "i2",
+    UINT16: "u2",
+    INT32: "i4",
+    UINT32: "u4",
+    FLOAT32: "f4",
+    FLOAT64: "f8",
+}
 _SIZE = {k: int(v[1]) for k, v in _NUMPY.items()}
 TIME_FIELDS = ("time", "t", "timestamp", "offset_time")
 
@@ -24,6 +32,7 @@ class CloudDecodeError(InputError):
 @dataclass
 class Field:
     """One sensor_msgs/PointField."""
+
     name: str
     offset: int
     datatype: int
@@ -33,6 +42,7 @@ class Field:
 @dataclass
 class CloudFields:
     """The layout and data of a PointCloud2 (header excluded)."""
+
     height: int
     width: int
     fields: list
@@ -46,6 +56,7 @@ class CloudFields:
 @dataclass
 class DecodedCloud:
     """Finite xyz points of a message plus optional per-point channels."""
+
     points: np.ndarray  # (N, 3) float32, finite rows only
     intensity: np.ndarray | None = None  # (N,) float32
     time: np.ndarray | None = None  # (N,) float64 seconds relative to the header stamp, when present
@@ -60,13 +71,16 @@ def _field_dtype(fields, is_bigendian: bool, point_step: int) -> np.dtype:
     for f in fields:
         name, off, dt, cnt = str(f.name), int(f.offset), int(f.datatype), int(f.count)
         if dt not in _NUMPY:
-            raise CloudDecodeError(f"field '{name}': unsupported datatype {dt} "
-                                   f"(expected 1..8 as in sensor_msgs/PointField)")
+            raise CloudDecodeError(
+                f"field '{name}': unsupported datatype {dt} (expected 1..8 as in sensor_msgs/PointField)"
+            )
         if cnt < 1:
             continue
         if off < 0 or off + _SIZE[dt] * cnt > point_step:
-            raise CloudDecodeError(f"field '{name}' (offset {off}, {_SIZE[dt] * cnt} bytes) does "
-                                   f"not fit in point_step {point_step}")
+            raise CloudDecodeError(
+                f"field '{name}' (offset {off}, {_SIZE[dt] * cnt} bytes) does "
+                f"not fit in point_step {point_step}"
+            )
         if name in names:
             raise CloudDecodeError(f"field '{name}' appears twice")
         names.append(name)
@@ -130,8 +144,9 @@ def decode(msg, intensity_fields=("intensity", "reflectivity", "i")) -> DecodedC
     names = {str(f.name) for f in fields}
     missing = [c for c in "xyz" if c not in names]
     if missing:
-        raise CloudDecodeError(f"missing field(s) {missing}: fields are {sorted(names)}; "
-                               f"x, y and z are required")
+        raise CloudDecodeError(
+            f"missing field(s) {missing}: fields are {sorted(names)}; x, y and z are required"
+        )
     if point_step <= 0:
         raise CloudDecodeError(f"point_step {point_step} must be positive")
     dtype = _field_dtype(fields, big, point_step)
@@ -146,19 +161,19 @@ def decode(msg, intensity_fields=("intensity", "reflectivity", "i")) -> DecodedC
     buf = _as_bytes(data)
     need = (height - 1) * row_step + width * point_step
     if buf.size < need:
-        raise CloudDecodeError(f"truncated data: {buf.size} bytes, {need} needed for {height} x "
-                               f"{width} points (point_step {point_step}, row_step {row_step})")
+        raise CloudDecodeError(
+            f"truncated data: {buf.size} bytes, {need} needed for {height} x "
+            f"{width} points (point_step {point_step}, row_step {row_step})"
+        )
     if height == 1 or row_step == width * point_step:
         packed = buf[: n * point_step]
     else:  # organised cloud with row padding
-        rows = np.lib.stride_tricks.as_strided(buf, shape=(height, width * point_step),
-                                               strides=(row_step, 1))
+        rows = np.lib.stride_tricks.as_strided(buf, shape=(height, width * point_step), strides=(row_step, 1))
         packed = np.ascontiguousarray(rows).reshape(-1)
     arr = np.frombuffer(packed, dtype=dtype, count=n)
     xyz = np.stack([arr["x"], arr["y"], arr["z"]], axis=1).astype(np.float32)  # (n, 3)
     valid = np.isfinite(xyz).all(axis=1)
-    out = DecodedCloud(points=np.ascontiguousarray(xyz[valid]), num_total=n,
-                       num_invalid=int(n - valid.sum()))
+    out = DecodedCloud(points=np.ascontiguousarray(xyz[valid]), num_total=n, num_invalid=int(n - valid.sum()))
     for name in intensity_fields:
         if name in dtype.names and dtype.fields[name][0].shape == ():
             out.intensity = arr[name][valid].astype(np.float32)
@@ -170,8 +185,9 @@ def decode(msg, intensity_fields=("intensity", "reflectivity", "i")) -> DecodedC
     return out
 
 
-def encode(points: np.ndarray, intensity: np.ndarray | None = None, big_endian: bool = False,
-           float64: bool = False) -> CloudFields:
+def encode(
+    points: np.ndarray, intensity: np.ndarray | None = None, big_endian: bool = False, float64: bool = False
+) -> CloudFields:
     """A dense PointCloud2 layout (x, y, z[, intensity]) of (N, 3) points, height 1."""
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -184,12 +200,18 @@ def encode(points: np.ndarray, intensity: np.ndarray | None = None, big_endian: 
         fields.append(Field("intensity", 3 * size, FLOAT32))
         names.append("intensity")
         formats.append(order + "f4")
-    dtype = np.dtype({"names": names, "formats": formats,
-                      "offsets": [f.offset for f in fields]})
+    dtype = np.dtype({"names": names, "formats": formats, "offsets": [f.offset for f in fields]})
     arr = np.zeros(len(pts), dtype=dtype)
     arr["x"], arr["y"], arr["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     if intensity is not None:
         arr["intensity"] = np.asarray(intensity, dtype=np.float32).reshape(len(pts))
-    return CloudFields(height=1, width=len(pts), fields=fields, is_bigendian=big_endian,
-                       point_step=dtype.itemsize, row_step=dtype.itemsize * len(pts),
-                       data=arr.tobytes(), is_dense=bool(np.isfinite(pts).all()))
+    return CloudFields(
+        height=1,
+        width=len(pts),
+        fields=fields,
+        is_bigendian=big_endian,
+        point_step=dtype.itemsize,
+        row_step=dtype.itemsize * len(pts),
+        data=arr.tobytes(),
+        is_dense=bool(np.isfinite(pts).all()),
+    )

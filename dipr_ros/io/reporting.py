@@ -16,6 +16,7 @@ def write_json(path: str | Path, data, announce: bool = True) -> Path:
     never through a link; OutputError naming it when that fails) and say where."""
     # imported here: benchmark workers import this module and must not load torch with it
     from .output_files import OutputFolder, write_atomic
+
     path = Path(path)
     OutputFolder(path.parent).create()
     write_atomic(path, json.dumps(data, indent=1))
@@ -42,11 +43,15 @@ def rss_mib(peak: bool = False) -> float:
 class Progress:
     """A one-line progress bar with rate and ETA on a stream (redrawn at most 10 times a second)."""
 
-    def __init__(self, total: int, stream=None, enabled: bool | None = None, width: int = 28,
-                 unit: str = "scans"):
+    def __init__(
+        self, total: int, stream=None, enabled: bool | None = None, width: int = 28, unit: str = "scans"
+    ):
         self.stream = stream or sys.stderr
-        self.enabled = (self.stream.isatty() if hasattr(self.stream, "isatty") else False) \
-            if enabled is None else enabled
+        self.enabled = (
+            (self.stream.isatty() if hasattr(self.stream, "isatty") else False)
+            if enabled is None
+            else enabled
+        )
         self.total, self.width, self.unit = max(int(total), 0), width, unit
         self.t0 = time.perf_counter()
         self._last = 0.0
@@ -62,8 +67,13 @@ class Progress:
             head = f"[{bar:<{self.width}s}] {count}/{self.total} {self.unit}"
         else:
             eta, head = float("nan"), f"{count} {self.unit}"
-        eta_s = "--:--" if not math.isfinite(eta) else time.strftime("%M:%S", time.gmtime(eta)) \
-            if eta < 3600 else time.strftime("%H:%M:%S", time.gmtime(eta))
+        eta_s = (
+            "--:--"
+            if not math.isfinite(eta)
+            else time.strftime("%M:%S", time.gmtime(eta))
+            if eta < 3600
+            else time.strftime("%H:%M:%S", time.gmtime(eta))
+        )
         return f"{head}  {rate:5.2f}/s  ETA {eta_s}" + (f"  {note}" if note else "")
 
     def update(self, count: int, note: str = "", force: bool = False) -> None:

@@ -28,6 +28,7 @@ class BagError(DiprError):
 @lru_cache(maxsize=1)
 def _jazzy_fielddefs():
     from rosbags.typesys import Stores, get_typestore
+
     return get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -51,8 +52,10 @@ def split_type_name(msgtype, kinds: tuple = INTERFACE_KINDS) -> tuple[str, str, 
     name of letters, digits and '_'); BagError saying what is expected otherwise."""
     m = _TYPE_NAME.fullmatch(msgtype) if isinstance(msgtype, str) else None
     if m is None or m.group(2) not in kinds:
-        raise BagError(f"message type {msgtype!r} is not a ROS 2 type name: expected "
-                       f"'package/{'|'.join(kinds)}/Name' of letters, digits and '_'")
+        raise BagError(
+            f"message type {msgtype!r} is not a ROS 2 type name: expected "
+            f"'package/{'|'.join(kinds)}/Name' of letters, digits and '_'"
+        )
     return m.group(1), m.group(2), m.group(3)
 
 
@@ -61,6 +64,7 @@ def register_bag_types(connections, problems: list) -> None:
     (rosbags connections), parsed as data and only under ROS 2 type names. A definition that
     cannot be used is reported in `problems`."""
     from rosbags.interfaces import MessageDefinitionFormat
+
     ts = typestore()
     for c in connections:
         if c.msgtype in ts.fielddefs or c.msgdef.format == MessageDefinitionFormat.NONE:
@@ -74,9 +78,11 @@ def register_bag_types(connections, problems: list) -> None:
             typs = _definition_types(c.msgtype, c.msgdef)
             ts.register({k: v for k, v in typs.items() if k not in ts.fielddefs})
         except Exception as exc:
-            problems.append(f"topic {c.topic}: message type {c.msgtype} is not in the "
-                            f"Jazzy typestore and its definition in the bag could not "
-                            f"be used ({exc})")
+            problems.append(
+                f"topic {c.topic}: message type {c.msgtype} is not in the "
+                f"Jazzy typestore and its definition in the bag could not "
+                f"be used ({exc})"
+            )
 
 
 def _definition_types(msgtype: str, msgdef) -> dict:
@@ -84,6 +90,7 @@ def _definition_types(msgtype: str, msgdef) -> dict:
     when one of them has no ROS 2 type name."""
     from rosbags.interfaces import MessageDefinitionFormat
     from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
     if msgdef.format == MessageDefinitionFormat.MSG:
         typs = get_types_from_msg(msgdef.data, msgtype)
     else:

@@ -32,6 +32,7 @@ def ns_text(ns: int) -> str:
 @dataclass(frozen=True)
 class StampIssue:
     """One problem with an input message's stamp or frame_id."""
+
     level: int  # WARN or ERROR
     code: str  # zero, backwards, repeated, gap, empty_frame, frame_changed
     text: str
@@ -43,6 +44,7 @@ class StreamChecker:
 
     `max_gap` (s): a forward jump larger than this is reported; 0 disables that check.
     """
+
     stream: str  # e.g. "points", "source_points"
     max_gap: float = 1.0
     last_ns: int | None = None  # the last nonzero stamp seen
@@ -62,28 +64,51 @@ class StreamChecker:
     def _stamp_issues(self, ns: int) -> list[StampIssue]:
         where = f"{self.stream}: stamp {ns_text(ns)}"
         if ns == 0:
-            return [StampIssue(ERROR, "zero", f"{self.stream}: stamp is zero (the publisher "
-                                              f"does not set header.stamp)")]
+            return [
+                StampIssue(
+                    ERROR, "zero", f"{self.stream}: stamp is zero (the publisher does not set header.stamp)"
+                )
+            ]
         if self.last_ns is None:
             return []
         dt = (ns - self.last_ns) / NS
         if dt < 0:
-            return [StampIssue(ERROR, "backwards", f"{where} went backwards by {-dt:.3f} s "
-                                                   f"(previous {ns_text(self.last_ns)})")]
+            return [
+                StampIssue(
+                    ERROR,
+                    "backwards",
+                    f"{where} went backwards by {-dt:.3f} s (previous {ns_text(self.last_ns)})",
+                )
+            ]
         if dt == 0:
             return [StampIssue(WARN, "repeated", f"{where} repeats the previous message's")]
         if self.max_gap > 0 and dt > self.max_gap:
-            return [StampIssue(WARN, "gap", f"{where} jumped {dt:.3f} s forward (more than "
-                                            f"max_stamp_gap = {self.max_gap:g} s)")]
+            return [
+                StampIssue(
+                    WARN,
+                    "gap",
+                    f"{where} jumped {dt:.3f} s forward (more than max_stamp_gap = {self.max_gap:g} s)",
+                )
+            ]
         return []
 
     def _frame_issues(self, frame_id: str) -> list[StampIssue]:
         if not frame_id:
-            return [StampIssue(WARN, "empty_frame", f"{self.stream}: header.frame_id is empty "
-                                                    f"(the sensor frame is unknown)")]
+            return [
+                StampIssue(
+                    WARN,
+                    "empty_frame",
+                    f"{self.stream}: header.frame_id is empty (the sensor frame is unknown)",
+                )
+            ]
         if self.last_frame is not None and frame_id != self.last_frame:
-            return [StampIssue(WARN, "frame_changed", f"{self.stream}: frame_id changed from "
-                                                      f"{self.last_frame!r} to {frame_id!r}")]
+            return [
+                StampIssue(
+                    WARN,
+                    "frame_changed",
+                    f"{self.stream}: frame_id changed from {self.last_frame!r} to {frame_id!r}",
+                )
+            ]
         return []
 
     def reset(self) -> None:
@@ -120,12 +145,13 @@ def keyframe_rule(ns: int, keyframe_ns: int | None, max_gap: float) -> tuple[str
         return INTEGRATE, ""
     back = (keyframe_ns - ns) / NS
     if max_gap > 0 and back > max_gap:
-        return RESET, (f"stamp is {back:.3f} s older than the keyframe's "
-                       f"({ns_text(keyframe_ns)}), more than max_stamp_gap: time went back, "
-                       f"odometry reset (this scan starts a new trajectory)")
+        return RESET, (
+            f"stamp is {back:.3f} s older than the keyframe's "
+            f"({ns_text(keyframe_ns)}), more than max_stamp_gap: time went back, "
+            f"odometry reset (this scan starts a new trajectory)"
+        )
     what = "repeats" if back == 0 else f"is {back:.3f} s older than"
-    return SKIP, (f"stamp {what} the keyframe's ({ns_text(keyframe_ns)}): scan not integrated "
-                  f"(out of order)")
+    return SKIP, (f"stamp {what} the keyframe's ({ns_text(keyframe_ns)}): scan not integrated (out of order)")
 
 
 # -- latency ---------------------------------------------------------------------------------------
@@ -139,6 +165,5 @@ def delay(now_ns: int, ns: int) -> tuple[float | None, str]:
     if d < 0:
         return None, f"the stamp is {-d:.3f} s ahead of the node clock"
     if d > PLAUSIBLE_DELAY_S:
-        return None, (f"the stamp is {d:.6g} s behind the node clock: it comes from another "
-                      f"clock")
+        return None, (f"the stamp is {d:.6g} s behind the node clock: it comes from another clock")
     return d, ""

@@ -14,6 +14,7 @@ SYNC_BUFFER = 10  # default unmatched items kept per side
 @dataclass
 class Pair:
     """A source and a target item matched by stamp (seconds)."""
+
     source_stamp: float
     source: Any
     target_stamp: float
@@ -31,9 +32,13 @@ class PairMatcher:
     "target"; `gap`: seconds to the nearest stamp seen on the other side, None if none).
     """
 
-    def __init__(self, slop: float = SYNC_SLOP_S, policy: str = PAIR_POLICIES[0],
-                 max_buffer: int = SYNC_BUFFER,
-                 on_drop: Callable[[str, float, Any, float | None], None] | None = None):
+    def __init__(
+        self,
+        slop: float = SYNC_SLOP_S,
+        policy: str = PAIR_POLICIES[0],
+        max_buffer: int = SYNC_BUFFER,
+        on_drop: Callable[[str, float, Any, float | None], None] | None = None,
+    ):
         if policy not in PAIR_POLICIES:
             raise ValueError(f"pair_policy: {policy!r} is not one of {list(PAIR_POLICIES)}")
         if slop < 0 or max_buffer < 1:

@@ -19,8 +19,12 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..core.geometry import (inverse_transform, quaternion_to_rotation, relative_rotation_error,
-                             rotation_to_quaternion)
+from ..core.geometry import (
+    inverse_transform,
+    quaternion_to_rotation,
+    relative_rotation_error,
+    rotation_to_quaternion,
+)
 from .output_files import LineFile, OutputError, cannot_write
 
 
@@ -31,6 +35,7 @@ class TrajectoryFormatError(ValueError):
 @dataclass
 class Trajectory:
     """Stamped poses: stamps (N,) float64 seconds, poses (N, 4, 4) float64."""
+
     stamps: np.ndarray
     poses: np.ndarray
 
@@ -45,6 +50,7 @@ class Trajectory:
 
 # ---------------------------------------------------------------------------------------------
 # formatting
+
 
 def format_stamp(stamp) -> str:
     """Seconds with 9 decimals; an int is taken as nanoseconds and written exactly."""
@@ -80,10 +86,18 @@ class TrajectoryWriter:
     that the files keep the poses written before. `close` is idempotent.
     """
 
-    def __init__(self, tum: str | Path | None = None, kitti: str | Path | None = None,
-                 kitti_times: str | Path | None = None, fsync: bool = False):
-        self.paths = {k: Path(v) for k, v in (("tum", tum), ("kitti", kitti),
-                                               ("kitti_times", kitti_times)) if v is not None}
+    def __init__(
+        self,
+        tum: str | Path | None = None,
+        kitti: str | Path | None = None,
+        kitti_times: str | Path | None = None,
+        fsync: bool = False,
+    ):
+        self.paths = {
+            k: Path(v)
+            for k, v in (("tum", tum), ("kitti", kitti), ("kitti_times", kitti_times))
+            if v is not None
+        }
         self._files: dict[str, LineFile] = {}
         try:
             for k, p in self.paths.items():
@@ -96,8 +110,11 @@ class TrajectoryWriter:
 
     def add(self, stamp, pose: np.ndarray) -> None:
         """Write one pose to every file."""
-        lines = {"tum": lambda: tum_line(stamp, pose), "kitti": lambda: kitti_line(pose),
-                 "kitti_times": lambda: format_stamp(stamp)}
+        lines = {
+            "tum": lambda: tum_line(stamp, pose),
+            "kitti": lambda: kitti_line(pose),
+            "kitti_times": lambda: format_stamp(stamp),
+        }
         done = []
         for key, f in self._files.items():
             try:
@@ -105,8 +122,9 @@ class TrajectoryWriter:
             except OSError as exc:
                 for g in done:
                     g.undo_last()
-                raise OutputError(cannot_write(f.path, exc, f"the {self.count} pose(s) written "
-                                                            f"before are kept")) from None
+                raise OutputError(
+                    cannot_write(f.path, exc, f"the {self.count} pose(s) written before are kept")
+                ) from None
             done.append(f)
         self.count += 1
 
@@ -129,8 +147,12 @@ def write_tum(path: str | Path, stamps: Sequence, poses: Sequence[np.ndarray]) -
     return Path(path)
 
 
-def write_kitti(path: str | Path, poses: Sequence[np.ndarray], stamps: Sequence | None = None,
-                times_path: str | Path | None = None) -> Path:
+def write_kitti(
+    path: str | Path,
+    poses: Sequence[np.ndarray],
+    stamps: Sequence | None = None,
+    times_path: str | Path | None = None,
+) -> Path:
     """Write a KITTI poses file (and, with `times_path`, the stamps file)."""
     stamps = list(stamps) if stamps is not None else [0.0] * len(poses)
     with TrajectoryWriter(kitti=path, kitti_times=times_path) as w:
@@ -141,6 +163,7 @@ def write_kitti(path: str | Path, poses: Sequence[np.ndarray], stamps: Sequence 
 
 # ---------------------------------------------------------------------------------------------
 # parsing
+
 
 def _rows(path: Path, ncols: int, what: str) -> list[tuple[int, list[float]]]:
     try:
@@ -156,13 +179,11 @@ def _rows(path: Path, ncols: int, what: str) -> list[tuple[int, list[float]]]:
             continue
         parts = line.replace(",", " ").split()
         if len(parts) != ncols:
-            raise TrajectoryFormatError(f"{path}:{lineno}: {len(parts)} values, expected {ncols} "
-                                        f"({what})")
+            raise TrajectoryFormatError(f"{path}:{lineno}: {len(parts)} values, expected {ncols} ({what})")
         try:
             vals = [float(p) for p in parts]
         except ValueError:
-            raise TrajectoryFormatError(f"{path}:{lineno}: not a number in {line!r} "
-                                        f"({what})") from None
+            raise TrajectoryFormatError(f"{path}:{lineno}: not a number in {line!r} ({what})") from None
         if not all(math.isfinite(v) for v in vals):
             raise TrajectoryFormatError(f"{path}:{lineno}: non-finite value ({what})")
         out.append((lineno, vals))
@@ -194,8 +215,7 @@ def read_kitti(path: str | Path, times_path: str | Path | None = None) -> Trajec
     if times_path is not None:
         times = [r[0] for _, r in _rows(Path(times_path), 1, "KITTI times: one stamp per line")]
         if len(times) != len(poses):
-            raise TrajectoryFormatError(f"{times_path}: {len(times)} stamps for {len(poses)} "
-                                        f"poses in {path}")
+            raise TrajectoryFormatError(f"{times_path}: {len(times)} stamps for {len(poses)} poses in {path}")
         stamps = np.array(times, dtype=np.float64)
     else:
         stamps = np.arange(len(poses), dtype=np.float64)
@@ -204,6 +224,7 @@ def read_kitti(path: str | Path, times_path: str | Path | None = None) -> Trajec
 
 # ---------------------------------------------------------------------------------------------
 # ground truth at given stamps
+
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     q0, q1 = q0 / np.linalg.norm(q0), q1 / np.linalg.norm(q1)
@@ -226,8 +247,9 @@ def interpolate_pose(T0: np.ndarray, T1: np.ndarray, a: float) -> np.ndarray:
     return T
 
 
-def pose_at(stamps: np.ndarray, poses: np.ndarray, t: float, max_dt: float = 0.01,
-            max_gap: float = 0.5) -> np.ndarray | None:
+def pose_at(
+    stamps: np.ndarray, poses: np.ndarray, t: float, max_dt: float = 0.01, max_gap: float = 0.5
+) -> np.ndarray | None:
     """The pose at time t: the nearest sample within `max_dt`, else interpolated between the two
     samples around t when they are at most `max_gap` apart; None otherwise.
 
@@ -249,6 +271,7 @@ def pose_at(stamps: np.ndarray, poses: np.ndarray, t: float, max_dt: float = 0.0
 # ---------------------------------------------------------------------------------------------
 # metrics
 
+
 def umeyama_alignment(source: np.ndarray, target: np.ndarray, with_scale: bool = False):
     """(R, t, s) minimising sum ||s R source_i + t - target_i||^2 (Umeyama 1991; Horn's solution
     when with_scale is False, s = 1). source, target: (N, 3), N >= 3 for a unique rotation."""
@@ -268,7 +291,7 @@ def umeyama_alignment(source: np.ndarray, target: np.ndarray, with_scale: bool =
     R = U @ S @ Vt
     s = 1.0
     if with_scale:
-        var_x = (xc ** 2).sum() / len(x)
+        var_x = (xc**2).sum() / len(x)
         s = float(np.trace(np.diag(d) @ S) / var_x) if var_x > 0 else 1.0
     t = my - s * R @ mx
     return R, t, s
@@ -278,8 +301,13 @@ def _stats(err: np.ndarray) -> dict:
     err = np.asarray(err, dtype=np.float64)
     if len(err) == 0:
         return {"n": 0, "rmse": None, "mean": None, "median": None, "max": None}
-    return {"n": int(len(err)), "rmse": float(np.sqrt(np.mean(err ** 2))),
-            "mean": float(np.mean(err)), "median": float(np.median(err)), "max": float(np.max(err))}
+    return {
+        "n": int(len(err)),
+        "rmse": float(np.sqrt(np.mean(err**2))),
+        "mean": float(np.mean(err)),
+        "median": float(np.median(err)),
+        "max": float(np.max(err)),
+    }
 
 
 ALIGNMENTS = ("se3", "sim3", "origin", "none")
@@ -338,8 +366,11 @@ def rpe(est: np.ndarray, gt: np.ndarray, delta: int = 1) -> dict:
         E = inverse_transform(d_gt) @ d_est
         trans.append(float(np.linalg.norm(E[:3, 3])))
         rot.append(relative_rotation_error(E, np.eye(4)))
-    return {"delta": int(delta), "translation_m": _stats(np.array(trans)),
-            "rotation_deg": _stats(np.array(rot))}
+    return {
+        "delta": int(delta),
+        "translation_m": _stats(np.array(trans)),
+        "rotation_deg": _stats(np.array(rot)),
+    }
 
 
 KITTI_SEGMENT_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
@@ -354,8 +385,9 @@ def path_distances(poses: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
-def kitti_drift(est: np.ndarray, gt: np.ndarray, lengths: Sequence[float] = KITTI_SEGMENT_LENGTHS,
-                step: int = 10) -> dict:
+def kitti_drift(
+    est: np.ndarray, gt: np.ndarray, lengths: Sequence[float] = KITTI_SEGMENT_LENGTHS, step: int = 10
+) -> dict:
     """KITTI odometry devkit drift of matched pose lists (N, 4, 4).
 
     For every `step`-th first pose and every segment length L (metres of ground-truth path), the
@@ -380,16 +412,19 @@ def kitti_drift(est: np.ndarray, gt: np.ndarray, lengths: Sequence[float] = KITT
             d_gt = inverse_transform(gt[first]) @ gt[last]
             E = inverse_transform(d_est) @ d_gt
             per.setdefault(float(length), []).append(
-                (float(np.linalg.norm(E[:3, 3])) / length,
-                 relative_rotation_error(E, np.eye(4)) / length))
+                (float(np.linalg.norm(E[:3, 3])) / length, relative_rotation_error(E, np.eye(4)) / length)
+            )
     errs = [e for v in per.values() for e in v]
 
     def summary(rows):
         if not rows:
             return {"segments": 0, "translation_pct": None, "rotation_deg_per_100m": None}
         a = np.asarray(rows)
-        return {"segments": int(len(a)), "translation_pct": float(100.0 * a[:, 0].mean()),
-                "rotation_deg_per_100m": float(100.0 * a[:, 1].mean())}
+        return {
+            "segments": int(len(a)),
+            "translation_pct": float(100.0 * a[:, 0].mean()),
+            "rotation_deg_per_100m": float(100.0 * a[:, 1].mean()),
+        }
 
     out = summary(errs)
     out["per_length"] = {str(k): summary(v) for k, v in per.items()}

@@ -19,6 +19,7 @@ class BackboneInputs:
 
     Levels below the encoder's first level, and index arrays the network never reads, are None.
     """
+
     points: list  # [(N_l, 3) float32], centred on the cloud's mean (translation does not matter)
     neighbors: list  # [(N_l, H_l) long] padded with N_l
     subsampling: list  # [(N_{l+1}, H_l) long] padded with N_l
@@ -27,8 +28,9 @@ class BackboneInputs:
 
     def to(self, device) -> "BackboneInputs":
         mv = lambda xs: [None if x is None else x.to(device) for x in xs]
-        return BackboneInputs(mv(self.points), mv(self.neighbors), mv(self.subsampling),
-                              mv(self.upsampling), self.offset)
+        return BackboneInputs(
+            mv(self.points), mv(self.neighbors), mv(self.subsampling), mv(self.upsampling), self.offset
+        )
 
 
 def backbone_inputs(pyramid: Pyramid, cfg: BackboneConfig, device=None) -> BackboneInputs:
@@ -58,19 +60,22 @@ class KPConvBackbone(nn.Module):
         super().__init__()
         self.cfg = cfg
         g, dims, start = cfg.group_norm, cfg.stage_dims, cfg.start_level
-        radius = lambda lv: cfg.base_radius * cfg.voxel_size * 2.0 ** lv
-        sigma = lambda lv: cfg.base_sigma * cfg.voxel_size * 2.0 ** lv
+        radius = lambda lv: cfg.base_radius * cfg.voxel_size * 2.0**lv
+        sigma = lambda lv: cfg.base_sigma * cfg.voxel_size * 2.0**lv
         self.encoder = nn.ModuleList()
         for s in range(cfg.num_stages):
             lv = start + s
             if s == 0:
-                blocks = [ConvBlock(cfg.input_dim, cfg.init_dim, radius(lv), sigma(lv), g),
-                          ResidualBlock(cfg.init_dim, dims[0], radius(lv), sigma(lv), g)]
+                blocks = [
+                    ConvBlock(cfg.input_dim, cfg.init_dim, radius(lv), sigma(lv), g),
+                    ResidualBlock(cfg.init_dim, dims[0], radius(lv), sigma(lv), g),
+                ]
             else:
-                blocks = [ResidualBlock(dims[s - 1], dims[s - 1], radius(lv - 1), sigma(lv - 1), g,
-                                        strided=True),
-                          ResidualBlock(dims[s - 1], dims[s], radius(lv), sigma(lv), g),
-                          ResidualBlock(dims[s], dims[s], radius(lv), sigma(lv), g)]
+                blocks = [
+                    ResidualBlock(dims[s - 1], dims[s - 1], radius(lv - 1), sigma(lv - 1), g, strided=True),
+                    ResidualBlock(dims[s - 1], dims[s], radius(lv), sigma(lv), g),
+                    ResidualBlock(dims[s], dims[s], radius(lv), sigma(lv), g),
+                ]
             self.encoder.append(nn.ModuleList(blocks))
         self.decoder = nn.ModuleList()  # decoder[i] outputs stage num_stages - 2 - i
         prev = dims[-1]

@@ -29,8 +29,11 @@ class CheckpointError(DiprError, ValueError):
 def _check_plain(value, key: str = "metadata", state: bool = False):
     """Plain values only (str, int, float, bool, None, lists, str-keyed dicts); with `state`
     (optimizer / scheduler state) also tensors and int keys. Raises TypeError naming the key."""
-    if value is None or isinstance(value, (bool, int, float, str)) or \
-            (state and isinstance(value, torch.Tensor)):
+    if (
+        value is None
+        or isinstance(value, (bool, int, float, str))
+        or (state and isinstance(value, torch.Tensor))
+    ):
         return
     if isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
@@ -42,12 +45,19 @@ def _check_plain(value, key: str = "metadata", state: bool = False):
                 raise TypeError(f"{key}: keys must be {'str or int' if state else 'strings'}, got {k!r}")
             _check_plain(v, f"{key}.{k}", state)
         return
-    raise TypeError(f"{key}: {type(value).__name__} is not a plain value (str, int, float, bool, None, "
-                    f"list, dict{', tensor' if state else ''}); checkpoints hold no pickled objects")
+    raise TypeError(
+        f"{key}: {type(value).__name__} is not a plain value (str, int, float, bool, None, "
+        f"list, dict{', tensor' if state else ''}); checkpoints hold no pickled objects"
+    )
 
 
-def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dict | None = None,
-                    training_state: dict | None = None, half: bool = False) -> Path:
+def save_checkpoint(
+    path: str | os.PathLike,
+    network: DIPRNetwork,
+    metadata: dict | None = None,
+    training_state: dict | None = None,
+    half: bool = False,
+) -> Path:
     """Write weights, config and plain `metadata` (epoch, dataset, metrics, ...) to `path`;
     `training_state` (optimizer / scheduler state, tensors allowed) is kept for resuming. `half`
     stores the learned parameters as float16 (half the file; loading casts them back to float32;
@@ -58,8 +68,14 @@ def save_checkpoint(path: str | os.PathLike, network: DIPRNetwork, metadata: dic
     if training_state is not None:
         _check_plain(training_state, "training_state", state=True)
     params = {name for name, _ in network.named_parameters()}
-    state = {k: (v.detach().cpu().half() if half and k in params and v.is_floating_point()
-                 else v.detach().cpu().clone()) for k, v in network.state_dict().items()}
+    state = {
+        k: (
+            v.detach().cpu().half()
+            if half and k in params and v.is_floating_point()
+            else v.detach().cpu().clone()
+        )
+        for k, v in network.state_dict().items()
+    }
     payload = {
         "format": FORMAT,
         "architecture": ARCHITECTURE,
@@ -86,21 +102,29 @@ def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # any load failure is a bad checkpoint
-        raise CheckpointError(f"{path}: cannot be read as a dipr_ros checkpoint with "
-                              f"torch.load(weights_only=True) ({type(exc).__name__}: {exc})") from exc
+        raise CheckpointError(
+            f"{path}: cannot be read as a dipr_ros checkpoint with "
+            f"torch.load(weights_only=True) ({type(exc).__name__}: {exc})"
+        ) from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a dipr_ros network checkpoint (format "
-                              f"{data.get('format') if isinstance(data, dict) else type(data).__name__!r}, "
-                              f"expected '{FORMAT}')")
+        raise CheckpointError(
+            f"{path}: not a dipr_ros network checkpoint (format "
+            f"{data.get('format') if isinstance(data, dict) else type(data).__name__!r}, "
+            f"expected '{FORMAT}')"
+        )
     arch, ver = data.get("architecture"), data.get("version")
     if arch != ARCHITECTURE or ver != VERSION:
-        raise CheckpointError(f"{path}: checkpoint is for architecture '{arch}' version {ver}; this "
-                              f"dipr_ros loads '{ARCHITECTURE}' version {VERSION} only. Retrain, or use "
-                              f"the dipr_ros release that wrote it.")
+        raise CheckpointError(
+            f"{path}: checkpoint is for architecture '{arch}' version {ver}; this "
+            f"dipr_ros loads '{ARCHITECTURE}' version {VERSION} only. Retrain, or use "
+            f"the dipr_ros release that wrote it."
+        )
     kp = data.get("kernel_points_sha256")
     if kp != kernel_points_checksum():
-        raise CheckpointError(f"{path}: trained with another KPConv kernel disposition "
-                              f"(sha256 {kp}); its weights do not apply to this one")
+        raise CheckpointError(
+            f"{path}: trained with another KPConv kernel disposition "
+            f"(sha256 {kp}); its weights do not apply to this one"
+        )
     return data
 
 

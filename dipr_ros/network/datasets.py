@@ -29,6 +29,7 @@ class DatasetError(DiprError, ValueError):
 # ---------------------------------------------------------------------------------------------
 # simulated data
 
+
 class SimulatedPairs:
     """Simulated pairs, generated on first use from (seed, index) and kept in memory.
 
@@ -53,16 +54,22 @@ class SimulatedPairs:
         if i in self._cache:
             return self._cache[i]
         from ..sim.pairs import derive_seed, lidar_pair, rgbd_pair
+
         s = derive_seed(self.seed, i)
         if self.kind == "lidar":
             p, bench = lidar_pair(s, **self.kwargs), "KITTI"
         else:
             p, bench = rgbd_pair(s, **self.kwargs), "3DMatch"
-        out = PairSample(dataset=f"sim_{self.kind}_s{self.seed}", id=f"{self.kind}_{self.seed}_{i:04d}",
-                         benchmark=bench, kind=self.kind, source=p["source"].astype(np.float32),
-                         target=p["target"].astype(np.float32),
-                         T_target_source=np.asarray(p["T_target_source"], dtype=np.float64),
-                         overlap=p.get("meta", {}).get("overlap"))
+        out = PairSample(
+            dataset=f"sim_{self.kind}_s{self.seed}",
+            id=f"{self.kind}_{self.seed}_{i:04d}",
+            benchmark=bench,
+            kind=self.kind,
+            source=p["source"].astype(np.float32),
+            target=p["target"].astype(np.float32),
+            T_target_source=np.asarray(p["T_target_source"], dtype=np.float64),
+            overlap=p.get("meta", {}).get("overlap"),
+        )
         if self.cache:
             self._cache[i] = out
         return out
@@ -70,6 +77,7 @@ class SimulatedPairs:
 
 # ---------------------------------------------------------------------------------------------
 # KITTI odometry (public layout)
+
 
 def read_kitti_calib(path: Path) -> np.ndarray:
     """Tr (velodyne -> camera 0) of a KITTI calib.txt as a 4x4 matrix."""
@@ -117,8 +125,10 @@ class KittiOdometryPairs:
     def __init__(self, root: str | Path, sequences: Sequence[int] = KITTI_TRAIN, min_distance: float = 10.0):
         self.root = Path(root)
         if not (self.root / "sequences").is_dir():
-            raise DatasetError(f"{self.root}: no 'sequences' folder (expected the KITTI odometry layout "
-                               f"<root>/sequences/XX/velodyne/*.bin, <root>/poses/XX.txt)")
+            raise DatasetError(
+                f"{self.root}: no 'sequences' folder (expected the KITTI odometry layout "
+                f"<root>/sequences/XX/velodyne/*.bin, <root>/poses/XX.txt)"
+            )
         self.items: list[tuple[int, Path, Path, np.ndarray]] = []
         for seq in sequences:
             sdir = self.root / "sequences" / f"{seq:02d}"
@@ -136,7 +146,7 @@ class KittiOdometryPairs:
             pos = velo[:, :3, 3]
             i = 0
             while i < len(scans):
-                far = np.nonzero(np.linalg.norm(pos[i + 1:] - pos[i], axis=1) >= min_distance)[0]
+                far = np.nonzero(np.linalg.norm(pos[i + 1 :] - pos[i], axis=1) >= min_distance)[0]
                 if not len(far):
                     break
                 j = i + 1 + int(far[0])
@@ -144,27 +154,37 @@ class KittiOdometryPairs:
                 self.items.append((seq, scans[i], scans[j], T))
                 i = j
         if not self.items:
-            raise DatasetError(f"{self.root}: no pairs >= {min_distance} m apart in sequences "
-                               f"{list(sequences)}")
+            raise DatasetError(
+                f"{self.root}: no pairs >= {min_distance} m apart in sequences {list(sequences)}"
+            )
 
     def __len__(self) -> int:
         return len(self.items)
 
     def __getitem__(self, i: int) -> PairSample:
         seq, tgt, src, T = self.items[i]
-        return PairSample(dataset=f"kitti_{seq:02d}", id=f"{seq:02d}_{tgt.stem}_{src.stem}",
-                          benchmark="KITTI",
-                          kind="lidar", source=read_kitti_scan(src), target=read_kitti_scan(tgt),
-                          T_target_source=T)
+        return PairSample(
+            dataset=f"kitti_{seq:02d}",
+            id=f"{seq:02d}_{tgt.stem}_{src.stem}",
+            benchmark="KITTI",
+            kind="lidar",
+            source=read_kitti_scan(src),
+            target=read_kitti_scan(tgt),
+            T_target_source=T,
+        )
 
 
 # ---------------------------------------------------------------------------------------------
 # 3DMatch (Predator / GeoTransformer layouts)
 
 _SAFE_GLOBALS = {
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "scalar"), ("collections", "OrderedDict"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("collections", "OrderedDict"),
 }
 
 
@@ -174,8 +194,10 @@ class _SafeUnpickler(pickle.Unpickler):
     def find_class(self, module, name):
         if (module, name) in _SAFE_GLOBALS or (module == "numpy" and re.fullmatch(r"dtype\[\w+\]", name)):
             return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"refusing to load {module}.{name} (only numpy arrays and plain "
-                                     f"containers are allowed in dataset metadata)")
+        raise pickle.UnpicklingError(
+            f"refusing to load {module}.{name} (only numpy arrays and plain "
+            f"containers are allowed in dataset metadata)"
+        )
 
 
 def safe_unpickle(data: bytes, what: str):
@@ -192,14 +214,16 @@ def read_fragment(path: Path) -> np.ndarray:
         raise DatasetError(f"{path}: fragment file missing")
     if path.suffix == ".pth":
         import torch
+
         allowed = [np.ndarray, np.dtype, getattr(np, "_core", np.core).multiarray._reconstruct]
         allowed += [type(np.dtype(t)) for t in ("float32", "float64")]
         try:
             with torch.serialization.safe_globals(allowed):
                 arr = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:
-            raise DatasetError(f"{path}: cannot be read with torch.load(weights_only=True) "
-                               f"({type(exc).__name__}: {exc})") from exc
+            raise DatasetError(
+                f"{path}: cannot be read with torch.load(weights_only=True) ({type(exc).__name__}: {exc})"
+            ) from exc
         arr = arr.numpy() if hasattr(arr, "numpy") else np.asarray(arr)
     elif path.suffix in (".npy", ".npz"):
         arr = np.load(path, allow_pickle=False)
@@ -246,23 +270,36 @@ def read_3dmatch_metadata(path: Path) -> list[_FragmentPair]:
     if isinstance(data, list):
         for k, d in enumerate(data):
             if not isinstance(d, dict) or not {"pcd0", "pcd1", "rotation", "translation"} <= set(d):
-                raise DatasetError(f"{path}: entry {k} lacks pcd0 / pcd1 / rotation / translation "
-                                   f"(GeoTransformer metadata)")
-            out.append(_FragmentPair(str(d["pcd0"]), str(d["pcd1"]),
-                                     _rt(d["rotation"], d["translation"], f"{path} entry {k}"),
-                                     float(d["overlap"]) if "overlap" in d else None))
+                raise DatasetError(
+                    f"{path}: entry {k} lacks pcd0 / pcd1 / rotation / translation (GeoTransformer metadata)"
+                )
+            out.append(
+                _FragmentPair(
+                    str(d["pcd0"]),
+                    str(d["pcd1"]),
+                    _rt(d["rotation"], d["translation"], f"{path} entry {k}"),
+                    float(d["overlap"]) if "overlap" in d else None,
+                )
+            )
     elif isinstance(data, dict):
         if not {"src", "tgt", "rot", "trans"} <= set(data):
             raise DatasetError(f"{path}: dict metadata lacks src / tgt / rot / trans (Predator metadata)")
         n = len(data["src"])
         ov = data.get("overlap")
         for k in range(n):
-            out.append(_FragmentPair(str(data["tgt"][k]), str(data["src"][k]),
-                                     _rt(data["rot"][k], data["trans"][k], f"{path} entry {k}"),
-                                     float(ov[k]) if ov is not None else None))
+            out.append(
+                _FragmentPair(
+                    str(data["tgt"][k]),
+                    str(data["src"][k]),
+                    _rt(data["rot"][k], data["trans"][k], f"{path} entry {k}"),
+                    float(ov[k]) if ov is not None else None,
+                )
+            )
     else:
-        raise DatasetError(f"{path}: metadata is a {type(data).__name__}, expected a list (GeoTransformer) "
-                           f"or a dict (Predator)")
+        raise DatasetError(
+            f"{path}: metadata is a {type(data).__name__}, expected a list (GeoTransformer) "
+            f"or a dict (Predator)"
+        )
     if not out:
         raise DatasetError(f"{path}: no fragment pairs")
     return out
@@ -280,7 +317,7 @@ def read_gt_log(path: Path) -> list[tuple[int, int, np.ndarray]]:
     for g in range(0, len(lines), 5):
         try:
             i, j = int(lines[g][0]), int(lines[g][1])
-            T = np.array(lines[g + 1:g + 5], dtype=np.float64)
+            T = np.array(lines[g + 1 : g + 5], dtype=np.float64)
         except (ValueError, IndexError) as exc:
             raise DatasetError(f"{path}: bad record at line {g + 1} ({exc})") from exc
         if T.shape != (4, 4):
@@ -293,8 +330,13 @@ class ThreeDMatchPairs:
     """3DMatch fragment pairs from a metadata pickle (paths relative to `root`) or from the
     benchmark layout <root>/<scene>/gt.log with <root>/<scene>/cloud_bin_<i>.{pth,npy}."""
 
-    def __init__(self, root: str | Path, metadata: str | Path | None = None, min_overlap: float = 0.0,
-                 benchmark: str = "3DMatch"):
+    def __init__(
+        self,
+        root: str | Path,
+        metadata: str | Path | None = None,
+        min_overlap: float = 0.0,
+        benchmark: str = "3DMatch",
+    ):
         self.root, self.benchmark = Path(root), benchmark
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no such 3DMatch data folder")
@@ -307,10 +349,15 @@ class ThreeDMatchPairs:
                 raise DatasetError(f"{self.root}: no metadata given and no <scene>/gt.log found")
             for log in logs:
                 for i, j, T in read_gt_log(log):
-                    frag = lambda k, log=log: next((str(p.relative_to(self.root))
-                                                    for ext in (".pth", ".npy", ".npz")
-                                           for p in [log.parent / f"cloud_bin_{k}{ext}"] if p.is_file()),
-                                          str((log.parent / f"cloud_bin_{k}.pth").relative_to(self.root)))
+                    frag = lambda k, log=log: next(
+                        (
+                            str(p.relative_to(self.root))
+                            for ext in (".pth", ".npy", ".npz")
+                            for p in [log.parent / f"cloud_bin_{k}{ext}"]
+                            if p.is_file()
+                        ),
+                        str((log.parent / f"cloud_bin_{k}.pth").relative_to(self.root)),
+                    )
                     pairs.append(_FragmentPair(frag(i), frag(j), T, None))
         self.pairs = [p for p in pairs if p.overlap is None or p.overlap >= min_overlap]
         if not self.pairs:
@@ -321,18 +368,26 @@ class ThreeDMatchPairs:
 
     def __getitem__(self, i: int) -> PairSample:
         p = self.pairs[i]
-        return PairSample(dataset="3dmatch", id=f"{p.target}<-{p.source}", benchmark=self.benchmark,
-                          kind="rgbd", source=read_fragment(self.root / p.source),
-                          target=read_fragment(self.root / p.target), T_target_source=p.T,
-                          overlap=p.overlap)
+        return PairSample(
+            dataset="3dmatch",
+            id=f"{p.target}<-{p.source}",
+            benchmark=self.benchmark,
+            kind="rgbd",
+            source=read_fragment(self.root / p.source),
+            target=read_fragment(self.root / p.target),
+            T_target_source=p.T,
+            overlap=p.overlap,
+        )
 
 
 # ---------------------------------------------------------------------------------------------
 # augmentation
 
+
 @dataclass
 class Augmentation:
     """Random perturbations that make pairs look like other sensors and other poses."""
+
     max_points: int = 30000  # random subsample of each cloud beyond this
     noise: float = 0.01  # Gaussian jitter (m)
     scale: tuple = (0.8, 1.2)  # one scale for both clouds
@@ -370,8 +425,9 @@ def augment_pair(sample: PairSample, rng: np.random.Generator, aug: Augmentation
     tgt = sample.target.astype(np.float64)
     T = sample.T_target_source.copy()
     if aug is None:
-        return PairSample(sample.dataset, sample.id, sample.benchmark, sample.kind, src, tgt, T,
-                          sample.overlap)
+        return PairSample(
+            sample.dataset, sample.id, sample.benchmark, sample.kind, src, tgt, T, sample.overlap
+        )
 
     def thin(x):
         keep = rng.random(len(x)) >= rng.uniform(*aug.dropout)
@@ -390,9 +446,11 @@ def augment_pair(sample: PairSample, rng: np.random.Generator, aug: Augmentation
     T[:3, 3] *= s
     # new source frame: p' = R p + t  =>  T_target_source' = T_target_source @ inv([R | t])
     A = np.eye(4)
-    A[:3, :3] = _rotation(np.radians(rng.uniform(-aug.yaw_deg, aug.yaw_deg)),
-                          np.radians(rng.uniform(-aug.tilt_deg, aug.tilt_deg)),
-                          np.radians(rng.uniform(-aug.tilt_deg, aug.tilt_deg)))
+    A[:3, :3] = _rotation(
+        np.radians(rng.uniform(-aug.yaw_deg, aug.yaw_deg)),
+        np.radians(rng.uniform(-aug.tilt_deg, aug.tilt_deg)),
+        np.radians(rng.uniform(-aug.tilt_deg, aug.tilt_deg)),
+    )
     A[:3, 3] = rng.uniform(-aug.shift, aug.shift, 3)
     src = src @ A[:3, :3].T + A[:3, 3]
     T = T @ np.linalg.inv(A)

@@ -19,14 +19,26 @@ import torch.nn.functional as F
 # never rotated: weights trained with this disposition stay valid.
 KERNEL_SHELL = 0.66
 _D = 0.38105117766515306  # 0.66 / sqrt(3)
-KERNEL_POINTS = np.array([
-    [0.0, 0.0, 0.0],
-    [+_D, +_D, +_D], [+_D, +_D, -_D], [+_D, -_D, +_D], [+_D, -_D, -_D],
-    [-_D, +_D, +_D], [-_D, +_D, -_D], [-_D, -_D, +_D], [-_D, -_D, -_D],
-    [+0.66, 0.0, 0.0], [-0.66, 0.0, 0.0],
-    [0.0, +0.66, 0.0], [0.0, -0.66, 0.0],
-    [0.0, 0.0, +0.66], [0.0, 0.0, -0.66],
-], dtype=np.float64)
+KERNEL_POINTS = np.array(
+    [
+        [0.0, 0.0, 0.0],
+        [+_D, +_D, +_D],
+        [+_D, +_D, -_D],
+        [+_D, -_D, +_D],
+        [+_D, -_D, -_D],
+        [-_D, +_D, +_D],
+        [-_D, +_D, -_D],
+        [-_D, -_D, +_D],
+        [-_D, -_D, -_D],
+        [+0.66, 0.0, 0.0],
+        [-0.66, 0.0, 0.0],
+        [0.0, +0.66, 0.0],
+        [0.0, -0.66, 0.0],
+        [0.0, 0.0, +0.66],
+        [0.0, 0.0, -0.66],
+    ],
+    dtype=np.float64,
+)
 KERNEL_POINTS.setflags(write=False)
 NUM_KERNEL_POINTS = len(KERNEL_POINTS)
 
@@ -58,10 +70,11 @@ class KPConv(nn.Module):
         self.register_buffer("kernel_points", kp, persistent=False)  # (K, 3)
         self.weights = nn.Parameter(torch.empty(NUM_KERNEL_POINTS, in_dim, out_dim))  # (K, C_in, C_out)
         self.bias = nn.Parameter(torch.zeros(out_dim)) if bias else None
-        nn.init.kaiming_uniform_(self.weights.view(NUM_KERNEL_POINTS * in_dim, out_dim).T, a=5 ** 0.5)
+        nn.init.kaiming_uniform_(self.weights.view(NUM_KERNEL_POINTS * in_dim, out_dim).T, a=5**0.5)
 
-    def forward(self, q_points: torch.Tensor, s_points: torch.Tensor, s_feats: torch.Tensor,
-                neighbors: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, q_points: torch.Tensor, s_points: torch.Tensor, s_feats: torch.Tensor, neighbors: torch.Tensor
+    ) -> torch.Tensor:
         """Features (M, C_out) at the M query points from N support points.
 
         q_points (M, 3), s_points (N, 3), s_feats (N, C_in), neighbors (M, H) padded with N.
@@ -69,8 +82,9 @@ class KPConv(nn.Module):
         n = s_points.shape[0]
         nb_points = gather_rows(s_points, neighbors) - q_points[:, None, :]  # (M, H, 3)
         kp = self.kernel_points.to(nb_points.dtype)  # (K, 3)
-        sq = ((nb_points ** 2).sum(-1, keepdim=True) - 2.0 * nb_points @ kp.T
-              + (kp ** 2).sum(-1)[None, None, :])  # (M, H, K)
+        sq = (
+            (nb_points**2).sum(-1, keepdim=True) - 2.0 * nb_points @ kp.T + (kp**2).sum(-1)[None, None, :]
+        )  # (M, H, K)
         influence = F.relu(1.0 - sq.clamp(min=0.0).sqrt() / self.sigma)  # (M, H, K)
         nb_feats = gather_rows(s_feats, neighbors)  # (M, H, C_in), shadow rows are zero
         weighted = influence.transpose(1, 2) @ nb_feats  # (M, K, C_in)
@@ -156,8 +170,9 @@ class ResidualBlock(nn.Module):
     subsampling indices, and the shortcut is a max-pool over them.
     """
 
-    def __init__(self, in_dim: int, out_dim: int, radius: float, sigma: float, groups: int,
-                 strided: bool = False):
+    def __init__(
+        self, in_dim: int, out_dim: int, radius: float, sigma: float, groups: int, strided: bool = False
+    ):
         super().__init__()
         mid = out_dim // 4
         self.strided = strided
@@ -165,8 +180,9 @@ class ResidualBlock(nn.Module):
         self.conv = KPConv(mid, mid, radius, sigma)
         self.norm = GroupNorm(groups, mid)
         self.unary2 = UnaryBlock(mid, out_dim, groups, relu=False)
-        self.shortcut = (UnaryBlock(in_dim, out_dim, groups, relu=False) if in_dim != out_dim
-                         else nn.Identity())
+        self.shortcut = (
+            UnaryBlock(in_dim, out_dim, groups, relu=False) if in_dim != out_dim else nn.Identity()
+        )
 
     def forward(self, q_points, s_points, s_feats, neighbors) -> torch.Tensor:
         """(M, C_out) at q_points from (N, C_in) s_feats; neighbors (M, H) padded with N."""

@@ -41,8 +41,10 @@ class OverlapAwareCircleLoss(nn.Module):
         pos_logits = (s * w_pos * (d - c.pos_margin)).masked_fill(~pos, float("-inf"))  # (M, N)
         neg_logits = (s * w_neg * (c.neg_margin - d)).masked_fill(~neg, float("-inf"))
         losses = []
-        for pl, nl, p, n in ((pos_logits, neg_logits, pos, neg),  # anchors in ref (rows)
-                             (pos_logits.T, neg_logits.T, pos.T, neg.T)):  # anchors in src
+        for pl, nl, p, n in (
+            (pos_logits, neg_logits, pos, neg),  # anchors in ref (rows)
+            (pos_logits.T, neg_logits.T, pos.T, neg.T),
+        ):  # anchors in src
             anchors = p.any(1) & n.any(1)
             if not bool(anchors.any()):
                 continue
@@ -58,8 +60,13 @@ class PointMatchingLoss(nn.Module):
     """Negative log-likelihood of the GT assignment: matched pairs, and unmatched valid points to
     the dustbin; mean over all labelled entries."""
 
-    def forward(self, log_assignment: torch.Tensor, gt_matches: torch.Tensor, ref_masks: torch.Tensor,
-                src_masks: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        log_assignment: torch.Tensor,
+        gt_matches: torch.Tensor,
+        ref_masks: torch.Tensor,
+        src_masks: torch.Tensor,
+    ) -> torch.Tensor:
         """log_assignment (C, K+1, L+1), gt_matches (C, K, L) bool, masks (C, K), (C, L) -> scalar."""
         c, k, l = gt_matches.shape
         labels = torch.zeros(c, k + 1, l + 1, dtype=torch.bool, device=gt_matches.device)
@@ -71,8 +78,17 @@ class PointMatchingLoss(nn.Module):
         return -log_assignment[labels].mean()
 
 
-def stage_loss(network, stage: int, ref, src, ref_nodes, src_nodes, transform: torch.Tensor,
-               cfg: LossConfig | None = None, generator: torch.Generator | None = None) -> dict:
+def stage_loss(
+    network,
+    stage: int,
+    ref,
+    src,
+    ref_nodes,
+    src_nodes,
+    transform: torch.Tensor,
+    cfg: LossConfig | None = None,
+    generator: torch.Generator | None = None,
+) -> dict:
     """Losses of one stage: coarse circle loss over all nodes, point NLL over sampled GT pairs.
 
     network: DIPRNetwork; ref / src: core CloudFeatures (from network.cloud_features, with
@@ -81,22 +97,36 @@ def stage_loss(network, stage: int, ref, src, ref_nodes, src_nodes, transform: t
     """
     cfg = cfg or network.cfg.loss
     ref_f, src_f = network.encode_nodes(stage, ref, src, ref_nodes, src_nodes)  # (M, D), (N, D) unit
-    targets = node_correspondences(ref.fine_points, src.fine_points, ref_nodes.points, src_nodes.points,
-                                   ref_nodes.knn_indices, ref_nodes.knn_masks, src_nodes.knn_indices,
-                                   src_nodes.knn_masks, transform, cfg.positive_radius)
+    targets = node_correspondences(
+        ref.fine_points,
+        src.fine_points,
+        ref_nodes.points,
+        src_nodes.points,
+        ref_nodes.knn_indices,
+        ref_nodes.knn_masks,
+        src_nodes.knn_indices,
+        src_nodes.knn_masks,
+        transform,
+        cfg.positive_radius,
+    )
     coarse = OverlapAwareCircleLoss(cfg)(ref_f, src_f, targets)
     sampled = sample_node_pairs(targets, cfg.num_node_samples, generator)
     if len(sampled.overlaps):
         ri, si = sampled.ref_indices, sampled.src_indices
         ref_knn, src_knn = ref_nodes.knn_indices[ri], src_nodes.knn_indices[si]  # (C, K)
         rm, sm = ref_nodes.knn_masks[ri], src_nodes.knn_masks[si]
-        log_assign = network.match_patches(patch_points(ref.fine_feats, ref_knn),
-                                           patch_points(src.fine_feats, src_knn), rm, sm)
+        log_assign = network.match_patches(
+            patch_points(ref.fine_feats, ref_knn), patch_points(src.fine_feats, src_knn), rm, sm
+        )
         ref_pts = patch_points(ref.fine_points, ref_knn)  # (C, K, 3)
         src_pts = patch_points(src.fine_points, src_knn)
         gt = patch_point_matches(ref_pts, src_pts, rm, sm, transform, cfg.positive_radius)  # (C, K, K)
         fine = PointMatchingLoss()(log_assign, gt, rm, sm)
     else:
         fine = ref.fine_feats.sum() * 0.0
-    return {"loss": coarse + cfg.fine_weight * fine, "coarse": coarse, "fine": fine,
-            "num_node_pairs": len(targets.overlaps)}
+    return {
+        "loss": coarse + cfg.fine_weight * fine,
+        "coarse": coarse,
+        "fine": fine,
+        "num_node_pairs": len(targets.overlaps),
+    }

@@ -20,8 +20,11 @@ from .config import NetworkConfig, check_compatible, pipeline_overrides
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 # checkpoints shipped with the package, per pipeline preset (trained by the commands in weights/README.md)
-SHIPPED_WEIGHTS = {"kitti": "kitti_small_sim.pt", "3dmatch": "3dmatch_small_sim.pt",
-                   "3dlomatch": "3dmatch_small_sim.pt"}
+SHIPPED_WEIGHTS = {
+    "kitti": "kitti_small_sim.pt",
+    "3dmatch": "3dmatch_small_sim.pt",
+    "3dlomatch": "3dmatch_small_sim.pt",
+}
 
 
 def default_weights(preset: str) -> Path | None:
@@ -38,9 +41,11 @@ def resolve_weights(cfg: DiprConfig) -> str:
     path = default_weights(cfg.name)
     if path is None:
         shipped = sorted(k for k in SHIPPED_WEIGHTS if default_weights(k))
-        raise ConfigError(f"the learned matcher needs trained weights: preset '{cfg.name}' has no shipped "
-                          f"checkpoint (shipped: {shipped or 'none'}). Pass matcher.weights=<checkpoint .pt> "
-                          f"written by dipr_train, or use matcher.name = 'fpfh' (training-free)")
+        raise ConfigError(
+            f"the learned matcher needs trained weights: preset '{cfg.name}' has no shipped "
+            f"checkpoint (shipped: {shipped or 'none'}). Pass matcher.weights=<checkpoint .pt> "
+            f"written by dipr_train, or use matcher.name = 'fpfh' (training-free)"
+        )
     return str(path)
 
 
@@ -89,8 +94,10 @@ class LearnedMatcher(Matcher):
     def _setup(self, cfg, device, net, meta):
         check_compatible(net.cfg, cfg)
         if not net.cfg.encoder.local_stages and cfg.pipeline.max_local_iterations > 0:
-            raise ConfigError(f"the network (preset '{net.cfg.name}') has no local encoder; set "
-                              f"pipeline.max_local_iterations = 0 (is {cfg.pipeline.max_local_iterations})")
+            raise ConfigError(
+                f"the network (preset '{net.cfg.name}') has no local encoder; set "
+                f"pipeline.max_local_iterations = 0 (is {cfg.pipeline.max_local_iterations})"
+            )
         self.cfg, self.device, self.network, self.metadata = cfg, torch.device(device), net, meta
 
     def describe(self, pyramid: Pyramid) -> CloudFeatures:
@@ -98,8 +105,9 @@ class LearnedMatcher(Matcher):
         with torch.inference_mode():
             return self.network.cloud_features(pyramid)
 
-    def encode_nodes(self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes,
-                     src_nodes: Nodes) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode_nodes(
+        self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes, src_nodes: Nodes
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.inference_mode():
             return self.network.encode_nodes(stage, ref, src, ref_nodes, src_nodes)
 

@@ -28,8 +28,12 @@ class LearnableSinkhorn(nn.Module):
         self.num_iterations = int(num_iterations)
         self.alpha = nn.Parameter(torch.tensor(float(alpha_init)))
 
-    def forward(self, scores: torch.Tensor, row_masks: torch.Tensor | None = None,
-                col_masks: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        scores: torch.Tensor,
+        row_masks: torch.Tensor | None = None,
+        col_masks: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """scores (C, K, L), row_masks (C, K), col_masks (C, L) bool -> log-assignment (C, K+1, L+1).
 
         Entries of masked rows / columns are -inf.

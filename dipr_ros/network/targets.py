@@ -14,6 +14,7 @@ from .kpconv import gather_rows
 @dataclass
 class NodeTargets:
     """GT node correspondences: node pairs whose patches overlap."""
+
     ref_indices: torch.Tensor  # (P,) long into the ref nodes
     src_indices: torch.Tensor  # (P,) long into the src nodes
     overlaps: torch.Tensor  # (P,) in (0, 1]
@@ -24,9 +25,14 @@ def patch_points(fine_points: torch.Tensor, knn_indices: torch.Tensor) -> torch.
     return gather_rows(fine_points, knn_indices)
 
 
-def patch_point_matches(ref_patch_points: torch.Tensor, src_patch_points: torch.Tensor,
-                        ref_masks: torch.Tensor, src_masks: torch.Tensor, transform: torch.Tensor,
-                        radius: float) -> torch.Tensor:
+def patch_point_matches(
+    ref_patch_points: torch.Tensor,
+    src_patch_points: torch.Tensor,
+    ref_masks: torch.Tensor,
+    src_masks: torch.Tensor,
+    transform: torch.Tensor,
+    radius: float,
+) -> torch.Tensor:
     """GT point matches per patch pair: ||p_i - T q_j|| < radius between valid points.
 
     ref_patch_points (C, K, 3), src_patch_points (C, L, 3) in their own frames, masks (C, K), (C, L),
@@ -38,10 +44,19 @@ def patch_point_matches(ref_patch_points: torch.Tensor, src_patch_points: torch.
 
 
 @torch.no_grad()
-def node_correspondences(ref_fine: torch.Tensor, src_fine: torch.Tensor, ref_nodes: torch.Tensor,
-                         src_nodes: torch.Tensor, ref_knn: torch.Tensor, ref_knn_masks: torch.Tensor,
-                         src_knn: torch.Tensor, src_knn_masks: torch.Tensor, transform: torch.Tensor,
-                         radius: float, chunk: int = 4096) -> NodeTargets:
+def node_correspondences(
+    ref_fine: torch.Tensor,
+    src_fine: torch.Tensor,
+    ref_nodes: torch.Tensor,
+    src_nodes: torch.Tensor,
+    ref_knn: torch.Tensor,
+    ref_knn_masks: torch.Tensor,
+    src_knn: torch.Tensor,
+    src_knn_masks: torch.Tensor,
+    transform: torch.Tensor,
+    radius: float,
+    chunk: int = 4096,
+) -> NodeTargets:
     """Node pairs with overlapping patches and their overlap ratio.
 
     Overlap of patches (i, j) = mean of (fraction of i's points with a point of j within `radius`)
@@ -62,7 +77,7 @@ def node_correspondences(ref_fine: torch.Tensor, src_fine: torch.Tensor, ref_nod
     ri, si = torch.nonzero(near, as_tuple=True)
     overlaps = []
     for s in range(0, len(ri), chunk):
-        a, b = ri[s:s + chunk], si[s:s + chunk]
+        a, b = ri[s : s + chunk], si[s : s + chunk]
         rm, sm = ref_knn_masks[a], src_knn_masks[b]  # (P, K), (P, L)
         hit = (torch.cdist(ref_pp[a], src_pp[b]) < radius) & rm[:, :, None] & sm[:, None, :]  # (P, K, L)
         ref_frac = hit.any(2).sum(1) / rm.sum(1).clamp(min=1)
@@ -73,8 +88,9 @@ def node_correspondences(ref_fine: torch.Tensor, src_fine: torch.Tensor, ref_nod
     return NodeTargets(ri[keep], si[keep], ov[keep].to(ref_fine.dtype))
 
 
-def sample_node_pairs(targets: NodeTargets, num: int,
-                      generator: torch.Generator | None = None) -> NodeTargets:
+def sample_node_pairs(
+    targets: NodeTargets, num: int, generator: torch.Generator | None = None
+) -> NodeTargets:
     """At most `num` GT node pairs drawn uniformly without replacement."""
     p = len(targets.overlaps)
     if p <= num:

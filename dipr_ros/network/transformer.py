@@ -80,8 +80,13 @@ class RPEMultiHeadAttention(nn.Module):
         b, n, _ = x.shape
         return x.view(b, n, self.h, self.dh).transpose(1, 2)  # (B, H, N, dh)
 
-    def forward(self, x_q: torch.Tensor, x_kv: torch.Tensor, emb: torch.Tensor | None = None,
-                key_masks: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x_q: torch.Tensor,
+        x_kv: torch.Tensor,
+        emb: torch.Tensor | None = None,
+        key_masks: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """x_q (B, N, C), x_kv (B, M, C), emb (B, N, M, C) or None, key_masks (B, M) -> (B, N, C)."""
         b, n, c = x_q.shape
         q = self._heads(self.proj_q(x_q))  # (B, H, N, dh)
@@ -109,8 +114,13 @@ class TransformerLayer(nn.Module):
         self.norm2 = nn.LayerNorm(d_model)
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
 
-    def forward(self, x: torch.Tensor, memory: torch.Tensor, emb: torch.Tensor | None = None,
-                memory_masks: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        memory: torch.Tensor,
+        emb: torch.Tensor | None = None,
+        memory_masks: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """x (B, N, C) attends to memory (B, M, C) -> (B, N, C)."""
         h = self.dropout(self.linear(self.attention(x, memory, emb, memory_masks)))
         x = self.norm1(x + h)
@@ -124,11 +134,19 @@ class GeometricTransformer(nn.Module):
     def __init__(self, d_model: int, num_heads: int, blocks: list, dropout: float = 0.0):
         super().__init__()
         self.blocks = list(blocks)
-        self.layers = nn.ModuleList([TransformerLayer(d_model, num_heads, dropout, rpe=(b == "self"))
-                                     for b in self.blocks])
+        self.layers = nn.ModuleList(
+            [TransformerLayer(d_model, num_heads, dropout, rpe=(b == "self")) for b in self.blocks]
+        )
 
-    def forward(self, ref: torch.Tensor, src: torch.Tensor, ref_emb: torch.Tensor, src_emb: torch.Tensor,
-                ref_masks: torch.Tensor | None = None, src_masks: torch.Tensor | None = None):
+    def forward(
+        self,
+        ref: torch.Tensor,
+        src: torch.Tensor,
+        ref_emb: torch.Tensor,
+        src_emb: torch.Tensor,
+        ref_masks: torch.Tensor | None = None,
+        src_masks: torch.Tensor | None = None,
+    ):
         """ref (B, N, C), src (B, M, C), embeddings (B, N, N, C), (B, M, M, C) -> updated ref, src."""
         for block, layer in zip(self.blocks, self.layers):
             if block == "self":
@@ -143,28 +161,53 @@ class GeometricTransformer(nn.Module):
 class GeometricTransformerEncoder(nn.Module):
     """Node encoder: in-projection to hidden, geometric transformer, out-projection."""
 
-    def __init__(self, input_dim: int, hidden_dim: int, output_dim: int, num_heads: int, blocks: list,
-                 sigma_d: float, sigma_a_deg: float, angle_k: int, dropout: float = 0.0):
+    def __init__(
+        self,
+        input_dim: int,
+        hidden_dim: int,
+        output_dim: int,
+        num_heads: int,
+        blocks: list,
+        sigma_d: float,
+        sigma_a_deg: float,
+        angle_k: int,
+        dropout: float = 0.0,
+    ):
         super().__init__()
         self.in_proj = nn.Linear(input_dim, hidden_dim)
         self.embedding = GeometricStructureEmbedding(hidden_dim, sigma_d, sigma_a_deg, angle_k)
         self.transformer = GeometricTransformer(hidden_dim, num_heads, blocks, dropout)
         self.out_proj = nn.Linear(hidden_dim, output_dim)
 
-    def encode_hidden(self, ref_points: torch.Tensor, src_points: torch.Tensor, ref_hidden: torch.Tensor,
-                      src_hidden: torch.Tensor, ref_masks=None, src_masks=None):
+    def encode_hidden(
+        self,
+        ref_points: torch.Tensor,
+        src_points: torch.Tensor,
+        ref_hidden: torch.Tensor,
+        src_hidden: torch.Tensor,
+        ref_masks=None,
+        src_masks=None,
+    ):
         """Transformer and out-projection on already projected features (B, N, hidden)."""
         ref_emb = self.embedding(ref_points - ref_points.mean(dim=1, keepdim=True))  # (B, N, N, hidden)
         src_emb = self.embedding(src_points - src_points.mean(dim=1, keepdim=True))  # (B, M, M, hidden)
         ref, src = self.transformer(ref_hidden, src_hidden, ref_emb, src_emb, ref_masks, src_masks)
         return self.out_proj(ref), self.out_proj(src)
 
-    def forward(self, ref_points: torch.Tensor, src_points: torch.Tensor, ref_feats: torch.Tensor,
-                src_feats: torch.Tensor, ref_masks=None, src_masks=None):
+    def forward(
+        self,
+        ref_points: torch.Tensor,
+        src_points: torch.Tensor,
+        ref_feats: torch.Tensor,
+        src_feats: torch.Tensor,
+        ref_masks=None,
+        src_masks=None,
+    ):
         """ref_points (B, N, 3), src_points (B, M, 3), feats (B, N, C_in), (B, M, C_in)
         -> node features (B, N, C_out), (B, M, C_out) (not normalised)."""
-        return self.encode_hidden(ref_points, src_points, self.in_proj(ref_feats), self.in_proj(src_feats),
-                                  ref_masks, src_masks)
+        return self.encode_hidden(
+            ref_points, src_points, self.in_proj(ref_feats), self.in_proj(src_feats), ref_masks, src_masks
+        )
 
 
 def unit(x: torch.Tensor, dim: int = -1) -> torch.Tensor:

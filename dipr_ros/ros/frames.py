@@ -17,6 +17,7 @@ def extrinsic_matrix(values) -> np.ndarray:
     """base_T_sensor of a base_to_sensor parameter (checked by settings.extrinsic_problem):
     x y z roll pitch yaw (fixed axes, as tf2's setRPY) or x y z qx qy qz qw."""
     from scipy.spatial.transform import Rotation
+
     v = np.asarray(list(values), dtype=np.float64)
     T = np.eye(4)
     T[:3, 3] = v[:3]

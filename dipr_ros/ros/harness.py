@@ -85,11 +85,17 @@ def setup_ros_environ(domain_id: int | None = None, large_data: bool = True) -> 
     Fast DDS reads the profile only then.
     """
     env = ros_env(domain_id=domain_id)
-    os.environ.update({k: env[k] for k in ("AMENT_PREFIX_PATH", "ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                           "ROS_DOMAIN_ID")})
-    if large_data and not (os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")
-                           or os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE")) \
-            and os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp":
+    os.environ.update(
+        {k: env[k] for k in ("AMENT_PREFIX_PATH", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")}
+    )
+    if (
+        large_data
+        and not (
+            os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")
+            or os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE")
+        )
+        and os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp"
+    ):
         os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = large_data_profile()
     return os.environ
 
@@ -123,9 +129,14 @@ def node_executable() -> list[str]:
 _MAIN = "\nimport sys\nfrom dipr_ros.ros.register_node import main\nsys.exit(main(sys.argv))\n"
 
 
-def node_command(namespace: str = "", params: dict | None = None, remaps: dict | None = None,
-                 params_file: str | None = None, node_name: str | None = None,
-                 prelude: str | None = None) -> list[str]:
+def node_command(
+    namespace: str = "",
+    params: dict | None = None,
+    remaps: dict | None = None,
+    params_file: str | None = None,
+    node_name: str | None = None,
+    prelude: str | None = None,
+) -> list[str]:
     """The register_node command line; with `prelude`, Python code run before the node's main
     in the same process (tests: a slow step, a module made unimportable)."""
     exe = node_executable() if prelude is None else [sys.executable, "-c", prelude + _MAIN]
@@ -146,10 +157,16 @@ def node_command(namespace: str = "", params: dict | None = None, remaps: dict |
 class NodeProcess:
     """register_node in a subprocess; output goes to a log file (`output()`)."""
 
-    def __init__(self, namespace: str = "", params: dict | None = None,
-                 remaps: dict | None = None, params_file: str | None = None,
-                 env: dict | None = None, log_path: str | Path | None = None,
-                 prelude: str | None = None):
+    def __init__(
+        self,
+        namespace: str = "",
+        params: dict | None = None,
+        remaps: dict | None = None,
+        params_file: str | None = None,
+        env: dict | None = None,
+        log_path: str | Path | None = None,
+        prelude: str | None = None,
+    ):
         self.namespace = namespace
         self.cmd = node_command(namespace, params, remaps, params_file, prelude=prelude)
         self.env = ros_env(env)
@@ -164,8 +181,9 @@ class NodeProcess:
 
     def start(self) -> "NodeProcess":
         self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(self.cmd, env=self.env, stdout=self._log,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(
+            self.cmd, env=self.env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
         return self
 
     @property
@@ -257,14 +275,18 @@ class RegistrationClient:
         from sensor_msgs.msg import PointCloud2
 
         from . import messages
+
         self.m = messages
         self.namespace = namespace.rstrip("/")
         self.status_name = f"dipr_ros: {(self.namespace + '/' + node_name).lstrip('/')}"
         self.node_fqn = f"{self.namespace}/{node_name}"
-        self.node = rclpy.create_node(f"dipr_client_{uuid.uuid4().hex[:8]}",
-                                      namespace=self.namespace or "/", context=context)
-        self.pubs = {t: self.node.create_publisher(PointCloud2, t, qos_profile_sensor_data)
-                     for t in ("points", "source_points", "target_points")}
+        self.node = rclpy.create_node(
+            f"dipr_client_{uuid.uuid4().hex[:8]}", namespace=self.namespace or "/", context=context
+        )
+        self.pubs = {
+            t: self.node.create_publisher(PointCloud2, t, qos_profile_sensor_data)
+            for t in ("points", "source_points", "target_points")
+        }
         self._cond = threading.Condition()
         self.poses: list = []  # (t_recv, PoseStamped)
         self.odometry: list = []
@@ -297,6 +319,7 @@ class RegistrationClient:
             with self._cond:
                 store.append((time.monotonic(), msg))
                 self._cond.notify_all()
+
         return cb
 
     def _on_pose(self, msg) -> None:
@@ -332,8 +355,9 @@ class RegistrationClient:
                 self._cond.wait(min(left, 0.1))
         return True
 
-    def wait_connected(self, topics=("points",), timeout: float = 30.0,
-                       node: NodeProcess | None = None) -> bool:
+    def wait_connected(
+        self, topics=("points",), timeout: float = 30.0, node: NodeProcess | None = None
+    ) -> bool:
         """Until the node's subscriptions on `topics` and its pose / diagnostics publishers are
         matched (the node process, when given, must stay alive)."""
         end = time.monotonic() + timeout
@@ -341,9 +365,11 @@ class RegistrationClient:
         while time.monotonic() < end:
             if node is not None and not node.alive():
                 return False
-            if (all(self.pubs[t].get_subscription_count() > 0 for t in topics)
-                    and self.node.count_publishers(pose_topic) > 0
-                    and self._subs[3].get_publisher_count() > 0):
+            if (
+                all(self.pubs[t].get_subscription_count() > 0 for t in topics)
+                and self.node.count_publishers(pose_topic) > 0
+                and self._subs[3].get_publisher_count() > 0
+            ):
                 time.sleep(0.3)  # let the other side finish matching too
                 return True
             time.sleep(0.05)
@@ -367,12 +393,14 @@ class RegistrationClient:
     def cloud(self, points: np.ndarray, frame_id: str = "velodyne", stamp=None, **kw):
         return self.m.point_cloud2(points, frame_id, self.now() if stamp is None else stamp, **kw)
 
-    def publish_points(self, points: np.ndarray, topic: str = "points", frame_id: str = "velodyne",
-                       stamp=None, **kw) -> str:
+    def publish_points(
+        self, points: np.ndarray, topic: str = "points", frame_id: str = "velodyne", stamp=None, **kw
+    ) -> str:
         return self.publish(self.cloud(points, frame_id, stamp, **kw), topic)
 
-    def send_until_processed(self, msgs: list, timeout: float = 60.0, resend: float = 15.0,
-                             key: str | None = None):
+    def send_until_processed(
+        self, msgs: list, timeout: float = 60.0, resend: float = 15.0, key: str | None = None
+    ):
         """Publish (topic, msg) pairs until the node reports a diagnostic for stamp `key` (default:
         the first message's); best-effort delivery right after discovery can drop a message.
         Returns the diagnostic (t_recv, status, values) or None."""
@@ -389,6 +417,7 @@ class RegistrationClient:
     # -- services --------------------------------------------------------------------------------
     def call_reset(self, timeout: float = 10.0):
         from std_srvs.srv import Trigger
+
         cli = self.node.create_client(Trigger, f"{self.node_fqn}/reset")
         try:
             if not cli.wait_for_service(timeout_sec=timeout):
@@ -402,6 +431,7 @@ class RegistrationClient:
         an empty array its type); [(name, successful, reason)]."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
+
         cli = self.node.create_client(SetParameters, f"{self.node_fqn}/set_parameters")
         try:
             if not cli.wait_for_service(timeout_sec=timeout):
@@ -421,6 +451,7 @@ class RegistrationClient:
     def get_parameters(self, names: list, timeout: float = 10.0) -> dict:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
+
         cli = self.node.create_client(GetParameters, f"{self.node_fqn}/get_parameters")
         try:
             if not cli.wait_for_service(timeout_sec=timeout):
@@ -433,6 +464,7 @@ class RegistrationClient:
     def describe_parameters(self, names: list, timeout: float = 10.0) -> dict:
         """name -> rcl_interfaces/ParameterDescriptor of the node's parameters."""
         from rcl_interfaces.srv import DescribeParameters
+
         cli = self.node.create_client(DescribeParameters, f"{self.node_fqn}/describe_parameters")
         try:
             if not cli.wait_for_service(timeout_sec=timeout):
@@ -459,5 +491,6 @@ class RegistrationClient:
 def pose_matrix(msg) -> np.ndarray:
     """4x4 of a PoseStamped / Odometry message."""
     from .messages import pose_to_transform
+
     pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
     return pose_to_transform(pose)

@@ -30,8 +30,10 @@ def _start_in_process(namespace: str, params: dict):
     from rclpy.parameter import Parameter
 
     from .register_node import RegisterNode
-    node = RegisterNode(namespace=namespace,
-                        parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+    node = RegisterNode(
+        namespace=namespace, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]
+    )
     executor = SingleThreadedExecutor()
     executor.add_node(node)
 
@@ -51,17 +53,22 @@ def run(args, out=print) -> dict:
 
     from ..sim import lidar_drive
     from .harness import NodeProcess, RegistrationClient, pose_matrix, setup_ros_environ, unique_namespace
+
     env = setup_ros_environ()
     t0 = time.perf_counter()
-    drive = lidar_drive(seed=args.seed, num_scans=args.scans, speed_mps=args.speed,
-                        rate_hz=args.rate)
+    drive = lidar_drive(seed=args.seed, num_scans=args.scans, speed_mps=args.speed, rate_hz=args.rate)
     scans, gt = drive["scans"], drive["poses"]
-    out(f"simulated {len(scans)} HDL-64 scans (seed {args.seed}, {args.speed:.0f} m/s, "
+    out(
+        f"simulated {len(scans)} HDL-64 scans (seed {args.seed}, {args.speed:.0f} m/s, "
         f"{args.rate:g} Hz, {np.mean([len(s) for s in scans]):.0f} points per scan) in "
-        f"{time.perf_counter() - t0:.1f} s")
+        f"{time.perf_counter() - t0:.1f} s"
+    )
     namespace = unique_namespace("dipr_demo")
-    params = {"mode": "consecutive", "preset": args.preset, "keyframe_policy": args.keyframe_policy,
-              }
+    params = {
+        "mode": "consecutive",
+        "preset": args.preset,
+        "keyframe_policy": args.keyframe_policy,
+    }
     node_proc = inproc = None
     if args.in_process:
         rclpy.init()
@@ -71,20 +78,28 @@ def run(args, out=print) -> dict:
         node_proc = NodeProcess(namespace, params).start()
         rclpy.init()
         where = f"subprocess pid {node_proc.pid}: {' '.join(node_proc.cmd[:1])}"
-    out(f"register_node {namespace}/register_node ({where}), ROS_DOMAIN_ID "
-        f"{env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+    out(
+        f"register_node {namespace}/register_node ({where}), ROS_DOMAIN_ID "
+        f"{env['ROS_DOMAIN_ID']}, discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+    )
     client = RegistrationClient(namespace)
     rows, node_rc = [], None
     try:
         t = time.perf_counter()
         if not client.wait_connected(("points",), timeout=args.timeout, node=node_proc):
-            raise RuntimeError("register_node did not come up within "
-                               f"{args.timeout:.0f} s" + (f":\n{node_proc.output()}" if node_proc else ""))
-        out(f"connected over DDS in {time.perf_counter() - t:.1f} s; publishing on "
-            f"{namespace}/points (frame velodyne)\n")
-        out(f"{'scan':>4s} {'dist m':>7s} {'err m':>6s} {'err deg':>7s} {'step m':>6s} "
+            raise RuntimeError(
+                "register_node did not come up within "
+                f"{args.timeout:.0f} s" + (f":\n{node_proc.output()}" if node_proc else "")
+            )
+        out(
+            f"connected over DDS in {time.perf_counter() - t:.1f} s; publishing on "
+            f"{namespace}/points (frame velodyne)\n"
+        )
+        out(
+            f"{'scan':>4s} {'dist m':>7s} {'err m':>6s} {'err deg':>7s} {'step m':>6s} "
             f"{'exit':>8s} {'SC':>6s} {'inliers':>7s} {'proc s':>6s} {'latency s':>9s} "
-            f"{'round trip s':>12s}")
+            f"{'round trip s':>12s}"
+        )
         period = 1.0 / args.rate
         start = time.monotonic()
         prev_est = None
@@ -109,13 +124,18 @@ def run(args, out=print) -> dict:
             t_diag, status, values = got
             client.wait_until(lambda key=key: key in client.pose_by_stamp, 2.0)
             pose = client.pose_by_stamp.get(key)
-            row.update({"level": client.m.status_level(status), "message": status.message,
-                        "exit_stage": values.get("exit_stage"),
-                        "sc": values.get(f"{values.get('exit_stage')}.sc_score", ""),
-                        "inliers": values.get("inliers", ""),
-                        "processing_s": float(values.get("processing_s", "nan")),
-                        "latency_s": float(values.get("latency_s", "nan")),
-                        "queue_drops": int(values.get("queue_drops", 0))})
+            row.update(
+                {
+                    "level": client.m.status_level(status),
+                    "message": status.message,
+                    "exit_stage": values.get("exit_stage"),
+                    "sc": values.get(f"{values.get('exit_stage')}.sc_score", ""),
+                    "inliers": values.get("inliers", ""),
+                    "processing_s": float(values.get("processing_s", "nan")),
+                    "latency_s": float(values.get("latency_s", "nan")),
+                    "queue_drops": int(values.get("queue_drops", 0)),
+                }
+            )
             if pose is None:
                 row["error"] = status.message
                 out(f"{k:4d} {row['distance_m']:7.2f}  no pose: {status.message}")
@@ -131,9 +151,11 @@ def run(args, out=print) -> dict:
                 row["step_err_m"] = relative_translation_error(step_est, step_gt)
             prev_est = (T, T_gt)
             step = f"{row['step_err_m']:6.3f}" if "step_err_m" in row else f"{'-':>6s}"
-            out(f"{k:4d} {row['distance_m']:7.2f} {row['err_m']:6.3f} {row['err_deg']:7.3f} "
+            out(
+                f"{k:4d} {row['distance_m']:7.2f} {row['err_m']:6.3f} {row['err_deg']:7.3f} "
                 f"{step} {row['exit_stage']:>8s} {row['sc']:>6s} {row['inliers']:>7s} "
-                f"{row['processing_s']:6.3f} {row['latency_s']:9.3f} {row['round_trip_s']:12.3f}")
+                f"{row['processing_s']:6.3f} {row['latency_s']:9.3f} {row['round_trip_s']:12.3f}"
+            )
             rows.append(row)
     finally:
         client.close()
@@ -156,13 +178,15 @@ def run(args, out=print) -> dict:
     rt = [r["round_trip_s"] for r in reg]
     proc = [r["processing_s"] for r in reg]
     summary = {
-        "scans": len(scans), "poses": len(posed),
+        "scans": len(scans),
+        "poses": len(posed),
         "final_error_m": posed[-1]["err_m"] if posed else None,
         "final_error_deg": posed[-1]["err_deg"] if posed else None,
         "max_error_m": max((r["err_m"] for r in posed), default=None),
         "path_length_m": rows[-1]["distance_m"] if rows else 0.0,
         "median_step_error_m": float(np.median([r["step_err_m"] for r in reg if "step_err_m" in r]))
-        if len(reg) > 1 else None,
+        if len(reg) > 1
+        else None,
         "exit_stages": exits,
         "median_processing_s": float(np.median(proc)) if proc else None,
         "median_latency_s": float(np.median(lat)) if lat else None,
@@ -174,31 +198,38 @@ def run(args, out=print) -> dict:
     summary["success"] = bool(len(posed) == len(scans) and node_rc == 0)
     out("")
     if posed:
-        out(f"poses {len(posed)}/{len(scans)}; trajectory error at the end of "
+        out(
+            f"poses {len(posed)}/{len(scans)}; trajectory error at the end of "
             f"{summary['path_length_m']:.1f} m: {summary['final_error_m']:.3f} m, "
             f"{summary['final_error_deg']:.3f} deg (max {summary['max_error_m']:.3f} m); "
-            f"median step error {summary['median_step_error_m'] or 0.0:.3f} m")
+            f"median step error {summary['median_step_error_m'] or 0.0:.3f} m"
+        )
     if lat:
-        out(f"exit stages {exits}; processing median {summary['median_processing_s']:.3f} s; "
+        out(
+            f"exit stages {exits}; processing median {summary['median_processing_s']:.3f} s; "
             f"latency stamp->publish median {summary['median_latency_s']:.3f} s (max "
             f"{summary['max_latency_s']:.3f} s); publish->pose round trip median "
-            f"{summary['median_round_trip_s']:.3f} s; queue drops {summary['queue_drops']}")
-    out(f"register_node exited with code {node_rc}; "
-        f"{'OK' if summary['success'] else 'FAILED'}")
+            f"{summary['median_round_trip_s']:.3f} s; queue drops {summary['queue_drops']}"
+        )
+    out(f"register_node exited with code {node_rc}; {'OK' if summary['success'] else 'FAILED'}")
     return {"params": params, "seed": args.seed, "rows": rows, "summary": summary}
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dipr_ros.ros.live_demo",
-                                description=__doc__.strip().splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m dipr_ros.ros.live_demo", description=__doc__.strip().splitlines()[0]
+    )
     p.add_argument("--scans", type=int, default=12, help="scans to publish (default 12)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate", type=float, default=2.0, help="scan rate in Hz (default 2: 5 m apart)")
     p.add_argument("--speed", type=float, default=10.0, help="vehicle speed in m/s")
     p.add_argument("--preset", default="kitti")
     p.add_argument("--keyframe-policy", default="always", choices=("distance", "angle", "always"))
-    p.add_argument("--in-process", action="store_true",
-                   help="run the node in this process instead of a register_node subprocess")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="run the node in this process instead of a register_node subprocess",
+    )
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the node")
     p.add_argument("--json", type=Path, help="write the per-scan report here")
     args = p.parse_args(argv)

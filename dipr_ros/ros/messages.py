@@ -66,9 +66,15 @@ def pose_stamped(T: np.ndarray, frame_id: str, stamp) -> PoseStamped:
     return PoseStamped(header=header(frame_id, stamp), pose=transform_to_pose(T))
 
 
-def odometry(T: np.ndarray, frame_id: str, child_frame_id: str, stamp, twist=None,
-             pose_covariance: np.ndarray | None = None,
-             twist_covariance: np.ndarray | None = None) -> Odometry:
+def odometry(
+    T: np.ndarray,
+    frame_id: str,
+    child_frame_id: str,
+    stamp,
+    twist=None,
+    pose_covariance: np.ndarray | None = None,
+    twist_covariance: np.ndarray | None = None,
+) -> Odometry:
     """nav_msgs/Odometry: pose in `frame_id`, twist (linear, angular) in `child_frame_id`, with
     6x6 covariances in the message's own convention (zero when not given)."""
     msg = Odometry(header=header(frame_id, stamp), child_frame_id=str(child_frame_id))
@@ -115,8 +121,10 @@ def cloud_fields_to_msg(cf: CloudFields, frame_id: str, stamp) -> PointCloud2:
     """A PointCloud2 message of any layout (including invalid ones, for tests)."""
     msg = PointCloud2(header=header(frame_id, stamp))
     msg.height, msg.width = int(cf.height), int(cf.width)
-    msg.fields = [PointField(name=str(f.name), offset=int(f.offset), datatype=int(f.datatype),
-                             count=int(f.count)) for f in cf.fields]
+    msg.fields = [
+        PointField(name=str(f.name), offset=int(f.offset), datatype=int(f.datatype), count=int(f.count))
+        for f in cf.fields
+    ]
     msg.is_bigendian = bool(cf.is_bigendian)
     msg.point_step, msg.row_step = int(cf.point_step), int(cf.row_step)
     msg.data = bytes(cf.data)
@@ -124,16 +132,26 @@ def cloud_fields_to_msg(cf: CloudFields, frame_id: str, stamp) -> PointCloud2:
     return msg
 
 
-def point_cloud2(points: np.ndarray, frame_id: str, stamp, intensity: np.ndarray | None = None,
-                 big_endian: bool = False, float64: bool = False) -> PointCloud2:
+def point_cloud2(
+    points: np.ndarray,
+    frame_id: str,
+    stamp,
+    intensity: np.ndarray | None = None,
+    big_endian: bool = False,
+    float64: bool = False,
+) -> PointCloud2:
     """A dense (height 1) PointCloud2 of (N, 3) points (x, y, z[, intensity])."""
     return cloud_fields_to_msg(encode(points, intensity, big_endian, float64), frame_id, stamp)
 
 
 # -- diagnostics ---------------------------------------------------------------------------------
 def diagnostic_status(diag: Diagnosis, name: str, hardware_id: str) -> DiagnosticStatus:
-    st = DiagnosticStatus(level=bytes([int(diag.level)]), name=str(name), message=str(diag.message),
-                          hardware_id=str(hardware_id))
+    st = DiagnosticStatus(
+        level=bytes([int(diag.level)]),
+        name=str(name),
+        message=str(diag.message),
+        hardware_id=str(hardware_id),
+    )
     st.values = [KeyValue(key=str(k), value=str(v)) for k, v in diag.values.items()]
     return st
 

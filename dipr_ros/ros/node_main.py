@@ -32,8 +32,10 @@ examples:
       -r target_points:=/map_cloud -r source_points:=/velodyne_points
 """
 
+
 def usage() -> str:
     from ..app.settings import PARAMS
+
     lines = []
     for p in PARAMS:
         rng = ""
@@ -48,21 +50,29 @@ def usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv if argv is None else argv)
-    user = args[1:args.index("--ros-args")] if "--ros-args" in args else args[1:]
+    user = args[1 : args.index("--ros-args")] if "--ros-args" in args else args[1:]
     if any(a in ("-h", "--help") for a in user):
         print(usage())
         return 0
     if user:
-        print(f"register_node: error: unexpected arguments {user} (parameters go after "
-              f"--ros-args, e.g. --ros-args -p mode:=pair)\n\n{usage()}", file=sys.stderr)
+        print(
+            f"register_node: error: unexpected arguments {user} (parameters go after "
+            f"--ros-args, e.g. --ros-args -p mode:=pair)\n\n{usage()}",
+            file=sys.stderr,
+        )
         return 2
     import faulthandler
     import signal
+
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: thread stacks
     from . import register_node
+
     if register_node.rclpy is None:
-        print(f"register_node: error: rclpy is not importable ({register_node.RCLPY_ERROR}); source a ROS 2 "
-              f"Jazzy environment or use the project's .venv", file=sys.stderr)
+        print(
+            f"register_node: error: rclpy is not importable ({register_node.RCLPY_ERROR}); source a ROS 2 "
+            f"Jazzy environment or use the project's .venv",
+            file=sys.stderr,
+        )
         return 2
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -71,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from ..app.signals import StopSignals
     from ..core.errors import DiprError
+
     signals = StopSignals(interrupt_on_repeat=False).install()  # no locks, no exceptions: noted
     try:
         # rclpy's own handlers shut the context down at any moment (mid-callback: take_message
@@ -97,10 +108,16 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         joined = node.stop(node.shutdown_timeout)
         why = signal.Signals(signals.received[0]).name if signals.requested else "shutdown"
-        worker = ("worker joined" if joined else f"the job in progress was abandoned after "
-                  f"shutdown_timeout = {node.shutdown_timeout:g} s")
-        print(f"register_node: {why}: {worker}; {node._received} messages received, "
-              f"{node._processed} jobs processed, {node._queue.dropped} dropped", file=sys.stderr)
+        worker = (
+            "worker joined"
+            if joined
+            else f"the job in progress was abandoned after shutdown_timeout = {node.shutdown_timeout:g} s"
+        )
+        print(
+            f"register_node: {why}: {worker}; {node._received} messages received, "
+            f"{node._processed} jobs processed, {node._queue.dropped} dropped",
+            file=sys.stderr,
+        )
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

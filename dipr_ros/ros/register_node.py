@@ -58,6 +58,7 @@ class RegisterNode(Node):
         from ..io.sync import PairMatcher
         from . import messages
         from .parameters import declare_parameters
+
         self._m, self._settings, self._Pipeline = messages, settings, DiprPipeline
 
         self._values = declare_parameters(self, settings.PARAMS)  # accepted (callbacks' view)
@@ -70,8 +71,15 @@ class RegisterNode(Node):
         diag_kw = dict(min_inliers_warn=v["min_inliers_warn"], late_stage_warn=v["late_stage_warn"])
         if self.mode == "consecutive":
             self._frontend = frontend.ConsecutiveFrontend(
-                pipeline, v["keyframe_policy"], v["keyframe_distance"], v["keyframe_angle_deg"],
-                v["odom_frame"], v["sensor_frame"], max_stamp_gap=v["max_stamp_gap"], **diag_kw)
+                pipeline,
+                v["keyframe_policy"],
+                v["keyframe_distance"],
+                v["keyframe_angle_deg"],
+                v["odom_frame"],
+                v["sensor_frame"],
+                max_stamp_gap=v["max_stamp_gap"],
+                **diag_kw,
+            )
             self._topics = ("points",)
         else:
             self._frontend = frontend.PairFrontend(pipeline, **diag_kw)
@@ -99,39 +107,42 @@ class RegisterNode(Node):
 
         qos = QoSOverridingOptions.with_default_policies()
         out_qos = QoSProfile(depth=10)
-        self._pose_pub = self.create_publisher(PoseStamped, "pose", out_qos,
-                                               qos_overriding_options=qos)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", out_qos,
-                                               qos_overriding_options=qos)
+        self._pose_pub = self.create_publisher(PoseStamped, "pose", out_qos, qos_overriding_options=qos)
+        self._diag_pub = self.create_publisher(
+            DiagnosticArray, "/diagnostics", out_qos, qos_overriding_options=qos
+        )
         if self.mode == "consecutive":
-            self._odom_pub = self.create_publisher(Odometry, "odometry", out_qos,
-                                                   qos_overriding_options=qos)
-            self._path_pub = self.create_publisher(Path, "path", out_qos,
-                                                   qos_overriding_options=qos)
+            self._odom_pub = self.create_publisher(Odometry, "odometry", out_qos, qos_overriding_options=qos)
+            self._path_pub = self.create_publisher(Path, "path", out_qos, qos_overriding_options=qos)
             callbacks = [self._on_points]
         else:
-            self._sync = PairMatcher(v["sync_slop"], v["pair_policy"], v["sync_buffer"],
-                                     on_drop=self._on_unpaired)
+            self._sync = PairMatcher(
+                v["sync_slop"], v["pair_policy"], v["sync_buffer"], on_drop=self._on_unpaired
+            )
             callbacks = [self._on_source, self._on_target]
-        self._subs = [self.create_subscription(PointCloud2, t, cb, qos_profile_sensor_data,
-                                               qos_overriding_options=qos)
-                      for t, cb in zip(self._topics, callbacks)]
+        self._subs = [
+            self.create_subscription(PointCloud2, t, cb, qos_profile_sensor_data, qos_overriding_options=qos)
+            for t, cb in zip(self._topics, callbacks)
+        ]
         self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
         self._send_tf = None
         self._tf_buffer = None
         self._tf_notice = False
         self._setup_tf()
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._heartbeat = self.create_timer(HEARTBEAT_PERIOD_S, self._on_heartbeat,
-                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._heartbeat = self.create_timer(
+            HEARTBEAT_PERIOD_S, self._on_heartbeat, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
 
-        self._worker = PipelinedWorker(self._queue, self._prepare_job, self._finish_job,
-                                       self._publish_job, overlap=v["prefetch"])
+        self._worker = PipelinedWorker(
+            self._queue, self._prepare_job, self._finish_job, self._publish_job, overlap=v["prefetch"]
+        )
         self._worker.start()
         self.get_logger().info(
             f"ready: mode {self.mode}, preset {self._preset_name}, matcher {v['matcher']}, "
             f"device {pipeline.device}, queue_size {v['queue_size']}{warmed}; subscribed to "
-            f"{', '.join(self.resolve_topic_name(t) for t in self._topics)}")
+            f"{', '.join(self.resolve_topic_name(t) for t in self._topics)}"
+        )
 
     # -- parameters ----------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -187,6 +198,7 @@ class RegisterNode(Node):
         """A function that sends one TransformStamped on /tf, or None (said once)."""
         try:
             from tf2_ros import TransformBroadcaster
+
             return TransformBroadcaster(self).sendTransform
         except ImportError:
             pass
@@ -195,9 +207,11 @@ class RegisterNode(Node):
         except ImportError:
             if not self._tf_notice:
                 self._tf_notice = True
-                self.get_logger().info("neither tf2_ros nor tf2_msgs is importable: the odom -> "
-                                       "base TF is not broadcast (pose, odometry and path are "
-                                       "published)")
+                self.get_logger().info(
+                    "neither tf2_ros nor tf2_msgs is importable: the odom -> "
+                    "base TF is not broadcast (pose, odometry and path are "
+                    "published)"
+                )
             return None
         pub = self.create_publisher(TFMessage, "/tf", QoSProfile(depth=100))  # tf2's QoS
         return lambda t: pub.publish(TFMessage(transforms=[t]))
@@ -206,17 +220,27 @@ class RegisterNode(Node):
     def _check(self, topic: str, msg) -> list:
         """The input problems of `msg` on `topic` (logged, throttled)."""
         from ..io.stamps import stamp_ns
-        issues = self._checkers[topic].check(stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec),
-                                             msg.header.frame_id)
+
+        issues = self._checkers[topic].check(
+            stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec), msg.header.frame_id
+        )
         for issue in issues:
             self.get_logger().warning(issue.text, throttle_duration_sec=5.0)
         return issues
 
     def _job(self, kind: str, msg, issues: list, **kw):
         from ..app.jobs import Job
-        return Job(kind, msg, self._m.stamp_to_sec(msg.header.stamp),
-                   self._m.stamp_key(msg.header.stamp), msg.header.frame_id,
-                   arrival_ns=self.get_clock().now().nanoseconds, issues=issues, **kw)
+
+        return Job(
+            kind,
+            msg,
+            self._m.stamp_to_sec(msg.header.stamp),
+            self._m.stamp_key(msg.header.stamp),
+            msg.header.frame_id,
+            arrival_ns=self.get_clock().now().nanoseconds,
+            issues=issues,
+            **kw,
+        )
 
     def _on_points(self, msg) -> None:
         self._received += 1
@@ -238,26 +262,41 @@ class RegisterNode(Node):
         (src, src_issues), (tgt, tgt_issues) = pair.source, pair.target
         issues = src_issues + tgt_issues
         tgt_issues.clear()  # a target's problems are reported with its first pair only
-        self._queue.put(self._job("pair", src, issues, target_msg=tgt,
-                                  target_stamp=pair.target_stamp,
-                                  target_stamp_str=self._m.stamp_key(tgt.header.stamp),
-                                  target_frame_id=tgt.header.frame_id))
+        self._queue.put(
+            self._job(
+                "pair",
+                src,
+                issues,
+                target_msg=tgt,
+                target_stamp=pair.target_stamp,
+                target_stamp_str=self._m.stamp_key(tgt.header.stamp),
+                target_frame_id=tgt.header.frame_id,
+            )
+        )
 
     def _on_unpaired(self, side: str, stamp: float, item, gap: float | None) -> None:
         """A WARN status (and a throttled log) for a cloud that left the pairing buffer unpaired."""
         from ..core.diagnostics import WARN, Diagnosis
         from ..io.stamps import with_issues
+
         msg, issues = item
         self._unpaired += 1
         other = "target" if side == "source" else "source"
-        why = (f"nearest {other} cloud {gap:.3f} s away (sync_slop {self._sync.slop:g} s)"
-               if gap is not None else f"no {other} cloud received")
+        why = (
+            f"nearest {other} cloud {gap:.3f} s away (sync_slop {self._sync.slop:g} s)"
+            if gap is not None
+            else f"no {other} cloud received"
+        )
         key = self._m.stamp_key(msg.header.stamp)
-        values = {"exit_stage": "unpaired", "stages_run": "0", "dropped_side": side,
-                  "stamp": key, "frame_id": msg.header.frame_id,
-                  "stamp_gap_s": f"{gap:.4f}" if gap is not None else "none"}
-        diag = with_issues(Diagnosis(WARN, f"{side} cloud {key} dropped unpaired: {why}", values),
-                           issues)
+        values = {
+            "exit_stage": "unpaired",
+            "stages_run": "0",
+            "dropped_side": side,
+            "stamp": key,
+            "frame_id": msg.header.frame_id,
+            "stamp_gap_s": f"{gap:.4f}" if gap is not None else "none",
+        }
+        diag = with_issues(Diagnosis(WARN, f"{side} cloud {key} dropped unpaired: {why}", values), issues)
         self._send_status(diag, msg.header.frame_id)
         self.get_logger().warning(diag.message, throttle_duration_sec=5.0)
 
@@ -280,6 +319,7 @@ class RegisterNode(Node):
     def _on_heartbeat(self) -> None:
         """While no other status went out for a period: the node's state and counters."""
         from ..core.diagnostics import Diagnosis
+
         t_last, level, message, frame = self._last_status
         if time.monotonic() - t_last < 0.9 * HEARTBEAT_PERIOD_S:
             return
@@ -288,10 +328,8 @@ class RegisterNode(Node):
             state = f"idle ({self._processed} jobs processed)"
         else:
             state = f"busy: registering {busy[0].stamp_str} for {time.monotonic() - busy[1]:.1f} s"
-        values = {"state": "busy" if busy else "idle", "last_level": str(level),
-                  "last_message": message}
-        self._send_status(Diagnosis(level, f"{state}; last: {message}", values), frame,
-                          heartbeat=True)
+        values = {"state": "busy" if busy else "idle", "last_level": str(level), "last_message": message}
+        self._send_status(Diagnosis(level, f"{state}; last: {message}", values), frame, heartbeat=True)
 
     # -- worker ----------------------------------------------------------------------------------
     def _apply_pending(self) -> None:
@@ -348,6 +386,7 @@ class RegisterNode(Node):
     def _publish(self, outcome, wait_s: float, depth: int) -> None:
         from ..core.diagnostics import ERROR, Diagnosis
         from ..io.stamps import with_issues
+
         job = outcome.job
         values = {}
         problem = ""
@@ -355,8 +394,9 @@ class RegisterNode(Node):
             if self.mode == "consecutive":
                 problem = self._publish_odometry(outcome, values)
             else:
-                self._pose_pub.publish(self._m.pose_stamped(outcome.transform, outcome.frame_id,
-                                                            job.msg.header.stamp))
+                self._pose_pub.publish(
+                    self._m.pose_stamped(outcome.transform, outcome.frame_id, job.msg.header.stamp)
+                )
                 self._std_values(values, outcome.covariance, outcome.transform)
         diag = with_issues(outcome.diagnosis, job.issues)
         if problem:
@@ -373,6 +413,7 @@ class RegisterNode(Node):
         """Pose, odometry, path and TF of odom -> base frame; or why they cannot be published."""
         from ..core.covariance import ros_pose_covariance
         from . import frames
+
         m, v, stamp = self._m, self._applied, outcome.job.msg.header.stamp
         sensor = outcome.child_frame_id
         E, problem = self._extrinsic(sensor)
@@ -383,10 +424,17 @@ class RegisterNode(Node):
         pose_cov = frames.base_covariance(outcome.covariance, E)
         pose = m.pose_stamped(T, outcome.frame_id, stamp)
         self._pose_pub.publish(pose)
-        self._odom_pub.publish(m.odometry(
-            T, outcome.frame_id, child, stamp, frames.base_twist(outcome.twist, E),
-            None if pose_cov is None else ros_pose_covariance(pose_cov, T),
-            frames.base_covariance(outcome.twist_covariance, E)))
+        self._odom_pub.publish(
+            m.odometry(
+                T,
+                outcome.frame_id,
+                child,
+                stamp,
+                frames.base_twist(outcome.twist, E),
+                None if pose_cov is None else ros_pose_covariance(pose_cov, T),
+                frames.base_covariance(outcome.twist_covariance, E),
+            )
+        )
         if outcome.diagnosis.values.get("scan_index") == "0":
             self._path.clear()  # a new trajectory (first scan, ~/reset, time went back)
         self._path.append(pose)
@@ -403,6 +451,7 @@ class RegisterNode(Node):
         import numpy as np
 
         from . import frames
+
         v = self._applied
         base = v["base_frame"]
         if not base or base == sensor:
@@ -414,11 +463,14 @@ class RegisterNode(Node):
         if E is None and v["base_to_sensor"]:
             E, source = frames.extrinsic_matrix(v["base_to_sensor"]), "parameter base_to_sensor"
         if E is None:
-            return None, (f"pose not published: no transform {base} -> {sensor!r} ({why}); "
-                          f"publish it on TF (e.g. a static transform) or set base_to_sensor")
+            return None, (
+                f"pose not published: no transform {base} -> {sensor!r} ({why}); "
+                f"publish it on TF (e.g. a static transform) or set base_to_sensor"
+            )
         self._extrinsics[sensor] = E
-        self.get_logger().info(f"extrinsic {base} -> {sensor} from {source}: translation "
-                               f"{np.round(E[:3, 3], 4).tolist()} m")
+        self.get_logger().info(
+            f"extrinsic {base} -> {sensor} from {source}: translation {np.round(E[:3, 3], 4).tolist()} m"
+        )
         return E, ""
 
     def _lookup(self, base: str, sensor: str):
@@ -439,6 +491,7 @@ class RegisterNode(Node):
         import numpy as np
 
         from ..core.covariance import ros_pose_covariance, std_devs
+
         if cov is None:
             return
         st, sr = std_devs(ros_pose_covariance(cov, T))
@@ -448,17 +501,22 @@ class RegisterNode(Node):
     def _timing_values(self, outcome, wait_s: float, depth: int) -> dict:
         """Latency (when meaningful, with its clock) and the per-job times."""
         from ..io.stamps import delay
+
         job = outcome.job
         values = {"stamp": job.stamp_str, "frame_id": job.frame_id, "clock": self._clock_name()}
-        for key, now_ns in (("latency", self.get_clock().now().nanoseconds),
-                            ("input_delay", job.arrival_ns)):
+        for key, now_ns in (("latency", self.get_clock().now().nanoseconds), ("input_delay", job.arrival_ns)):
             d, why = delay(now_ns, job.stamp_ns)
-            values[f"{key}_s" if d is not None else f"{key}_unavailable"] = \
+            values[f"{key}_s" if d is not None else f"{key}_unavailable"] = (
                 f"{d:.4f}" if d is not None else why
-        values.update({
-            "queue_wait_s": f"{wait_s:.4f}", "queue_depth": str(depth),  # when the job was taken
-            "decode_s": f"{outcome.timings.get('decode_s', 0.0):.4f}",
-            "processing_s": f"{outcome.timings.get('processing_s', 0.0):.4f}"})
+            )
+        values.update(
+            {
+                "queue_wait_s": f"{wait_s:.4f}",
+                "queue_depth": str(depth),  # when the job was taken
+                "decode_s": f"{outcome.timings.get('decode_s', 0.0):.4f}",
+                "processing_s": f"{outcome.timings.get('processing_s', 0.0):.4f}",
+            }
+        )
         return values
 
     def _clock_name(self) -> str:
@@ -466,17 +524,20 @@ class RegisterNode(Node):
         return "sim_time" if self.get_clock().ros_time_is_active else "system_time"
 
     def _counters(self) -> dict:
-        values = {"mode": self.mode, "preset": self._preset_name,
-                  "matcher": self._values["matcher"],
-                  "queue_drops": str(self._queue.dropped), "queue_depth": str(len(self._queue)),
-                  "queue_size": str(self._queue.maxsize),
-                  "messages_received": str(self._received),
-                  "jobs_queued": str(self._queue.put_count), "jobs_processed": str(self._processed),
-                  "input_problem_count": str(sum(sum(c.counts.values())
-                                                 for c in self._checkers.values()))}
+        values = {
+            "mode": self.mode,
+            "preset": self._preset_name,
+            "matcher": self._values["matcher"],
+            "queue_drops": str(self._queue.dropped),
+            "queue_depth": str(len(self._queue)),
+            "queue_size": str(self._queue.maxsize),
+            "messages_received": str(self._received),
+            "jobs_queued": str(self._queue.put_count),
+            "jobs_processed": str(self._processed),
+            "input_problem_count": str(sum(sum(c.counts.values()) for c in self._checkers.values())),
+        }
         if self.mode == "pair":
-            values.update({"sync_drops": str(self._sync.dropped),
-                           "unpaired_drops": str(self._unpaired)})
+            values.update({"sync_drops": str(self._sync.dropped), "unpaired_drops": str(self._unpaired)})
         return values
 
     def _send_status(self, diag, frame_id: str, heartbeat: bool = False) -> None:

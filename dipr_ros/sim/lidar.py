@@ -88,9 +88,14 @@ def beam_directions(model: LidarModel):
     cols = np.arange(model.azimuth_steps)
     az = np.pi - 2.0 * np.pi * (cols + 0.5) / model.azimuth_steps  # (C,)
     ce, se = np.cos(elev), np.sin(elev)
-    dirs = np.stack([np.cos(az)[:, None] * ce[None, :],
-                     np.sin(az)[:, None] * ce[None, :],
-                     np.broadcast_to(se[None, :], (len(az), len(elev)))], axis=-1)  # (C, B, 3)
+    dirs = np.stack(
+        [
+            np.cos(az)[:, None] * ce[None, :],
+            np.sin(az)[:, None] * ce[None, :],
+            np.broadcast_to(se[None, :], (len(az), len(elev))),
+        ],
+        axis=-1,
+    )  # (C, B, 3)
     ring = np.broadcast_to(ring_of_beam[None, :], (len(az), len(elev)))
     column = np.broadcast_to(cols[:, None], (len(az), len(elev)))
     return dirs.reshape(-1, 3), ring.reshape(-1).copy(), column.reshape(-1).copy()
@@ -114,8 +119,9 @@ def sensor_pose(scene: Scene, x: float, y: float, yaw: float, height: float = 1.
     return T
 
 
-def scan(scene: Scene, pose, model: Union[str, LidarModel] = "hdl64",
-         rng: Optional[np.random.Generator] = None) -> dict:
+def scan(
+    scene: Scene, pose, model: Union[str, LidarModel] = "hdl64", rng: Optional[np.random.Generator] = None
+) -> dict:
     """Simulate one sweep from ``pose`` (4x4 ``world_T_sensor``).
 
     Returns a dict with ``points (N, 3)`` float32 in the sensor frame,
@@ -148,5 +154,9 @@ def scan(scene: Scene, pose, model: Union[str, LidarModel] = "hdl64",
     intensity = np.clip(refl * (0.25 + 0.75 * cos_inc) + inten_noise[idx], 0.0, 1.0)
     points = r[idx, None] * dirs_s[idx]
     time = column[idx] / (model.azimuth_steps * model.rate_hz)
-    return dict(points=points.astype(np.float32), intensity=intensity.astype(np.float32),
-                ring=ring[idx].astype(np.uint16), time=time.astype(np.float32))
+    return dict(
+        points=points.astype(np.float32),
+        intensity=intensity.astype(np.float32),
+        ring=ring[idx].astype(np.uint16),
+        time=time.astype(np.float32),
+    )

@@ -48,8 +48,9 @@ def overlap_ratio(source, target, T_target_source, radius: float = 0.0375) -> fl
     T = np.asarray(T_target_source, dtype=np.float64)
     if len(src) == 0 or len(target) == 0:
         return 0.0
-    d, _ = cKDTree(np.asarray(target, dtype=np.float64)).query(src @ T[:3, :3].T + T[:3, 3],
-                                                                distance_upper_bound=radius)
+    d, _ = cKDTree(np.asarray(target, dtype=np.float64)).query(
+        src @ T[:3, :3].T + T[:3, 3], distance_upper_bound=radius
+    )
     return float(np.mean(np.isfinite(d)))
 
 
@@ -82,10 +83,17 @@ def _on_street(scene: Scene, x: float, y: float, clearance: float = 0.6) -> bool
     return x0 <= x <= x1 and y0 <= y <= y1 and scene.clearance(x, y) >= clearance
 
 
-def lidar_pair(seed: int, baseline: Range = (2.0, 10.0), max_yaw_deg: float = 60.0,
-               model: Union[str, LidarModel] = "hdl64", azimuth_steps: Optional[int] = None,
-               scene: Optional[Scene] = None, scene_seed: Optional[int] = None,
-               street_length: float = 300.0, sensor_height: float = 1.73) -> dict:
+def lidar_pair(
+    seed: int,
+    baseline: Range = (2.0, 10.0),
+    max_yaw_deg: float = 60.0,
+    model: Union[str, LidarModel] = "hdl64",
+    azimuth_steps: Optional[int] = None,
+    scene: Optional[Scene] = None,
+    scene_seed: Optional[int] = None,
+    street_length: float = 300.0,
+    sensor_height: float = 1.73,
+) -> dict:
     """Two LiDAR sweeps of one street with known relative pose.
 
     The target sensor stands at a random drivable spot heading along the
@@ -128,17 +136,31 @@ def lidar_pair(seed: int, baseline: Range = (2.0, 10.0), max_yaw_deg: float = 60
     target = scan(scene, world_T_target, m, rng_tgt)
     source = scan(scene, world_T_source, m, rng_src)
     T = np.linalg.inv(world_T_target) @ world_T_source
-    meta = dict(seed=int(seed), scene_seed=scene_seed, model=m.name,
-                azimuth_steps=m.azimuth_steps, baseline=b, yaw_deg=float(np.degrees(yaw_off)),
-                world_T_target=world_T_target, world_T_source=world_T_source,
-                source_ring=source["ring"], target_ring=target["ring"])
-    return dict(source=source["points"], target=target["points"], T_target_source=T,
-                source_intensity=source["intensity"], target_intensity=target["intensity"],
-                meta=meta)
+    meta = dict(
+        seed=int(seed),
+        scene_seed=scene_seed,
+        model=m.name,
+        azimuth_steps=m.azimuth_steps,
+        baseline=b,
+        yaw_deg=float(np.degrees(yaw_off)),
+        world_T_target=world_T_target,
+        world_T_source=world_T_source,
+        source_ring=source["ring"],
+        target_ring=target["ring"],
+    )
+    return dict(
+        source=source["points"],
+        target=target["points"],
+        T_target_source=T,
+        source_intensity=source["intensity"],
+        target_intensity=target["intensity"],
+        meta=meta,
+    )
 
 
-def lidar_pairs(n: int, seed: int, pairs_per_scene: int = 4, street_length: float = 300.0,
-                **kwargs) -> Iterator[dict]:
+def lidar_pairs(
+    n: int, seed: int, pairs_per_scene: int = 4, street_length: float = 300.0, **kwargs
+) -> Iterator[dict]:
     """Yield ``n`` LiDAR pairs; pair ``i`` uses seed ``derive_seed(seed, 0, i)``.
 
     Consecutive blocks of ``pairs_per_scene`` pairs share one street (seed
@@ -151,14 +173,20 @@ def lidar_pairs(n: int, seed: int, pairs_per_scene: int = 4, street_length: floa
         if block != scene_key:
             scene_seed = derive_seed(seed, _TAG_SCENE, block)
             scene, scene_key = make_street_scene(scene_seed, length=street_length), block
-        yield lidar_pair(derive_seed(seed, _TAG_PAIR, i), scene=scene, scene_seed=scene_seed,
-                         **kwargs)
+        yield lidar_pair(derive_seed(seed, _TAG_PAIR, i), scene=scene, scene_seed=scene_seed, **kwargs)
 
 
-def lidar_drive(seed: int, num_scans: int, speed_mps: float = 10.0, rate_hz: float = 10.0,
-                model: Union[str, LidarModel] = "hdl64", azimuth_steps: Optional[int] = None,
-                weave_amplitude: float = 1.2, sensor_height: float = 1.73,
-                scene: Optional[Scene] = None) -> dict:
+def lidar_drive(
+    seed: int,
+    num_scans: int,
+    speed_mps: float = 10.0,
+    rate_hz: float = 10.0,
+    model: Union[str, LidarModel] = "hdl64",
+    azimuth_steps: Optional[int] = None,
+    weave_amplitude: float = 1.2,
+    sensor_height: float = 1.73,
+    scene: Optional[Scene] = None,
+) -> dict:
     """A drive along the street at constant speed, one sweep every ``1 / rate_hz`` s.
 
     The path follows ``+x`` with a gentle sinusoidal weave (wavelength
@@ -196,11 +224,18 @@ def lidar_drive(seed: int, num_scans: int, speed_mps: float = 10.0, rate_hz: flo
         scans.append(out["points"])
         intensities.append(out["intensity"])
         poses.append(T)
-    meta = dict(seed=int(seed), model=m.name, azimuth_steps=m.azimuth_steps,
-                speed_mps=float(speed_mps), rate_hz=float(rate_hz), wavelength=float(wavelength),
-                amplitude=float(amp))
-    return dict(scans=scans, intensities=intensities, poses=poses,
-                stamps=[float(s) for s in stamps], meta=meta)
+    meta = dict(
+        seed=int(seed),
+        model=m.name,
+        azimuth_steps=m.azimuth_steps,
+        speed_mps=float(speed_mps),
+        rate_hz=float(rate_hz),
+        wavelength=float(wavelength),
+        amplitude=float(amp),
+    )
+    return dict(
+        scans=scans, intensities=intensities, poses=poses, stamps=[float(s) for s in stamps], meta=meta
+    )
 
 
 # ----------------------------------------------------------------------------
@@ -217,18 +252,26 @@ def _candidate_view(room: Scene, rng: np.random.Generator, eye_a, target_a, max_
         a_e, a_t = rng.uniform(-np.pi, np.pi, 2)
         dz = rng.uniform(-0.2, 0.2)
         eye = eye_a + np.array([shift_e * np.cos(a_e), shift_e * np.sin(a_e), dz])
-        tgt = np.array([target_a[0] + shift_t * np.cos(a_t), target_a[1] + shift_t * np.sin(a_t),
-                        rng.uniform(0.2, 1.2)])
+        tgt = np.array(
+            [target_a[0] + shift_t * np.cos(a_t), target_a[1] + shift_t * np.sin(a_t), rng.uniform(0.2, 1.2)]
+        )
         tgt[:2] = np.clip(tgt[:2], 0.2, [lx - 0.2, ly - 0.2])
         if free_camera_spot(room, *eye) and 1.2 <= np.linalg.norm(tgt - eye) <= 3.2:
             return eye, tgt
     return None
 
 
-def rgbd_pair(seed: int, overlap: Range = (0.3, 0.7), room: Optional[Scene] = None,
-              room_seed: Optional[int] = None, camera: DepthCamera = DepthCamera(),
-              n_frames: int = 8, voxel: float = 0.01, radius: float = 0.0375,
-              max_attempts: int = 60) -> dict:
+def rgbd_pair(
+    seed: int,
+    overlap: Range = (0.3, 0.7),
+    room: Optional[Scene] = None,
+    room_seed: Optional[int] = None,
+    camera: DepthCamera = DepthCamera(),
+    n_frames: int = 8,
+    voxel: float = 0.01,
+    radius: float = 0.0375,
+    max_attempts: int = 60,
+) -> dict:
     """Two fragments of one room whose measured overlap lies in ``overlap``.
 
     ``overlap`` is a ``(lo, hi)`` range or a float (then +-0.05). Overlap is
@@ -268,7 +311,7 @@ def rgbd_pair(seed: int, overlap: Range = (0.3, 0.7), room: Optional[Scene] = No
         estimate = float(np.mean(np.isfinite(d))) if len(d) else 0.0
         if not (lo - 0.05 <= estimate <= hi + 0.05):
             continue
-        rng_b = np.random.default_rng(rng_src.integers(2 ** 63))
+        rng_b = np.random.default_rng(rng_src.integers(2**63))
         frag_b = fragment(room, poses_b, rng_b, camera, voxel)
         ov = overlap_ratio(frag_b["points"], frag_a["points"], T_ab, radius)
         miss = max(lo - ov, ov - hi, 0.0)
@@ -279,12 +322,19 @@ def rgbd_pair(seed: int, overlap: Range = (0.3, 0.7), room: Optional[Scene] = No
     if best is None:
         raise RuntimeError("could not find a second view with any overlap")
     miss, ov, frag_b, T_ab = best
-    meta = dict(seed=int(seed), room_seed=room_seed, overlap=ov,
-                overlap_in_range=bool(miss == 0.0), overlap_range=(lo, hi), attempts=attempts,
-                world_T_target=frag_a["world_T_fragment"],
-                world_T_source=frag_b["world_T_fragment"],
-                target_camera_poses=frag_a["camera_poses"],
-                source_camera_poses=frag_b["camera_poses"], voxel=float(voxel))
+    meta = dict(
+        seed=int(seed),
+        room_seed=room_seed,
+        overlap=ov,
+        overlap_in_range=bool(miss == 0.0),
+        overlap_range=(lo, hi),
+        attempts=attempts,
+        world_T_target=frag_a["world_T_fragment"],
+        world_T_source=frag_b["world_T_fragment"],
+        target_camera_poses=frag_a["camera_poses"],
+        source_camera_poses=frag_b["camera_poses"],
+        voxel=float(voxel),
+    )
     return dict(source=frag_b["points"], target=frag_a["points"], T_target_source=T_ab, meta=meta)
 
 

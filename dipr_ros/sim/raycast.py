@@ -14,8 +14,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import (KIND_BOX, KIND_CYLINDER, KIND_ELLIPSOID, KIND_GROUND, KIND_NONE, Boxes, Cylinders,
-                    Ellipsoids, Ground, Scene)
+from .scene import (
+    KIND_BOX,
+    KIND_CYLINDER,
+    KIND_ELLIPSOID,
+    KIND_GROUND,
+    KIND_NONE,
+    Boxes,
+    Cylinders,
+    Ellipsoids,
+    Ground,
+    Scene,
+)
 
 _BOUNDARY_TOL = 1e-7
 
@@ -65,8 +75,11 @@ def _hit_ground(g: Ground, o, d, t_min, t_max):
     wx, wy = o[0] - px.ref[KX], o[1] - py.ref[KY]  # (M,)
     bx = px.b[KX] + 2.0 * px.c[KX] * wx
     by = py.b[KY] + 2.0 * py.c[KY] * wy
-    C = o[2] - (px.a[KX] + px.b[KX] * wx + px.c[KX] * wx * wx) \
-        - (py.a[KY] + py.b[KY] * wy + py.c[KY] * wy * wy)  # (M,)
+    C = (
+        o[2]
+        - (px.a[KX] + px.b[KX] * wx + px.c[KX] * wx * wx)
+        - (py.a[KY] + py.b[KY] * wy + py.c[KY] * wy * wy)
+    )  # (M,)
     B = dz - bx * dx - by * dy  # (n, M)
     A = -(px.c[KX] * dx * dx + py.c[KY] * dy * dy)  # (n, M)
     best = np.full(len(d), np.inf)
@@ -74,9 +87,14 @@ def _hit_ground(g: Ground, o, d, t_min, t_max):
         with np.errstate(invalid="ignore"):
             x = o[0] + t * dx
             y = o[1] + t * dy
-            ok = ((t > t_min) & (t <= t_max)
-                  & (x >= px.lo[KX] - _BOUNDARY_TOL) & (x <= px.hi[KX] + _BOUNDARY_TOL)
-                  & (y >= py.lo[KY] - _BOUNDARY_TOL) & (y <= py.hi[KY] + _BOUNDARY_TOL))
+            ok = (
+                (t > t_min)
+                & (t <= t_max)
+                & (x >= px.lo[KX] - _BOUNDARY_TOL)
+                & (x <= px.hi[KX] + _BOUNDARY_TOL)
+                & (y >= py.lo[KY] - _BOUNDARY_TOL)
+                & (y <= py.hi[KY] + _BOUNDARY_TOL)
+            )
         best = np.minimum(best, np.where(ok, t, np.inf).min(axis=1))
     return best
 
@@ -108,7 +126,7 @@ def _hit_cylinders(cy: Cylinders, o, d, t_min, t_max):
     dx, dy, dz = d[:, 0:1], d[:, 1:2], d[:, 2:3]
     A = dx * dx + dy * dy  # (n, 1)
     B = 2.0 * (rel[:, 0] * dx + rel[:, 1] * dy)  # (n, K)
-    C = rel[:, 0] ** 2 + rel[:, 1] ** 2 - cy.radius ** 2  # (K,)
+    C = rel[:, 0] ** 2 + rel[:, 1] ** 2 - cy.radius**2  # (K,)
     best = np.full(B.shape, np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         for t in _quadratic_roots(A, B, C):
@@ -118,7 +136,7 @@ def _hit_cylinders(cy: Cylinders, o, d, t_min, t_max):
             t = (zc - o[2]) / dz
             px = rel[:, 0] + t * dx
             py = rel[:, 1] + t * dy
-            best = _fmin_valid(best, t, (t > t_min) & (px * px + py * py <= cy.radius ** 2))
+            best = _fmin_valid(best, t, (t > t_min) & (px * px + py * py <= cy.radius**2))
     return _nearest(best, t_min, t_max)
 
 
@@ -129,7 +147,7 @@ def _hit_ellipsoids(el: Ellipsoids, o, d, t_min, t_max):
     A = np.zeros((len(d), len(el)))
     B = np.zeros_like(A)
     for axis in range(3):
-        da = d[:, axis:axis + 1] * inv_r[:, axis]  # (n, K)
+        da = d[:, axis : axis + 1] * inv_r[:, axis]  # (n, K)
         A += da * da
         B += 2.0 * da * ol[:, axis]
     C = np.sum(ol * ol, axis=1) - 1.0  # (K,)
@@ -175,8 +193,9 @@ def _azimuth_bounds_round(xy, r_h, r_3d, centre3, o, t_max):
     return keep, mid, hw
 
 
-def raycast(scene: Scene, origin, dirs, t_max: float, t_min: float = 1e-6,
-            rays_per_sector: int = 1024) -> Hits:
+def raycast(
+    scene: Scene, origin, dirs, t_max: float, t_min: float = 1e-6, rays_per_sector: int = 1024
+) -> Hits:
     """Exact nearest intersection of rays ``origin + t * dirs`` with ``scene``.
 
     ``origin`` is ``(3,)`` (world frame), ``dirs`` is ``(R, 3)`` unit vectors.
@@ -195,18 +214,24 @@ def raycast(scene: Scene, origin, dirs, t_max: float, t_min: float = 1e-6,
 
     families = []  # (kind, primitives, keep, mid, half, hit_fn)
     if len(scene.boxes):
-        families.append((KIND_BOX, scene.boxes, *_azimuth_bounds_boxes(scene.boxes, o, t_max),
-                         _hit_boxes))
+        families.append((KIND_BOX, scene.boxes, *_azimuth_bounds_boxes(scene.boxes, o, t_max), _hit_boxes))
     if len(scene.cylinders):
         cy = scene.cylinders
         hz = 0.5 * (cy.z1 - cy.z0)
         c3 = np.column_stack([cy.xy, 0.5 * (cy.z0 + cy.z1)])
-        families.append((KIND_CYLINDER, cy, *_azimuth_bounds_round(
-            cy.xy, cy.radius, np.hypot(cy.radius, hz), c3, o, t_max), _hit_cylinders))
+        families.append(
+            (
+                KIND_CYLINDER,
+                cy,
+                *_azimuth_bounds_round(cy.xy, cy.radius, np.hypot(cy.radius, hz), c3, o, t_max),
+                _hit_cylinders,
+            )
+        )
     if len(scene.ellipsoids):
         el = scene.ellipsoids
-        bounds = _azimuth_bounds_round(el.center[:, :2], el.radii[:, :2].max(axis=1),
-                                       el.radii.max(axis=1), el.center, o, t_max)
+        bounds = _azimuth_bounds_round(
+            el.center[:, :2], el.radii[:, :2].max(axis=1), el.radii.max(axis=1), el.center, o, t_max
+        )
         families.append((KIND_ELLIPSOID, el, *bounds, _hit_ellipsoids))
 
     az = np.arctan2(d[:, 1], d[:, 0])
@@ -215,7 +240,7 @@ def raycast(scene: Scene, origin, dirs, t_max: float, t_min: float = 1e-6,
     order = np.argsort(sec, kind="stable")
     starts = np.searchsorted(sec[order], np.arange(n_sec + 1))
     for s in range(n_sec):
-        ids = order[starts[s]:starts[s + 1]]
+        ids = order[starts[s] : starts[s + 1]]
         if len(ids) == 0:
             continue
         ds = d[ids]  # (m, 3)
@@ -265,13 +290,11 @@ def surface_properties(scene: Scene, points, hits: Hits):
         bx, k = scene.boxes, hits.index[m]
         c, s = np.cos(bx.yaw[k]), np.sin(bx.yaw[k])
         rel = p[m] - bx.center[k]
-        local = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1],
-                                 rel[:, 2]])
+        local = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]])
         axis = np.argmax(np.abs(local) / bx.half[k], axis=1)
         nl = np.zeros_like(local)
         nl[np.arange(len(k)), axis] = np.sign(local[np.arange(len(k)), axis])
-        normals[m] = np.column_stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1],
-                                      nl[:, 2]])
+        normals[m] = np.column_stack([c * nl[:, 0] - s * nl[:, 1], s * nl[:, 0] + c * nl[:, 1], nl[:, 2]])
         refl[m] = bx.refl[k]
     m = hits.kind == KIND_CYLINDER
     if np.any(m):

@@ -108,8 +108,7 @@ def _shelf(b, rng, frame, hx, hy):
             if rng.random() < 0.6:
                 bh = min(rng.uniform(0.15, 0.3), z1 - z0 - t - 0.01)
                 bd = hy * rng.uniform(0.6, 0.95)
-                b.local_box(frame, x + w, hy - bd, z0 + t, z0 + t + bh, w, bd,
-                            float(rng.uniform(0.2, 0.9)))
+                b.local_box(frame, x + w, hy - bd, z0 + t, z0 + t + bh, w, bd, float(rng.uniform(0.2, 0.9)))
             x += 2 * w + (rng.uniform(0.05, 0.3) if rng.random() < 0.2 else 0.0)
             if len(b.boxes) > 600:
                 return h
@@ -127,8 +126,7 @@ def _sofa(b, rng, frame, hx, hy):
     for _ in range(int(rng.integers(0, 3))):
         r = rng.uniform(0.18, 0.25)
         lx = rng.uniform(-hx + 0.5, hx - 0.5)
-        b.local_ellipsoid(frame, lx, hy - 0.3, seat + r * 0.9, r, 0.08, r,
-                          float(rng.uniform(0.3, 0.8)))
+        b.local_ellipsoid(frame, lx, hy - 0.3, seat + r * 0.9, r, 0.08, r, float(rng.uniform(0.3, 0.8)))
     return back
 
 
@@ -186,8 +184,16 @@ def _box_stack(b, rng, frame, hx, hy):
         h = rng.uniform(0.2, 0.45)
         s = rng.uniform(0.7, 1.0)
         x, y = b.world(frame, rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05))
-        b.box(x, y, z, z + h, hx * s, hy * s, frame[2] + float(rng.uniform(-0.3, 0.3)),
-              float(rng.uniform(0.4, 0.6)))
+        b.box(
+            x,
+            y,
+            z,
+            z + h,
+            hx * s,
+            hy * s,
+            frame[2] + float(rng.uniform(-0.3, 0.3)),
+            float(rng.uniform(0.4, 0.6)),
+        )
         z += h
     return z
 
@@ -224,8 +230,12 @@ def _walls(b: _RoomBuilder, rng, lx, ly, h):
     b.box(lx / 2, ly + t / 2, -0.5, h, lx / 2 + t, t / 2, 0.0, refl)
     b.box(lx / 2, ly / 2, h, h + t, lx / 2 + t, ly / 2 + t, 0.0, float(rng.uniform(0.6, 0.9)))
     # Each wall: (point on wall, inward normal, tangent, length).
-    walls = [((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), ly), ((lx, ly), (-1.0, 0.0), (0.0, -1.0), ly),
-             ((lx, 0.0), (0.0, 1.0), (-1.0, 0.0), lx), ((0.0, ly), (0.0, -1.0), (1.0, 0.0), lx)]
+    walls = [
+        ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), ly),
+        ((lx, ly), (-1.0, 0.0), (0.0, -1.0), ly),
+        ((lx, 0.0), (0.0, 1.0), (-1.0, 0.0), lx),
+        ((0.0, ly), (0.0, -1.0), (1.0, 0.0), lx),
+    ]
     for p0, n, tg, length in walls:  # baseboards
         frame = _wall_frame(p0, n, tg, length / 2)
         b.local_box(frame, 0.0, -0.01, 0.0, 0.08, length / 2, 0.012, 0.7)
@@ -318,8 +328,9 @@ def make_room(seed: int) -> Scene:
         b.obstacles.append((cx, cy, radius, float(top)))
         counts[name] += 1
         placed += 1
-    meta = dict(kind="room", seed=int(seed), size=(lx, ly, h),
-                obstacles=np.array(b.obstacles, dtype=np.float64))
+    meta = dict(
+        kind="room", seed=int(seed), size=(lx, ly, h), obstacles=np.array(b.obstacles, dtype=np.float64)
+    )
     return b.scene(meta)
 
 
@@ -373,16 +384,22 @@ def look_at(eye, target, roll: float = 0.0) -> np.ndarray:
     return T
 
 
-def render_depth(scene: Scene, world_T_camera, camera: DepthCamera = DepthCamera(),
-                 rng: Optional[np.random.Generator] = None, noise: bool = True) -> np.ndarray:
+def render_depth(
+    scene: Scene,
+    world_T_camera,
+    camera: DepthCamera = DepthCamera(),
+    rng: Optional[np.random.Generator] = None,
+    noise: bool = True,
+) -> np.ndarray:
     """Noisy depth image ``(H, W)`` float32 in metres (0 where there is no valid depth)."""
     rng = np.random.default_rng(0) if rng is None else rng
     T = np.asarray(world_T_camera, dtype=np.float64)
     rays_c = camera.rays()  # (P, 3), unit z
     norm = np.linalg.norm(rays_c, axis=1)
     dirs_w = (rays_c / norm[:, None]) @ T[:3, :3].T  # (P, 3)
-    hits = raycast(scene, T[:3, 3], dirs_w, t_max=camera.depth_max * float(norm.max()) + 0.1,
-                   rays_per_sector=256)
+    hits = raycast(
+        scene, T[:3, 3], dirs_w, t_max=camera.depth_max * float(norm.max()) + 0.1, rays_per_sector=256
+    )
     depth = hits.t / norm  # (P,) axial depth
     n = len(depth)
     gauss = rng.standard_normal(n)
@@ -398,8 +415,13 @@ def render_depth(scene: Scene, world_T_camera, camera: DepthCamera = DepthCamera
         depth = depth + np.where(hit, gauss * sigma, 0.0)
     else:
         keep = np.ones(n, dtype=bool)
-    ok = hit & keep & (depth >= camera.depth_min) & (depth <= camera.depth_max) \
+    ok = (
+        hit
+        & keep
+        & (depth >= camera.depth_min)
+        & (depth <= camera.depth_max)
         & (cos_inc >= np.cos(np.deg2rad(camera.max_incidence_deg)))
+    )
     return np.where(ok, depth, 0.0).astype(np.float32).reshape(camera.height, camera.width)
 
 
@@ -419,8 +441,14 @@ def voxel_downsample(points, voxel: float) -> np.ndarray:
     return voxel_grid(p, voxel)
 
 
-def fragment(room: Scene, camera_poses, rng: Optional[np.random.Generator] = None,
-             camera: DepthCamera = DepthCamera(), voxel: float = 0.01, noise: bool = True) -> dict:
+def fragment(
+    room: Scene,
+    camera_poses,
+    rng: Optional[np.random.Generator] = None,
+    camera: DepthCamera = DepthCamera(),
+    voxel: float = 0.01,
+    noise: bool = True,
+) -> dict:
     """Fuse depth frames from ``camera_poses`` (F, 4, 4 ``world_T_camera``) into one cloud.
 
     Points are expressed in the first camera's frame (the fragment frame) and
@@ -438,8 +466,12 @@ def fragment(room: Scene, camera_poses, rng: Optional[np.random.Generator] = Non
         clouds.append(pc @ M[:3, :3].T + M[:3, 3])
     raw = np.concatenate(clouds, axis=0)
     pts = voxel_downsample(raw, voxel)
-    return dict(points=pts.astype(np.float32), world_T_fragment=poses[0].copy(), camera_poses=poses,
-                num_raw=int(len(raw)))
+    return dict(
+        points=pts.astype(np.float32),
+        world_T_fragment=poses[0].copy(),
+        camera_poses=poses,
+        num_raw=int(len(raw)),
+    )
 
 
 def free_camera_spot(room: Scene, x: float, y: float, z: float, margin: float = 0.35) -> bool:
@@ -458,19 +490,26 @@ def sample_view(room: Scene, rng: np.random.Generator, distance=(1.4, 3.0), max_
     """Random camera ``eye (3,)`` and look-at ``target (3,)`` inside ``room``."""
     lx, ly, h = room.meta["size"]
     for _ in range(max_tries):
-        eye = np.array([rng.uniform(0.5, lx - 0.5), rng.uniform(0.5, ly - 0.5),
-                        rng.uniform(1.2, min(1.8, h - 0.4))])
+        eye = np.array(
+            [rng.uniform(0.5, lx - 0.5), rng.uniform(0.5, ly - 0.5), rng.uniform(1.2, min(1.8, h - 0.4))]
+        )
         if not free_camera_spot(room, *eye):
             continue
-        target = np.array([rng.uniform(0.2, lx - 0.2), rng.uniform(0.2, ly - 0.2),
-                           rng.uniform(0.2, 1.2)])
+        target = np.array([rng.uniform(0.2, lx - 0.2), rng.uniform(0.2, ly - 0.2), rng.uniform(0.2, 1.2)])
         if distance[0] <= np.linalg.norm(target - eye) <= distance[1]:
             return eye, target
     raise RuntimeError("could not place a camera in the room")
 
 
-def view_trajectory(eye, target, rng: np.random.Generator, n_frames: int = 8, sweep: float = 0.8,
-                    pan: float = 2.0, jitter: float = 0.1) -> np.ndarray:
+def view_trajectory(
+    eye,
+    target,
+    rng: np.random.Generator,
+    n_frames: int = 8,
+    sweep: float = 0.8,
+    pan: float = 2.0,
+    jitter: float = 0.1,
+) -> np.ndarray:
     """A short hand-held-like sweep of ``n_frames`` poses (F, 4, 4) around one view.
 
     The eye slides ``sweep`` metres sideways while the look-at point pans

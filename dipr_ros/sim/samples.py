@@ -18,8 +18,16 @@ def simulated_pairs(kind: str, n: int, seed: int = 0, **kwargs) -> list[PairSamp
         raise ValueError(f"unknown simulated kind '{kind}'; expected 'lidar' or 'rgbd'")
     out = []
     for i, p in enumerate(gen):
-        out.append(PairSample(dataset=name, id=f"{kind}_{seed}_{i:03d}", benchmark=benchmark, kind=kind,
-                              source=p["source"], target=p["target"],
-                              T_target_source=np.asarray(p["T_target_source"], dtype=np.float64),
-                              overlap=p.get("meta", {}).get("overlap")))
+        out.append(
+            PairSample(
+                dataset=name,
+                id=f"{kind}_{seed}_{i:03d}",
+                benchmark=benchmark,
+                kind=kind,
+                source=p["source"],
+                target=p["target"],
+                T_target_source=np.asarray(p["T_target_source"], dtype=np.float64),
+                overlap=p.get("meta", {}).get("overlap"),
+            )
+        )
     return out

@@ -78,9 +78,14 @@ class Profile1D:
         lo = np.concatenate([[-np.inf], br[:-1], [br[-1]]])
         hi = np.concatenate([[br[0]], br[1:], [np.inf]])
         ref = np.concatenate([[br[0]], br[:-1], [br[-1]]])
-        return Profile1D(lo, hi, ref, np.concatenate([[v0], a, [v]]),
-                         np.concatenate([[m[0]], m, [end_slope]]),
-                         np.concatenate([[0.0], cv, [0.0]]))
+        return Profile1D(
+            lo,
+            hi,
+            ref,
+            np.concatenate([[v0], a, [v]]),
+            np.concatenate([[m[0]], m, [end_slope]]),
+            np.concatenate([[0.0], cv, [0.0]]),
+        )
 
     @staticmethod
     def spline(knots, slopes, v0: float = 0.0) -> "Profile1D":
@@ -135,8 +140,7 @@ class Ground:
     @staticmethod
     def flat(z: float = 0.0, refl: float = 0.3) -> "Ground":
         """A horizontal plane at height ``z``."""
-        return Ground(Profile1D.constant(z), Profile1D.constant(0.0), refl_road=refl,
-                      refl_side=refl)
+        return Ground(Profile1D.constant(z), Profile1D.constant(0.0), refl_road=refl, refl_side=refl)
 
     def height(self, x, y) -> np.ndarray:
         """Ground height at ``(x, y)``."""
@@ -201,8 +205,9 @@ class Cylinders:
     def from_rows(rows) -> "Cylinders":
         """Build from rows ``(x, y, z0, z1, radius, refl)``."""
         arr = np.asarray(rows, dtype=np.float64).reshape(-1, 6)
-        return Cylinders(arr[:, 0:2].copy(), arr[:, 2].copy(), arr[:, 3].copy(),
-                         arr[:, 4].copy(), arr[:, 5].copy())
+        return Cylinders(
+            arr[:, 0:2].copy(), arr[:, 2].copy(), arr[:, 3].copy(), arr[:, 4].copy(), arr[:, 5].copy()
+        )
 
     def __len__(self) -> int:
         return len(self.radius)
@@ -237,11 +242,17 @@ class Scene:
     meta: dict = field(default_factory=dict)
 
     @staticmethod
-    def from_primitives(ground: Optional[Ground] = None, boxes=(), cylinders=(), ellipsoids=(),
-                        meta: Optional[dict] = None) -> "Scene":
+    def from_primitives(
+        ground: Optional[Ground] = None, boxes=(), cylinders=(), ellipsoids=(), meta: Optional[dict] = None
+    ) -> "Scene":
         """Build a scene from row lists (see the ``from_rows`` constructors)."""
-        return Scene(ground, Boxes.from_rows(boxes), Cylinders.from_rows(cylinders),
-                     Ellipsoids.from_rows(ellipsoids), dict(meta or {}))
+        return Scene(
+            ground,
+            Boxes.from_rows(boxes),
+            Cylinders.from_rows(cylinders),
+            Ellipsoids.from_rows(ellipsoids),
+            dict(meta or {}),
+        )
 
     def ground_height(self, x, y) -> np.ndarray:
         """Ground height at ``(x, y)`` (0 when the scene has no ground)."""

@@ -30,13 +30,13 @@ def _street_ground(rng: np.random.Generator, length: float, road: dict) -> Groun
 
     mark_left = -wl + 2.3
     mark_right = wr - 2.3
-    lines = np.array([[0.0, 0.07, rng.uniform(8.0, 12.0), 0.35],
-                      [mark_left, 0.06, 0.0, 1.0],
-                      [mark_right, 0.06, 0.0, 1.0]])
-    refl_road, refl_side, refl_line = (float(v) for v in rng.uniform([0.08, 0.2, 0.55],
-                                                                      [0.15, 0.3, 0.75]))
-    return Ground(px, py, refl_road=refl_road, refl_side=refl_side, road_y=(-wl, wr), lines=lines,
-                  refl_line=refl_line)
+    lines = np.array(
+        [[0.0, 0.07, rng.uniform(8.0, 12.0), 0.35], [mark_left, 0.06, 0.0, 1.0], [mark_right, 0.06, 0.0, 1.0]]
+    )
+    refl_road, refl_side, refl_line = (float(v) for v in rng.uniform([0.08, 0.2, 0.55], [0.15, 0.3, 0.75]))
+    return Ground(
+        px, py, refl_road=refl_road, refl_side=refl_side, road_y=(-wl, wr), lines=lines, refl_line=refl_line
+    )
 
 
 def _add_building(b: SceneBuilder, rng, cx, cy, hx, hy, yaw, height, storey, facade):
@@ -55,8 +55,7 @@ def _add_building(b: SceneBuilder, rng, cx, cy, hx, hy, yaw, height, storey, fac
         w = hx * rng.uniform(0.5, 0.9)
         ox = rng.uniform(-(hx - w), hx - w)
         extra = rng.uniform(3.0, 9.0)
-        b.local_box(frame, ox, -facade * inset / 2.0, top - 0.01, top + extra, w,
-                    hy - inset / 2.0, refl)
+        b.local_box(frame, ox, -facade * inset / 2.0, top - 0.01, top + extra, w, hy - inset / 2.0, refl)
     if rng.random() < 0.3:  # roof structures
         for _ in range(rng.integers(1, 4)):
             w, dpt = rng.uniform(0.6, 2.0, 2)
@@ -77,22 +76,23 @@ def _add_building(b: SceneBuilder, rng, cx, cy, hx, hy, yaw, height, storey, fac
             for lx in xs:
                 if count < 14 and rng.random() < 0.6:
                     z0 = base + k * storey
-                    b.local_box(frame, lx, fy + facade * dpt / 2.0, z0, z0 + 1.05, w,
-                                dpt / 2.0, refl * 0.8)
+                    b.local_box(frame, lx, fy + facade * dpt / 2.0, z0, z0 + 1.05, w, dpt / 2.0, refl * 0.8)
                     count += 1
     if rng.random() < 0.3:  # ground-floor awning
         w, dpt = hx * rng.uniform(0.3, 0.9), rng.uniform(1.2, 2.0)
         z0 = base + rng.uniform(2.6, 3.2)
         lx, thick = rng.uniform(-(hx - w), hx - w), rng.uniform(0.1, 0.25)
-        b.local_box(frame, lx, fy + facade * dpt / 2.0, z0, z0 + thick, w, dpt / 2.0,
-                    float(rng.uniform(0.3, 0.8)))
+        b.local_box(
+            frame, lx, fy + facade * dpt / 2.0, z0, z0 + thick, w, dpt / 2.0, float(rng.uniform(0.3, 0.8))
+        )
     if rng.random() < 0.35:  # entrance steps
         w, dpt = rng.uniform(1.0, 1.6), rng.uniform(0.6, 1.0)
         lx = rng.uniform(-(hx - w), hx - w)
         for step in range(int(rng.integers(1, 3))):
             ext = dpt * (2 - step) / 2.0
-            b.local_box(frame, lx, fy + facade * ext / 2.0, z_lo - 0.5, base + 0.16 * (step + 1),
-                        w, ext / 2.0, 0.3)
+            b.local_box(
+                frame, lx, fy + facade * ext / 2.0, z_lo - 0.5, base + 0.16 * (step + 1), w, ext / 2.0, 0.3
+            )
     if rng.random() < 0.3:  # cornice
         prot = rng.uniform(0.3, 0.6)
         z0 = top - rng.uniform(0.4, 0.8)
@@ -160,8 +160,16 @@ def _add_car(b: SceneBuilder, rng, x_start, y, heading):
     b.box(x, y, z, z + body, length / 2.0, width / 2.0, heading, refl)
     cab_l = length * rng.uniform(0.42, 0.58)
     off = -rng.uniform(0.05, 0.3) * length
-    b.box(x + c * off, y + s * off, z + body - 0.01, z + body + rng.uniform(0.45, 0.6), cab_l / 2.0,
-          width / 2.0 * rng.uniform(0.85, 0.93), heading, refl * 0.7)
+    b.box(
+        x + c * off,
+        y + s * off,
+        z + body - 0.01,
+        z + body + rng.uniform(0.45, 0.6),
+        cab_l / 2.0,
+        width / 2.0 * rng.uniform(0.85, 0.93),
+        heading,
+        refl * 0.7,
+    )
     return length
 
 
@@ -195,6 +203,7 @@ def _add_pole(b: SceneBuilder, rng, x, y, side):
 
 def _add_sidewalk_furniture(b: SceneBuilder, rng, side, w, s, x0, x1, gaps):
     """Trees, poles, bins, benches and bushes along one sidewalk."""
+
     def free(x):
         return not any(g[0] - 2.0 <= x <= g[1] + 2.0 for g in gaps)
 
@@ -249,8 +258,7 @@ def _add_bushes_and_walls(b: SceneBuilder, rng, side, y_back, x0, x1, alleys, ga
                 g0 = rng.uniform(a0, a1 - 1.0)
                 for lo, hi in ((a0, g0), (g0 + 1.0, a1)):
                     if hi - lo > 0.3:
-                        b.box((lo + hi) / 2.0, y, z_lo - 0.5, z_top, (hi - lo) / 2.0, 0.12,
-                              0.0, 0.3)
+                        b.box((lo + hi) / 2.0, y, z_lo - 0.5, z_top, (hi - lo) / 2.0, 0.12, 0.0, 0.3)
             else:
                 b.box((a0 + a1) / 2.0, y, z_lo - 0.5, z_top, (a1 - a0) / 2.0, 0.12, 0.0, 0.3)
     n_walls = int(rng.integers(1, 4))
@@ -275,10 +283,14 @@ def make_street_scene(seed: int, length: float = 300.0, width: float = 80.0) -> 
     layout, including ``drive_y``: the lateral band where a sensor may drive.
     """
     rng = np.random.default_rng(seed)
-    road = dict(half_left=float(rng.uniform(6.5, 8.5)), half_right=float(rng.uniform(6.5, 8.5)),
-                sidewalk_left=float(rng.uniform(2.5, 5.0)),
-                sidewalk_right=float(rng.uniform(2.5, 5.0)),
-                curb_left=float(rng.uniform(0.1, 0.18)), curb_right=float(rng.uniform(0.1, 0.18)))
+    road = dict(
+        half_left=float(rng.uniform(6.5, 8.5)),
+        half_right=float(rng.uniform(6.5, 8.5)),
+        sidewalk_left=float(rng.uniform(2.5, 5.0)),
+        sidewalk_right=float(rng.uniform(2.5, 5.0)),
+        curb_left=float(rng.uniform(0.1, 0.18)),
+        curb_right=float(rng.uniform(0.1, 0.18)),
+    )
     ground = _street_ground(rng, length, road)
     b = SceneBuilder(ground)
     x0, x1 = -30.0, length + 30.0
@@ -289,8 +301,7 @@ def make_street_scene(seed: int, length: float = 300.0, width: float = 80.0) -> 
         wc = rng.uniform(12.0, 18.0)
         cross.append((xc - wc / 2.0, xc + wc / 2.0, int(rng.choice([-1, 1, 0]))))  # 0: both sides
     half_width = width / 2.0
-    sides = ((-1, road["half_left"], road["sidewalk_left"]),
-             (1, road["half_right"], road["sidewalk_right"]))
+    sides = ((-1, road["half_left"], road["sidewalk_left"]), (1, road["half_right"], road["sidewalk_right"]))
     for side, w, s in sides:
         gaps = [(g0, g1) for g0, g1, gs in cross if gs in (0, side)]
         y_front = w + s
@@ -308,8 +319,14 @@ def make_street_scene(seed: int, length: float = 300.0, width: float = 80.0) -> 
                 xc += rng.uniform(0.8, 3.0)
             else:
                 xc += rng.uniform(3.0, 10.0)
-    meta = dict(kind="street", seed=int(seed), length=float(length), width=float(width),
-                x_range=(0.0, float(length)), road=road,
-                drive_y=(-(road["half_left"] - 2.8), road["half_right"] - 2.8),
-                cross_streets=[(float(a), float(c)) for a, c, _ in cross])
+    meta = dict(
+        kind="street",
+        seed=int(seed),
+        length=float(length),
+        width=float(width),
+        x_range=(0.0, float(length)),
+        road=road,
+        drive_y=(-(road["half_left"] - 2.8), road["half_right"] - 2.8),
+        cross_streets=[(float(a), float(c)) for a, c, _ in cross],
+    )
     return b.scene(meta)

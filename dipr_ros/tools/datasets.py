@@ -14,6 +14,7 @@ __all__ = ["PairSample", "PairsFileError", "read_pairs", "read_samples"]  # and 
 def __getattr__(name: str):
     if name == "simulated_pairs":  # the simulator is imported when it is needed (PEP 562)
         from ..sim.samples import simulated_pairs
+
         return simulated_pairs
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
@@ -22,6 +23,7 @@ def read_samples(spec: str) -> list[PairSample]:
     """Pairs of a pairs.json path, or simulated ones from 'sim:lidar:N[:SEED]' / 'sim:rgbd:N[:SEED]'."""
     if spec.startswith("sim:"):
         from ..sim.samples import simulated_pairs
+
         parts = spec.split(":")
         if len(parts) not in (3, 4) or not all(p.isdigit() for p in parts[2:]):
             raise ValueError(f"{spec!r}: expected sim:lidar:N[:SEED] or sim:rgbd:N[:SEED]")

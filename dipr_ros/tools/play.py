@@ -26,6 +26,7 @@ from .rclpy_types import message_class
 @dataclass
 class PlayOptions:
     """What to play and how (the command-line switches)."""
+
     bag: Path
     rate: float = 1.0
     topics: list | None = None
@@ -44,6 +45,7 @@ class PlayOptions:
 @dataclass
 class PlayStats:
     """What a play published."""
+
     published: dict = field(default_factory=dict)  # topic -> count
     skipped: dict = field(default_factory=dict)  # topic -> count (corrupt messages)
     clock_ticks: int = 0
@@ -63,12 +65,12 @@ def use_large_data_profile() -> str | None:
     profile with a 16 MiB shared-memory segment (Fast DDS drops best-effort messages over about
     512 KiB otherwise, e.g. full 120k-point clouds to register_node's sensor-data subscription).
     Returns the profile path, or None when left alone."""
-    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") or \
-            os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE"):
+    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") or os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE"):
         return None
     if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
         return None
     from ..ros.harness import large_data_profile
+
     os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = large_data_profile()
     return os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]
 
@@ -77,15 +79,17 @@ def qos_of(profiles):
     """rclpy QoSProfile of the first recorded offered profile (reliable, volatile, depth 10 when
     the bag recorded none)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
+
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
     if not profiles:
         return qos
     p = profiles[0]
     rel = {1: ReliabilityPolicy.RELIABLE, 2: ReliabilityPolicy.BEST_EFFORT}.get(
-        getattr(p.reliability, "value", 0))
+        getattr(p.reliability, "value", 0)
+    )
     dur = {1: DurabilityPolicy.TRANSIENT_LOCAL, 2: DurabilityPolicy.VOLATILE}.get(
-        getattr(p.durability, "value", 0))
+        getattr(p.durability, "value", 0)
+    )
     hist = getattr(p.history, "value", 0)
     if rel is not None:
         qos.reliability = rel
@@ -117,8 +121,9 @@ class Player:
         if self.o.topics:
             missing = [t for t in self.o.topics if t not in reader.topics]
             if missing:
-                raise DiprError(f"--topics {missing} not in the bag {self.o.bag}. Topics: "
-                                f"{reader.topic_table()}")
+                raise DiprError(
+                    f"--topics {missing} not in the bag {self.o.bag}. Topics: {reader.topic_table()}"
+                )
             topics = [t for t in topics if t in self.o.topics]
         classes = {}
         for t in topics:
@@ -128,13 +133,16 @@ class Player:
             except DiprError as exc:
                 self.stats.problems.append(f"topic {t} skipped: {exc}")
         if not classes:
-            raise DiprError("nothing to publish: no topic of a type installed for rclpy "
-                            f"({'; '.join(self.stats.problems) or reader.topic_table()})")
+            raise DiprError(
+                "nothing to publish: no topic of a type installed for rclpy "
+                f"({'; '.join(self.stats.problems) or reader.topic_table()})"
+            )
         return classes
 
     def run(self) -> PlayStats:
         import rclpy
         from rclpy.serialization import deserialize_message
+
         o = self.o
         reader = BagReader(o.bag)
         with reader:
@@ -142,17 +150,21 @@ class Player:
             if o.large_data_profile:
                 use_large_data_profile()
             context = rclpy.Context()
-            rclpy.init(args=["dipr_play"] + (["--ros-args", *o.ros_args] if o.ros_args else []),
-                       context=context)
+            rclpy.init(
+                args=["dipr_play"] + (["--ros-args", *o.ros_args] if o.ros_args else []), context=context
+            )
             node = None
             try:
                 node = rclpy.create_node("dipr_play", context=context)
-                pubs = {t: node.create_publisher(cls, t, qos_of(reader.topics[t].qos))
-                        for t, cls in classes.items()}
+                pubs = {
+                    t: node.create_publisher(cls, t, qos_of(reader.topics[t].qos))
+                    for t, cls in classes.items()
+                }
                 clock_pub = None
                 if o.clock:
                     from rclpy.qos import QoSProfile
                     from rosgraph_msgs.msg import Clock
+
                     clock_pub = node.create_publisher(Clock, "/clock", QoSProfile(depth=10))
                 self._clock_pub = clock_pub
                 self._node = node
@@ -197,6 +209,7 @@ class Player:
             return
         from builtin_interfaces.msg import Time
         from rosgraph_msgs.msg import Clock
+
         s, n = divmod(int(ns), 1_000_000_000)
         self._clock_pub.publish(Clock(clock=Time(sec=int(s), nanosec=int(n))))
         self.stats.clock_ticks += count
@@ -206,8 +219,11 @@ class Player:
         o = self.o
         period = 1.0 / o.clock_rate
         if o.wait_for_subscribers > 0:
-            watch = {t: p for t, p in pubs.items() if t in o.wait_topics} if o.wait_topics \
+            watch = (
+                {t: p for t, p in pubs.items() if t in o.wait_topics}
+                if o.wait_topics
                 else _cloud_publishers(pubs)
+            )
             unknown = [t for t in (o.wait_topics or []) if t not in pubs]
             if unknown:
                 raise DiprError(f"--wait-topics {unknown} are not played; played: {list(pubs)}")
@@ -225,8 +241,9 @@ class Player:
             else:
                 missing = [t for t, p in watch.items() if p.get_subscription_count() == 0]
                 if missing:
-                    self.stats.problems.append(f"no subscriber after {o.wait_for_subscribers:.1f} s "
-                                               f"on {missing}; playing anyway")
+                    self.stats.problems.append(
+                        f"no subscriber after {o.wait_for_subscribers:.1f} s on {missing}; playing anyway"
+                    )
         end = time.monotonic() + o.delay
         while time.monotonic() < end and not self._stop:
             self._publish_clock(start_ns)
@@ -256,8 +273,9 @@ class Player:
                     deserialize_message(raw, classes[m.topic])
                 except Exception as exc:  # whatever the C deserializer says
                     self.stats.skipped[m.topic] = self.stats.skipped.get(m.topic, 0) + 1
-                    self.stats.problems.append(f"{m.topic}: message at t={m.timestamp} ns is "
-                                               f"corrupt, not published ({exc})")
+                    self.stats.problems.append(
+                        f"{m.topic}: message at t={m.timestamp} ns is corrupt, not published ({exc})"
+                    )
                     continue
             self._publish_clock(m.timestamp)
             pubs[m.topic].publish(raw)
@@ -281,6 +299,7 @@ class Player:
     def _drain(self, pubs) -> None:
         """Give reliable subscribers up to 2 s to acknowledge what was published."""
         from rclpy.duration import Duration
+
         for p in pubs:
             try:
                 p.wait_for_all_acked(Duration(seconds=2))
@@ -297,55 +316,81 @@ def _cloud_publishers(pubs: dict) -> dict:
 
 def format_stats(stats: PlayStats, opts: PlayOptions) -> str:
     """The end-of-play report."""
-    lines = [f"published {stats.total()} messages in {stats.wall_s:.2f} s at rate {opts.rate:g}"
-             f"{' (interrupted)' if stats.interrupted else ''}, {stats.loops} pass(es), "
-             f"/clock {stats.clock_ticks} ticks"]
+    lines = [
+        f"published {stats.total()} messages in {stats.wall_s:.2f} s at rate {opts.rate:g}"
+        f"{' (interrupted)' if stats.interrupted else ''}, {stats.loops} pass(es), "
+        f"/clock {stats.clock_ticks} ticks"
+    ]
     for t, n in stats.published.items():
-        lines.append(f"  {t}: {n}" + (f" ({stats.skipped[t]} corrupt skipped)"
-                                      if stats.skipped.get(t) else ""))
-    lines.append(f"timing: max lag {1000 * stats.max_lag_s:.1f} ms behind the recorded schedule, "
-                 f"{stats.late} message(s) more than 50 ms late"
-                 + (" (reading / publishing did not keep up at this rate)" if stats.late else ""))
+        lines.append(
+            f"  {t}: {n}" + (f" ({stats.skipped[t]} corrupt skipped)" if stats.skipped.get(t) else "")
+        )
+    lines.append(
+        f"timing: max lag {1000 * stats.max_lag_s:.1f} ms behind the recorded schedule, "
+        f"{stats.late} message(s) more than 50 ms late"
+        + (" (reading / publishing did not keep up at this rate)" if stats.late else "")
+    )
     for p in stats.problems[:20]:
         lines.append(f"problem: {p}")
     return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dipr_play",
-                                description=__doc__.split("\n\n")[0].split(": ", 1)[1].strip(),
-                                epilog="ROS arguments go after --ros-args (e.g. --ros-args -r "
-                                       "__ns:=/replay). Exit status: 0 played, 1 played with "
-                                       "problems, 2 unusable bag / topics, 130 interrupted.")
+    p = argparse.ArgumentParser(
+        prog="dipr_play",
+        description=__doc__.split("\n\n")[0].split(": ", 1)[1].strip(),
+        epilog="ROS arguments go after --ros-args (e.g. --ros-args -r "
+        "__ns:=/replay). Exit status: 0 played, 1 played with "
+        "problems, 2 unusable bag / topics, 130 interrupted.",
+    )
     p.add_argument("bag", type=Path, help="rosbag2 folder (metadata.yaml) or a .db3 / .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
     p.add_argument("--loop", action="store_true", help="play again and again (Ctrl-C stops)")
     p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
-    p.add_argument("--clock-rate", type=float, default=100.0,
-                   help="/clock ticks per wall second between messages (default 100)")
+    p.add_argument(
+        "--clock-rate",
+        type=float,
+        default=100.0,
+        help="/clock ticks per wall second between messages (default 100)",
+    )
     p.add_argument("--delay", type=float, default=0.0, help="wait this long (s) before playing")
-    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="TIMEOUT",
-                   help="wait up to TIMEOUT s until every PointCloud2 topic (or each "
-                        "--wait-topics topic) has a subscriber")
-    p.add_argument("--wait-topics", nargs="+", metavar="TOPIC",
-                   help="the topics --wait-for-subscribers waits for (default: the PointCloud2 "
-                        "topics, or all played when there are none)")
-    p.add_argument("--linger", type=float, default=1.0,
-                   help="stay up this long (s) after the last message, repeating the last "
-                        "/clock, so that best-effort subscribers get it (default 1)")
-    p.add_argument("--no-check", action="store_true",
-                   help="publish without deserialising each message first")
-    p.add_argument("--no-large-data-profile", action="store_true",
-                   help="keep Fast DDS's default 512 KiB shared-memory segment (by default a "
-                        "16 MiB one is used unless FASTRTPS_DEFAULT_PROFILES_FILE is set)")
+    p.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="TIMEOUT",
+        help="wait up to TIMEOUT s until every PointCloud2 topic (or each "
+        "--wait-topics topic) has a subscriber",
+    )
+    p.add_argument(
+        "--wait-topics",
+        nargs="+",
+        metavar="TOPIC",
+        help="the topics --wait-for-subscribers waits for (default: the PointCloud2 "
+        "topics, or all played when there are none)",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=1.0,
+        help="stay up this long (s) after the last message, repeating the last "
+        "/clock, so that best-effort subscribers get it (default 1)",
+    )
+    p.add_argument("--no-check", action="store_true", help="publish without deserialising each message first")
+    p.add_argument(
+        "--no-large-data-profile",
+        action="store_true",
+        help="keep Fast DDS's default 512 KiB shared-memory segment (by default a "
+        "16 MiB one is used unless FASTRTPS_DEFAULT_PROFILES_FILE is set)",
+    )
     return p
 
 
 def _split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
     if "--ros-args" in argv:
         i = argv.index("--ros-args")
-        return argv[:i], [a for a in argv[i + 1:] if a != "--"]
+        return argv[:i], [a for a in argv[i + 1 :] if a != "--"]
     return argv, []
 
 
@@ -353,12 +398,21 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     own, ros_args = _split_ros_args(argv)
     args = build_parser().parse_args(own)
-    opts = PlayOptions(bag=args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
-                       clock=not args.no_clock, clock_rate=args.clock_rate, delay=args.delay,
-                       wait_for_subscribers=args.wait_for_subscribers,
-                       wait_topics=args.wait_topics, check=not args.no_check,
-                       large_data_profile=not args.no_large_data_profile, linger=args.linger,
-                       ros_args=ros_args)
+    opts = PlayOptions(
+        bag=args.bag,
+        rate=args.rate,
+        topics=args.topics,
+        loop=args.loop,
+        clock=not args.no_clock,
+        clock_rate=args.clock_rate,
+        delay=args.delay,
+        wait_for_subscribers=args.wait_for_subscribers,
+        wait_topics=args.wait_topics,
+        check=not args.no_check,
+        large_data_profile=not args.no_large_data_profile,
+        linger=args.linger,
+        ros_args=ros_args,
+    )
     try:
         stats = Player(opts).run()
     except KeyboardInterrupt:

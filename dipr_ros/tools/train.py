@@ -1,9 +1,9 @@
 """dipr_train: train the learned DIPR network on simulated, KITTI odometry or 3DMatch pairs.
 
-  dipr_train --preset kitti --data sim --epochs 4 --out runs/kitti_sim
-  dipr_train --preset kitti --data kitti /data/kitti_odometry --epochs 40 --device cuda
-  dipr_train --preset 3dmatch --data 3dmatch /data/3DMatch/data --metadata train.pkl --val-metadata val.pkl
-  torchrun --nproc_per_node 4 -m dipr_ros.tools.train ... (DistributedDataParallel, one GPU each)
+dipr_train --preset kitti --data sim --epochs 4 --out runs/kitti_sim
+dipr_train --preset kitti --data kitti /data/kitti_odometry --epochs 40 --device cuda
+dipr_train --preset 3dmatch --data 3dmatch /data/3DMatch/data --metadata train.pkl --val-metadata val.pkl
+torchrun --nproc_per_node 4 -m dipr_ros.tools.train ... (DistributedDataParallel, one GPU each)
 """
 
 from __future__ import annotations
@@ -24,19 +24,27 @@ DEFAULT_NETWORK = {"kitti": "kitti", "3dmatch": "3dmatch", "3dlomatch": "3dmatch
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="dipr_train", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="dipr_train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--preset", choices=PRESETS, default="kitti", help="pipeline preset (pyramid, LGR, ...)")
-    ap.add_argument("--network", default=None,
-                    help="network preset (default: the pipeline preset's; e.g. kitti-small, "
-                         "geotransformer-kitti-small)")
-    ap.add_argument("--data", nargs="+", required=True, metavar=("KIND", "PATH"),
-                    help="sim | kitti PATH | 3dmatch PATH")
+    ap.add_argument(
+        "--network",
+        default=None,
+        help="network preset (default: the pipeline preset's; e.g. kitti-small, geotransformer-kitti-small)",
+    )
+    ap.add_argument(
+        "--data", nargs="+", required=True, metavar=("KIND", "PATH"), help="sim | kitti PATH | 3dmatch PATH"
+    )
     ap.add_argument("--metadata", help="3DMatch training metadata pickle (Predator / GeoTransformer)")
     ap.add_argument("--val-metadata", help="3DMatch validation metadata pickle")
     ap.add_argument("--train-pairs", type=int, default=400, help="simulated training pairs")
-    ap.add_argument("--val-pairs", type=int, default=20, help="validation pairs (simulated: generated; "
-                                                             "real: the first N of the validation split)")
+    ap.add_argument(
+        "--val-pairs",
+        type=int,
+        default=20,
+        help="validation pairs (simulated: generated; real: the first N of the validation split)",
+    )
     ap.add_argument("--epochs", type=int, default=None, help="epochs (default 40)")
     ap.add_argument("--steps-per-epoch", type=int, default=None, help="pairs per epoch (default: all)")
     ap.add_argument("--local-stages", type=int, default=None, help="local stages trained (default 1)")
@@ -45,9 +53,14 @@ def build_parser() -> argparse.ArgumentParser:
     device = config_field("pipeline.device")
     ap.add_argument("--device", default=field_default(device), choices=device.metadata["choices"])
     ap.add_argument("--threads", type=int, default=0, help="CPU threads (0 = torch default)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override: network.<key>, train.<key> or a pipeline key, e.g. "
-                         "network.encoder.shared_encoder=true, train.grad_clip=5")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override: network.<key>, train.<key> or a pipeline key, e.g. "
+        "network.encoder.shared_encoder=true, train.grad_clip=5",
+    )
     ap.add_argument("--out", default="runs/train", help="output folder (checkpoints, train_log.jsonl)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     ap.add_argument("--init", help="initialise the weights from this checkpoint")
@@ -63,7 +76,7 @@ def _split_overrides(items) -> tuple[dict, dict, dict]:
     for key, value in parse_overrides(items, "--set").items():
         for i, prefix in enumerate(("network.", "train.")):
             if key.startswith(prefix):
-                parts[i][key[len(prefix):]] = value
+                parts[i][key[len(prefix) :]] = value
                 break
         else:
             parts[2][key] = value
@@ -73,6 +86,7 @@ def _split_overrides(items) -> tuple[dict, dict, dict]:
 def load_data(args, cfg):
     """(train set, validation set) of the --data choice."""
     from ..network import datasets as ds
+
     kind, paths = args.data[0], args.data[1:]
     if kind not in DATA_KINDS:
         raise DiprError(f"--data {kind}: expected one of {list(DATA_KINDS)}")
@@ -82,8 +96,9 @@ def load_data(args, cfg):
         sim_kind = "lidar" if cfg.benchmark in ("KITTI", "LiDAR") else "rgbd"
         kw = dict(baseline=(1.0, 12.0), max_yaw_deg=90.0) if sim_kind == "lidar" else dict(overlap=(0.1, 0.8))
         train = ds.SimulatedPairs(sim_kind, args.train_pairs, seed=1000 + args.seed, **kw)
-        val = ds.SimulatedPairs(sim_kind, args.val_pairs, seed=9000 + args.seed, **kw) \
-            if args.val_pairs else []
+        val = (
+            ds.SimulatedPairs(sim_kind, args.val_pairs, seed=9000 + args.seed, **kw) if args.val_pairs else []
+        )
         return train, val
     if len(paths) != 1:
         raise DiprError(f"--data {kind} PATH: expected one dataset folder")
@@ -111,17 +126,23 @@ def main(argv=None) -> int:
     from ..network.datasets import augmentation_for
     from ..network.model import DIPRNetwork, parameter_count
     from ..network.train import TrainConfig, Trainer, export_weights, set_threads
+
     try:
         net_ov, train_ov, pipe_ov = _split_overrides(args.set)
         net_name = args.network or DEFAULT_NETWORK[args.preset]
         net_dict = merge(network_preset(net_name).to_dict(), dotted_to_nested(net_ov))
         net_cfg = NetworkConfig.from_dict(net_dict)
         base = load_config(args.preset)
-        cfg = load_config(args.preset, {**pipeline_overrides(net_cfg, base), "matcher.name": "fpfh",
-                                        **pipe_ov})
+        cfg = load_config(
+            args.preset, {**pipeline_overrides(net_cfg, base), "matcher.name": "fpfh", **pipe_ov}
+        )
         tdict = {"lr_decay_epochs": 4 if args.preset == "kitti" else 1, "seed": args.seed}
-        for key, val in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch),
-                         ("local_stages", args.local_stages), ("lr", args.lr)):
+        for key, val in (
+            ("epochs", args.epochs),
+            ("steps_per_epoch", args.steps_per_epoch),
+            ("local_stages", args.local_stages),
+            ("lr", args.lr),
+        ):
             if val is not None:
                 tdict[key] = val
         if not net_cfg.encoder.local_stages:
@@ -137,18 +158,35 @@ def main(argv=None) -> int:
             init_net, _ = ckpt.load_checkpoint(args.init)
             net.load_state_dict(init_net.state_dict(), strict=True)
         words = argv if argv is not None else sys.argv[1:]
-        meta = {"command": "dipr_train " + " ".join(shlex.quote(a) for a in words),
-                "data": args.data, "network_preset": net_name, "train_pairs": len(train_set),
-                "val_pairs": len(val_set), "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                "pipeline_overrides": pipeline_overrides(net_cfg, base)}
+        meta = {
+            "command": "dipr_train " + " ".join(shlex.quote(a) for a in words),
+            "data": args.data,
+            "network_preset": net_name,
+            "train_pairs": len(train_set),
+            "val_pairs": len(val_set),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "pipeline_overrides": pipeline_overrides(net_cfg, base),
+        }
         kind = train_set[0].kind if len(train_set) else "lidar"
-        trainer = Trainer(net, cfg, tcfg, train_set, val_set, args.out, device, augmentation_for(kind), meta,
-                          progress=False if args.no_progress else None)
+        trainer = Trainer(
+            net,
+            cfg,
+            tcfg,
+            train_set,
+            val_set,
+            args.out,
+            device,
+            augmentation_for(kind),
+            meta,
+            progress=False if args.no_progress else None,
+        )
         if args.resume:
             trainer.resume(Path(args.out) / "last.pt")
-        trainer.log(f"dipr_train: network {net_name} ({parameter_count(net) / 1e6:.2f} M parameters), "
-                    f"{len(train_set)} training / {len(val_set)} validation pairs, {tcfg.epochs} epochs, "
-                    f"device {device}, {trainer.world} process(es)")
+        trainer.log(
+            f"dipr_train: network {net_name} ({parameter_count(net) / 1e6:.2f} M parameters), "
+            f"{len(train_set)} training / {len(val_set)} validation pairs, {tcfg.epochs} epochs, "
+            f"device {device}, {trainer.world} process(es)"
+        )
         result = trainer.run()
         if args.export and trainer.rank == 0:
             src = result.best or result.last

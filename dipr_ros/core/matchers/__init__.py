@@ -24,6 +24,7 @@ PLUGINS = {"learned": "dipr_ros.network"}
 @dataclass(frozen=True)
 class MatcherEntry:
     """How to build a matcher, and how a config must change for it (None: it need not)."""
+
     factory: Callable[[DiprConfig, torch.device], Matcher]
     adapt_config: Callable[[DiprConfig, dict | None], DiprConfig] | None = None
 
@@ -31,8 +32,11 @@ class MatcherEntry:
 _REGISTRY: dict[str, MatcherEntry] = {}
 
 
-def register_matcher(name: str, factory: Callable[[DiprConfig, torch.device], Matcher],
-                     adapt_config: Callable[[DiprConfig, dict | None], DiprConfig] | None = None) -> None:
+def register_matcher(
+    name: str,
+    factory: Callable[[DiprConfig, torch.device], Matcher],
+    adapt_config: Callable[[DiprConfig, dict | None], DiprConfig] | None = None,
+) -> None:
     """Make matcher `name` available: `factory(cfg, device)` builds it; `adapt_config(cfg,
     overrides)`, when given, returns the config the matcher needs (e.g. a checkpoint's pyramid)."""
     _REGISTRY[name] = MatcherEntry(factory, adapt_config)
@@ -60,10 +64,20 @@ def make_matcher(cfg: DiprConfig, device: torch.device) -> Matcher:
 
 def _fpfh(cfg: DiprConfig, device: torch.device) -> Matcher:
     from .fpfh_matcher import FPFHMatcher
+
     return FPFHMatcher(cfg, device)
 
 
 register_matcher("fpfh", _fpfh)
 
-__all__ = ["PLUGINS", "CloudFeatures", "Matcher", "MatcherEntry", "Nodes", "adapt_config",
-           "make_matcher", "matcher_entry", "register_matcher"]
+__all__ = [
+    "PLUGINS",
+    "CloudFeatures",
+    "Matcher",
+    "MatcherEntry",
+    "Nodes",
+    "adapt_config",
+    "make_matcher",
+    "matcher_entry",
+    "register_matcher",
+]

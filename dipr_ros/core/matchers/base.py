@@ -12,6 +12,7 @@ from ..pyramid import Pyramid
 @dataclass
 class CloudFeatures:
     """One cloud after Deeper Sampling and description (tensors on the pipeline device)."""
+
     pyramid: Pyramid
     fine_points: torch.Tensor  # (N_f, 3) points of the fine level
     fine_feats: torch.Tensor  # (N_f, D) descriptors of the fine points (unit-length for fpfh)
@@ -22,6 +23,7 @@ class CloudFeatures:
 @dataclass
 class Nodes:
     """Coarse nodes of one stage with their patches of fine points."""
+
     points: torch.Tensor  # (M, 3)
     fine_index: torch.Tensor | None  # (M,) index into the fine level (local stages), else None
     node_masks: torch.Tensor  # (M,) bool, patch not empty
@@ -38,8 +40,9 @@ class Matcher:
         """Features of one cloud's pyramid."""
         raise NotImplementedError
 
-    def encode_nodes(self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes,
-                     src_nodes: Nodes) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode_nodes(
+        self, stage: int, ref: CloudFeatures, src: CloudFeatures, ref_nodes: Nodes, src_nodes: Nodes
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Unit node descriptors (M, D), (N, D) for coarse matching at `stage` (0 = global)."""
         raise NotImplementedError
 
@@ -47,7 +50,13 @@ class Matcher:
         """Temperature T of the node similarity exp(-||f_i - f_j||^2 / T)."""
         return 1.0
 
-    def patch_scores(self, stage: int, ref_patch_feats: torch.Tensor, src_patch_feats: torch.Tensor,
-                     ref_masks: torch.Tensor, src_masks: torch.Tensor) -> torch.Tensor:
+    def patch_scores(
+        self,
+        stage: int,
+        ref_patch_feats: torch.Tensor,
+        src_patch_feats: torch.Tensor,
+        ref_masks: torch.Tensor,
+        src_masks: torch.Tensor,
+    ) -> torch.Tensor:
         """(C, K, K) point-match scores in [0, 1] of C patch pairs (features (C, K, D))."""
         raise NotImplementedError

@@ -34,8 +34,9 @@ def _cross(a, b):
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
-def neighbour_pairs(tree: cKDTree, queries: np.ndarray, radius: float,
-                    max_neighbors: int) -> tuple[np.ndarray, np.ndarray]:
+def neighbour_pairs(
+    tree: cKDTree, queries: np.ndarray, radius: float, max_neighbors: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(query, surface point) index pairs, up to `max_neighbors` per query within `radius`."""
     idx = radius_neighbors(tree, queries, radius, max_neighbors)  # (M, K) padded with N
     rows, cols = np.nonzero(idx < tree.n)
@@ -77,6 +78,7 @@ def _bins(f1, f2, f3) -> list[np.ndarray]:
 @dataclass
 class SPFH:
     """Simplified point feature histograms of M queries and the pairs they came from."""
+
     hist: np.ndarray  # (M, 33) float32, each 11-bin histogram in percent
     query: np.ndarray  # (E,) query index of each pair
     surface: np.ndarray  # (E,) surface index of each pair
@@ -87,18 +89,40 @@ class SPFH:
 QUERY_CHUNK = 32768  # queries whose pair features are computed at once (bounds the peak memory)
 
 
-def spfh(queries: np.ndarray, query_normals: np.ndarray, surface: list, surface_normals: list,
-         tree: cKDTree, radius: float, max_neighbors: int) -> SPFH:
+def spfh(
+    queries: np.ndarray,
+    query_normals: np.ndarray,
+    surface: list,
+    surface_normals: list,
+    tree: cKDTree,
+    radius: float,
+    max_neighbors: int,
+) -> SPFH:
     """SPFH of `queries` (M, 3) against float32 surface columns (3 x (N,)) within `radius`."""
-    parts = [_spfh_block(queries[a:a + QUERY_CHUNK], query_normals[a:a + QUERY_CHUNK], surface,
-                         surface_normals, tree, radius, max_neighbors, a)
-             for a in range(0, len(queries), QUERY_CHUNK)] or [_empty_block()]
+    parts = [
+        _spfh_block(
+            queries[a : a + QUERY_CHUNK],
+            query_normals[a : a + QUERY_CHUNK],
+            surface,
+            surface_normals,
+            tree,
+            radius,
+            max_neighbors,
+            a,
+        )
+        for a in range(0, len(queries), QUERY_CHUNK)
+    ] or [_empty_block()]
     return SPFH(*(np.concatenate(x) for x in zip(*parts)))
 
 
 def _empty_block():
-    return (np.zeros((0, DIM), np.float32), np.zeros(0, np.int64), np.zeros(0, np.int64),
-            np.zeros(0, np.float32), np.zeros(0, np.int64))
+    return (
+        np.zeros((0, DIM), np.float32),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.int64),
+        np.zeros(0, np.float32),
+        np.zeros(0, np.int64),
+    )
 
 
 def _spfh_block(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, start):
@@ -106,8 +130,9 @@ def _spfh_block(queries, query_normals, surface, surface_normals, tree, radius, 
     m = len(queries)
     q, j = neighbour_pairs(tree, queries, radius, max_neighbors)
     qp, qn = _soa(queries), _soa(query_normals)
-    f1, f2, f3, dist = pair_features([c[q] for c in qp], [c[q] for c in qn],
-                                     [c[j] for c in surface], [c[j] for c in surface_normals])
+    f1, f2, f3, dist = pair_features(
+        [c[q] for c in qp], [c[q] for c in qn], [c[j] for c in surface], [c[j] for c in surface_normals]
+    )
     keep = dist > 1e-6  # the point itself (and duplicates) carry no pair
     q, j, dist = q[keep], j[keep], dist[keep]
     counts = np.bincount(q, minlength=m)
@@ -119,9 +144,16 @@ def _spfh_block(queries, query_normals, surface, surface_normals, tree, radius, 
     return hist, q + start, j, dist, counts
 
 
-def fpfh(queries: np.ndarray, query_normals: np.ndarray, surface: np.ndarray,
-         surface_normals: np.ndarray, radius: float, max_neighbors: int = 64,
-         surface_tree: cKDTree | None = None, queries_are_surface: bool = False) -> np.ndarray:
+def fpfh(
+    queries: np.ndarray,
+    query_normals: np.ndarray,
+    surface: np.ndarray,
+    surface_normals: np.ndarray,
+    radius: float,
+    max_neighbors: int = 64,
+    surface_tree: cKDTree | None = None,
+    queries_are_surface: bool = False,
+) -> np.ndarray:
     """FPFH descriptors (M, 33) float32 of `queries` over a search `surface` within `radius`.
 
     queries (M, 3), query_normals (M, 3), surface (N, 3), surface_normals (N, 3). Each of the three
@@ -134,11 +166,11 @@ def fpfh(queries: np.ndarray, query_normals: np.ndarray, surface: np.ndarray,
         neighbours, columns = own.hist, own.surface
     else:  # the SPFH of every surface point that is some query's neighbour
         needed = np.unique(own.surface)
-        neighbours = spfh(surface[needed], surface_normals[needed], sp, sn, tree, radius,
-                          max_neighbors).hist
+        neighbours = spfh(surface[needed], surface_normals[needed], sp, sn, tree, radius, max_neighbors).hist
         columns = np.searchsorted(needed, own.surface)
-    weights = (1.0 / np.maximum(own.dist, np.float32(1e-6))
-               / np.maximum(own.counts, 1)[own.query].astype(np.float32))  # (E,)
+    weights = (
+        1.0 / np.maximum(own.dist, np.float32(1e-6)) / np.maximum(own.counts, 1)[own.query].astype(np.float32)
+    )  # (E,)
     indptr = np.concatenate([[0], np.cumsum(own.counts)])  # pairs are grouped by query
     spread = csr_matrix((weights, columns, indptr), shape=(len(queries), len(neighbours)))
     out = (own.hist + spread @ neighbours).reshape(-1, 3, NUM_BINS)

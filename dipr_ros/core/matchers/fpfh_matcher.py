@@ -43,10 +43,19 @@ class FPFHMatcher(Matcher):
         support = pyramid.points[normal_level]
         fine = pyramid.points[fine_level]
         n_tree = pyramid.tree(normal_level)
-        fine_normals, _ = estimate_normals(support, n_tree, fine, self.fcfg.normal_radius,
-                                           viewpoint=pyramid.viewpoint)
-        desc = fpfh(fine, fine_normals, fine, fine_normals, self.fcfg.feature_radius,
-                    self.fcfg.max_neighbors, pyramid.tree(fine_level), queries_are_surface=True)
+        fine_normals, _ = estimate_normals(
+            support, n_tree, fine, self.fcfg.normal_radius, viewpoint=pyramid.viewpoint
+        )
+        desc = fpfh(
+            fine,
+            fine_normals,
+            fine,
+            fine_normals,
+            self.fcfg.feature_radius,
+            self.fcfg.max_neighbors,
+            pyramid.tree(fine_level),
+            queries_are_surface=True,
+        )
         feats = torch.from_numpy(hellinger(desc))  # (N_f, 33)
         dev = self.device
         return CloudFeatures(
@@ -69,5 +78,6 @@ class FPFHMatcher(Matcher):
         return self.fcfg.coarse_temperature
 
     def patch_scores(self, stage, ref_patch_feats, src_patch_feats, ref_masks, src_masks):
-        return dual_softmax_scores(ref_patch_feats, src_patch_feats, ref_masks, src_masks,
-                                   self.fcfg.fine_temperature)
+        return dual_softmax_scores(
+            ref_patch_feats, src_patch_feats, ref_masks, src_masks, self.fcfg.fine_temperature
+        )

@@ -43,62 +43,121 @@ _DEFAULTS = {f.name: f.default for f in dataclasses.fields(ReplayOptions)}
 def build_parser() -> argparse.ArgumentParser:
     d = _DEFAULTS
     p = argparse.ArgumentParser(
-        prog="dipr_replay", formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog="dipr_replay",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         description=__doc__.split("\n\n")[0].split(": ", 1)[1].strip(),
-        epilog="Outputs:" + __doc__.split("folder:")[1].split("Outputs are")[0].rstrip() +
-               "\n\nExit status: 0 complete, 1 finished with problems (damaged bag, nothing to "
-               "register), 2 unusable arguments / bag / topic / output folder, or an output that "
-               "could not be written (full disk: the outputs keep what was written before, "
-               "summary.json says failed), 130 interrupted (outputs kept).")
+        epilog="Outputs:"
+        + __doc__.split("folder:")[1].split("Outputs are")[0].rstrip()
+        + "\n\nExit status: 0 complete, 1 finished with problems (damaged bag, nothing to "
+        "register), 2 unusable arguments / bag / topic / output folder, or an output that "
+        "could not be written (full disk: the outputs keep what was written before, "
+        "summary.json says failed), 130 interrupted (outputs kept).",
+    )
     p.add_argument("bag", type=Path, help="rosbag2 folder (metadata.yaml) or a .db3 / .mcap file")
     p.add_argument("--topic", required=True, help="sensor_msgs/PointCloud2 topic to register")
     p.add_argument("--target-topic", help="pair mode: the PointCloud2 topic registered into")
-    p.add_argument("--mode", choices=MODES, default=d["mode"],
-                   help="consecutive: scan-to-keyframe odometry on --topic (default); pair: "
-                        "each --topic cloud into the --target-topic cloud matched by stamp")
-    p.add_argument("--preset", default=d["preset"],
-                   help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default {d['preset']})")
+    p.add_argument(
+        "--mode",
+        choices=MODES,
+        default=d["mode"],
+        help="consecutive: scan-to-keyframe odometry on --topic (default); pair: "
+        "each --topic cloud into the --target-topic cloud matched by stamp",
+    )
+    p.add_argument(
+        "--preset",
+        default=d["preset"],
+        help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default {d['preset']})",
+    )
     add_pipeline_args(p, ablations=False)
-    p.add_argument("--no-prefetch", action="store_true",
-                   help="consecutive mode: do not prepare the next scan on a second thread")
-    p.add_argument("--gt-topic", help="ground truth: PoseStamped, PoseWithCovarianceStamped, "
-                   "Odometry or TransformStamped (world_T_sensor); adds RRE/RTE, RR, ATE, RPE")
-    p.add_argument("--gt-max-dt", type=float, default=d["gt_max_dt"],
-                   help="GT nearer than this (s) is used as is, else interpolated (default 0.01)")
-    p.add_argument("--gt-max-gap", type=float, default=d["gt_max_gap"],
-                   help="interpolate GT only between samples at most this far apart (s, default 1)")
-    p.add_argument("--ate-align", choices=traj.ALIGNMENTS, default=d["ate_align"],
-                   help="ATE alignment: se3 (Horn/Umeyama, default), sim3, origin, none")
+    p.add_argument(
+        "--no-prefetch",
+        action="store_true",
+        help="consecutive mode: do not prepare the next scan on a second thread",
+    )
+    p.add_argument(
+        "--gt-topic",
+        help="ground truth: PoseStamped, PoseWithCovarianceStamped, "
+        "Odometry or TransformStamped (world_T_sensor); adds RRE/RTE, RR, ATE, RPE",
+    )
+    p.add_argument(
+        "--gt-max-dt",
+        type=float,
+        default=d["gt_max_dt"],
+        help="GT nearer than this (s) is used as is, else interpolated (default 0.01)",
+    )
+    p.add_argument(
+        "--gt-max-gap",
+        type=float,
+        default=d["gt_max_gap"],
+        help="interpolate GT only between samples at most this far apart (s, default 1)",
+    )
+    p.add_argument(
+        "--ate-align",
+        choices=traj.ALIGNMENTS,
+        default=d["ate_align"],
+        help="ATE alignment: se3 (Horn/Umeyama, default), sim3, origin, none",
+    )
     p.add_argument("--out", type=Path, help="output folder (default ./dipr_replay_<bag name>)")
     p.add_argument("--overwrite", action="store_true", help="replace outputs already in --out")
-    p.add_argument("--storage", choices=STORAGES, default=d["storage"],
-                   help="storage of the output bag (default sqlite3)")
+    p.add_argument(
+        "--storage",
+        choices=STORAGES,
+        default=d["storage"],
+        help="storage of the output bag (default sqlite3)",
+    )
     p.add_argument("--keyframe-policy", choices=KEYFRAME_POLICIES, default=d["keyframe_policy"])
-    p.add_argument("--keyframe-distance", type=float, default=d["keyframe_distance"],
-                   help=f"m (default {d['keyframe_distance']})")
-    p.add_argument("--keyframe-angle-deg", "--keyframe-angle", dest="keyframe_angle_deg", type=float,
-                   default=d["keyframe_angle_deg"], help=f"deg (default {d['keyframe_angle_deg']:g})")
-    p.add_argument("--sync-slop", type=float, default=d["sync_slop"],
-                   help=f"pair mode: s (default {d['sync_slop']:g})")
+    p.add_argument(
+        "--keyframe-distance",
+        type=float,
+        default=d["keyframe_distance"],
+        help=f"m (default {d['keyframe_distance']})",
+    )
+    p.add_argument(
+        "--keyframe-angle-deg",
+        "--keyframe-angle",
+        dest="keyframe_angle_deg",
+        type=float,
+        default=d["keyframe_angle_deg"],
+        help=f"deg (default {d['keyframe_angle_deg']:g})",
+    )
+    p.add_argument(
+        "--sync-slop", type=float, default=d["sync_slop"], help=f"pair mode: s (default {d['sync_slop']:g})"
+    )
     p.add_argument("--pair-policy", choices=PAIR_POLICIES, default=d["pair_policy"])
-    p.add_argument("--sync-buffer", type=int, default=d["sync_buffer"],
-                   help=f"pair mode: unmatched clouds kept per side (default {d['sync_buffer']})")
-    p.add_argument("--odom-frame", default=d["odom_frame"],
-                   help="frame of the output poses (consecutive)")
-    p.add_argument("--sensor-frame", default=d["sensor_frame"],
-                   help="child frame of the odometry ('' = the cloud's frame_id)")
-    p.add_argument("--min-inliers-warn", type=int, default=d["min_inliers_warn"],
-                   help=f"diagnostics: WARN below this many inliers (default {d['min_inliers_warn']})")
-    p.add_argument("--late-stage-warn", type=int, default=d["late_stage_warn"],
-                   help=f"diagnostics: WARN when more stages ran (default {d['late_stage_warn']})")
-    p.add_argument("--node-name", default=d["node_name"],
-                   help="node name in the diagnostic status name 'dipr_ros: NAME' "
-                        "(default register_node, as the node in the root namespace)")
+    p.add_argument(
+        "--sync-buffer",
+        type=int,
+        default=d["sync_buffer"],
+        help=f"pair mode: unmatched clouds kept per side (default {d['sync_buffer']})",
+    )
+    p.add_argument("--odom-frame", default=d["odom_frame"], help="frame of the output poses (consecutive)")
+    p.add_argument(
+        "--sensor-frame",
+        default=d["sensor_frame"],
+        help="child frame of the odometry ('' = the cloud's frame_id)",
+    )
+    p.add_argument(
+        "--min-inliers-warn",
+        type=int,
+        default=d["min_inliers_warn"],
+        help=f"diagnostics: WARN below this many inliers (default {d['min_inliers_warn']})",
+    )
+    p.add_argument(
+        "--late-stage-warn",
+        type=int,
+        default=d["late_stage_warn"],
+        help=f"diagnostics: WARN when more stages ran (default {d['late_stage_warn']})",
+    )
+    p.add_argument(
+        "--node-name",
+        default=d["node_name"],
+        help="node name in the diagnostic status name 'dipr_ros: NAME' "
+        "(default register_node, as the node in the root namespace)",
+    )
     p.add_argument("--pose-topic", default=d["pose_topic"])
     p.add_argument("--odom-topic", default=d["odom_topic"])
     p.add_argument("--diagnostics-topic", default=d["diagnostics_topic"])
-    p.add_argument("--max-scans", type=int, default=d["max_scans"],
-                   help="stop after N --topic clouds")
+    p.add_argument("--max-scans", type=int, default=d["max_scans"], help="stop after N --topic clouds")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
     p.add_argument("--no-plot", action="store_true", help="no trajectory.png")
@@ -112,18 +171,38 @@ def options_from_args(args) -> ReplayOptions:
     out = args.out or Path.cwd() / f"dipr_replay_{args.bag.resolve().name or 'bag'}"
     progress = False if args.no_progress else (True if args.progress else None)
     return ReplayOptions(
-        bag=args.bag, topic=args.topic, out=out, target_topic=args.target_topic, mode=args.mode,
-        preset=args.preset, overrides=ov, gt_topic=args.gt_topic, storage=args.storage,
-        keyframe_policy=args.keyframe_policy, keyframe_distance=args.keyframe_distance,
-        keyframe_angle_deg=args.keyframe_angle_deg, sync_slop=args.sync_slop,
-        pair_policy=args.pair_policy, sync_buffer=args.sync_buffer, odom_frame=args.odom_frame,
-        sensor_frame=args.sensor_frame, min_inliers_warn=args.min_inliers_warn,
-        late_stage_warn=args.late_stage_warn, node_name=args.node_name, pose_topic=args.pose_topic,
-        odom_topic=args.odom_topic, diagnostics_topic=args.diagnostics_topic,
-        gt_max_dt=args.gt_max_dt, gt_max_gap=args.gt_max_gap, ate_align=args.ate_align,
+        bag=args.bag,
+        topic=args.topic,
+        out=out,
+        target_topic=args.target_topic,
+        mode=args.mode,
+        preset=args.preset,
+        overrides=ov,
+        gt_topic=args.gt_topic,
+        storage=args.storage,
+        keyframe_policy=args.keyframe_policy,
+        keyframe_distance=args.keyframe_distance,
+        keyframe_angle_deg=args.keyframe_angle_deg,
+        sync_slop=args.sync_slop,
+        pair_policy=args.pair_policy,
+        sync_buffer=args.sync_buffer,
+        odom_frame=args.odom_frame,
+        sensor_frame=args.sensor_frame,
+        min_inliers_warn=args.min_inliers_warn,
+        late_stage_warn=args.late_stage_warn,
+        node_name=args.node_name,
+        pose_topic=args.pose_topic,
+        odom_topic=args.odom_topic,
+        diagnostics_topic=args.diagnostics_topic,
+        gt_max_dt=args.gt_max_dt,
+        gt_max_gap=args.gt_max_gap,
+        ate_align=args.ate_align,
         max_scans=args.max_scans,
-        progress=progress, plot=not args.no_plot, overwrite=args.overwrite,
-        prefetch=not args.no_prefetch)
+        progress=progress,
+        plot=not args.no_plot,
+        overwrite=args.overwrite,
+        prefetch=not args.no_prefetch,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,8 +33,9 @@ def _job(msg, bag_t: int):
     """The node's Job of a (rosbags) PointCloud2 message: stamp from the header (the bag time
     when the header stamp is zero)."""
     ns = stamp_to_ns(msg.header.stamp) or int(bag_t)
-    return Job("scan", msg, ns / 1e9, f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}",
-               str(msg.header.frame_id))
+    return Job(
+        "scan", msg, ns / 1e9, f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}", str(msg.header.frame_id)
+    )
 
 
 def _as_published(T: np.ndarray) -> np.ndarray:
@@ -57,10 +58,20 @@ class Replay:
         self.print = out
         self.rows: list[dict] = []
         self.problems: list[str] = []
-        self.counts = {"clouds": 0, "decoded": 0, "cloud_errors": 0, "jobs": 0, "pairs": 0,
-                       "registered": 0,
-                       "failed": 0, "keyframes": 0, "gt_messages": 0, "gt_errors": 0,
-                       "unpaired_sources": 0, "unpaired_targets": 0}
+        self.counts = {
+            "clouds": 0,
+            "decoded": 0,
+            "cloud_errors": 0,
+            "jobs": 0,
+            "pairs": 0,
+            "registered": 0,
+            "failed": 0,
+            "keyframes": 0,
+            "gt_messages": 0,
+            "gt_errors": 0,
+            "unpaired_sources": 0,
+            "unpaired_targets": 0,
+        }
         self.exit_stages: dict[str, int] = {}
         self.gt: list[tuple[int, np.ndarray]] = []
         self.poses: list[tuple[int, np.ndarray]] = []  # (stamp ns, pose) as written
@@ -108,8 +119,9 @@ class Replay:
             finally:
                 self.wall_s = time.perf_counter() - t0
                 if self.status == "interrupted":
-                    self.problems.append("interrupted (Ctrl-C / SIGTERM): the outputs hold what "
-                                         "was processed until then")
+                    self.problems.append(
+                        "interrupted (Ctrl-C / SIGTERM): the outputs hold what was processed until then"
+                    )
                 signals.ignore()  # finalising is not interrupted
                 try:
                     self.progress.close()
@@ -132,28 +144,42 @@ class Replay:
                 self.status = "failed"
 
     def _failure_line(self) -> str:
-        said = "summary.json says failed" if self.summary_written else \
-            f"summary.json could not be written either ({self.summary_error})"
-        return (f"{self.failure}; stopped after {self.counts['clouds']} cloud(s), the outputs "
-                f"in {self.o.out} keep what was written before and {said}")
+        said = (
+            "summary.json says failed"
+            if self.summary_written
+            else f"summary.json could not be written either ({self.summary_error})"
+        )
+        return (
+            f"{self.failure}; stopped after {self.counts['clouds']} cloud(s), the outputs "
+            f"in {self.o.out} keep what was written before and {said}"
+        )
 
     def _request_stop(self) -> None:
         """SIGINT / SIGTERM: stop after the current scan (a second one stops at once). A flag
         rather than KeyboardInterrupt inside the registration: the outputs stay consistent."""
         self._stop = True
-        print("\ndipr_replay: stopping after the current scan (again to stop now)",
-              file=sys.stderr, flush=True)
+        print(
+            "\ndipr_replay: stopping after the current scan (again to stop now)", file=sys.stderr, flush=True
+        )
 
     def _loop(self, reader: BagReader) -> None:
         from ...app.frontend import ConsecutiveFrontend, PairFrontend
+
         o = self.o
-        topics = [o.topic] + ([o.target_topic] if o.target_topic else []) + \
-            ([o.gt_topic] if o.gt_topic else [])
+        topics = (
+            [o.topic] + ([o.target_topic] if o.target_topic else []) + ([o.gt_topic] if o.gt_topic else [])
+        )
         diag_kw = dict(min_inliers_warn=o.min_inliers_warn, late_stage_warn=o.late_stage_warn)
         if o.mode == "consecutive":
-            self.frontend = ConsecutiveFrontend(self.pipeline, o.keyframe_policy,
-                                                o.keyframe_distance, o.keyframe_angle_deg,
-                                                o.odom_frame, o.sensor_frame, **diag_kw)
+            self.frontend = ConsecutiveFrontend(
+                self.pipeline,
+                o.keyframe_policy,
+                o.keyframe_distance,
+                o.keyframe_angle_deg,
+                o.odom_frame,
+                o.sensor_frame,
+                **diag_kw,
+            )
             self._kf = None  # (index, stamp ns) of the keyframe
         else:
             self.frontend = PairFrontend(self.pipeline, **diag_kw)
@@ -166,8 +192,10 @@ class Replay:
                 if self._stop:
                     break
                 lo, hi = self.bag_span_ns
-                self.bag_span_ns = [m.timestamp if lo is None else min(lo, m.timestamp),
-                                    m.timestamp if hi is None else max(hi, m.timestamp)]
+                self.bag_span_ns = [
+                    m.timestamp if lo is None else min(lo, m.timestamp),
+                    m.timestamp if hi is None else max(hi, m.timestamp),
+                ]
                 if m.topic == o.gt_topic:
                     self._on_gt(reader, m)
                     continue
@@ -260,8 +288,11 @@ class Replay:
             return
         job = _job(msg, m.timestamp)
         item = (msg, index, m.timestamp)
-        pairs = self.matcher.add_source(job.stamp, item) if is_source else \
-            self.matcher.add_target(job.stamp, item)
+        pairs = (
+            self.matcher.add_source(job.stamp, item)
+            if is_source
+            else self.matcher.add_target(job.stamp, item)
+        )
         for p in pairs:
             self._pair(p.source, p.target)
         if is_source:
@@ -270,16 +301,19 @@ class Replay:
 
     def _bad_cloud(self, m, index: int, stamp_ns: int, frame: str, diagnosis) -> None:
         self.counts["cloud_errors"] += 1
-        self._problem(f"{m.topic} cloud at t={m.timestamp} ns skipped: "
-                      f"{diagnosis.message.removeprefix('bad input: ')}")
+        self._problem(
+            f"{m.topic} cloud at t={m.timestamp} ns skipped: {diagnosis.message.removeprefix('bad input: ')}"
+        )
         self._write_diag(m.timestamp, stamp_ns, diagnosis, frame, None)
         self._bump("error")
-        self._after(index, {"index": index, "topic": m.topic, "stamp": stamp_ns / 1e9,
-                            "error": diagnosis.message})
+        self._after(
+            index, {"index": index, "topic": m.topic, "stamp": stamp_ns / 1e9, "error": diagnosis.message}
+        )
 
     def _note(self) -> str:
-        return f"{self.counts['registered']} ok, {self.counts['failed']} failed" + \
-            (f", {self.counts['cloud_errors']} bad clouds" if self.counts["cloud_errors"] else "")
+        return f"{self.counts['registered']} ok, {self.counts['failed']} failed" + (
+            f", {self.counts['cloud_errors']} bad clouds" if self.counts["cloud_errors"] else ""
+        )
 
     def _bump(self, stage: str) -> None:
         self.exit_stages[stage] = self.exit_stages.get(stage, 0) + 1
@@ -305,8 +339,7 @@ class Replay:
             return
         self.counts["decoded"] += 1
         if out.transform is not None:
-            self._write_pose(m.timestamp, stamp, out.frame_id, out.child_frame_id, out.transform,
-                             out.twist)
+            self._write_pose(m.timestamp, stamp, out.frame_id, out.child_frame_id, out.transform, out.twist)
         row = None
         if res is not None:
             kf_index, kf_stamp = self._kf
@@ -321,16 +354,25 @@ class Replay:
         s_msg, s_index, s_bag_t = src
         t_msg, t_index, _ = tgt
         s_job, t_job = _job(s_msg, s_bag_t), _job(t_msg, s_bag_t)
-        job = Job("pair", s_msg, s_job.stamp, s_job.stamp_str, s_job.frame_id, target_msg=t_msg,
-                  target_stamp=t_job.stamp, target_stamp_str=t_job.stamp_str,
-                  target_frame_id=t_job.frame_id)
+        job = Job(
+            "pair",
+            s_msg,
+            s_job.stamp,
+            s_job.stamp_str,
+            s_job.frame_id,
+            target_msg=t_msg,
+            target_stamp=t_job.stamp,
+            target_stamp_str=t_job.stamp_str,
+            target_frame_id=t_job.frame_id,
+        )
         out, res = self._process(job)
         s_stamp = stamp_to_ns(s_msg.header.stamp) or s_bag_t
         t_stamp = stamp_to_ns(t_msg.header.stamp) or s_bag_t
         if res is None:
             self.counts["cloud_errors"] += 1
-            self._problem(f"pair source t={s_stamp} ns / target t={t_stamp} ns not registered: "
-                          f"{out.diagnosis.message}")
+            self._problem(
+                f"pair source t={s_stamp} ns / target t={t_stamp} ns not registered: {out.diagnosis.message}"
+            )
             self._write_diag(s_bag_t, s_stamp, out.diagnosis, job.frame_id, out)
             self._bump("error")
             return
@@ -341,8 +383,7 @@ class Replay:
         self._write_diag(s_bag_t, s_stamp, out.diagnosis, job.frame_id, out)
 
     # -- writing --------------------------------------------------------------------------------
-    def _write_pose(self, bag_t: int, stamp: int, frame: str, child: str, T: np.ndarray,
-                    twist=None) -> None:
+    def _write_pose(self, bag_t: int, stamp: int, frame: str, child: str, T: np.ndarray, twist=None) -> None:
         T = _as_published(T)
         self.outputs.write_pose(bag_t, stamp, frame, child, T, twist)
         self.poses.append((int(stamp), T))
@@ -351,29 +392,42 @@ class Replay:
         """The node's DiagnosticStatus: its diagnosis values plus the node's own keys that are
         meaningful offline (latency and queue keys are left out)."""
         values = dict(d.values)
-        values.update({"mode": self.o.mode, "preset": self.pipeline.cfg.name,
-                       "matcher": self.pipeline.cfg.matcher.name,
-                       "stamp": f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}",
-                       "frame_id": frame})
+        values.update(
+            {
+                "mode": self.o.mode,
+                "preset": self.pipeline.cfg.name,
+                "matcher": self.pipeline.cfg.matcher.name,
+                "stamp": f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}",
+                "frame_id": frame,
+            }
+        )
         if outcome is not None:
             values["decode_s"] = f"{outcome.timings.get('decode_s', 0.0):.4f}"
             values["processing_s"] = f"{outcome.timings.get('processing_s', 0.0):.4f}"
         values["messages_received"] = str(self.counts["clouds"] + self._targets)
         values["jobs_processed"] = str(self.counts["jobs"])
-        self.outputs.write_diagnostics(bag_t, stamp, [(d.level, self.status_name, d.message,
-                                                       frame, values)])
+        self.outputs.write_diagnostics(bag_t, stamp, [(d.level, self.status_name, d.message, frame, values)])
 
-    def _row(self, index: int, stamp: int, target_stamp: int, target_index: int, res: Result,
-             outcome, keyframe) -> dict:
+    def _row(
+        self, index: int, stamp: int, target_stamp: int, target_index: int, res: Result, outcome, keyframe
+    ) -> dict:
         kept = next((s for s in res.stages if s.accepted), None)
-        row = {"index": index, "stamp": stamp / 1e9, "target_index": target_index,
-               "target_stamp": target_stamp / 1e9, "success": bool(res.success),
-               "exit_stage": res.exit_stage, "stages_run": res.stages_run,
-               "stop_reason": res.stop_reason, "inliers": kept.num_inliers if kept else 0,
-               "time_s": res.timings.get("total", 0.0),
-               "processing_s": outcome.timings.get("processing_s", 0.0),
-               "level": LEVEL_NAMES.get(outcome.diagnosis.level, str(outcome.diagnosis.level)),
-               "timings": dict(res.timings), "transform": res.transform.tolist()}
+        row = {
+            "index": index,
+            "stamp": stamp / 1e9,
+            "target_index": target_index,
+            "target_stamp": target_stamp / 1e9,
+            "success": bool(res.success),
+            "exit_stage": res.exit_stage,
+            "stages_run": res.stages_run,
+            "stop_reason": res.stop_reason,
+            "inliers": kept.num_inliers if kept else 0,
+            "time_s": res.timings.get("total", 0.0),
+            "processing_s": outcome.timings.get("processing_s", 0.0),
+            "level": LEVEL_NAMES.get(outcome.diagnosis.level, str(outcome.diagnosis.level)),
+            "timings": dict(res.timings),
+            "transform": res.transform.tolist(),
+        }
         if keyframe is not None:
             row["keyframe"] = bool(keyframe)
         if res.failure_reason:
@@ -401,8 +455,7 @@ class Replay:
             self._fail(exc)
         if self.status in ("interrupted", "error", "failed") or self.o.max_scans:
             self._read_ahead_gt(self.reader)
-        gt = gt_metrics(self.o, self.rows, self.poses, self.gt, self.benchmark) \
-            if self.o.gt_topic else None
+        gt = gt_metrics(self.o, self.rows, self.poses, self.gt, self.benchmark) if self.o.gt_topic else None
         metrics = gt.metrics if gt is not None else None
         if gt is not None and gt.gt_stamps is not None:
             self._guarded(self.outputs.write_gt, gt.gt_stamps, gt.gt_poses)
@@ -443,8 +496,9 @@ class Replay:
     def _plot(self, plot_data) -> str | None:
         if not self.o.plot or not self.poses:
             return None
-        png, problem = plot_trajectory(self.poses, plot_data, self.o.ate_align,
-                                       f"{self.o.bag.name}: {self.o.topic}")
+        png, problem = plot_trajectory(
+            self.poses, plot_data, self.o.ate_align, f"{self.o.bag.name}: {self.o.topic}"
+        )
         if png is not None:
             try:
                 self.outputs.write_png(PLOT_FILE, png)

@@ -17,14 +17,20 @@ def stats(values) -> dict:
     v = np.asarray(list(values), dtype=np.float64)
     if len(v) == 0:
         return {"n": 0}
-    return {"n": int(len(v)), "mean": float(v.mean()), "median": float(np.median(v)),
-            "max": float(v.max()), "total": float(v.sum())}
+    return {
+        "n": int(len(v)),
+        "mean": float(v.mean()),
+        "median": float(np.median(v)),
+        "max": float(v.max()),
+        "total": float(v.sum()),
+    }
 
 
 @dataclass
 class GroundTruthMetrics:
     """What the ground truth gives: the summary's `metrics`, the ground-truth trajectory at the
     estimated poses' stamps (relative to its first pose) and the aligned trajectories to plot."""
+
     metrics: dict
     gt_stamps: list | None = None  # ns, with gt_poses: the gt_tum.txt / gt_kitti.txt content
     gt_poses: np.ndarray | None = None
@@ -46,17 +52,27 @@ def gt_metrics(o, rows: list[dict], poses: list, gt: list, benchmark: str) -> Gr
             r["gt"] = None
             continue
         T_gt = inverse_transform(g_t) @ g_s
-        m = evaluate(np.array(r["transform"]), T_gt, benchmark if benchmark in
-                     ("KITTI", "LiDAR") else "KITTI", registered=r["success"])
+        m = evaluate(
+            np.array(r["transform"]),
+            T_gt,
+            benchmark if benchmark in ("KITTI", "LiDAR") else "KITTI",
+            registered=r["success"],
+        )
         r.update({"rre_deg": m["rre_deg"], "rte_m": m["rte_m"], "gt_success": m["success"]})
         with_gt += 1
     ev = [r for r in rows if r.get("rre_deg") is not None]
-    out = {"gt_topic": o.gt_topic, "gt_messages": len(gt), "pairs_with_gt": with_gt,
-           "pairs_without_gt": len(rows) - with_gt,
-           "success_rule": "RRE < 5 deg and RTE < 2 m (KITTI / LiDAR)",
-           "rr": float(np.mean([r["gt_success"] for r in ev])) if ev else None,
-           "rre_deg": stats(r["rre_deg"] for r in ev), "rte_m": stats(r["rte_m"] for r in ev),
-           "ate_m": None, "rpe": None}
+    out = {
+        "gt_topic": o.gt_topic,
+        "gt_messages": len(gt),
+        "pairs_with_gt": with_gt,
+        "pairs_without_gt": len(rows) - with_gt,
+        "success_rule": "RRE < 5 deg and RTE < 2 m (KITTI / LiDAR)",
+        "rr": float(np.mean([r["gt_success"] for r in ev])) if ev else None,
+        "rre_deg": stats(r["rre_deg"] for r in ev),
+        "rte_m": stats(r["rte_m"] for r in ev),
+        "ate_m": None,
+        "rpe": None,
+    }
     result = GroundTruthMetrics(out)
     if o.mode == "consecutive":
         est, ref, stamps = [], [], []
@@ -73,8 +89,7 @@ def gt_metrics(o, rows: list[dict], poses: list, gt: list, benchmark: str) -> Gr
             out["rpe"] = traj.rpe(est_rel, ref_rel, 1)
             result.gt_stamps, result.gt_poses = stamps, ref_rel
             out["gt_files_match_estimate"] = len(est) == len(poses)
-            result.plot_data = (np.array(est_rel), np.array(ref_rel),
-                                np.array(out["ate_m"]["alignment"]))
+            result.plot_data = (np.array(est_rel), np.array(ref_rel), np.array(out["ate_m"]["alignment"]))
     else:
         out["note"] = "ATE / RPE are for trajectories: not computed in pair mode"
     return result

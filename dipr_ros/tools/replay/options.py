@@ -21,6 +21,7 @@ DEFAULT_DIAG_TOPIC = "/diagnostics"
 @dataclass
 class ReplayOptions:
     """What to replay and how (the command-line switches)."""
+
     bag: Path
     topic: str
     out: Path
@@ -61,11 +62,14 @@ def check_options(o: ReplayOptions) -> None:
         raise DiprError(f"--mode {o.mode!r}: expected one of {list(MODES)}")
     if o.mode == "pair":
         if not o.target_topic:
-            raise DiprError("--mode pair needs --target-topic (the clouds the --topic clouds "
-                            "are registered into)")
+            raise DiprError(
+                "--mode pair needs --target-topic (the clouds the --topic clouds are registered into)"
+            )
         if o.target_topic == o.topic:
-            raise DiprError("--mode pair needs two different topics; to register a topic "
-                            "against itself scan to scan use --mode consecutive")
+            raise DiprError(
+                "--mode pair needs two different topics; to register a topic "
+                "against itself scan to scan use --mode consecutive"
+            )
     elif o.target_topic:
         raise DiprError("--target-topic is only used with --mode pair")
     if o.storage not in STORAGES:

@@ -54,8 +54,10 @@ def prepare_out(folder: OutputFolder, overwrite: bool) -> None:
     existing = [n for n in OUTPUT_FILES + (BAG_DIR,) if (out / n).exists()]
     if existing:
         if not overwrite:
-            raise DiprError(f"--out {out} already holds replay outputs ({', '.join(existing)}); "
-                            f"pass --overwrite to replace them or choose another folder")
+            raise DiprError(
+                f"--out {out} already holds replay outputs ({', '.join(existing)}); "
+                f"pass --overwrite to replace them or choose another folder"
+            )
         for n in existing:
             p = out / n
             shutil.rmtree(p) if p.is_dir() else p.unlink()
@@ -87,8 +89,7 @@ class ReplayOutputs:
         writer.add_topic(opts.diagnostics_topic, DIAGNOSTIC_ARRAY)
         return writer
 
-    def write_pose(self, bag_t: int, stamp: int, frame: str, child: str, T: np.ndarray,
-                   twist=None) -> None:
+    def write_pose(self, bag_t: int, stamp: int, frame: str, child: str, T: np.ndarray, twist=None) -> None:
         """A pose as published: /pose and (consecutive mode) /odometry, then the TUM / KITTI
         lines (which hold the poses that were written whole)."""
         self._bag_write(self.o.pose_topic, bag_t, pose_stamped(stamp, frame, T))
@@ -106,9 +107,9 @@ class ReplayOutputs:
         try:
             self.rows_file.write_line(json.dumps(row, default=json_default))
         except OSError as exc:
-            raise OutputError(cannot_write(self.rows_file.path, exc, f"the {self.rows_file.lines} "
-                                                                     f"row(s) before are kept")) \
-                from None
+            raise OutputError(
+                cannot_write(self.rows_file.path, exc, f"the {self.rows_file.lines} row(s) before are kept")
+            ) from None
 
     def flush(self) -> None:
         """Commit what the output bag holds so far."""
@@ -148,8 +149,9 @@ class ReplayOutputs:
 
     def rewrite_rows(self, rows: list[dict]) -> None:
         """pairs.jsonl again, replaced in one step (the rows now carry their metrics)."""
-        self.folder.write_atomic("pairs.jsonl", "".join(json.dumps(r, default=json_default) + "\n"
-                                                        for r in rows))
+        self.folder.write_atomic(
+            "pairs.jsonl", "".join(json.dumps(r, default=json_default) + "\n" for r in rows)
+        )
 
     def write_gt(self, stamps: list, poses) -> None:
         """gt_tum.txt and gt_kitti.txt."""
@@ -186,6 +188,8 @@ class ReplayOutputs:
         try:
             shutil.rmtree(path)
         except OSError as exc:
-            return (f"{path}: the unfinished bag did not read back complete and could not be "
-                    f"removed ({exc.strerror or exc})")
+            return (
+                f"{path}: the unfinished bag did not read back complete and could not be "
+                f"removed ({exc.strerror or exc})"
+            )
         return f"{path}: the unfinished bag did not read back complete and has been removed"

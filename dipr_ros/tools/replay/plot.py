@@ -10,12 +10,12 @@ from ...io import trajectory as traj
 PLOT_FILE = "trajectory.png"
 
 
-def plot_trajectory(poses: list, plot_data: tuple | None, align: str,
-                    title: str) -> tuple[bytes | None, str]:
+def plot_trajectory(poses: list, plot_data: tuple | None, align: str, title: str) -> tuple[bytes | None, str]:
     """(PNG, '') of the x-y plot of `poses` [(stamp, pose)] (with `plot_data` from the
     ground-truth metrics: both trajectories, aligned), or (None, why there is no plot)."""
     try:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:

@@ -9,41 +9,53 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
     lines = []
     rows = summary["pairs"]
     if rows:
-        lines.append(f"{'pair':>5s} {'target':>6s} {'stamp s':>14s} {'ok':>3s} {'exit':>9s} "
-                     f"{'inliers':>7s} {'time s':>7s} {'RRE deg':>8s} {'RTE m':>7s}")
+        lines.append(
+            f"{'pair':>5s} {'target':>6s} {'stamp s':>14s} {'ok':>3s} {'exit':>9s} "
+            f"{'inliers':>7s} {'time s':>7s} {'RRE deg':>8s} {'RTE m':>7s}"
+        )
         half = max_rows // 2
         shown = rows if len(rows) <= max_rows else rows[:half] + [None] + rows[-half:]
         for r in shown:
             if r is None:
                 lines.append(f"{'...':>5s} ({len(rows) - 2 * half} more rows in pairs.jsonl)")
                 continue
-            lines.append(f"{r['index']:5d} {r['target_index']:6d} {r['stamp']:14.3f} "
-                         f"{'yes' if r['success'] else 'NO':>3s} {r['exit_stage']:>9s} "
-                         f"{r['inliers']:7d} {r['time_s']:7.3f} {fmt(r.get('rre_deg'), '8.3f')} "
-                         f"{fmt(r.get('rte_m'), '7.3f')}")
+            lines.append(
+                f"{r['index']:5d} {r['target_index']:6d} {r['stamp']:14.3f} "
+                f"{'yes' if r['success'] else 'NO':>3s} {r['exit_stage']:>9s} "
+                f"{r['inliers']:7d} {r['time_s']:7.3f} {fmt(r.get('rre_deg'), '8.3f')} "
+                f"{fmt(r.get('rte_m'), '7.3f')}"
+            )
         lines.append("")
     c, rate = summary["counts"], summary["rate"]
-    lines.append(f"status {summary['status']}: {c['clouds']} clouds, {c['pairs']} pairs "
-                 f"({c['registered']} registered, {c['failed']} failed), {c['cloud_errors']} "
-                 f"unusable clouds, {fmt(rate['pairs_per_s'], '.2f')} pairs/s over "
-                 f"{rate['wall_s']:.1f} s (bag {rate['bag_duration_s']:.1f} s)")
+    lines.append(
+        f"status {summary['status']}: {c['clouds']} clouds, {c['pairs']} pairs "
+        f"({c['registered']} registered, {c['failed']} failed), {c['cloud_errors']} "
+        f"unusable clouds, {fmt(rate['pairs_per_s'], '.2f')} pairs/s over "
+        f"{rate['wall_s']:.1f} s (bag {rate['bag_duration_s']:.1f} s)"
+    )
     lines.append(f"exit stages: {summary['exit_stages']}")
     st = summary["stage_time_s"]
     if st:
-        lines.append("stage time s (median): " + ", ".join(
-            f"{k} {v['median']:.3f}" for k, v in st.items() if v.get("n")))
+        lines.append(
+            "stage time s (median): "
+            + ", ".join(f"{k} {v['median']:.3f}" for k, v in st.items() if v.get("n"))
+        )
     m = summary.get("metrics")
     if m:
-        lines.append(f"ground truth {m['gt_topic']}: {m['pairs_with_gt']} pairs, RR "
-                     f"{fmt(None if m['rr'] is None else 100 * m['rr'], '.1f')} %, median RRE "
-                     f"{fmt(m['rre_deg'].get('median'), '.3f')} deg, median RTE "
-                     f"{fmt(m['rte_m'].get('median'), '.3f')} m")
+        lines.append(
+            f"ground truth {m['gt_topic']}: {m['pairs_with_gt']} pairs, RR "
+            f"{fmt(None if m['rr'] is None else 100 * m['rr'], '.1f')} %, median RRE "
+            f"{fmt(m['rre_deg'].get('median'), '.3f')} deg, median RTE "
+            f"{fmt(m['rte_m'].get('median'), '.3f')} m"
+        )
         if m.get("ate_m"):
             a, r = m["ate_m"], m["rpe"]
-            lines.append(f"ATE ({a['align']}) RMSE {fmt(a['rmse'], '.3f')} m, max "
-                         f"{fmt(a['max'], '.3f')} m over {a['n']} poses; RPE (delta 1) "
-                         f"{fmt(r['translation_m']['rmse'], '.3f')} m / "
-                         f"{fmt(r['rotation_deg']['rmse'], '.3f')} deg RMSE")
+            lines.append(
+                f"ATE ({a['align']}) RMSE {fmt(a['rmse'], '.3f')} m, max "
+                f"{fmt(a['max'], '.3f')} m over {a['n']} poses; RPE (delta 1) "
+                f"{fmt(r['translation_m']['rmse'], '.3f')} m / "
+                f"{fmt(r['rotation_deg']['rmse'], '.3f')} deg RMSE"
+            )
     for p in summary["problems"][:20]:
         lines.append(f"problem: {p}")
     if len(summary["problems"]) > 20:
