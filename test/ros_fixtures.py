@@ -16,7 +16,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from dipr_ros.ros.harness import NodeProcess, RegistrationClient, setup_ros_environ, unique_namespace  # noqa: E402
+from dipr_ros.ros.harness import NodeProcess, RegistrationClient, setup_ros_environ, unique_namespace  # noqa: E402 - after the skip
 
 # At import (test collection), before any test creates a DDS participant in this process: Fast DDS
 # reads its XML profile once, when the first participant is created, and without the large-data

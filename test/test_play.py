@@ -252,7 +252,7 @@ def test_play_errors(drive_bag, tmp_path, capsys):
 def _node_available() -> bool:
     try:
         import dipr_ros.ros.register_node  # noqa: F401 - is the node importable?
-        from dipr_ros.ros import harness  # noqa: F401
+        from dipr_ros.ros import harness  # noqa: F401 - and its helpers?
     except ImportError:
         return False
     return True

@@ -691,7 +691,7 @@ def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, 
     ns = unique_namespace("slow")
     node = NodeProcess(
         ns,
-        {"shutdown_timeout": 2.0},
+        {"shutdown_timeout": 2.0, "warm_up": False},  # the warm-up would register (slowly) too
         prelude=SLOW_REGISTER,
         env=dict(os.environ, SLOW_HONOURS_CANCEL=str(int(honours_cancel))),
     )

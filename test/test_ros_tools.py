@@ -10,6 +10,7 @@ The tools are not on PyPI: `make ros-tools` (run by `make test`) builds them int
 from __future__ import annotations
 
 import importlib.util
+import os
 import signal
 import subprocess
 import sys
@@ -103,6 +104,7 @@ def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_
         stdout=log,
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group, as in a terminal
     )
     client = RegistrationClient(ns, context=ros_context)
     try:
@@ -119,12 +121,15 @@ def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_
         assert got is not None
         # base_frame reached the node: no extrinsic for it yet, said as an ERROR
         assert got[1].level[0] == ERROR and "no transform base_link -> 'velodyne'" in got[1].message
-        proc.send_signal(signal.SIGINT)  # what Ctrl-C in the terminal does
+        # Ctrl-C in a terminal signals the foreground process group: launch and the node. (A
+        # SIGINT to launch alone can wait for output from a quiet child before launch handles its
+        # shutdown: ros2/launch_ros#199.)
+        os.killpg(proc.pid, signal.SIGINT)
         rc = proc.wait(60)
     finally:
         client.close()
         if proc.poll() is None:
-            proc.kill()
+            os.killpg(proc.pid, signal.SIGKILL)  # the node too
     log.seek(0)
     out = log.read()
     assert rc == 0, out
