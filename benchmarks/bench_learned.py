@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dipr_ros.core.evaluation import evaluate, preset_for_benchmark
+from dipr_ros.core.evaluation import preset_for_benchmark
 from dipr_ros.io.reporting import rss_mib, write_json
 from dipr_ros.tools.datasets import read_pairs, read_samples
 from dipr_ros.tools.eval import evaluate_samples
@@ -116,14 +116,7 @@ def worker(spec: dict) -> dict:
             t = time.perf_counter()
             res = pipe.register(s.source, s.target)
             times.append(time.perf_counter() - t)
-        m = evaluate(
-            res.transform,
-            s.T_target_source,
-            s.benchmark,
-            s.source.astype(np.float64),
-            s.target.astype(np.float64),
-            registered=res.success,
-        )
+        m = s.score(res)
         rows.append(
             {
                 "dataset": s.dataset,

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dipr_ros.core.evaluation import evaluate, preset_for_benchmark
+from dipr_ros.core.evaluation import preset_for_benchmark
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.io.pairs import read_pairs
 from dipr_ros.io.reporting import write_json
@@ -51,14 +51,7 @@ def bench_pair(sample, repeat: int) -> dict:
     }
     for name, results in runs.items():
         last = results[-1]
-        m = evaluate(
-            last.transform,
-            sample.T_target_source,
-            sample.benchmark,
-            sample.source.astype(np.float64),
-            sample.target.astype(np.float64),
-            registered=last.success,
-        )
+        m = sample.score(last)
         stages = {k: float(np.median([r.timings.get(k, 0.0) for r in results])) for k in STAGE_KEYS}
         out["variants"][name] = {
             "median_time_s": float(np.median([r.timings["total"] for r in results])),

@@ -138,3 +138,18 @@ def test_cloud_files(pairs_dir):
     assert _error(pairs_dir, {"pairs": [_pair(source="clouds")]}).startswith(
         f"{where}: 'source' file {pairs_dir}/clouds cannot be read as a .npy array (IsADirectoryError: "
     )
+
+
+def test_score_is_the_benchmarks_metrics_of_a_result():
+    from types import SimpleNamespace
+
+    from dipr_ros.core.evaluation import evaluate
+    from dipr_ros.sim.samples import simulated_pairs
+
+    sample = simulated_pairs("lidar", 1, seed=3)[0]
+    T = sample.T_target_source.copy()
+    T[0, 3] += 0.5  # 0.5 m off along x
+    m = sample.score(SimpleNamespace(transform=T, success=True, correspondences=None))
+    src, tgt = sample.source.astype(np.float64), sample.target.astype(np.float64)
+    assert m == evaluate(T, sample.T_target_source, sample.benchmark, src, tgt)
+    assert abs(m["rte_m"] - 0.5) < 1e-9

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import DiprError
-from ..core.evaluation import LIDAR_BENCHMARKS, RGBD_BENCHMARKS
+from ..core.evaluation import LIDAR_BENCHMARKS, RGBD_BENCHMARKS, evaluate
 
 
 @dataclass
@@ -24,6 +24,21 @@ class PairSample:
     target: np.ndarray  # (M, 3) float32
     T_target_source: np.ndarray  # (4, 4) float64
     overlap: float | None = None
+
+    def score(self, result, correspondences: bool = False) -> dict:
+        """The benchmark's metrics (core.evaluation.evaluate) of a registration `Result` of this
+        pair; `correspondences` adds the inlier ratio of the result's final correspondences."""
+        corr = result.correspondences if correspondences else None
+        return evaluate(
+            result.transform,
+            self.T_target_source,
+            self.benchmark,
+            self.source.astype(np.float64),
+            self.target.astype(np.float64),
+            None if corr is None else corr["source"].astype(np.float64),
+            None if corr is None else corr["target"].astype(np.float64),
+            registered=result.success,
+        )
 
 
 class PairsFileError(DiprError, ValueError):

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..core.config import PRESETS
 from ..core.errors import DiprError
-from ..core.evaluation import evaluate, preset_for_benchmark
+from ..core.evaluation import preset_for_benchmark
 from ..core.overrides import overrides_from_switches  # the alias below
 from ..core.pipeline import DiprPipeline
 from ..io.reporting import write_json
@@ -55,16 +55,7 @@ def evaluate_samples(
             )
             rows.append(row)
             continue
-        m = evaluate(
-            res.transform,
-            s.T_target_source,
-            s.benchmark,
-            s.source.astype(np.float64),
-            s.target.astype(np.float64),
-            res.correspondences["source"].astype(np.float64),
-            res.correspondences["target"].astype(np.float64),
-            registered=res.success,
-        )
+        m = s.score(res, correspondences=True)
         row.update(m)
         row.update(
             {
