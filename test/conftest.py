@@ -27,6 +27,15 @@ def one_thread():
 
 
 @pytest.fixture(scope="module")
+def drive():
+    """Six simulated HDL-64 scans 5 m apart (10 m/s at 2 Hz) for the node tests (modules may
+    define their own)."""
+    from dipr_ros.sim import lidar_drive
+
+    return lidar_drive(seed=0, num_scans=6, speed_mps=10.0, rate_hz=2.0)
+
+
+@pytest.fixture(scope="module")
 def ros_context():
     """A private rclpy Context for the client side of the node tests (skips without rclpy)."""
     rclpy = pytest.importorskip("rclpy")

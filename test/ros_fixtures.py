@@ -25,6 +25,7 @@ setup_ros_environ()
 
 DISCOVERY_TIMEOUT = 60.0  # node start (imports torch) + discovery; generous on a busy machine
 ANSWER_TIMEOUT = 60.0  # one registration on a busy 2-core machine
+PAIR_TOPICS = ("source_points", "target_points")  # the pair-mode subscriptions
 
 
 @contextlib.contextmanager

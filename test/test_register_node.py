@@ -6,7 +6,6 @@ Measured figures are printed (pytest -s shows them): pose errors, latencies, dro
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import time
 
@@ -22,11 +21,10 @@ from dipr_ros.ros.messages import cloud_fields_to_msg, sec_to_stamp, stamp_key
 
 from cloud_variants import malformed_variants
 from data_paths import REPO, shared_dataset
-from ros_fixtures import ANSWER_TIMEOUT, running_node
+from ros_fixtures import ANSWER_TIMEOUT, PAIR_TOPICS, running_node
 
 pytestmark = pytest.mark.ros
 
-PAIR_TOPICS = ("source_points", "target_points")
 DIAG_KEYS = {
     "exit_stage",
     "stages_run",
@@ -43,13 +41,6 @@ DIAG_KEYS = {
     "input_delay_s",
     "time.total_s",
 }
-
-
-@pytest.fixture(scope="module")
-def drive():
-    from dipr_ros.sim import lidar_drive
-
-    return lidar_drive(seed=0, num_scans=6, speed_mps=10.0, rate_hz=2.0)
 
 
 def _gt(drive, k):
@@ -442,26 +433,6 @@ def test_overload_keeps_queue_bounded_and_latency_low(ros_context, drive):
     assert node.last_rc == 0
 
 
-# -- shutdown ---------------------------------------------------------------------------------------
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_signal_while_processing_exits_0(ros_context, drive, sig):
-    with running_node(ros_context) as (node, c):
-        assert (
-            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
-            is not None
-        )
-        c.publish(c.cloud(drive["scans"][1], "velodyne"))
-        time.sleep(0.3)  # the worker is registering now
-        t = time.monotonic()
-        rc = node.stop(sig, timeout=60.0)
-        took = time.monotonic() - t
-    out = node.output()
-    print(f"\n{signal.Signals(sig).name}: rc {rc} after {took:.2f} s")
-    assert rc == 0, out
-    assert "Traceback" not in out, out
-    assert "worker joined" in out or "abandoned after shutdown_timeout" in out, out
-
-
 # -- make run ---------------------------------------------------------------------------------------
 def test_live_demo_runs_over_dds(tmp_path):
     """`make run`'s job, shortened: a 3-scan drive through a register_node subprocess."""
@@ -514,108 +485,6 @@ def test_several_parameter_changes_before_a_scan_all_apply(ros_context, drive):
     assert node.last_rc == 0
 
 
-# -- input stamps (issue 15 item 3) -----------------------------------------------------------------
-def test_stamp_problems_are_diagnosed_and_old_scans_not_integrated(ros_context, drive):
-    scans = drive["scans"]
-    with running_node(ros_context, {"keyframe_policy": "always", "max_stamp_gap": 1.0}) as (node, c):
-        now = c.now()
-        T = now.sec + now.nanosec * 1e-9
-
-        def send(k, t, frame="velodyne", first=False):
-            """(level, message, values, stamp key) of the diagnostic for this new message."""
-            msg = c.cloud(scans[k], frame, sec_to_stamp(t))
-            key = stamp_key(msg.header.stamp)
-            if first:
-                assert c.send_until_processed([("points", msg)], ANSWER_TIMEOUT), node.output()
-            else:
-                seen = len(c.diag_by_stamp.get(key, []))
-                c.publish(msg)
-                assert c.wait_until(lambda: len(c.diag_by_stamp.get(key, [])) > seen, ANSWER_TIMEOUT), (
-                    node.output()
-                )
-            _, status, values = c.diag_by_stamp[key][-1]
-            return status.level[0], status.message, values, key
-
-        level, _, v, _ = send(0, T, first=True)
-        assert level == OK and v["exit_stage"] == "none" and "latency_s" in v
-        level, _, v, k1 = send(1, T + 0.5)
-        assert level in (OK, WARN) and v["exit_stage"] != "skipped"
-        level, msg, v, k2 = send(2, T + 0.25)  # older than the keyframe (scan 1)
-        assert level == ERROR and "went backwards by 0.250 s" in msg and "not integrated" in msg
-        assert v["input_problems"] == "backwards" and v["exit_stage"] == "skipped"
-        level, msg, v, _ = send(2, T + 0.5)  # the keyframe's stamp again
-        assert level == ERROR and "repeats the keyframe's" in msg
-        level, msg, v, _ = send(2, 0.0)
-        assert level == ERROR and "stamp is zero" in msg and v["input_problems"] == "zero"
-        assert "latency_s" not in v and v["latency_unavailable"] == "the stamp is zero"
-        level, msg, v, k5 = send(2, T + 0.75, frame="")
-        assert level == WARN and "header.frame_id is empty" in msg and v["exit_stage"] != "skipped"
-        level, msg, v, k6 = send(3, T - 100.0)  # time went back: a new trajectory
-        assert level == ERROR and "odometry reset" in msg and v["scan_index"] == "0"
-        level, msg, v, k7 = send(4, T + 1000.0)  # from the future
-        assert "gap" in v["input_problems"] and "latency_s" not in v
-        assert "ahead of the node clock" in v["latency_unavailable"] and v["clock"] == "system_time"
-        assert c.wait_until(lambda: {k1, k5, k6, k7} <= set(c.pose_by_stamp), 10.0)
-        assert k2 not in c.pose_by_stamp
-        np.testing.assert_allclose(pose_matrix(c.pose_by_stamp[k6][1]), np.eye(4), atol=1e-9)
-        assert c.wait_until(lambda: stamp_key(c.paths[-1][1].header.stamp) == k7, 10.0)
-        assert len(c.paths[-1][1].poses) == 2  # the path restarted at the reset
-    assert node.last_rc == 0
-    assert "went backwards" in node.output()  # logged (throttled)
-
-
-# -- pair mode drops (issue 11) ---------------------------------------------------------------------
-def test_pair_mode_reports_every_cloud_dropped_unpaired(ros_context, drive):
-    params = {"mode": "pair", "sync_slop": 0.05, "sync_buffer": 1}
-    with running_node(ros_context, params, PAIR_TOPICS) as (node, c):
-        now = c.now()
-        T = now.sec + now.nanosec * 1e-9
-        scan = drive["scans"][0]
-        a = c.cloud(scan, "velodyne", sec_to_stamp(T))
-        b = c.cloud(scan, "velodyne", sec_to_stamp(T + 1.0))
-        c.publish(a, "source_points")
-        got = c.send_until_processed([("source_points", b)], ANSWER_TIMEOUT, key=stamp_key(a.header.stamp))
-        assert got is not None, node.output()
-        _, status, v = got
-        assert status.level[0] == WARN and v["exit_stage"] == "unpaired"
-        assert "dropped unpaired: no target cloud received" in status.message
-        assert v["dropped_side"] == "source" and v["stamp_gap_s"] == "none"
-        x = c.publish(c.cloud(scan, "map", sec_to_stamp(T + 1.5)), "target_points")
-        c.publish(c.cloud(scan, "map", sec_to_stamp(T + 3.0)), "target_points")
-        got = c.wait_diag(x, ANSWER_TIMEOUT)  # target x dropped: the nearest source is b
-        assert got is not None and got[1].level[0] == WARN
-        assert "target cloud" in got[1].message and "nearest source cloud 0.500 s away" in got[1].message
-        assert got[2]["stamp_gap_s"] == "0.5000" and got[2]["frame_id"] == "map"
-        pair = c.wait_diag(
-            c.publish(c.cloud(scan, "velodyne", sec_to_stamp(T + 3.02)), "source_points"), ANSWER_TIMEOUT
-        )
-        assert pair is not None and pair[2]["exit_stage"] != "unpaired"
-        assert int(pair[2]["sync_drops"]) >= 2 and int(pair[2]["unpaired_drops"]) >= 2
-    assert node.last_rc == 0
-    assert "dropped unpaired" in node.output()
-
-
-# -- heartbeat (issue 11) ---------------------------------------------------------------------------
-def test_idle_node_sends_a_heartbeat_with_its_counters(ros_context, drive):
-    with running_node(ros_context) as (node, c):
-        assert c.wait_until(lambda: len(c.heartbeats) >= 3, 30.0), node.output()
-        _, status, v = c.heartbeats[-1]
-        assert status.name == c.status_name and status.level[0] == OK
-        assert v["state"] == "idle" and v["messages_received"] == "0"
-        assert {"jobs_processed", "queue_drops", "queue_depth", "input_problem_count"} <= set(v)
-        assert (
-            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
-            is not None
-        )
-        n = len(c.heartbeats)
-        assert c.wait_until(lambda: len(c.heartbeats) >= n + 2, 30.0)
-        v = c.heartbeats[-1][2]
-        assert int(v["jobs_processed"]) >= 1 and "first scan" in v["last_message"]
-        gaps = np.diff([t for t, _, _ in c.heartbeats[-3:]])
-        assert np.all(gaps < 5.0), gaps  # about once a second
-    assert node.last_rc == 0
-
-
 # -- REP 105 base frame with the parameter extrinsic (issue 11) -------------------------------------
 def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
     from dipr_ros.ros.frames import extrinsic_matrix
@@ -656,113 +525,3 @@ def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
         assert "no transform base_link -> 'lidar_2'" in got[1].message, got[1].message
     assert node.last_rc == 0
     assert "extrinsic base_link -> velodyne from parameter base_to_sensor" in node.output()
-
-
-# -- bounded shutdown (issue 15 item 4) -------------------------------------------------------------
-SLOW_REGISTER = '''
-import os, time
-from dipr_ros.core.errors import Cancelled
-from dipr_ros.core.pipeline import DiprPipeline
-
-def slow_register(self, source, target, cancel=None, **kw):
-    print("slow registration started", flush=True)
-    end = time.monotonic() + 600
-    while time.monotonic() < end:
-        if os.environ["SLOW_HONOURS_CANCEL"] == "1" and cancel is not None and cancel.is_set():
-            raise Cancelled("registration cancelled")
-        time.sleep(0.05)
-DiprPipeline.register = slow_register
-'''
-
-
-@pytest.mark.parametrize(
-    "honours_cancel,said",
-    [
-        (True, "worker joined"),  # the pipeline checks its cancel event between stages
-        (False, "abandoned after shutdown_timeout = 2 s"),  # a step that never returns
-    ],
-    ids=["cancelled", "abandoned"],
-)
-def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, drive, honours_cancel, said):
-    import os
-
-    from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
-
-    ns = unique_namespace("slow")
-    node = NodeProcess(
-        ns,
-        {"shutdown_timeout": 2.0, "warm_up": False},  # the warm-up would register (slowly) too
-        prelude=SLOW_REGISTER,
-        env=dict(os.environ, SLOW_HONOURS_CANCEL=str(int(honours_cancel))),
-    )
-    node.start()
-    client = RegistrationClient(ns, context=ros_context)
-    try:
-        assert client.wait_connected(("points",), 120.0, node=node), node.output()
-        assert (
-            client.send_until_processed([("points", client.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
-            is not None
-        )  # no registration yet
-        client.publish(client.cloud(drive["scans"][1]))
-        assert node.wait_for_output("slow registration started", ANSWER_TIMEOUT), node.output()
-        t = time.monotonic()
-        rc = node.stop(signal.SIGTERM, timeout=60.0)
-        took = time.monotonic() - t
-    finally:
-        client.close()
-        node.stop(signal.SIGKILL)
-    out = node.output()
-    print(f"\nSIGTERM during a 600 s job ({said}), shutdown_timeout 2 s: rc {rc} after {took:.2f} s")
-    assert rc == 0, out
-    assert took < 2.0 + 20.0, out  # the bound plus a generous margin (not 600 s)
-    assert said in out and "Traceback" not in out, out
-
-
-# -- QoS overrides (issue 11) -----------------------------------------------------------------------
-def test_reliable_full_size_clouds_arrive_with_the_qos_override(ros_context):
-    """A reliable publisher of 120k-point clouds with Fast DDS defaults (no profile of ours on
-    either side): with `qos_overrides./<ns>/points.subscription.reliability: reliable` at least 9
-    of 10 arrive (best effort, measured: 0 of 10)."""
-    import os
-    import sys
-
-    from dipr_ros.ros.harness import NodeProcess, RegistrationClient, unique_namespace
-
-    env = {
-        k: v
-        for k, v in os.environ.items()
-        if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-    }
-    ns = unique_namespace("rel")
-    node = NodeProcess(
-        ns, {f"qos_overrides.{ns}/points.subscription.reliability": "reliable"}, env=env
-    ).start()
-    client = RegistrationClient(ns, context=ros_context)
-    try:
-        assert client.wait_until(lambda: len(client.heartbeats) > 0, 120.0), node.output()
-        pub = subprocess.run(
-            [
-                sys.executable,
-                str(REPO / "test" / "cloud_publisher.py"),
-                f"{ns}/points",
-                "--count",
-                "10",
-                "--points",
-                "120000",
-            ],
-            env=ros_env(env),
-            capture_output=True,
-            text=True,
-            timeout=300,
-            stdin=subprocess.DEVNULL,
-        )
-        assert pub.returncode == 0, pub.stdout + pub.stderr
-        n = len(client.heartbeats)
-        assert client.wait_until(lambda: len(client.heartbeats) > n + 1, 120.0)
-        received = int(client.heartbeats[-1][2]["messages_received"])
-    finally:
-        client.close()
-        rc = node.stop()
-    print(f"\nreliable 120k-point clouds, Fast DDS defaults, QoS override: {received}/10 arrived")
-    assert received >= 9, node.output()
-    assert rc == 0, node.output()
