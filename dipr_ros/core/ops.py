@@ -55,16 +55,39 @@ def voxel_grid(points: np.ndarray, voxel_size: float) -> np.ndarray:
         raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
     if len(points) == 0:
         return np.zeros((0, 3), dtype=np.float64)
+    order, keys = _sorted_voxels(points, voxel_size)  # (N,), (N,) points by voxel, input order kept
+    first = np.empty(len(keys), dtype=bool)  # (N,) the first point of each voxel, in sorted order
+    first[0] = True
+    np.not_equal(keys[1:], keys[:-1], out=first[1:])
+    inverse = np.empty(len(keys), dtype=np.int64)  # (N,) voxel of each point
+    inverse[order] = np.cumsum(first) - 1
+    m = int(inverse[order[-1]]) + 1
+    counts = np.bincount(inverse, minlength=m)  # (M,)
+    out = np.empty((m, 3), dtype=np.float64)
+    for d in range(3):  # summed in input order within a voxel
+        out[:, d] = np.bincount(inverse, weights=points[:, d], minlength=m)
+    out /= counts[:, None]
+    return out
+
+
+_INDEX_BITS = 24  # points of a cloud whose voxel key and index are packed into one int64 sort key
+
+
+def _sorted_voxels(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """The point order (N,) that sorts the points by voxel key (ties in input order) and the sorted
+    keys (N,) int64."""
     # per column: reductions along axis 0 of an (N, 3) array are several times slower
     cols = [np.floor(points[:, d] / voxel_size).astype(np.int64) for d in range(3)]  # 3 x (N,)
     cols = [c - c.min() for c in cols]
-    keys = (cols[0] * (int(cols[1].max()) + 1) + cols[1]) * (int(cols[2].max()) + 1) + cols[2]
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    out = np.empty((len(counts), 3), dtype=np.float64)
-    for d in range(3):
-        out[:, d] = np.bincount(inverse, weights=points[:, d], minlength=len(counts))
-    out /= counts[:, None]
-    return out
+    span = [int(c.max()) + 1 for c in cols]
+    keys = (cols[0] * span[1] + cols[1]) * span[2] + cols[2]  # (N,)
+    n = len(keys)
+    if n <= 1 << _INDEX_BITS and span[0] * span[1] * span[2] < 1 << (62 - _INDEX_BITS):
+        # key and index in one int64: a plain sort is a stable argsort, and several times faster
+        packed = np.sort((keys << _INDEX_BITS) | np.arange(n, dtype=np.int64))
+        return packed & ((1 << _INDEX_BITS) - 1), packed >> _INDEX_BITS
+    order = np.argsort(keys, kind="stable")
+    return order, keys[order]
 
 
 def radius_neighbors(tree: cKDTree, queries: np.ndarray, radius: float, limit: int) -> np.ndarray:
@@ -131,9 +154,10 @@ def neighbourhood_covariances(
 ) -> np.ndarray:
     """Covariance (M, 3, 3) of each query's neighbours: support (N, 3), padded idx / mask (M, K)."""
     safe = np.maximum(cnt, 1).astype(np.float64)  # (M,)
-    coords = [np.where(mask, np.append(support[:, d], 0.0)[idx], 0.0) for d in range(3)]  # 3 x (M, K)
+    weight = mask.astype(np.float64)  # (M, K) 1 / 0: a product, not np.where (slow on a mask)
+    coords = [np.append(support[:, d], 0.0)[idx] for d in range(3)]  # 3 x (M, K), padding at 0
     means = [c.sum(axis=1) / safe for c in coords]  # 3 x (M,)
-    centred = [np.where(mask, c - m[:, None], 0.0) for c, m in zip(coords, means)]  # 3 x (M, K)
+    centred = [(c - m[:, None]) * weight for c, m in zip(coords, means)]  # 3 x (M, K)
     cov = np.empty((len(idx), 3, 3))
     for a in range(3):
         for b in range(a, 3):

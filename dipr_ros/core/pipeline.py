@@ -264,7 +264,7 @@ class DiprPipeline:
                 f"{dt:.2f} m / {dr:.2f} deg from the prediction (limits {p.max_translation:g} m / "
                 f"{p.max_rotation_deg:g} deg)"
             )
-        _, why, _ = self._accept(stage, T, ref, src)
+        _, why, _ = self._accept(stage, ref, src)
         return why
 
     def _global_stage(self, ref: PreparedCloud, src: PreparedCloud) -> Stage:
@@ -373,7 +373,7 @@ class DiprPipeline:
             "scores": best.corr_scores.cpu().numpy(),
             "inliers": best.inlier_masks.cpu().numpy(),
         }
-        success, reason, acceptance = self._accept(kept, T, ref, src)
+        success, reason, acceptance = self._accept(kept, ref, src)
         refined = False
         if success and cfg.pipeline.refine == "icp":
             t = time.perf_counter()
@@ -418,9 +418,17 @@ class DiprPipeline:
         )
 
     def _accept(
+        self, stage: Stage, ref: PreparedCloud, src: PreparedCloud
+    ) -> tuple[bool, str, Acceptance | None]:
+        """(success, failure reason, measures) of a stage's transform (centred clouds); kept on
+        the stage, which is judged once."""
+        if stage.verdict is None:
+            stage.verdict = self._verdict(stage, stage.lgr.transform.double().cpu().numpy(), ref, src)
+        return stage.verdict
+
+    def _verdict(
         self, stage: Stage, T: np.ndarray, ref: PreparedCloud, src: PreparedCloud
     ) -> tuple[bool, str, Acceptance | None]:
-        """(success, failure reason, measures) of a stage's transform T (centred clouds)."""
         ok, why = self._judge(stage.lgr, T)
         if not stage.lgr.valid:
             return ok, why, None

@@ -93,11 +93,22 @@ class PreparedCloud:
 MIB = float(1 << 20)
 
 
-def float32_warning(dtype, points: np.ndarray, name: str, cfg: DiprConfig) -> str:
-    """A warning when float32 input is too coarse where it lies (far from the origin), or ''."""
-    if dtype != np.float32 or not len(points):
+def column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis minimum and maximum (3,), (3,) of non-empty (N, 3) points."""
+    # per column: reductions along axis 0 of an (N, 3) array are several times slower
+    cols = [points[:, d] for d in range(3)]
+    return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+
+
+def reach_of(bounds: tuple[np.ndarray, np.ndarray]) -> float:
+    """The largest absolute coordinate within `bounds` (column_bounds)."""
+    return float(np.abs(np.concatenate(bounds)).max())
+
+
+def float32_warning(dtype, reach: float, name: str, cfg: DiprConfig) -> str:
+    """A warning when float32 input is too coarse at `reach` (m from the origin), or ''."""
+    if dtype != np.float32:
         return ""
-    reach = max(float(np.abs(points[:, d]).max()) for d in range(3))
     resolution = float(np.spacing(np.float32(reach)))
     if resolution <= 0.01 * cfg.pyramid.voxel_size:
         return ""
@@ -111,14 +122,14 @@ def float32_warning(dtype, points: np.ndarray, name: str, cfg: DiprConfig) -> st
 CENTRE_RESOLUTION = 1e-4  # clouds whose float32 resolution is coarser (in voxels) are centred
 
 
-def cloud_origin(points: np.ndarray, cfg: DiprConfig) -> np.ndarray:
-    """The offset (3,) the cloud is centred by before the float32 stages.
+def cloud_origin(points: np.ndarray, reach: float, cfg: DiprConfig) -> np.ndarray:
+    """The offset (3,) the cloud is centred by before the float32 stages (`reach`: its largest
+    absolute coordinate).
 
     Zero for a cloud that float32 resolves to CENTRE_RESOLUTION voxels where it lies (sensor
     frames: nothing changes); otherwise (georeferenced, map frames) its mean, rounded down to a
     multiple of the coarsest voxel so that the pyramid keeps the voxel grid of the cloud's frame.
     """
-    reach = max(float(np.abs(points[:, d]).max()) for d in range(3))
     if float(np.spacing(np.float32(reach))) <= CENTRE_RESOLUTION * cfg.pyramid.voxel_size:
         return np.zeros(3)
     coarsest = cfg.pyramid.voxel_size * 2.0 ** (cfg.pyramid.num_levels - 1)
@@ -126,9 +137,9 @@ def cloud_origin(points: np.ndarray, cfg: DiprConfig) -> np.ndarray:
     return np.floor(mean / coarsest) * coarsest
 
 
-def check_extent(points: np.ndarray, name: str, cfg: DiprConfig) -> None:
+def check_extent(bounds: tuple[np.ndarray, np.ndarray], name: str, cfg: DiprConfig) -> None:
     """InputError when the cloud is wider than pipeline.max_extent (usually a unit problem)."""
-    span = max(float(points[:, d].max() - points[:, d].min()) for d in range(3))
+    span = float((bounds[1] - bounds[0]).max())
     limit = cfg.pipeline.max_extent
     if span > limit:
         hint = " (millimetres? divide by 1000)" if span / 1000.0 <= limit else ""
@@ -148,8 +159,11 @@ def check_memory(need_mib: float, what: str, name: str, cfg: DiprConfig) -> None
         )
 
 
-def clean_points(points, name: str, cfg: DiprConfig, counts: dict) -> np.ndarray:
-    """Finite float64 (N, 3) points, randomly capped at pyramid.max_points; InputError if none."""
+def clean_points(
+    points, name: str, cfg: DiprConfig, counts: dict
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Finite float64 (N, 3) points, randomly capped at pyramid.max_points, and their
+    column_bounds; InputError if none."""
     arr = as_points(points, name)
     counts["input"] = len(arr)
     arr = finite_points(arr)
@@ -160,9 +174,10 @@ def clean_points(points, name: str, cfg: DiprConfig, counts: dict) -> np.ndarray
     if cap and len(arr) > cap:
         rng = np.random.default_rng(cfg.pipeline.seed)
         arr = arr[np.sort(rng.choice(len(arr), size=cap, replace=False))]
-    check_extent(arr, name, cfg)
+    bounds = column_bounds(arr)
+    check_extent(bounds, name, cfg)
     check_memory(len(arr) * 200 / MIB, f"the pyramid of {len(arr)} points", name, cfg)
-    return arr
+    return arr, bounds
 
 
 def build_pyramid(
@@ -226,9 +241,10 @@ def prepare_cloud(
     timings: dict = {}
     t = time.perf_counter()
     # 1. finite points, capped, of a plausible extent; centred in float64
-    arr = clean_points(points, name, cfg, counts)
-    warning = float32_warning(np.asarray(points).dtype, arr, name, cfg)
-    origin = cloud_origin(arr, cfg)
+    arr, bounds = clean_points(points, name, cfg, counts)
+    reach = reach_of(bounds)
+    warning = float32_warning(np.asarray(points).dtype, reach, name, cfg)
+    origin = cloud_origin(arr, reach, cfg)
     # 2. Deeper Sampling pyramid
     pyr = build_pyramid(arr, origin, name, cfg, counts)
     reason = degeneracy(pyr, cfg.pyramid.fine_level)

@@ -56,6 +56,7 @@ class Stage:
     src_nodes: Nodes
     lgr: LGRResult
     record: StageRecord
+    verdict: tuple | None = None  # (success, failure reason, Acceptance) of its transform, once judged
 
     @property
     def score(self) -> float:

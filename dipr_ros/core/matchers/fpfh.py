@@ -15,7 +15,6 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
-from ..ops import radius_neighbors
 
 NUM_BINS = 11
 DIM = 3 * NUM_BINS  # 33
@@ -37,10 +36,19 @@ def _cross(a, b):
 def neighbour_pairs(
     tree: cKDTree, queries: np.ndarray, radius: float, max_neighbors: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(query, surface point) index pairs, up to `max_neighbors` per query within `radius`."""
-    idx = radius_neighbors(tree, queries, radius, max_neighbors)  # (M, K) padded with N
-    rows, cols = np.nonzero(idx < tree.n)
-    return rows, idx[rows, cols]  # (E,), (E,)
+    """(query, surface point) index pairs (E,), (E,): the `max_neighbors` nearest surface points
+    within `radius` of each query (the query itself included when it is one), grouped by query,
+    nearest first."""
+    found = cKDTree(queries).sparse_distance_matrix(tree, radius, output_type="ndarray")
+    rows, cols, dist = found["i"], found["j"], found["v"]  # (E',) unordered, within radius
+    order = np.argsort(rows + dist / (radius * (1.0 + 1e-9)))  # by query, then by distance
+    rows, cols = rows[order], cols[order]
+    counts = np.bincount(rows, minlength=len(queries))  # (M,)
+    if len(counts) and counts.max() > max_neighbors:
+        rank = np.arange(len(rows)) - (np.cumsum(counts) - counts)[rows]  # 0 = nearest
+        keep = rank < max_neighbors
+        rows, cols = rows[keep], cols[keep]
+    return rows, cols
 
 
 def pair_features(ps, ns, pt, nt):
@@ -54,11 +62,14 @@ def pair_features(ps, ns, pt, nt):
     d = [c * inv for c in d]
     a1, a2 = _dot(ns, d), _dot(nt, d)
     # the point whose normal makes the smaller angle with the connecting line is the source
-    swap = np.abs(a1) < np.abs(a2)
-    u = [np.where(swap, b, a) for a, b in zip(ns, nt)]
-    t = [np.where(swap, a, b) for a, b in zip(ns, nt)]
-    d = [np.where(swap, -c, c) for c in d]
-    f3 = np.where(swap, -a2, a1)
+    # selected by arithmetic (x * 1 + y * 0 is exact): np.where on a random mask is ~10x slower
+    swap = (np.abs(a1) < np.abs(a2)).astype(np.float32)  # (E,) 1 where swapped
+    keep = np.float32(1.0) - swap
+    u = [a * keep + b * swap for a, b in zip(ns, nt)]
+    t = [b * keep + a * swap for a, b in zip(ns, nt)]
+    sign = keep - swap  # +-1
+    d = [c * sign for c in d]
+    f3 = a1 * keep - a2 * swap
     v = _cross(d, u)
     inv_v = 1.0 / np.maximum(np.sqrt(_dot(v, v)), np.float32(1e-12))
     v = [c * inv_v for c in v]
