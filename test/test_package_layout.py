@@ -40,6 +40,7 @@ ROSDEP_KEYS = {
     'launch_ros': 'launch_ros',
     'numpy': 'python3-numpy',
     'scipy': 'python3-scipy',
+    'numba': 'python3-numba',
     'yaml': 'python3-yaml',
     'ruamel': 'python3-ruamel.yaml',
     'torch': 'python3-torch',

@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -146,16 +147,10 @@ class LocalMap:
         kernel = thr / 3.0
         for its in range(1, c.max_iterations + 1):  # noqa: B007 - the count is used after the loop
             moved = apply_transform(source, T)
-            dist, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
-            ok = np.isfinite(dist)
-            if ok.sum() < 6:
+            _, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
+            H, g, used = _normal_equations(moved, idx, self.points, self.normals, kernel)
+            if used < 6:
                 break
-            p, q, n = moved[ok], self.points[idx[ok]], self.normals[idx[ok]]
-            r = ((p - q) * n).sum(1)  # (L,) point-to-plane residuals
-            J = np.concatenate([np.cross(p, n), n], axis=1)  # (L, 6) d r / d (omega, v)
-            w = kernel**2 / (kernel + r * r) ** 2  # Geman-McClure
-            H = J.T @ (J * w[:, None])
-            g = J.T @ (w * r)
             try:
                 delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
             except np.linalg.LinAlgError:
@@ -169,11 +164,10 @@ class LocalMap:
         """The refinement with its residual / overlap, accepted or rejected by the configured bounds."""
         c = self.cfg
         moved = apply_transform(source, T)
-        dist, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
-        ok = np.isfinite(dist)
-        overlap = float(ok.mean())
-        r = ((moved[ok] - self.points[idx[ok]]) * self.normals[idx[ok]]).sum(1)
-        residual = float(np.sqrt(np.mean(r * r))) if len(r) else float("inf")
+        _, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
+        squares, used = _squared_residuals(moved, idx, self.points, self.normals)
+        overlap = used / len(moved)
+        residual = float(np.sqrt(squares / used)) if used else float("inf")
         corr = (relative_translation_error(T, initial), relative_rotation_error(T, initial))
         reason = ""
         if overlap < c.min_overlap:
@@ -199,3 +193,49 @@ class LocalMap:
             corr,
             time.perf_counter() - t0,
         )
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_equations(moved, idx, points, normals, kernel):
+    """Gauss-Newton system (H (6, 6), g (6,)) of the point-to-plane residuals r = (p - q).n of
+    the points `moved` (N, 3) with a map match idx (N,) (len(points) = none), Geman-McClure
+    weights kernel^2 / (kernel + r^2)^2, unknowns (omega, v); and the number of matches."""
+    H, g = np.zeros((6, 6)), np.zeros(6)
+    J = np.empty(6)
+    n, used = len(points), 0
+    for i in range(len(moved)):
+        j = idx[i]
+        if j >= n:
+            continue
+        px, py, pz = moved[i, 0], moved[i, 1], moved[i, 2]
+        nx, ny, nz = normals[j, 0], normals[j, 1], normals[j, 2]
+        r = (px - points[j, 0]) * nx + (py - points[j, 1]) * ny + (pz - points[j, 2]) * nz
+        J[0], J[1], J[2] = py * nz - pz * ny, pz * nx - px * nz, px * ny - py * nx  # p x n
+        J[3], J[4], J[5] = nx, ny, nz
+        w = kernel * kernel / (kernel + r * r) ** 2
+        for a in range(6):
+            g[a] += w * r * J[a]
+            for b in range(a, 6):
+                H[a, b] += w * J[a] * J[b]
+        used += 1
+    for a in range(6):
+        for b in range(a):
+            H[a, b] = H[b, a]
+    return H, g, used
+
+
+@numba.njit(cache=True, nogil=True)
+def _squared_residuals(moved, idx, points, normals):
+    """Sum of the squared point-to-plane residuals of the matched points, and their number."""
+    n, total, used = len(points), 0.0, 0
+    for i in range(len(moved)):
+        j = idx[i]
+        if j < n:
+            r = (
+                (moved[i, 0] - points[j, 0]) * normals[j, 0]
+                + (moved[i, 1] - points[j, 1]) * normals[j, 1]
+                + (moved[i, 2] - points[j, 2]) * normals[j, 2]
+            )
+            total += r * r
+            used += 1
+    return total, used

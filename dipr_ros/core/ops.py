@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -55,39 +56,63 @@ def voxel_grid(points: np.ndarray, voxel_size: float) -> np.ndarray:
         raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
     if len(points) == 0:
         return np.zeros((0, 3), dtype=np.float64)
-    order, keys = _sorted_voxels(points, voxel_size)  # (N,), (N,) points by voxel, input order kept
-    first = np.empty(len(keys), dtype=bool)  # (N,) the first point of each voxel, in sorted order
-    first[0] = True
-    np.not_equal(keys[1:], keys[:-1], out=first[1:])
-    inverse = np.empty(len(keys), dtype=np.int64)  # (N,) voxel of each point
-    inverse[order] = np.cumsum(first) - 1
-    m = int(inverse[order[-1]]) + 1
-    counts = np.bincount(inverse, minlength=m)  # (M,)
-    out = np.empty((m, 3), dtype=np.float64)
-    for d in range(3):  # summed in input order within a voxel
-        out[:, d] = np.bincount(inverse, weights=points[:, d], minlength=m)
-    out /= counts[:, None]
-    return out
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    keys, volume = _voxel_keys(points, float(voxel_size))  # (N,) int64, voxels in the bounding box
+    n = len(keys)
+    if n <= 1 << _INDEX_BITS and volume < 1 << (62 - _INDEX_BITS):
+        # key and index in one int64: a plain sort is a stable argsort, and several times faster
+        packed = np.sort((keys << _INDEX_BITS) | np.arange(n, dtype=np.int64))
+        order, keys = packed & ((1 << _INDEX_BITS) - 1), packed >> _INDEX_BITS
+    else:
+        order = np.argsort(keys, kind="stable")
+        keys = keys[order]
+    return _barycentres(points, order, keys)
 
 
 _INDEX_BITS = 24  # points of a cloud whose voxel key and index are packed into one int64 sort key
 
 
-def _sorted_voxels(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
-    """The point order (N,) that sorts the points by voxel key (ties in input order) and the sorted
-    keys (N,) int64."""
-    # per column: reductions along axis 0 of an (N, 3) array are several times slower
-    cols = [np.floor(points[:, d] / voxel_size).astype(np.int64) for d in range(3)]  # 3 x (N,)
-    cols = [c - c.min() for c in cols]
-    span = [int(c.max()) + 1 for c in cols]
-    keys = (cols[0] * span[1] + cols[1]) * span[2] + cols[2]  # (N,)
-    n = len(keys)
-    if n <= 1 << _INDEX_BITS and span[0] * span[1] * span[2] < 1 << (62 - _INDEX_BITS):
-        # key and index in one int64: a plain sort is a stable argsort, and several times faster
-        packed = np.sort((keys << _INDEX_BITS) | np.arange(n, dtype=np.int64))
-        return packed & ((1 << _INDEX_BITS) - 1), packed >> _INDEX_BITS
-    order = np.argsort(keys, kind="stable")
-    return order, keys[order]
+@numba.njit(cache=True, nogil=True)
+def _voxel_keys(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, int]:
+    """Voxel key (N,) int64 of each point, row-major in the bounding box of the occupied voxels,
+    and the number of voxels of that box."""
+    n = len(points)
+    ijk = np.empty((n, 3), dtype=np.int64)
+    lo = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
+    hi = np.full(3, np.iinfo(np.int64).min, dtype=np.int64)
+    for i in range(n):
+        for d in range(3):
+            c = np.int64(np.floor(points[i, d] / voxel_size))
+            ijk[i, d] = c
+            lo[d], hi[d] = min(lo[d], c), max(hi[d], c)
+    span = hi - lo + 1
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        keys[i] = ((ijk[i, 0] - lo[0]) * span[1] + ijk[i, 1] - lo[1]) * span[2] + ijk[i, 2] - lo[2]
+    return keys, span[0] * span[1] * span[2]
+
+
+@numba.njit(cache=True, nogil=True)
+def _barycentres(points: np.ndarray, order: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Mean (M, 3) of the points of each run of equal sorted `keys` (N,), `order` (N,) the point
+    of each sorted key; summed in input order within a voxel."""
+    m = 1
+    for e in range(1, len(keys)):
+        m += keys[e] != keys[e - 1]
+    out = np.zeros((m, 3))
+    v, count = 0, 0
+    for e in range(len(keys)):
+        if e > 0 and keys[e] != keys[e - 1]:
+            for d in range(3):
+                out[v, d] /= count
+            v, count = v + 1, 0
+        p = order[e]
+        for d in range(3):
+            out[v, d] += points[p, d]
+        count += 1
+    for d in range(3):
+        out[v, d] /= count
+    return out
 
 
 def radius_neighbors(tree: cKDTree, queries: np.ndarray, radius: float, limit: int) -> np.ndarray:
@@ -133,33 +158,86 @@ def estimate_normals(
     those normals are set to the direction to the viewpoint).
     """
     idx = radius_neighbors(tree, queries, radius, max_neighbors)  # (M, K)
-    mask = idx < len(support)  # (M, K)
-    cnt = mask.sum(axis=1)  # (M,)
-    cov = neighbourhood_covariances(support, idx, mask, cnt)  # (M, 3, 3)
-    _, vecs = np.linalg.eigh(cov)
-    normals = np.ascontiguousarray(vecs[:, :, 0])  # eigenvector of the smallest eigenvalue, (M, 3)
-    to_view = np.asarray(viewpoint, dtype=np.float64)[None, :] - queries  # (M, 3)
-    flip = (normals * to_view).sum(axis=1) < 0
-    normals[flip] *= -1.0
-    valid = cnt >= 3
-    if not valid.all():
-        fallback = to_view[~valid]
-        norm = np.linalg.norm(fallback, axis=1, keepdims=True)
-        normals[~valid] = np.where(norm > 0, fallback / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
+    view = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    support, queries = (np.ascontiguousarray(a, dtype=np.float64) for a in (support, queries))
+    return _pca_normals(support, idx, queries, view)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pca_normals(support, idx, queries, viewpoint):
+    """Normals (M, 3) and validity (M,) of the queries from their padded neighbours idx (M, K)."""
+    m, k, n = idx.shape[0], idx.shape[1], len(support)
+    normals = np.empty((m, 3))
+    valid = np.empty(m, dtype=np.bool_)
+    cov, vecs = np.empty((3, 3)), np.empty((3, 3))
+    for i in range(m):
+        v0, v1, v2 = viewpoint[0] - queries[i, 0], viewpoint[1] - queries[i, 1], viewpoint[2] - queries[i, 2]
+        m0 = m1 = m2 = 0.0
+        cnt = 0
+        for e in range(k):
+            j = idx[i, e]
+            if j < n:
+                m0, m1, m2 = m0 + support[j, 0], m1 + support[j, 1], m2 + support[j, 2]
+                cnt += 1
+        valid[i] = cnt >= 3
+        if cnt < 3:  # too few neighbours: the direction to the viewpoint
+            norm = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            if norm > 0:
+                normals[i, 0], normals[i, 1], normals[i, 2] = v0 / norm, v1 / norm, v2 / norm
+            else:
+                normals[i, 0], normals[i, 1], normals[i, 2] = 0.0, 0.0, 1.0
+            continue
+        m0, m1, m2 = m0 / cnt, m1 / cnt, m2 / cnt
+        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+        for e in range(k):
+            j = idx[i, e]
+            if j < n:
+                x, y, z = support[j, 0] - m0, support[j, 1] - m1, support[j, 2] - m2
+                c00, c01, c02 = c00 + x * x, c01 + x * y, c02 + x * z
+                c11, c12, c22 = c11 + y * y, c12 + y * z, c22 + z * z
+        cov[0, 0], cov[0, 1], cov[0, 2] = c00, c01, c02
+        cov[1, 0], cov[1, 1], cov[1, 2] = c01, c11, c12
+        cov[2, 0], cov[2, 1], cov[2, 2] = c02, c12, c22
+        s = jacobi_eigh3(cov, vecs)
+        sign = -1.0 if vecs[0, s] * v0 + vecs[1, s] * v1 + vecs[2, s] * v2 < 0 else 1.0  # face the view
+        normals[i, 0], normals[i, 1], normals[i, 2] = sign * vecs[0, s], sign * vecs[1, s], sign * vecs[2, s]
     return normals, valid
 
 
-def neighbourhood_covariances(
-    support: np.ndarray, idx: np.ndarray, mask: np.ndarray, cnt: np.ndarray
-) -> np.ndarray:
-    """Covariance (M, 3, 3) of each query's neighbours: support (N, 3), padded idx / mask (M, K)."""
-    safe = np.maximum(cnt, 1).astype(np.float64)  # (M,)
-    weight = mask.astype(np.float64)  # (M, K) 1 / 0: a product, not np.where (slow on a mask)
-    coords = [np.append(support[:, d], 0.0)[idx] for d in range(3)]  # 3 x (M, K), padding at 0
-    means = [c.sum(axis=1) / safe for c in coords]  # 3 x (M,)
-    centred = [(c - m[:, None]) * weight for c, m in zip(coords, means)]  # 3 x (M, K)
-    cov = np.empty((len(idx), 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            cov[:, a, b] = cov[:, b, a] = (centred[a] * centred[b]).sum(axis=1) / safe
-    return cov
+@numba.njit(cache=True, nogil=True)
+def jacobi_eigh3(a: np.ndarray, vecs: np.ndarray) -> int:
+    """Eigen-decomposition of a symmetric (3, 3) matrix by cyclic Jacobi rotations: `a` becomes
+    diagonal (its eigenvalues), `vecs` (3, 3) the unit eigenvectors as columns; returns the column
+    of the smallest eigenvalue."""
+    vecs[:] = 0.0
+    for d in range(3):
+        vecs[d, d] = 1.0
+    scale = 0.0
+    for r in range(3):
+        for c in range(3):
+            scale += a[r, c] * a[r, c]
+    for _ in range(32):
+        off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+        if off <= 1e-32 * scale:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            if a[p, q] == 0.0:
+                continue
+            theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
+            t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0)) if abs(theta) < 1e150 else 0.5 / abs(theta)
+            t = -t if theta < 0 else t
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            for r in range(3):  # a <- a J, vecs <- vecs J
+                ap, aq = a[r, p], a[r, q]
+                a[r, p], a[r, q] = c * ap - s * aq, s * ap + c * aq
+                vp, vq = vecs[r, p], vecs[r, q]
+                vecs[r, p], vecs[r, q] = c * vp - s * vq, s * vp + c * vq
+            for r in range(3):  # a <- J^T a
+                ap, aq = a[p, r], a[q, r]
+                a[p, r], a[q, r] = c * ap - s * aq, s * ap + c * aq
+    smallest = 0
+    for d in range(1, 3):
+        if a[d, d] < a[smallest, smallest]:
+            smallest = d
+    return smallest

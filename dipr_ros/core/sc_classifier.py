@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+import numpy as np
 import torch
 
 from .config import ClassifierConfig
@@ -17,9 +18,11 @@ def spatial_consistency_score(ref_points: torch.Tensor, src_points: torch.Tensor
     """
     if len(ref_points) < 2:
         return 0
-    d = (torch.cdist(src_points, src_points) - torch.cdist(ref_points, ref_points)).abs()  # (L, L)
-    sc = (d < tolerance).sum(dim=1) - 1
-    return int(sc.max())
+    d = torch.cdist(src_points, src_points)
+    d.sub_(torch.cdist(ref_points, ref_points)).abs_()  # (L, L)
+    if d.device.type == "cpu":  # NumPy counts a CPU matrix about twice as fast
+        return int(np.count_nonzero(d.numpy() < tolerance, axis=1).max()) - 1
+    return int((d < tolerance).sum(dim=1).max()) - 1
 
 
 def _top_inliers(result: LGRResult, cap: int):

@@ -3,34 +3,22 @@
 Queries may differ from the search surface (like PCL's setSearchSurface): the SPFH of a query is
 the histogram of its pair features with its surface neighbours, and its FPFH adds the
 distance-weighted SPFH of those neighbours. Pair features use the Darboux frame of PCL's
-`computePairFeatures`. Computed on the sparse list of neighbour pairs (no padding), coordinates as
-separate float32 columns, histograms by bincount, the weighted sum as a sparse product.
+`computePairFeatures`. The neighbour pairs come from one sparse KD-tree query; features,
+histograms and the weighted sum are compiled loops over that sparse list (float64 arithmetic).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
-
 
 NUM_BINS = 11
 DIM = 3 * NUM_BINS  # 33
-
-
-def _soa(a: np.ndarray) -> list[np.ndarray]:
-    """(N, 3) -> three contiguous float32 (N,) columns."""
-    return [np.ascontiguousarray(a[:, d], dtype=np.float32) for d in range(3)]
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+MIN_PAIR_DISTANCE = 1e-6  # closer surface points (the query itself, duplicates) carry no pair
 
 
 def neighbour_pairs(
@@ -51,39 +39,104 @@ def neighbour_pairs(
     return rows, cols
 
 
-def pair_features(ps, ns, pt, nt):
-    """Pair features of E point pairs, each side given as three float32 (E,) columns.
+@numba.njit(cache=True, nogil=True, inline="always")
+def _bin(x: float, lo: float, width: float) -> int:
+    return min(max(int((x - lo) / width), 0), NUM_BINS - 1)
 
-    Returns f1 in [-pi, pi], f2, f3 in [-1, 1] and the distance, each (E,) float32.
+
+# the bin edges of f1 in (0, pi), (2 k + 1) pi / 11 (bin 5 is centred on 0), as (cos, sin)
+_C0, _C1, _C2, _C3, _C4 = (math.cos((2 * k + 1) * math.pi / NUM_BINS) for k in range(5))
+_S0, _S1, _S2, _S3, _S4 = (math.sin((2 * k + 1) * math.pi / NUM_BINS) for k in range(5))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _angle_bin(y: float, x: float) -> int:
+    """The bin of atan2(y, x) in 11 equal bins over [-pi, pi], without the atan2: the number
+    of edges the direction (x, |y|) has passed (the sign of a cross product each)."""
+    ay = abs(y)
+    c0, c1, c2 = _C0 * ay - _S0 * x, _C1 * ay - _S1 * x, _C2 * ay - _S2 * x
+    c3, c4 = _C3 * ay - _S3 * x, _C4 * ay - _S4 * x  # >= 0: at or past the edge
+    if y >= 0.0:
+        return 5 + (c0 >= 0.0) + (c1 >= 0.0) + (c2 >= 0.0) + (c3 >= 0.0) + (c4 >= 0.0)
+    return 5 - (c0 > 0.0) - (c1 > 0.0) - (c2 > 0.0) - (c3 > 0.0) - (c4 > 0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _spfh_pairs(queries, query_normals, surface, surface_normals, rows, cols):
+    """Histograms (M, 33) float32 in percent of M queries from their (E,) pairs grouped by query,
+    and the pairs kept (query, surface, float32 distance, each (E',)) with their counts (M,).
+
+    Pair features of PCL's computePairFeatures: in the Darboux frame (u, v, w) of the point whose
+    normal makes the smaller angle with the connecting line d, f1 = atan2(w.t, u.t) in
+    [-pi, pi], f2 = v.t and f3 = u.d in [-1, 1].
     """
-    d = [b - a for a, b in zip(ps, pt)]  # 3 x (E,)
-    dist = np.sqrt(_dot(d, d))
-    inv = 1.0 / np.maximum(dist, np.float32(1e-12))
-    d = [c * inv for c in d]
-    a1, a2 = _dot(ns, d), _dot(nt, d)
-    # the point whose normal makes the smaller angle with the connecting line is the source
-    # selected by arithmetic (x * 1 + y * 0 is exact): np.where on a random mask is ~10x slower
-    swap = (np.abs(a1) < np.abs(a2)).astype(np.float32)  # (E,) 1 where swapped
-    keep = np.float32(1.0) - swap
-    u = [a * keep + b * swap for a, b in zip(ns, nt)]
-    t = [b * keep + a * swap for a, b in zip(ns, nt)]
-    sign = keep - swap  # +-1
-    d = [c * sign for c in d]
-    f3 = a1 * keep - a2 * swap
-    v = _cross(d, u)
-    inv_v = 1.0 / np.maximum(np.sqrt(_dot(v, v)), np.float32(1e-12))
-    v = [c * inv_v for c in v]
-    w = _cross(u, v)
-    f2 = _dot(v, t)
-    f1 = np.arctan2(_dot(w, t), _dot(u, t))
-    return f1, f2, f3, dist
+    m = len(queries)
+    hist = np.zeros((m, DIM), dtype=np.float32)
+    counts = np.zeros(m, dtype=np.int64)
+    keep_q = np.empty(len(rows), dtype=np.int64)
+    keep_j = np.empty(len(rows), dtype=np.int64)
+    keep_d = np.empty(len(rows), dtype=np.float32)
+    unit_bin = 2.0 / NUM_BINS
+    n = 0
+    for e in range(len(rows)):
+        i, j = rows[e], cols[e]
+        d0, d1, d2 = surface[j, 0] - queries[i, 0], surface[j, 1] - queries[i, 1], surface[j, 2] - queries[i, 2]
+        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if dist <= MIN_PAIR_DISTANCE:
+            continue
+        inv = 1.0 / dist
+        d0, d1, d2 = d0 * inv, d1 * inv, d2 * inv
+        s0, s1, s2 = query_normals[i, 0], query_normals[i, 1], query_normals[i, 2]
+        t0, t1, t2 = surface_normals[j, 0], surface_normals[j, 1], surface_normals[j, 2]
+        a1, a2 = s0 * d0 + s1 * d1 + s2 * d2, t0 * d0 + t1 * d1 + t2 * d2
+        if abs(a1) < abs(a2):  # the target is the source: swap and reverse the line
+            s0, s1, s2, t0, t1, t2 = t0, t1, t2, s0, s1, s2
+            d0, d1, d2, f3 = -d0, -d1, -d2, -a2
+        else:
+            f3 = a1
+        v0, v1, v2 = d1 * s2 - d2 * s1, d2 * s0 - d0 * s2, d0 * s1 - d1 * s0  # v = d x u
+        inv = 1.0 / max(math.sqrt(v0 * v0 + v1 * v1 + v2 * v2), 1e-12)
+        v0, v1, v2 = v0 * inv, v1 * inv, v2 * inv
+        w0, w1, w2 = s1 * v2 - s2 * v1, s2 * v0 - s0 * v2, s0 * v1 - s1 * v0  # w = u x v
+        f2 = v0 * t0 + v1 * t1 + v2 * t2
+        hist[i, _angle_bin(w0 * t0 + w1 * t1 + w2 * t2, s0 * t0 + s1 * t1 + s2 * t2)] += 1.0  # f1
+        hist[i, NUM_BINS + _bin(f2, -1.0, unit_bin)] += 1.0
+        hist[i, 2 * NUM_BINS + _bin(f3, -1.0, unit_bin)] += 1.0
+        counts[i] += 1
+        keep_q[n], keep_j[n], keep_d[n] = i, j, dist
+        n += 1
+    for i in range(m):
+        scale = np.float32(100.0 / max(counts[i], 1))
+        for k in range(DIM):
+            hist[i, k] *= scale
+    return hist, keep_q[:n], keep_j[:n], keep_d[:n], counts
 
 
-def _bins(f1, f2, f3) -> list[np.ndarray]:
-    b1 = ((f1 + np.float32(np.pi)) * np.float32(NUM_BINS / (2 * np.pi))).astype(np.int64)
-    b2 = ((f2 + np.float32(1.0)) * np.float32(0.5 * NUM_BINS)).astype(np.int64)
-    b3 = ((f3 + np.float32(1.0)) * np.float32(0.5 * NUM_BINS)).astype(np.int64)
-    return [np.clip(b, 0, NUM_BINS - 1) for b in (b1, b2, b3)]
+@numba.njit(cache=True, nogil=True)
+def _weighted_sum(own, query, columns, dist, counts, neighbours):
+    """FPFH (M, 33) float32: own SPFH (M, 33) plus the neighbours' SPFH rows `columns` (E,)
+    weighted by 1 / (distance * pairs of the query), each histogram normalised to 100."""
+    m = own.shape[0]
+    out = np.empty((m, DIM), dtype=np.float64)
+    for i in range(m):
+        for k in range(DIM):
+            out[i, k] = own[i, k]
+    for e in range(len(query)):
+        i = query[e]
+        w = 1.0 / max(np.float64(dist[e]), MIN_PAIR_DISTANCE) / max(counts[i], 1)
+        nb = neighbours[columns[e]]
+        for k in range(DIM):
+            out[i, k] += w * nb[k]
+    res = np.empty((m, DIM), dtype=np.float32)
+    for i in range(m):
+        for h in range(3):
+            total = 0.0
+            for k in range(h * NUM_BINS, (h + 1) * NUM_BINS):
+                total += out[i, k]
+            scale = 100.0 / max(total, 1e-12)
+            for k in range(h * NUM_BINS, (h + 1) * NUM_BINS):
+                res[i, k] = out[i, k] * scale
+    return res
 
 
 @dataclass
@@ -103,13 +156,13 @@ QUERY_CHUNK = 32768  # queries whose pair features are computed at once (bounds 
 def spfh(
     queries: np.ndarray,
     query_normals: np.ndarray,
-    surface: list,
-    surface_normals: list,
+    surface: np.ndarray,
+    surface_normals: np.ndarray,
     tree: cKDTree,
     radius: float,
     max_neighbors: int,
 ) -> SPFH:
-    """SPFH of `queries` (M, 3) against float32 surface columns (3 x (N,)) within `radius`."""
+    """SPFH of `queries` (M, 3) with their normals against a `surface` (N, 3) within `radius`."""
     parts = [
         _spfh_block(
             queries[a : a + QUERY_CHUNK],
@@ -138,20 +191,8 @@ def _empty_block():
 
 def _spfh_block(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, start):
     """SPFH fields of one block of queries; query indices offset by `start`."""
-    m = len(queries)
     q, j = neighbour_pairs(tree, queries, radius, max_neighbors)
-    qp, qn = _soa(queries), _soa(query_normals)
-    f1, f2, f3, dist = pair_features(
-        [c[q] for c in qp], [c[q] for c in qn], [c[j] for c in surface], [c[j] for c in surface_normals]
-    )
-    keep = dist > 1e-6  # the point itself (and duplicates) carry no pair
-    q, j, dist = q[keep], j[keep], dist[keep]
-    counts = np.bincount(q, minlength=m)
-    hist = np.zeros(m * DIM, dtype=np.float64)
-    for offset, b in zip((0, NUM_BINS, 2 * NUM_BINS), _bins(f1[keep], f2[keep], f3[keep])):
-        hist += np.bincount(q * DIM + offset + b, minlength=m * DIM)
-    hist = hist.reshape(m, DIM).astype(np.float32)
-    hist *= (np.float32(100.0) / np.maximum(counts, 1).astype(np.float32))[:, None]
+    hist, q, j, dist, counts = _spfh_pairs(queries, query_normals, surface, surface_normals, q, j)
     return hist, q + start, j, dist, counts
 
 
@@ -171,19 +212,16 @@ def fpfh(
     histograms sums to 100. `queries_are_surface` reuses the queries' SPFH for the surface.
     """
     tree = surface_tree if surface_tree is not None else cKDTree(surface)
-    sp, sn = _soa(surface), _soa(surface_normals)
-    own = spfh(queries, query_normals, sp, sn, tree, radius, max_neighbors)
+    queries, query_normals, surface, surface_normals = (
+        np.ascontiguousarray(a, dtype=np.float64) for a in (queries, query_normals, surface, surface_normals)
+    )
+    own = spfh(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors)
     if queries_are_surface:
         neighbours, columns = own.hist, own.surface
     else:  # the SPFH of every surface point that is some query's neighbour
         needed = np.unique(own.surface)
-        neighbours = spfh(surface[needed], surface_normals[needed], sp, sn, tree, radius, max_neighbors).hist
+        neighbours = spfh(
+            surface[needed], surface_normals[needed], surface, surface_normals, tree, radius, max_neighbors
+        ).hist
         columns = np.searchsorted(needed, own.surface)
-    weights = (
-        1.0 / np.maximum(own.dist, np.float32(1e-6)) / np.maximum(own.counts, 1)[own.query].astype(np.float32)
-    )  # (E,)
-    indptr = np.concatenate([[0], np.cumsum(own.counts)])  # pairs are grouped by query
-    spread = csr_matrix((weights, columns, indptr), shape=(len(queries), len(neighbours)))
-    out = (own.hist + spread @ neighbours).reshape(-1, 3, NUM_BINS)
-    out *= np.float32(100.0) / np.maximum(out.sum(axis=2, keepdims=True), np.float32(1e-12))
-    return out.reshape(-1, DIM)
+    return _weighted_sum(own.hist, own.query, columns, own.dist, own.counts, neighbours)
