@@ -8,6 +8,7 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import torch
 
@@ -93,11 +94,14 @@ class PreparedCloud:
 MIB = float(1 << 20)
 
 
+@numba.njit(cache=True, nogil=True)
 def column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-axis minimum and maximum (3,), (3,) of non-empty (N, 3) points."""
-    # per column: reductions along axis 0 of an (N, 3) array are several times slower
-    cols = [points[:, d] for d in range(3)]
-    return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+    """Per-axis minimum and maximum (3,), (3,) of non-empty (N, 3) points, in one pass."""
+    lo, hi = points[0].copy(), points[0].copy()
+    for i in range(1, len(points)):
+        for d in range(3):
+            lo[d], hi[d] = min(lo[d], points[i, d]), max(hi[d], points[i, d])
+    return lo, hi
 
 
 def reach_of(bounds: tuple[np.ndarray, np.ndarray]) -> float:

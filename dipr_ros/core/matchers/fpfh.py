@@ -22,21 +22,65 @@ MIN_PAIR_DISTANCE = 1e-6  # closer surface points (the query itself, duplicates)
 
 
 def neighbour_pairs(
-    tree: cKDTree, queries: np.ndarray, radius: float, max_neighbors: int
+    tree: cKDTree, queries: np.ndarray, radius: float, max_neighbors: int, queries_are_tree: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """(query, surface point) index pairs (E,), (E,): the `max_neighbors` nearest surface points
     within `radius` of each query (the query itself included when it is one), grouped by query,
-    nearest first."""
-    found = cKDTree(queries).sparse_distance_matrix(tree, radius, output_type="ndarray")
-    rows, cols, dist = found["i"], found["j"], found["v"]  # (E',) unordered, within radius
-    order = np.argsort(rows + dist / (radius * (1.0 + 1e-9)))  # by query, then by distance
-    rows, cols = rows[order], cols[order]
-    counts = np.bincount(rows, minlength=len(queries))  # (M,)
-    if len(counts) and counts.max() > max_neighbors:
-        rank = np.arange(len(rows)) - (np.cumsum(counts) - counts)[rows]  # 0 = nearest
-        keep = rank < max_neighbors
-        rows, cols = rows[keep], cols[keep]
-    return rows, cols
+    nearest first (ties by surface index). `queries_are_tree`: the queries are the tree's points."""
+    if queries_are_tree:  # each unordered pair once, then both directions and the points themselves
+        found = tree.query_pairs(radius, output_type="ndarray")  # (P, 2), i < j
+        own = np.arange(tree.n, dtype=np.int64)
+        rows = np.concatenate([own, found[:, 0], found[:, 1]])  # (E',)
+        cols = np.concatenate([own, found[:, 1], found[:, 0]])
+    else:
+        found = cKDTree(queries).sparse_distance_matrix(tree, radius, output_type="ndarray")
+        rows, cols = np.ascontiguousarray(found["i"]), np.ascontiguousarray(found["j"])  # (E',)
+    queries = np.ascontiguousarray(queries, dtype=np.float64)
+    return nearest_first(rows, cols, queries, tree.data, radius, max_neighbors)
+
+
+def nearest_first(rows, cols, queries, surface, radius: float, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (rows, cols) (E',) of queries (M, 3) and surface points (N, 3) within `radius`,
+    sorted by (query, distance, surface index), at most `limit` per query."""
+    row_bits, col_bits = max(1, (len(queries) - 1).bit_length()), max(1, (len(surface) - 1).bit_length())
+    dist_bits = 62 - row_bits - col_bits
+    if dist_bits >= 20:  # one int64 key per pair (distance quantised to radius / 2^dist_bits)
+        keys = np.sort(_pair_keys(rows, cols, queries, surface, radius, dist_bits, col_bits))
+        rows, cols = keys >> (dist_bits + col_bits), keys & ((1 << col_bits) - 1)
+    else:
+        dist = np.sqrt(((queries[rows] - surface[cols]) ** 2).sum(1))
+        order = np.lexsort((cols, dist, rows))
+        rows, cols = rows[order], cols[order]
+    return _first_per_row(rows, cols, limit)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_keys(rows, cols, queries, surface, radius, dist_bits, col_bits):
+    """(E,) int64 sort keys: row | distance quantised to dist_bits | col."""
+    top = (1 << dist_bits) - 1
+    scale = (1 << dist_bits) / radius
+    keys = np.empty(len(rows), dtype=np.int64)
+    for e in range(len(rows)):
+        i, j = rows[e], cols[e]
+        d = np.sqrt(
+            (queries[i, 0] - surface[j, 0]) ** 2
+            + (queries[i, 1] - surface[j, 1]) ** 2
+            + (queries[i, 2] - surface[j, 2]) ** 2
+        )
+        q = min(np.int64(d * scale), top)
+        keys[e] = (rows[e] << (dist_bits + col_bits)) | (q << col_bits) | cols[e]
+    return keys
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_per_row(rows, cols, limit):
+    """The first `limit` pairs of each run of equal rows."""
+    keep = np.empty(len(rows), dtype=np.bool_)
+    rank = 0
+    for e in range(len(rows)):
+        rank = rank + 1 if e > 0 and rows[e] == rows[e - 1] else 0
+        keep[e] = rank < limit
+    return rows[keep], cols[keep]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -161,8 +205,11 @@ def spfh(
     tree: cKDTree,
     radius: float,
     max_neighbors: int,
+    queries_are_tree: bool = False,
 ) -> SPFH:
-    """SPFH of `queries` (M, 3) with their normals against a `surface` (N, 3) within `radius`."""
+    """SPFH of `queries` (M, 3) with their normals against a `surface` (N, 3) within `radius`;
+    `queries_are_tree`: the queries are the points of `tree` (the surface)."""
+    whole = queries_are_tree and len(queries) <= QUERY_CHUNK  # one block: pairs of the tree itself
     parts = [
         _spfh_block(
             queries[a : a + QUERY_CHUNK],
@@ -173,6 +220,7 @@ def spfh(
             radius,
             max_neighbors,
             a,
+            whole,
         )
         for a in range(0, len(queries), QUERY_CHUNK)
     ] or [_empty_block()]
@@ -189,9 +237,10 @@ def _empty_block():
     )
 
 
-def _spfh_block(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, start):
-    """SPFH fields of one block of queries; query indices offset by `start`."""
-    q, j = neighbour_pairs(tree, queries, radius, max_neighbors)
+def _spfh_block(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, start, whole):
+    """SPFH fields of one block of queries; query indices offset by `start`; `whole`: the block
+    is the tree's points."""
+    q, j = neighbour_pairs(tree, queries, radius, max_neighbors, queries_are_tree=whole)
     hist, q, j, dist, counts = _spfh_pairs(queries, query_normals, surface, surface_normals, q, j)
     return hist, q + start, j, dist, counts
 
@@ -215,7 +264,7 @@ def fpfh(
     queries, query_normals, surface, surface_normals = (
         np.ascontiguousarray(a, dtype=np.float64) for a in (queries, query_normals, surface, surface_normals)
     )
-    own = spfh(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors)
+    own = spfh(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, queries_are_surface)
     if queries_are_surface:
         neighbours, columns = own.hist, own.surface
     else:  # the SPFH of every surface point that is some query's neighbour
