@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dipr_ros.core.matchers.fpfh import DIM, NUM_BINS, fpfh
+from dipr_ros.core.matchers import fpfh as fpfh_module
+from dipr_ros.core.matchers.fpfh import DIM, NUM_BINS, _angle_bin, fpfh, nearest_first, neighbour_pairs
 from dipr_ros.core.ops import estimate_normals, voxel_grid
 
 from conftest import random_transform, sample_rectangle, sample_sphere, structured_scene, transform_points
@@ -228,3 +229,46 @@ def test_blocks_of_queries_give_the_same_descriptors(cloud, monkeypatch):
     whole = fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB)
     monkeypatch.setattr(mod, "QUERY_CHUNK", 50)
     np.testing.assert_array_equal(fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB), whole)
+
+
+def test_angle_bin_equals_the_binned_atan2():
+    """f1's bin by edge tests is the bin of atan2 (away from the edges, where rounding decides)."""
+    rng = np.random.default_rng(5)
+    for y, x in rng.normal(size=(20000, 2)):
+        f1 = np.arctan2(y, x)
+        edge = (f1 + np.pi) / (2 * np.pi / NUM_BINS)
+        if abs(edge - round(edge)) < 1e-9:
+            continue
+        assert _angle_bin(y, x) == min(int(edge), NUM_BINS - 1)
+    assert _angle_bin(0.0, -1.0) == NUM_BINS - 1 and _angle_bin(-0.0, -1.0) == 0  # +-pi
+    assert _angle_bin(0.0, 1.0) == NUM_BINS // 2
+
+
+def test_neighbour_pairs_nearest_first_ties_by_index(monkeypatch):
+    """Pairs grouped by query, nearest first, equal distances by surface index, capped; the same
+    from the tree's own pairs, a separate query and the lexsort fallback."""
+    grid = np.stack(np.meshgrid(*[np.arange(6.0)] * 3, indexing="ij"), -1).reshape(-1, 3)  # ties
+    tree = cKDTree(grid)
+    own = neighbour_pairs(tree, grid, 1.5, 10, queries_are_tree=True)
+    other = neighbour_pairs(tree, grid, 1.5, 10)
+    monkeypatch.setattr(fpfh_module, "_KEY_BITS", 30)  # no room for a packed key: lexsort
+    fallback = neighbour_pairs(tree, grid, 1.5, 10)
+    for rows, cols in (other, fallback):
+        np.testing.assert_array_equal(rows, own[0])
+        np.testing.assert_array_equal(cols, own[1])
+    rows, cols = own
+    for q in (0, 43, len(grid) - 1):
+        d = np.linalg.norm(grid - grid[q], axis=1)
+        inside = np.nonzero(d <= 1.5)[0]
+        expect = inside[np.lexsort((inside, d[inside]))][:10]
+        np.testing.assert_array_equal(cols[rows == q], expect)
+
+
+def test_nearest_first_caps_each_query():
+    rows = np.array([0, 0, 0, 1, 1], dtype=np.int64)
+    cols = np.array([2, 1, 0, 0, 2], dtype=np.int64)
+    queries = np.zeros((2, 3))
+    surface = np.array([[3.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0]])
+    r, c = nearest_first(rows, cols, queries, surface, 5.0, 2)
+    np.testing.assert_array_equal(r, [0, 0, 1, 1])
+    np.testing.assert_array_equal(c, [1, 2, 2, 0])

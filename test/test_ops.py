@@ -5,10 +5,12 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dipr_ros.core.errors import InputError
+from dipr_ros.core import ops
 from dipr_ros.core.ops import (
     as_points,
     estimate_normals,
     finite_points,
+    jacobi_eigh3,
     knn,
     radius_neighbors,
     validate_points,
@@ -78,6 +80,24 @@ def test_voxel_grid_large_offset():
     out = voxel_grid(pts, 1.0)
     ref = _brute_voxel_means(pts, 1.0)
     np.testing.assert_allclose(out, np.array([ref[k] for k in sorted(ref)]), atol=1e-6)
+
+
+def test_voxel_grid_packed_sort_and_argsort_agree(monkeypatch):
+    """The packed-key sort (the fast path) and the stable argsort give the same bits, and both
+    sum each voxel's points in input order (equal to a sequential scatter-add)."""
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(5000, 3)) * 7
+    fast = voxel_grid(pts, 0.5)
+    monkeypatch.setattr(ops, "_INDEX_BITS", 4)  # 5000 points no longer fit: the argsort path
+    np.testing.assert_array_equal(voxel_grid(pts, 0.5), fast)
+    keys = {tuple(np.floor(p / 0.5).astype(int)) for p in pts}
+    sums = {k: [np.zeros(3), 0] for k in keys}
+    for p in pts:  # sequential float64 sums in input order
+        entry = sums[tuple(np.floor(p / 0.5).astype(int))]
+        entry[0] += p
+        entry[1] += 1
+    ref = np.array([sums[k][0] / sums[k][1] for k in sorted(keys)])
+    np.testing.assert_array_equal(fast, ref)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -207,6 +227,35 @@ def test_normals_invalid_when_too_few_neighbours():
 
 # ---------------------------------------------------------------------------------------------
 # input checks
+
+
+def test_jacobi_eigh3_matches_lapack():
+    rng = np.random.default_rng(4)
+    vecs = np.empty((3, 3))
+    for _ in range(300):
+        m = rng.normal(size=(3, 3)) * rng.uniform(1e-3, 1e3)
+        m = m + m.T
+        w, v = np.linalg.eigh(m)
+        a = m.copy()
+        smallest = jacobi_eigh3(a, vecs)
+        np.testing.assert_allclose(np.sort(np.diag(a)), w, atol=1e-9 * np.abs(w).max())
+        assert a[smallest, smallest] == np.diag(a).min()
+        assert abs(abs(vecs[:, smallest] @ v[:, 0]) - 1.0) < 1e-9
+        np.testing.assert_allclose(vecs.T @ vecs, np.eye(3), atol=1e-12)  # orthonormal columns
+        np.testing.assert_allclose(vecs @ np.diag(np.diag(a)) @ vecs.T, m, atol=1e-9 * np.abs(m).max())
+
+
+@pytest.mark.parametrize(
+    "m", [np.diag([1.0, 1.0, 0.0]), np.diag([3.0, 1e-20, 1e-20]), np.zeros((3, 3)), np.eye(3) * 2.0]
+)
+def test_jacobi_eigh3_degenerate(m):
+    """Repeated eigenvalues (planes, lines, single points): still an orthonormal eigenbasis."""
+    vecs = np.empty((3, 3))
+    a = m.copy()
+    smallest = jacobi_eigh3(a, vecs)
+    np.testing.assert_allclose(vecs.T @ vecs, np.eye(3), atol=1e-12)
+    assert a[smallest, smallest] == pytest.approx(np.linalg.eigvalsh(m)[0], abs=1e-12)
+    np.testing.assert_allclose(m @ vecs[:, smallest], a[smallest, smallest] * vecs[:, smallest], atol=1e-12)
 
 
 def test_as_points_converts():

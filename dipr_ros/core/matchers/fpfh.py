@@ -39,11 +39,14 @@ def neighbour_pairs(
     return nearest_first(rows, cols, queries, tree.data, radius, max_neighbors)
 
 
+_KEY_BITS = 62  # bits of the packed (query, distance, index) sort key
+
+
 def nearest_first(rows, cols, queries, surface, radius: float, limit: int) -> tuple[np.ndarray, np.ndarray]:
     """The pairs (rows, cols) (E',) of queries (M, 3) and surface points (N, 3) within `radius`,
     sorted by (query, distance, surface index), at most `limit` per query."""
     row_bits, col_bits = max(1, (len(queries) - 1).bit_length()), max(1, (len(surface) - 1).bit_length())
-    dist_bits = 62 - row_bits - col_bits
+    dist_bits = _KEY_BITS - row_bits - col_bits
     if dist_bits >= 20:  # one int64 key per pair (distance quantised to radius / 2^dist_bits)
         keys = np.sort(_pair_keys(rows, cols, queries, surface, radius, dist_bits, col_bits))
         rows, cols = keys >> (dist_bits + col_bits), keys & ((1 << col_bits) - 1)
@@ -100,7 +103,7 @@ def _angle_bin(y: float, x: float) -> int:
     ay = abs(y)
     c0, c1, c2 = _C0 * ay - _S0 * x, _C1 * ay - _S1 * x, _C2 * ay - _S2 * x
     c3, c4 = _C3 * ay - _S3 * x, _C4 * ay - _S4 * x  # >= 0: at or past the edge
-    if y >= 0.0:
+    if math.copysign(1.0, y) > 0.0:  # atan2's upper half, +0 included (-0 is at -pi)
         return 5 + (c0 >= 0.0) + (c1 >= 0.0) + (c2 >= 0.0) + (c3 >= 0.0) + (c4 >= 0.0)
     return 5 - (c0 > 0.0) - (c1 > 0.0) - (c2 > 0.0) - (c3 > 0.0) - (c4 > 0.0)
 
