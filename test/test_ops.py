@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dipr_ros.core.errors import InputError
 from dipr_ros.core import ops
+from dipr_ros.core.errors import InputError
 from dipr_ros.core.ops import (
     as_points,
     estimate_normals,

@@ -127,7 +127,8 @@ def _spfh_pairs(queries, query_normals, surface, surface_normals, rows, cols):
     n = 0
     for e in range(len(rows)):
         i, j = rows[e], cols[e]
-        d0, d1, d2 = surface[j, 0] - queries[i, 0], surface[j, 1] - queries[i, 1], surface[j, 2] - queries[i, 2]
+        d0, d1 = surface[j, 0] - queries[i, 0], surface[j, 1] - queries[i, 1]
+        d2 = surface[j, 2] - queries[i, 2]
         dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         if dist <= MIN_PAIR_DISTANCE:
             continue
@@ -267,7 +268,9 @@ def fpfh(
     queries, query_normals, surface, surface_normals = (
         np.ascontiguousarray(a, dtype=np.float64) for a in (queries, query_normals, surface, surface_normals)
     )
-    own = spfh(queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, queries_are_surface)
+    own = spfh(
+        queries, query_normals, surface, surface_normals, tree, radius, max_neighbors, queries_are_surface
+    )
     if queries_are_surface:
         neighbours, columns = own.hist, own.surface
     else:  # the SPFH of every surface point that is some query's neighbour
