@@ -92,7 +92,7 @@ APY := $(ANCHORS_VENV)/bin/python
 ANCHORS_STAMP := $(ANCHORS_VENV)/.stamp
 ANCHOR_PACKAGES := kiss-icp==1.3.0 small-gicp==1.0.1 open3d==0.20.0 matplotlib
 # the core's own pins from requirements.txt (numpy, scipy, PyYAML, rosbags; not the ROS wheels)
-ANCHOR_CORE_PINS := $(shell grep -iE '^(numpy|scipy|pyyaml|rosbags)==' requirements.txt)
+ANCHOR_CORE_PINS := $(shell grep -iE '^(numpy|scipy|numba|llvmlite|pyyaml|rosbags)==' requirements.txt)
 BENCH_ARGS ?=
 
 $(ANCHORS_STAMP): requirements.txt Makefile
