@@ -59,6 +59,7 @@ from realtime_variants import (
     PAIR_VARIANTS,
     QUICK,
     ROLE_MODULES,
+    ROUNDS,
     SIM,
     WARMUP_FRAMES,
 )
@@ -92,6 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="pair-mode variants (default all of PAIR_VARIANTS; none: no pair mode)",
     )
     p.add_argument("--pair-repeat", type=int, help=f"pair-mode repeats (default {PAIR_REPEAT})")
+    p.add_argument(
+        "--rounds",
+        type=int,
+        help=f"rounds of the real sequence, every method once per round (default {ROUNDS})",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated drive")
     p.add_argument(
         "--data",
@@ -114,6 +120,7 @@ def resolve(args) -> dict:
         "jumps": QUICK["jumps"] if q else JUMP_FRACTIONS,
         "pair_repeat": args.pair_repeat or (QUICK["pair_repeat"] if q else PAIR_REPEAT),
         "warmup_frames": QUICK["warmup_frames"] if q else WARMUP_FRAMES,
+        "rounds": args.rounds or (QUICK["rounds"] if q else ROUNDS),
         "hog": not (q or args.no_hog),
         "node": not (q or args.no_node),
         "variants": args.variants or list(DIPR_VARIANTS),
@@ -159,7 +166,7 @@ def measure(args, size: dict, methods: dict, pythons: dict, notes: list[str]) ->
         )
         return {
             "sequences": [describe(s) for s in sequences],
-            "odometry": run_odometry(runner, sequences, methods, pythons, size["hog"]),
+            "odometry": run_odometry(runner, sequences, methods, pythons, size["hog"], size["rounds"]),
             "gate_check": run_gate_checks(runner, sequences, methods, pythons["dipr"]),
             "pair_mode": run_pair_mode(
                 runner,

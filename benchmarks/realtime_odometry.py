@@ -17,7 +17,7 @@ from dipr_ros.io.trajectory import relative_to_first
 from harness import conditions, run_job
 from methods import anchor_params, library_versions, odometry_stepper, set_threads, threads_in_use
 from odometry import odometry_metrics
-from realtime_variants import ANCHOR_THREADS, ANCHORS, DIPR_PRESET, DIPR_VARIANTS
+from realtime_variants import ANCHOR_THREADS, ANCHORS, DIPR_PRESET, DIPR_VARIANTS, ROUNDS_MAX_FRAMES
 from scoring import percentile, ratio
 from sequences import decode_stamped, load_messages
 
@@ -62,28 +62,51 @@ def method_table(variants: list[str], anchors: list[str], warmup_frames: int) ->
     return out
 
 
-def run_odometry(runner, sequences: list[dict], methods: dict, pythons: dict, hog: bool) -> dict:
+def run_odometry(
+    runner, sequences: list[dict], methods: dict, pythons: dict, hog: bool, rounds: int = 1
+) -> dict:
     """{sequence: {method: {condition: scored run}}}: each method quiet then with the hog, one
-    after the other on the same messages."""
+    after the other on the same messages; a sequence of at most ROUNDS_MAX_FRAMES frames `rounds`
+    times over, every method once per round, its times pooled."""
     out: dict = {}
     for seq in sequences:
-        out[seq["name"]] = {}
-        for name, m in methods.items():
-            runs = {}
-            for cond in conditions(hog and seq["hog"]):
-                job = dict(m["job"], task="sequence", npz=seq["npz"])
-                res = run_job(
-                    runner,
-                    job,
-                    f"{seq['name']}: {m['label']} ({seq['frames']} frames)",
-                    pythons[m["role"]],
-                    m["threads"],
-                    cond == "hog",
-                    m["env"],
-                )
-                runs[cond] = score_run(res, seq)
-            out[seq["name"]][name] = runs
+        n = rounds if seq["frames"] <= ROUNDS_MAX_FRAMES else 1
+        runs: dict = {name: {} for name in methods}
+        for r in range(n):
+            for name, m in methods.items():
+                for cond in conditions(hog and seq["hog"]):
+                    job = dict(m["job"], task="sequence", npz=seq["npz"])
+                    label = f"{seq['name']}: {m['label']} ({seq['frames']} frames)"
+                    res = run_job(
+                        runner,
+                        job,
+                        label + (f", round {r + 1} of {n}" if n > 1 else ""),
+                        pythons[m["role"]],
+                        m["threads"],
+                        cond == "hog",
+                        m["env"],
+                    )
+                    runs[name].setdefault(cond, []).append(res)
+        out[seq["name"]] = {
+            name: {cond: score_run(pooled(results), seq) for cond, results in by_cond.items()}
+            for name, by_cond in runs.items()
+        }
     add_ratios(out)
+    return out
+
+
+def pooled(results: list[dict]) -> dict:
+    """One run of several rounds: the first round's poses and outcomes (deterministic), the
+    frame times of every round (each round's initialising first frame left out but the first's)."""
+    first = results[0]
+    if len(results) == 1 or any("error" in r for r in results):
+        return next((r for r in results if "error" in r), first)
+    out = dict(first)
+    for key in ("frame_s", "step_s", "decode_s"):
+        out[key] = first[key] + [t for r in results[1:] for t in r[key][1:]]
+    out["loadavg_after"] = results[-1]["loadavg_after"]
+    out["peak_rss_mib"] = max(r["peak_rss_mib"] for r in results)
+    out["round_frame_medians_s"] = [percentile(r["frame_s"][1:], 50) for r in results]
     return out
 
 
@@ -118,6 +141,8 @@ def timing(res: dict) -> dict:
         "decode_median_s": percentile(res["decode_s"], 50),
         "loadavg_before": res["loadavg_before"],
         "loadavg_after": res["loadavg_after"],
+        "rounds": len(res.get("round_frame_medians_s", [None])),
+        "round_frame_medians_s": res.get("round_frame_medians_s"),
     }
 
 

@@ -6,7 +6,7 @@ from collections import Counter
 from pathlib import Path
 
 from methods import VOXEL
-from realtime_variants import ANCHOR_THREADS, NODE_VARIANTS, PAIR_VARIANTS
+from realtime_variants import ANCHOR_THREADS, NODE_VARIANTS, PAIR_VARIANTS, ROUNDS_MAX_FRAMES
 from results_md import fmt, md_table, replace_section
 from scoring import ratio
 
@@ -27,7 +27,10 @@ def md_section(report: dict) -> str:
         "Every method gets the same serialised PointCloud2 messages; a frame's time is "
         "deserialising + decoding + the method's step (the first frame, which only initialises, "
         "is left out). Methods run one after the other, each in a fresh process, quiet and then "
-        "beside one busy-looping process (CPU hog). KISS-ICP and small_gicp use "
+        "beside one busy-looping process (CPU hog); a sequence of at most "
+        f"{ROUNDS_MAX_FRAMES} frames runs {report['settings'].get('rounds', 1)} rounds, every "
+        "method once per round, and its frames are pooled over the rounds (a slow spell of the "
+        "shared machine then falls on every method). KISS-ICP and small_gicp use "
         f"{ANCHOR_THREADS} threads (KISS-ICP: its defaults, voxel = max_range / 100; small_gicp: "
         f"GICP to the previous scan from the last step, voxel {VOXEL['lidar']} m). DIPR: "
         "ScanOdometry (kitti preset, keyframe every 1 m / 10 deg), torch threads as named.",

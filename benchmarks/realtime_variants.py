@@ -110,6 +110,10 @@ GOALS = {"frame_median_s": 0.10, "x_kiss_icp": 1.5, "hog_over_quiet": 1.5}
 GATE_TOLERANCE = (0.5, 2.0)  # m, deg: an accepted step further than this from the full pipeline's
 WARMUP_FRAMES = 3  # run once untimed on a throw-away instance before the timed pass
 PAIR_REPEAT = 10
+# a short sequence runs this many times, every method once per round (interleaved), and its times
+# are pooled: a slow spell of the shared machine then falls on every method, not on one
+ROUNDS = 5
+ROUNDS_MAX_FRAMES = 50  # sequences up to this long (the real bag) get the rounds; longer run once
 QUICK = {
     "sim_scans": 10,
     "azimuth_steps": 600,
@@ -118,6 +122,7 @@ QUICK = {
     "jumps": (0.2,),
     "pair_repeat": 1,
     "warmup_frames": 2,
+    "rounds": 1,
 }
 # which modules a worker role needs (its interpreter is the first of this one, .venv,
 # .venv-anchors that imports them); an anchor's role is its module

@@ -129,7 +129,8 @@ PARAMS: tuple[Param, ...] = (
         "warm_up",
         True,
         "at start, run a small synthetic drive through every stage once (about "
-        "0.5-1 s) so that the first scans are not slowed by first-call costs",
+        "0.5-1 s; about 7 s on the first start after an install, which compiles the core's "
+        "loops) so that the first scans are not slowed by first-call costs",
         read_only=True,
     ),
     Param(
