@@ -151,8 +151,8 @@ def test_consecutive_mode_drive(ros_context, drive):
     scans = drive["scans"]
     with running_node(ros_context, params) as (node, c):
         keys, diags = [], []
-        for k, pts in enumerate(scans):
-            msg = c.cloud(pts, "velodyne", intensity=drive["intensities"][k])
+        for k in range(len(scans)):
+            msg = c.drive_cloud(drive, k, "velodyne", intensity=drive["intensities"][k])
             key = stamp_key(msg.header.stamp)
             if k == 0:
                 got = c.send_until_processed([("points", msg)], ANSWER_TIMEOUT)
@@ -180,7 +180,7 @@ def test_consecutive_mode_drive(ros_context, drive):
         assert last.header.frame_id == "odom_test" and last.child_frame_id == "velodyne"
         np.testing.assert_allclose(pose_matrix(last), pose_matrix(c.pose_by_stamp[keys[-1]][1]))
         speed = np.linalg.norm([last.twist.twist.linear.x, last.twist.twist.linear.y])
-        assert speed > 0  # 5 m between scans published (not necessarily) 0.5 s apart
+        assert speed > 0  # 5 m between scans published at least 0.5 s apart
         # covariances from the registrations (core.covariance), growing along the trajectory
         pose_var = [np.diag(np.reshape(odo[k].pose.covariance, (6, 6))) for k in keys]
         assert np.all(pose_var[0] == 0)  # the first scan is the odom origin
@@ -227,7 +227,7 @@ def test_malformed_clouds_give_errors_and_the_node_keeps_working(ros_context, dr
     variants = malformed_variants()
     assert len(variants) >= 15
     with running_node(ros_context) as (node, c):
-        first = c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+        first = c.send_until_processed([("points", c.drive_cloud(drive, 0, "velodyne"))], ANSWER_TIMEOUT)
         assert first is not None and first[1].level[0] == OK, node.output()
         for name, cf, words in variants:
             msg = cloud_fields_to_msg(cf, f"bad_{name}", c.now())
@@ -238,7 +238,7 @@ def test_malformed_clouds_give_errors_and_the_node_keeps_working(ros_context, dr
             assert words in status.message, (name, status.message)
             assert status.hardware_id == f"bad_{name}"
             assert values["exit_stage"] == "failed"
-        key = c.publish(c.cloud(drive["scans"][1], "velodyne"))
+        key = c.publish(c.drive_cloud(drive, 1, "velodyne"))
         got = c.wait_diag(key, ANSWER_TIMEOUT)
         assert got is not None and got[1].level[0] in (OK, WARN), got and got[1].message
         assert got[2]["exit_stage"] != "failed"
@@ -321,10 +321,10 @@ def test_parameters_from_file_and_validated_on_set(ros_context, drive):
             "max_local_iterations": 0,
         }
         assert (
-            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            c.send_until_processed([("points", c.drive_cloud(drive, 0, "velodyne"))], ANSWER_TIMEOUT)
             is not None
         )
-        key = c.publish(c.cloud(drive["scans"][1], "velodyne"))
+        key = c.publish(c.drive_cloud(drive, 1, "velodyne"))
         got = c.wait_diag(key, ANSWER_TIMEOUT)
         assert got is not None and got[2]["stages_run"] == "1"  # max_local_iterations 0
         assert c.wait_until(lambda: key in c.pose_by_stamp, 10.0)
@@ -464,7 +464,7 @@ def test_several_parameter_changes_before_a_scan_all_apply(ros_context, drive):
     (the last one used to replace the pending pipeline)."""
     with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
         assert (
-            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            c.send_until_processed([("points", c.drive_cloud(drive, 0, "velodyne"))], ANSWER_TIMEOUT)
             is not None
         )
         results = c.set_parameters(
@@ -477,7 +477,7 @@ def test_several_parameter_changes_before_a_scan_all_apply(ros_context, drive):
             }
         )
         assert all(ok for _, ok, _ in results), results
-        got = c.wait_diag(c.publish(c.cloud(drive["scans"][1], "velodyne")), ANSWER_TIMEOUT)
+        got = c.wait_diag(c.publish(c.drive_cloud(drive, 1, "velodyne")), ANSWER_TIMEOUT)
         assert got is not None, node.output()
         values = got[2]
         assert "time.refine_s" in values, values  # refine icp
@@ -500,7 +500,7 @@ def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
     with running_node(ros_context, params) as (node, c):
         keys = []
         for k in range(3):
-            msg = c.cloud(drive["scans"][k], "velodyne")
+            msg = c.drive_cloud(drive, k, "velodyne")
             got = (
                 c.send_until_processed([("points", msg)], ANSWER_TIMEOUT)
                 if k == 0
@@ -520,7 +520,7 @@ def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
 
         empty = Parameter("base_to_sensor", Parameter.Type.DOUBLE_ARRAY, [])
         assert all(ok for _, ok, _ in c.set_parameters({"base_to_sensor": empty}))
-        got = c.wait_diag(c.publish(c.cloud(drive["scans"][3], "lidar_2")), ANSWER_TIMEOUT)
+        got = c.wait_diag(c.publish(c.drive_cloud(drive, 3, "lidar_2")), ANSWER_TIMEOUT)
         assert got is not None and got[1].level[0] == ERROR
         assert "no transform base_link -> 'lidar_2'" in got[1].message, got[1].message
     assert node.last_rc == 0

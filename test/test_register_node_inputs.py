@@ -107,7 +107,7 @@ def test_idle_node_sends_a_heartbeat_with_its_counters(ros_context, drive):
         assert v["state"] == "idle" and v["messages_received"] == "0"
         assert {"jobs_processed", "queue_drops", "queue_depth", "input_problem_count"} <= set(v)
         assert (
-            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            c.send_until_processed([("points", c.drive_cloud(drive, 0, "velodyne"))], ANSWER_TIMEOUT)
             is not None
         )
         n = len(c.heartbeats)

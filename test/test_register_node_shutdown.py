@@ -21,10 +21,10 @@ pytestmark = pytest.mark.ros
 def test_signal_while_processing_exits_0(ros_context, drive, sig):
     with running_node(ros_context) as (node, c):
         assert (
-            c.send_until_processed([("points", c.cloud(drive["scans"][0], "velodyne"))], ANSWER_TIMEOUT)
+            c.send_until_processed([("points", c.drive_cloud(drive, 0, "velodyne"))], ANSWER_TIMEOUT)
             is not None
         )
-        c.publish(c.cloud(drive["scans"][1], "velodyne"))
+        c.publish(c.drive_cloud(drive, 1, "velodyne"))
         time.sleep(0.3)  # the worker is registering now
         t = time.monotonic()
         rc = node.stop(sig, timeout=60.0)
@@ -78,10 +78,10 @@ def test_sigterm_during_a_slow_job_exits_0_within_shutdown_timeout(ros_context, 
     try:
         assert client.wait_connected(("points",), 120.0, node=node), node.output()
         assert (
-            client.send_until_processed([("points", client.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
+            client.send_until_processed([("points", client.drive_cloud(drive, 0))], ANSWER_TIMEOUT)
             is not None
         )  # no registration yet
-        client.publish(client.cloud(drive["scans"][1]))
+        client.publish(client.drive_cloud(drive, 1))
         assert node.wait_for_output("slow registration started", ANSWER_TIMEOUT), node.output()
         t = time.monotonic()
         rc = node.stop(signal.SIGTERM, timeout=60.0)

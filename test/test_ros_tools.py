@@ -117,7 +117,7 @@ def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_
             "base_frame": "base_link",
             "mode": "consecutive",
         }
-        got = client.send_until_processed([("points", client.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
+        got = client.send_until_processed([("points", client.drive_cloud(drive, 0))], ANSWER_TIMEOUT)
         assert got is not None
         # base_frame reached the node: no extrinsic for it yet, said as an ERROR
         assert got[1].level[0] == ERROR and "no transform base_link -> 'velodyne'" in got[1].message
@@ -139,7 +139,7 @@ def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_
 def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_path):
     with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
         fqn = c.node_fqn
-        assert c.send_until_processed([("points", c.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
+        assert c.send_until_processed([("points", c.drive_cloud(drive, 0))], ANSWER_TIMEOUT)
         for name, value in (("refine", "icp"), ("keyframe_distance", "2.0"), ("min_inliers_warn", "10")):
             proc = ros2("param", "set", "--no-daemon", "--spin-time", CLI_SPIN, fqn, name, value)
             assert proc.returncode == 0 and "Set parameter successful" in proc.stdout, (
@@ -147,7 +147,7 @@ def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_
             )
         bad = ros2("param", "set", "--no-daemon", "--spin-time", CLI_SPIN, fqn, "refine", "gicp")
         assert "refine: 'gicp' is not one of ['none', 'icp']" in bad.stdout + bad.stderr
-        values = _next_diag(c, c.cloud(drive["scans"][1]))
+        values = _next_diag(c, c.drive_cloud(drive, 1))
         assert "time.refine_s" in values, values  # refine icp survived the later sets
         params = tmp_path / "params.yaml"
         params.write_text(
@@ -156,7 +156,7 @@ def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_
         )
         proc = ros2("param", "load", "--no-daemon", "--spin-time", CLI_SPIN, fqn, str(params))
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        values = _next_diag(c, c.cloud(drive["scans"][2]))
+        values = _next_diag(c, c.drive_cloud(drive, 2))
         assert "time.refine_s" not in values and values["stages_run"] == "2", values
         got = ros2("param", "get", "--no-daemon", "--spin-time", CLI_SPIN, fqn, "refine")
         assert "String value is: none" in got.stdout, got.stdout + got.stderr
@@ -205,7 +205,7 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
         _listener = TransformListener(buffer, c.node)  # keeps the subscriptions
         keys = []
         for k in range(3):
-            msg = c.cloud(drive["scans"][k])
+            msg = c.drive_cloud(drive, k)
             got = (
                 c.send_until_processed([("points", msg)], ANSWER_TIMEOUT)
                 if k == 0
@@ -255,8 +255,8 @@ def test_tf_through_tf2_msgs_alone(ros_context, drive):
     )
     try:
         assert c.wait_connected(("points",), DISCOVERY_TIMEOUT, node=node), node.output()
-        assert c.send_until_processed([("points", c.cloud(drive["scans"][0]))], ANSWER_TIMEOUT)
-        key = c.publish(c.cloud(drive["scans"][1]))
+        assert c.send_until_processed([("points", c.drive_cloud(drive, 0))], ANSWER_TIMEOUT)
+        key = c.publish(c.drive_cloud(drive, 1))
         assert c.wait_until(lambda: key in c.pose_by_stamp, ANSWER_TIMEOUT), node.output()
         assert c.wait_until(lambda: any(stamp_key(t.header.stamp) == key for t in seen), 10.0)
         tf = next(t for t in seen if stamp_key(t.header.stamp) == key)

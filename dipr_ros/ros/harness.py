@@ -277,6 +277,7 @@ class RegistrationClient:
         from . import messages
 
         self.m = messages
+        self._drive_epoch: float | None = None  # time.monotonic() of a drive's t = 0 (drive_cloud)
         self.namespace = namespace.rstrip("/")
         self.status_name = f"dipr_ros: {(self.namespace + '/' + node_name).lstrip('/')}"
         self.node_fqn = f"{self.namespace}/{node_name}"
@@ -392,6 +393,17 @@ class RegistrationClient:
 
     def cloud(self, points: np.ndarray, frame_id: str = "velodyne", stamp=None, **kw):
         return self.m.point_cloud2(points, frame_id, self.now() if stamp is None else stamp, **kw)
+
+    def drive_cloud(self, drive: dict, k: int, frame_id: str = "velodyne", **kw):
+        """Scan `k` of a simulated drive (dipr_ros.sim.lidar_drive), stamped now but no sooner
+        than the drive's own clock (its stamps, counted from the first drive scan this client
+        made) allows: waits if needed, so that the node never sees the drive faster than it is,
+        however quickly it processes."""
+        t = float(drive["stamps"][k])
+        if self._drive_epoch is None:
+            self._drive_epoch = time.monotonic() - t
+        time.sleep(max(0.0, self._drive_epoch + t - time.monotonic()))
+        return self.cloud(drive["scans"][k], frame_id, **kw)
 
     def publish_points(
         self, points: np.ndarray, topic: str = "points", frame_id: str = "velodyne", stamp=None, **kw
