@@ -88,10 +88,12 @@ def _first_per_row(rows, cols, limit):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _bin(x: float, lo: float, width: float) -> int:
+    """The bin of x among NUM_BINS bins of `width` from `lo`, the outer ones open-ended."""
     return min(max(int((x - lo) / width), 0), NUM_BINS - 1)
 
 
-# the bin edges of f1 in (0, pi), (2 k + 1) pi / 11 (bin 5 is centred on 0), as (cos, sin)
+# the bin edges of f1 in (0, pi), (2 k + 1) pi / 11 (bin 5 is centred on 0), as (cos, sin);
+# _angle_bin is written out for these five edges of NUM_BINS = 11
 _C0, _C1, _C2, _C3, _C4 = (math.cos((2 * k + 1) * math.pi / NUM_BINS) for k in range(5))
 _S0, _S1, _S2, _S3, _S4 = (math.sin((2 * k + 1) * math.pi / NUM_BINS) for k in range(5))
 
