@@ -148,7 +148,7 @@ class LocalMap:
         for its in range(1, c.max_iterations + 1):  # noqa: B007 - the count is used after the loop
             moved = apply_transform(source, T)
             _, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
-            H, g, used = _normal_equations(moved, idx, self.points, self.normals, kernel)
+            H, g, used, _ = _normal_equations(moved, idx, self.points, self.normals, kernel)
             if used < 6:
                 break
             try:
@@ -165,7 +165,7 @@ class LocalMap:
         c = self.cfg
         moved = apply_transform(source, T)
         _, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
-        squares, used = _squared_residuals(moved, idx, self.points, self.normals)
+        _, _, used, squares = _normal_equations(moved, idx, self.points, self.normals, thr / 3.0)
         overlap = used / len(moved)
         residual = float(np.sqrt(squares / used)) if used else float("inf")
         corr = (relative_translation_error(T, initial), relative_rotation_error(T, initial))
@@ -199,10 +199,11 @@ class LocalMap:
 def _normal_equations(moved, idx, points, normals, kernel):
     """Gauss-Newton system (H (6, 6), g (6,)) of the point-to-plane residuals r = (p - q).n of
     the points `moved` (N, 3) with a map match idx (N,) (len(points) = none), Geman-McClure
-    weights kernel^2 / (kernel + r^2)^2, unknowns (omega, v); and the number of matches."""
+    weights kernel^2 / (kernel + r^2)^2, unknowns (omega, v); the number of matches and the sum of
+    their squared residuals."""
     H, g = np.zeros((6, 6)), np.zeros(6)
     J = np.empty(6)
-    n, used = len(points), 0
+    n, used, squares = len(points), 0, 0.0
     for i in range(len(moved)):
         j = idx[i]
         if j >= n:
@@ -212,6 +213,7 @@ def _normal_equations(moved, idx, points, normals, kernel):
         r = (px - points[j, 0]) * nx + (py - points[j, 1]) * ny + (pz - points[j, 2]) * nz
         J[0], J[1], J[2] = py * nz - pz * ny, pz * nx - px * nz, px * ny - py * nx  # p x n
         J[3], J[4], J[5] = nx, ny, nz
+        squares += r * r
         w = kernel * kernel / (kernel + r * r) ** 2
         for a in range(6):
             g[a] += w * r * J[a]
@@ -221,21 +223,5 @@ def _normal_equations(moved, idx, points, normals, kernel):
     for a in range(6):
         for b in range(a):
             H[a, b] = H[b, a]
-    return H, g, used
+    return H, g, used, squares
 
-
-@numba.njit(cache=True, nogil=True)
-def _squared_residuals(moved, idx, points, normals):
-    """Sum of the squared point-to-plane residuals of the matched points, and their number."""
-    n, total, used = len(points), 0.0, 0
-    for i in range(len(moved)):
-        j = idx[i]
-        if j < n:
-            r = (
-                (moved[i, 0] - points[j, 0]) * normals[j, 0]
-                + (moved[i, 1] - points[j, 1]) * normals[j, 1]
-                + (moved[i, 2] - points[j, 2]) * normals[j, 2]
-            )
-            total += r * r
-            used += 1
-    return total, used
