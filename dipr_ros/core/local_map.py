@@ -224,4 +224,3 @@ def _normal_equations(moved, idx, points, normals, kernel):
         for b in range(a):
             H[a, b] = H[b, a]
     return H, g, used, squares
-
