@@ -10,6 +10,8 @@ from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.core.stages import StopReason, _padded
 from dipr_ros.sim import lidar_pair
 
+from numerics import reduction_atol, softmax_rtol, unit_roundoff
+
 
 @pytest.mark.slow
 def test_grouped_patch_correspondences_equal_padded_ones():
@@ -43,15 +45,33 @@ def test_grouped_patch_correspondences_equal_padded_ones():
     )
     assert len(grouped) == len(dense) > 1000
     assert torch.equal(grouped.patch, dense.patch)  # both in patch-pair order
+    # The same matches, except where top-k chose among (near-)equal scores: compare the scores of
+    # the matches both paths chose. The grouped path multiplies (K', D) x (D, L') blocks, the
+    # padded one (K, D) x (D, L): other GEMM shapes, so other kernels and summation orders.
+    keys_g, keys_d = _match_keys(grouped), _match_keys(dense)
+    common, ig, id_ = np.intersect1d(keys_g, keys_d, assume_unique=True, return_indices=True)
+    assert len(common) > 0.99 * len(dense), len(common) / len(dense)
+    rtol = _patch_score_rtol(pipe.cfg.matcher.fpfh.fine_temperature, ref.features.fine_feats.shape[1])
+    np.testing.assert_allclose(grouped.scores.numpy()[ig], dense.scores.numpy()[id_], rtol=rtol, atol=0)
 
-    def by_patch_and_score(c):
-        order = np.lexsort((c.scores.numpy(), c.patch.numpy()))
-        return c.scores.numpy()[order]
 
-    np.testing.assert_allclose(by_patch_and_score(grouped), by_patch_and_score(dense), rtol=1e-5, atol=1e-7)
-    # the same matches in the same order, except where top-k chose among equal scores
-    same = ((grouped.ref == dense.ref).all(1) & (grouped.src == dense.src).all(1)).numpy()
-    assert same.mean() > 0.99, same.mean()
+def _match_keys(c) -> np.ndarray:
+    """One bytes key per correspondence: (patch, ref point, src point)."""
+    rows = np.concatenate([c.patch.numpy()[:, None].astype(np.float64), c.ref.numpy(), c.src.numpy()], axis=1)
+    keys = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.itemsize * rows.shape[1])))[:, 0]
+    assert len(np.unique(keys)) == len(keys)
+    return keys
+
+
+def _patch_score_rtol(temperature: float, dim: int) -> float:
+    """Bound on the relative difference of one dual-softmax score (rows x cols) computed by two
+    kernel paths: logits = <a, b> / T of unit float32 descriptors of `dim` entries, so each logit
+    is within reduction_atol(dim, |a||b| = 1) / T plus the division's rounding (u |z| <= u / T)
+    of both paths; each softmax within softmax_rtol of that; the product adds one rounding."""
+    f32 = torch.float32
+    logit_atol = (reduction_atol(f32, dim, 1.0) + 2 * unit_roundoff(f32)) / temperature
+    one = softmax_rtol(f32, logit_atol, dim)
+    return (1 + one) ** 2 - 1 + 2 * unit_roundoff(f32)
 
 
 @pytest.mark.slow
