@@ -21,7 +21,7 @@ endif
 RUN_ENV := AMENT_PREFIX_PATH=$(VENV)
 TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) PYTHONHASHSEED=0
 
-.PHONY: venv ros-tools run lint format test test-fast bench bench-realtime clean distclean
+.PHONY: venv ros-tools run lint format test test-fast test-numerics bench bench-realtime clean distclean
 
 venv: $(STAMP)
 
@@ -77,7 +77,13 @@ format: venv
 test: venv ros-tools
 	$(TEST_ENV) $(VPY) -m pytest -q test
 
-# markers (setup.cfg): slow, ros, learned, timing; about a minute on a 2-core machine
+# The numerics tier alone (make test runs it too): the tests marked `numerics` on every CPU kernel
+# path this machine can be forced onto (MKL_CBWR, ATEN_CPU_CAPABILITY, NUMBA_CPU_NAME:
+# benchmarks/kernel_paths.py), and the dev poses across those paths.
+test-numerics: venv
+	$(TEST_ENV) $(VPY) -m pytest -q test/test_numerics.py test/test_kernel_paths.py
+
+# markers (setup.cfg): slow, ros, learned, timing, numerics; about a minute on a 2-core machine
 test-fast: venv
 	$(TEST_ENV) $(VPY) -m pytest -q test -m "not slow and not ros and not learned"
 

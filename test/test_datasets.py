@@ -10,6 +10,8 @@ import pytest
 
 from dipr_ros.io.pairs import PairsFileError, read_pairs
 
+from numerics import elementwise_rtol
+
 CLOUD = "an (N, 3) array of numbers in a .npy file"
 MATRIX = "a 4x4 matrix: a list of 4 rows of 4 finite numbers"
 
@@ -151,5 +153,6 @@ def test_score_is_the_benchmarks_metrics_of_a_result():
     T[0, 3] += 0.5  # 0.5 m off along x
     m = sample.score(SimpleNamespace(transform=T, success=True, correspondences=None))
     src, tgt = sample.source.astype(np.float64), sample.target.astype(np.float64)
-    assert m == evaluate(T, sample.T_target_source, sample.benchmark, src, tgt)
-    assert abs(m["rte_m"] - 0.5) < 1e-9
+    assert m == evaluate(T, sample.T_target_source, sample.benchmark, src, tgt)  # the same call
+    # t_x + 0.5, (t_x + 0.5) - t_x, the norm (square, sum with zeros, sqrt): 4 roundings of <= |t_x| + 0.5
+    assert abs(m["rte_m"] - 0.5) <= elementwise_rtol(np.float64, 4) * (abs(T[0, 3]) + 0.5)

@@ -1,6 +1,7 @@
 """Determinism of `register`: bit-identical in one process and across processes for a given
-thread count; across thread counts equal within DETERMINISM_ATOL (torch's parallel reductions sum
-in another order; the README's "Determinism" paragraph)."""
+thread count (the same code path on the same machine); across thread counts torch's parallel
+reductions sum in another order, so the pose agrees within numerics.POSE_AGREEMENT, the bound that
+also holds across CPU kernel paths (test_kernel_paths.py; the README's "Threads and determinism")."""
 
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import pytest
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.sim import lidar_pair
 
-DETERMINISM_ATOL = 1e-9  # transform entries across thread counts (seen: ~1e-15)
+from numerics import pose_difference, poses_agree
 
 REGISTER = """
 import sys
@@ -41,4 +42,4 @@ def test_bit_identical_across_processes_and_close_across_thread_counts():
     one_a, one_b, two = _in_fresh_process(1), _in_fresh_process(1), _in_fresh_process(2)
     np.testing.assert_array_equal(one_a, here)
     np.testing.assert_array_equal(one_b, here)
-    np.testing.assert_allclose(two, here, rtol=0.0, atol=DETERMINISM_ATOL)
+    assert poses_agree(two, here), pose_difference(two, here)

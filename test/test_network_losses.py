@@ -21,8 +21,27 @@ from dipr_ros.network.targets import (
 )
 
 from conftest import random_transform, structured_scene, transform_points
+from numerics import elementwise_rtol, gamma, reduction_atol, unit_roundoff
 
 pytestmark = pytest.mark.learned
+
+F32 = torch.float32
+
+
+def _circle_loss_atol(d, cfg, dim):
+    """Bound on the float32 circle loss of F.normalize'd float32 vectors of `dim` entries against
+    the float64 formula on the same vectors, their exact distances d (M, N) float64 (first order).
+    sq = 2 - 2 a.b: |a|^2 = 1 +- gamma(dim + 4) each, the dot product gamma(dim), 2 - x: 4 gamma(dim
+    + 6) in all, over the root's d (+ its rounding). An anchor's (1/s) softplus(lse_p + lse_n)
+    moves by <= the largest |d/dd w (d - m)| per group (two groups) times that; it rounds the
+    logits s w (d - m) by gamma(6) of themselves, logsumexp, softplus and the means by
+    gamma(M + N + 18) of values <= 2 max |w (d - m)| + 1."""
+    dd = 4 * gamma(dim + 6, F32) / float(d.min()) + 2 * unit_roundoff(F32)
+    slope = torch.maximum(
+        (2 * d - cfg.pos_optimal - cfg.pos_margin).abs(), (cfg.neg_optimal + cfg.neg_margin - 2 * d).abs()
+    )
+    lmax = float(torch.maximum((d - cfg.pos_margin) ** 2, (cfg.neg_margin - d) ** 2).max())
+    return 2 * float(slope.max()) * dd + gamma(6, F32) * lmax + gamma(sum(d.shape) + 18, F32) * (2 * lmax + 1)
 
 
 def _targets(pairs):
@@ -30,6 +49,7 @@ def _targets(pairs):
     return NodeTargets(torch.tensor(ri), torch.tensor(si), torch.tensor(ov, dtype=torch.float32))
 
 
+@pytest.mark.numerics
 def test_circle_loss_matches_formula():
     torch.manual_seed(0)
     cfg = LossConfig(log_scale=24.0)
@@ -55,9 +75,10 @@ def test_circle_loss_matches_formula():
         if (ov[:, j] > 0.1).any() and (ov[:, j] == 0).any()
     ]
     expected = (np.mean(rows) + np.mean(cols)) / 2
-    assert loss.item() == pytest.approx(expected, rel=1e-4)
+    assert loss.item() == pytest.approx(expected, rel=0, abs=_circle_loss_atol(d, cfg, 8))
 
 
+@pytest.mark.numerics
 def test_circle_loss_gradient_direction():
     torch.manual_seed(1)
     m = 6
@@ -83,7 +104,9 @@ def test_circle_loss_gradient_direction():
     loss1 = crit(F.normalize(ref, dim=1), F.normalize(src, dim=1), tg)
     assert loss1 < loss0
     assert pos1.mean() < pos0.mean() and neg1.mean() > neg0.mean()
-    assert (pos1 <= pos0 + 1e-6).float().mean() > 0.8  # nearly every positive pair got closer
+    # a distance (<= 2) of normalised 16-vectors, two evaluations: "closer" up to rounding
+    slack = reduction_atol(F32, 16 + 4, 2.0)
+    assert (pos1 <= pos0 + slack).float().mean() > 0.8  # nearly every positive pair got closer
 
 
 def test_circle_loss_without_anchors_is_zero():
@@ -94,6 +117,7 @@ def test_circle_loss_without_anchors_is_zero():
     loss.backward()
 
 
+@pytest.mark.numerics
 def test_point_matching_loss_labels():
     k = 3
     gt = torch.zeros(1, k, k, dtype=torch.bool)
@@ -107,7 +131,8 @@ def test_point_matching_loss_labels():
     la[0, k, 2] = math.log(0.6)
     loss = PointMatchingLoss()(la, gt, rm, sm)
     expected = -np.mean(np.log([0.9, 0.8, 0.7, 0.6]))
-    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    # four float32 roundings of log x (all of one sign), their float32 mean: gamma(1 + 4)
+    assert loss.item() == pytest.approx(expected, rel=gamma(5, F32), abs=0)
 
 
 @pytest.fixture(scope="module")
@@ -125,6 +150,7 @@ def _partition(fine, nodes, k=16):
     return f, n, idx, kmask
 
 
+@pytest.mark.numerics
 def test_node_correspondences_of_a_moved_copy(patch_setup):
     fine, nodes, T = patch_setup
     # src = the same cloud moved by inv(T): every node overlaps its own copy completely
@@ -136,7 +162,7 @@ def test_node_correspondences_of_a_moved_copy(patch_setup):
     same = tg.ref_indices == tg.src_indices
     valid = torch.nonzero(rm.any(1)).flatten()
     assert set(tg.ref_indices[same].tolist()) == set(valid.tolist())
-    assert torch.allclose(tg.overlaps[same], torch.ones(int(same.sum())))
+    assert (tg.overlaps[same] == 1.0).all()  # 0.5 (k / k + l / l): exact
     assert (tg.overlaps[~same] < 1).all() and (tg.overlaps > 0).all()
     # point matches of a patch with its copy: the identity on valid points
     gt = patch_point_matches(
@@ -148,6 +174,7 @@ def test_node_correspondences_of_a_moved_copy(patch_setup):
     assert len(sub.overlaps) == 5
 
 
+@pytest.mark.numerics
 def test_node_overlap_brute_force(patch_setup):
     fine, nodes, T = patch_setup
     rng = np.random.default_rng(5)
@@ -173,5 +200,6 @@ def test_node_overlap_brute_force(patch_setup):
             if o > 0:
                 expected[(a, b)] = o
     assert set(got) == set(expected)
+    # the same hit counts: count / n (or a sum times 1 / n), one addition, * 0.5 exact; <= 3 roundings each
     for key, o in expected.items():
-        assert got[key] == pytest.approx(o, abs=1e-5)
+        assert got[key] == pytest.approx(o, rel=elementwise_rtol(F32, 3), abs=0)

@@ -23,6 +23,8 @@ from dipr_ros.network.losses import stage_loss
 from dipr_ros.network.matcher import LearnedMatcher
 from dipr_ros.sim import lidar_pair
 
+from numerics import gamma, unit_roundoff
+
 pytestmark = [pytest.mark.learned, pytest.mark.usefixtures("one_thread")]  # conftest: one torch thread
 
 VOXEL = 0.4
@@ -105,6 +107,7 @@ def _losses(net, pair, local_idx, generator):
 # shapes, gradients, presets
 
 
+@pytest.mark.numerics
 def test_forward_shapes_and_gradients(pair):
     torch.manual_seed(0)
     net = DIPRNetwork(tiny_network_config())
@@ -113,13 +116,20 @@ def test_forward_shapes_and_gradients(pair):
     assert ref.fine_points.shape == (sizes[2], 3) and ref.fine_feats.shape == (sizes[2], 256)
     assert ref.node_points.shape == (sizes[-1], 3)
     assert ref.extra["node_feats"].shape == (sizes[-1], 16 * 16)
-    assert np.allclose(ref.fine_points.numpy(), pair["ref_pyr"].points[2], atol=1e-4)  # own frame
+    # own frame: the pyramid's float64 points cast to float32, one rounding
+    assert np.allclose(
+        ref.fine_points.numpy(), pair["ref_pyr"].points[2], rtol=unit_roundoff(np.float32), atol=0
+    )
     src = net.cloud_features(pair["src_pyr"])
     n0 = _nodes(ref, ref.node_points, 32)
     m0 = _nodes(src, src.node_points, 32)
     rf, sf = net.encode_nodes(0, ref, src, n0, m0)
     assert rf.shape == (sizes[-1], 256) and sf.shape == (len(src.node_points), 256)
-    assert torch.allclose(rf.norm(dim=1), torch.ones(len(rf)), atol=1e-5)
+    # F.normalize: a sum of 256 squares (gamma(256), halved by the root), the root, the division;
+    # then this norm again: gamma(256 + 3) of 1
+    assert torch.allclose(
+        rf.norm(dim=1), torch.ones(len(rf)), rtol=0, atol=gamma(rf.shape[1] + 3, torch.float32)
+    )
     idx = torch.arange(0, 40)
     rl, sl = net.encode_nodes(
         1, ref, src, _nodes(ref, ref.fine_points[idx], 32, idx), _nodes(src, src.fine_points[idx], 32, idx)
@@ -175,6 +185,7 @@ def test_presets():
 # checkpoints and the matcher's refusals
 
 
+@pytest.mark.numerics
 def test_checkpoint_round_trip(tmp_path, pair):
     torch.manual_seed(1)
     net = DIPRNetwork(tiny_network_config()).eval()

@@ -15,6 +15,7 @@ def _masks(c, k, n_valid, device=None):
     return m
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("iterations", [100])
 def test_marginals_with_masks(iterations):
     torch.manual_seed(0)
@@ -43,15 +44,17 @@ def test_marginals_with_masks(iterations):
     assert torch.isfinite(out[valid]).all()
 
 
+@pytest.mark.numerics
 def test_no_masks_equals_all_valid():
     torch.manual_seed(1)
     s = torch.randn(2, 5, 6)
     sk = LearnableSinkhorn(50)
     a = sk(s)
     b = sk(s, torch.ones(2, 5, dtype=torch.bool), torch.ones(2, 6, dtype=torch.bool))
-    assert torch.allclose(a, b)
+    assert torch.equal(a, b)  # no masks are all-true masks: the same computation
 
 
+@pytest.mark.numerics
 def test_strong_matches_win_and_alpha_learns():
     k = 6
     scores = torch.full((1, k, k), -5.0)
@@ -73,6 +76,7 @@ def test_empty_patch_is_finite():
     assert not torch.isnan(out).any()
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("scale", [1.0, 5.0, 100.0])
 def test_inference_exp_domain_matches_log_domain(scale):
     """Without gradients the iterations run in the exp domain (log domain when the spread of the
@@ -87,7 +91,7 @@ def test_inference_exp_domain_matches_log_domain(scale):
     slow = sk(scores, rm, cm).detach()  # gradients enabled: log domain
     finite = torch.isfinite(slow)
     assert torch.equal(finite, torch.isfinite(fast))
-    assert torch.allclose(fast[finite], slow[finite], atol=1e-3)
+    assert torch.allclose(fast[finite], slow[finite], atol=1e-3)  # log-probabilities: 0.1 %
     uses_exp = sk._exp_domain(*_prepared(sk, scores, rm, cm)) is not None
     assert uses_exp == (scale < 10.0)
 

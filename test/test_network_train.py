@@ -17,11 +17,18 @@ from dipr_ros.network import checkpoint as ckpt
 from dipr_ros.network.datasets import Augmentation, SimulatedPairs
 from dipr_ros.network.train import PairLoss, TrainConfig, Trainer, _matched_points, export_weights, model_card
 
+from numerics import unit_roundoff
 from test_network_model import PIPELINE_OVERRIDES, VOXEL, tiny_network_config
 
 pytestmark = [pytest.mark.learned, pytest.mark.usefixtures("one_thread")]  # conftest: one torch thread
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# float32 -> float16 -> float32 (round to nearest): u16 relatively, and half the spacing of the
+# float16 subnormals below its smallest normal
+F16 = torch.finfo(torch.float16)
+F16_RTOL = unit_roundoff(torch.float16)
+F16_ATOL = F16.smallest_normal * F16.eps / 2
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +73,7 @@ def test_epochs_checkpoints_and_resume(tmp_path, data):
     assert [e["epoch"] for e in res.log] == [1, 2]
     for e in res.log:
         assert e["steps"] == 2 and np.isfinite(e["loss"]) and 0.0 <= e["val_rr"] <= 1.0
-    assert res.log[1]["lr"] == pytest.approx(0.5 * res.log[0]["lr"])  # step decay per epoch
+    assert res.log[1]["lr"] == 0.5 * res.log[0]["lr"]  # step decay per epoch (x 0.5: exact)
     lines = (tmp_path / "train_log.jsonl").read_text().splitlines()
     assert [json.loads(x)["epoch"] for x in lines] == [1, 2]
     raw = torch.load(res.last, weights_only=True)
@@ -80,7 +87,7 @@ def test_epochs_checkpoints_and_resume(tmp_path, data):
         assert torch.equal(a, b)
     res2 = t2.run()
     assert [e["epoch"] for e in res2.log] == [1, 2, 3]
-    assert res2.log[2]["lr"] == pytest.approx(0.25 * res.log[0]["lr"])
+    assert res2.log[2]["lr"] == 0.25 * res.log[0]["lr"]
     # weights-only export loads as a matcher checkpoint, cannot resume
     w = export_weights(res2.last, tmp_path / "w.pt", {"note": "test"})
     net, meta = ckpt.load_checkpoint(w)
@@ -90,13 +97,14 @@ def test_epochs_checkpoints_and_resume(tmp_path, data):
     net_h, meta_h = ckpt.load_checkpoint(half)
     assert meta_h["stored_parameters"] == "float16" and half.stat().st_size < 0.75 * w.stat().st_size
     for (name, a), b in zip(net.named_parameters(), net_h.parameters()):
-        assert b.dtype == torch.float32 and torch.allclose(a, b, rtol=1e-3, atol=1e-4), name
+        assert b.dtype == torch.float32 and torch.allclose(a, b, rtol=F16_RTOL, atol=F16_ATOL), name
     card = model_card(w)
     assert "| 3 | " in card and "earlier segment: `train 2`" in card and "val RR" in card
     with pytest.raises(ValueError, match="weights only"):
         _trainer(tmp_path / "x", data).resume(w)
 
 
+@pytest.mark.numerics
 def test_training_is_seeded(tmp_path, data):
     a = _trainer(tmp_path / "a", data, epochs=1, steps=1).train_epoch()
     b = _trainer(tmp_path / "b", data, epochs=1, steps=1).train_epoch()

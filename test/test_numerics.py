@@ -80,15 +80,23 @@ def rounding_level_tolerances(source: str) -> list[tuple[int, str]]:
     PHYSICAL_TOLERANCE (a number about rounding, not derived from test/numerics.py), or that has
     no tolerance at all (the library's default rtol is such a number too). A zero tolerance is an
     exact comparison and is allowed (as is assert_array_equal): it is a statement of identity."""
+    tree = ast.parse(source)
+    constants = {  # module-level NAME = literal: a tolerance given by name is still a literal
+        t.id: node.value
+        for node in tree.body
+        if isinstance(node, ast.Assign)
+        for t in node.targets
+        if isinstance(t, ast.Name) and _literal(node.value) is not None
+    }
     found = []
-    for node in ast.walk(ast.parse(source)):
+    for node in ast.walk(tree):
         if not (isinstance(node, ast.Call) and _call_name(node) in CLOSE_CALLS):
             continue
         given = {k.arg: k.value for k in node.keywords if k.arg in TOLERANCE_KEYWORDS}
         if not given and len(node.args) <= 2:
             found.append((node.lineno, f"{_call_name(node)} with the default tolerance"))
         for key, value in given.items():
-            v = _literal(value)
+            v = _literal(constants.get(value.id, value) if isinstance(value, ast.Name) else value)
             if v is not None and 0.0 < abs(v) < PHYSICAL_TOLERANCE:
                 found.append((node.lineno, f"{_call_name(node)} {key}={v:g}"))
     return found
@@ -102,8 +110,10 @@ def test_the_checker_finds_literal_rounding_tolerances():
         "np.testing.assert_allclose(a, b, atol=reduction_atol(f64, 3, 10.0))\n"
         "np.testing.assert_allclose(a, b, atol=0.05)\n"
         "np.testing.assert_allclose(a, b, rtol=0, atol=0)\n"
+        "TOL = 1e-9\n"
+        "np.testing.assert_allclose(a, b, atol=TOL)\n"
     )
-    assert [line for line, _ in rounding_level_tolerances(src)] == [1, 2, 3]
+    assert sorted(line for line, _ in rounding_level_tolerances(src)) == [1, 2, 3, 8]
 
 
 def test_no_test_uses_a_literal_rounding_tolerance():

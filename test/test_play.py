@@ -17,6 +17,7 @@ from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import play
 
 from data_paths import REPO
+from numerics import quaternion_rotation_atol, quaternion_round_trip_atol
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -323,7 +324,8 @@ def test_live_node_through_play_matches_offline_replay(tmp_path):
     assert values["jobs_processed"] == "3" and frames == {"odom"}
     for k, key in enumerate(keys):
         assert stamp_key(c.pose_by_stamp[key][1].header.stamp) == key
-        # same code, same inputs: equal up to the float64 -> quaternion -> float64 round trip
-        np.testing.assert_allclose(live[key], est.poses[k], atol=1e-6)
+        # same code, same inputs: the node's R(q) against the TUM line's R(q(R(q)))
+        atol = quaternion_round_trip_atol(np.float64, quaternion_rotation_atol(np.float64))
+        np.testing.assert_allclose(live[key], est.poses[k], rtol=0, atol=atol)
     # the node saw sim time: its latency is measured on the bag's /clock, not the wall clock
     assert float(values["latency_s"]) < 60.0

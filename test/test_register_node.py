@@ -21,6 +21,7 @@ from dipr_ros.ros.messages import cloud_fields_to_msg, sec_to_stamp, stamp_key
 
 from cloud_variants import malformed_variants
 from data_paths import REPO, shared_dataset
+from numerics import quaternion_round_trip_atol
 from ros_fixtures import ANSWER_TIMEOUT, PAIR_TOPICS, running_node
 
 pytestmark = pytest.mark.ros
@@ -178,7 +179,8 @@ def test_consecutive_mode_drive(ros_context, drive):
         assert set(keys) <= set(odo)
         last = odo[keys[-1]]
         assert last.header.frame_id == "odom_test" and last.child_frame_id == "velodyne"
-        np.testing.assert_allclose(pose_matrix(last), pose_matrix(c.pose_by_stamp[keys[-1]][1]))
+        # the same T through the same transform_to_pose (quaternion) in both messages
+        np.testing.assert_array_equal(pose_matrix(last), pose_matrix(c.pose_by_stamp[keys[-1]][1]))
         speed = np.linalg.norm([last.twist.twist.linear.x, last.twist.twist.linear.y])
         assert speed > 0  # 5 m between scans published at least 0.5 s apart
         # covariances from the registrations (core.covariance), growing along the trajectory
@@ -212,7 +214,8 @@ def test_consecutive_mode_drive(ros_context, drive):
         assert got is not None and got[2]["exit_stage"] == "none"
         key = stamp_key(msg.header.stamp)
         assert c.wait_until(lambda: key in c.pose_by_stamp, 10.0)
-        np.testing.assert_allclose(pose_matrix(c.pose_by_stamp[key][1]), np.eye(4), atol=1e-9)
+        atol = quaternion_round_trip_atol(np.float64, 0.0)  # I through its PoseStamped quaternion
+        np.testing.assert_allclose(pose_matrix(c.pose_by_stamp[key][1]), np.eye(4), rtol=0, atol=atol)
         assert c.wait_until(lambda: stamp_key(c.paths[-1][1].header.stamp) == key, 10.0)
         assert len(c.paths[-1][1].poses) == 1
     assert node.last_rc == 0, node.output()

@@ -12,6 +12,7 @@ from dipr_ros.core.diagnostics import ERROR, OK, WARN
 from dipr_ros.ros.harness import pose_matrix
 from dipr_ros.ros.messages import sec_to_stamp, stamp_key
 
+from numerics import quaternion_round_trip_atol
 from ros_fixtures import ANSWER_TIMEOUT, PAIR_TOPICS, running_node
 
 pytestmark = pytest.mark.ros
@@ -60,7 +61,8 @@ def test_stamp_problems_are_diagnosed_and_old_scans_not_integrated(ros_context, 
         assert "ahead of the node clock" in v["latency_unavailable"] and v["clock"] == "system_time"
         assert c.wait_until(lambda: {k1, k5, k6, k7} <= set(c.pose_by_stamp), 10.0)
         assert k2 not in c.pose_by_stamp
-        np.testing.assert_allclose(pose_matrix(c.pose_by_stamp[k6][1]), np.eye(4), atol=1e-9)
+        atol = quaternion_round_trip_atol(np.float64, 0.0)  # I through its PoseStamped quaternion
+        np.testing.assert_allclose(pose_matrix(c.pose_by_stamp[k6][1]), np.eye(4), rtol=0, atol=atol)
         assert c.wait_until(lambda: stamp_key(c.paths[-1][1].header.stamp) == k7, 10.0)
         assert len(c.paths[-1][1].poses) == 2  # the path restarted at the reset
     assert node.last_rc == 0

@@ -24,9 +24,23 @@ from dipr_ros.sim import lidar_drive
 from dipr_ros.tools import replay
 
 from data_paths import REPO, shared_data_root
+from numerics import (
+    elementwise_rtol,
+    gamma,
+    quaternion_rotation_atol,
+    quaternion_round_trip_atol,
+    reduction_atol,
+)
 
 CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 FAST = ["--max-iterations", "0"]  # global stage only: the damage tests need results, not accuracy
+F64 = np.float64
+# sim.sensor_pose's rotation: five chained <= 3-term steps over unit vectors (see test_sim.py)
+SENSOR_POSE_DEFECT = 3 * reduction_atol(F64, 3, 1.0, depth=5)
+# a drive pose through its PoseStamped quaternion (the bag's ground truth)
+GT_ROUND_TRIP = quaternion_round_trip_atol(F64, SENSOR_POSE_DEFECT)
+# a pose as replay publishes it (R of its quaternion), read back from a TUM line
+TUM_ROUND_TRIP = quaternion_round_trip_atol(F64, quaternion_rotation_atol(F64))
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +99,7 @@ def test_round_trip_bit_exact(drive, tmp_path, storage, version):
         assert p.pose.orientation == ref.pose.orientation
         _, T, frame = bagio.pose_of(p, bagio.POSE_STAMPED)
         assert frame == "world"
-        np.testing.assert_allclose(T, drive["poses"][k], atol=1e-12)
+        np.testing.assert_allclose(T, drive["poses"][k], rtol=0, atol=GT_ROUND_TRIP)
 
 
 def test_bare_storage_file_and_topic_filter(bags):
@@ -177,20 +191,41 @@ def test_replay_trajectory_files(full, drive):
     est = traj.read_tum(out / "poses_tum.txt")
     kitti = traj.read_kitti(out / "poses_kitti.txt", out / "poses_times.txt")
     assert len(est) == len(kitti) == 5
-    np.testing.assert_allclose(est.poses, kitti.poses, atol=1e-12)
-    np.testing.assert_allclose(est.stamps, kitti.stamps)
-    np.testing.assert_allclose(est.poses[0], np.eye(4))
+    # KITTI holds the published pose exactly, TUM its quaternion
+    np.testing.assert_allclose(est.poses, kitti.poses, rtol=0, atol=TUM_ROUND_TRIP)
+    np.testing.assert_array_equal(est.stamps, kitti.stamps)  # the same stamp text in both files
+    # the first pose: I published (R of eigh's quaternion of I), then through the TUM line
+    first = quaternion_round_trip_atol(F64, 0.0)
+    np.testing.assert_allclose(est.poses[0], np.eye(4), rtol=0, atol=first + TUM_ROUND_TRIP)
     gt = traj.read_tum(out / "gt_tum.txt")
     gt_rel = traj.relative_to_first(drive["poses"])
-    np.testing.assert_allclose(gt.poses, gt_rel, atol=1e-9)
-    np.testing.assert_allclose(traj.read_kitti(out / "gt_kitti.txt").poses, gt_rel, atol=1e-12)
-    # ATE recomputed from the files equals the summary's
+    # relative_to_first of the bag's ground truth (rotations GT_ROUND_TRIP off the drive's): R0^T R_k,
+    # R0^T t_k - R0^T t0 and both sides' 4-term reductions; TUM adds its round trip
+    t1 = float(np.abs(np.array(drive["poses"])[:, :3, 3]).sum(1).max())
+    rotation = 2 * np.sqrt(3) * GT_ROUND_TRIP + reduction_atol(F64, 4, 1.0, depth=2)
+    translation = 2 * GT_ROUND_TRIP * t1 + reduction_atol(F64, 4, 2 * t1, depth=2)
+    kitti_atol = max(rotation, translation)
+    # R0^T R_k of two rotations built from quaternions: this far from a rotation
+    rel_rotation = 2 * np.sqrt(3) * quaternion_rotation_atol(F64) + reduction_atol(F64, 4, 1.0)
+    tum_atol = kitti_atol + quaternion_round_trip_atol(F64, rel_rotation)
+    np.testing.assert_allclose(gt.poses, gt_rel, rtol=0, atol=tum_atol)
+    np.testing.assert_allclose(traj.read_kitti(out / "gt_kitti.txt").poses, gt_rel, rtol=0, atol=kitti_atol)
+    # ATE recomputed from the files equals the summary's: the estimated positions differ by e (its
+    # relative_to_first, first pose `first` off I); the optimal rmse moves by <= sqrt(3) e (a rigid map
+    # is 1-Lipschitz, the fits' rounding second order at the optimum), plus each side's rounding
+    e_t1 = float(np.abs(est.positions).sum(1).max())
+    e = first * e_t1 + reduction_atol(F64, 4, e_t1, depth=2)
     a = traj.ate(est.poses, gt.poses, "se3")
-    assert a["rmse"] == pytest.approx(summary["metrics"]["ate_m"]["rmse"], abs=1e-6)
-    # per pair: relative GT between target (keyframe) and source scans
+    rounding = np.sqrt(3) * reduction_atol(F64, 4, 4 * e_t1) + gamma(20, F64) * a["rmse"]
+    atol = np.sqrt(3) * e + 2 * rounding
+    assert a["rmse"] == pytest.approx(summary["metrics"]["ate_m"]["rmse"], rel=0, abs=atol)
+    # per pair: relative GT between target (keyframe) and source scans (the summary's from the bag's:
+    # R_t^T t_s - R_t^T t_t off by GT_ROUND_TRIP (|t_s|_1 + |t_t|_1), the reductions, the norm)
     for r in summary["pairs"]:
         T_gt = inverse_transform(drive["poses"][r["target_index"]]) @ drive["poses"][r["index"]]
-        assert np.linalg.norm(np.array(r["transform"])[:3, 3] - T_gt[:3, 3]) == pytest.approx(r["rte_m"])
+        rte = np.linalg.norm(np.array(r["transform"])[:3, 3] - T_gt[:3, 3])
+        atol = np.sqrt(3) * (2 * GT_ROUND_TRIP * t1 + reduction_atol(F64, 4, 2 * t1, depth=2))
+        assert rte == pytest.approx(r["rte_m"], rel=0, abs=atol + elementwise_rtol(F64, 6) * rte)
 
 
 def test_replay_output_bag(full):
@@ -210,9 +245,12 @@ def test_replay_output_bag(full):
         _, T, frame = bagio.pose_of(p, bagio.POSE_STAMPED)
         _, T_odom, _ = bagio.pose_of(o, bagio.ODOMETRY)
         assert frame == "odom" and o.child_frame_id == "velodyne"
-        np.testing.assert_allclose(T, est.poses[k], atol=1e-12)
+        # R of the same quaternion of the same published pose as the TUM line: bit-identical
+        np.testing.assert_array_equal(T, est.poses[k])
         np.testing.assert_array_equal(T, T_odom)
-        assert bagio.stamp_to_ns(p.header.stamp) / 1e9 == pytest.approx(est.stamps[k])
+        # int ns -> float64 and / 1e9 (2 roundings) against the decimal parsed (1)
+        stamp = bagio.stamp_to_ns(p.header.stamp) / 1e9
+        assert stamp == pytest.approx(est.stamps[k], rel=elementwise_rtol(F64, 2), abs=0)
     assert msgs["/odometry"][2].twist.twist.linear.x == pytest.approx(6.0, rel=0.2)  # 6 m/s
     first = msgs["/diagnostics"][0].status[0]
     assert (first.level, first.message) == (0, "first scan: keyframe set, pose = identity")

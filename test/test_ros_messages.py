@@ -16,8 +16,20 @@ from dipr_ros.io.pointcloud2 import UINT32, CloudDecodeError, decode, encode
 from dipr_ros.ros import messages as m
 
 from cloud_variants import FLOAT32, FLOAT64, UINT8, UINT16, Field, base_points, layout, malformed_variants
+from numerics import (
+    eigenvector_atol,
+    elementwise_rtol,
+    gamma,
+    quaternion_round_trip_atol,
+    unit_roundoff,
+)
 
 pytestmark = pytest.mark.ros
+
+F64 = np.float64
+TRIG = elementwise_rtol(F64, 4)  # np.cos / np.sin: within 4 ulp (relative)
+# rotation_about_z(np.radians(deg)): cos / sin of an angle rounded twice (2 u |angle| <= 4 pi u)
+YAW_ATOL = TRIG + 4 * np.pi * unit_roundoff(F64)
 
 
 def _msg(cf, frame="velodyne", stamp=12.25):
@@ -158,33 +170,43 @@ def test_malformed_messages_are_named(name, cf, words):
 
 
 # -- conversions ---------------------------------------------------------------------------------
+@pytest.mark.numerics
 def test_pose_round_trip_and_quaternion_convention():
     T = make_transform(rotation_about_z(np.radians(30.0)), [1.0, -2.0, 0.5])
     pose = m.pose_stamped(T, "odom", m.sec_to_stamp(5.25))
     assert pose.header.frame_id == "odom" and pose.header.stamp.sec == 5
     assert pose.header.stamp.nanosec == 250_000_000
     q = pose.pose.orientation
+    # eigh's eigenvector of the Bar-Itzhack matrix (numerics.eigenvector_atol), against sin / cos of
+    # 15 deg (YAW_ATOL, as T's own entries)
+    q_atol = eigenvector_atol(F64, 4, 1.0, 4 / 3, gamma(3, F64) + YAW_ATOL) + YAW_ATOL
     np.testing.assert_allclose(
-        [q.x, q.y, q.z, q.w], [0, 0, np.sin(np.radians(15)), np.cos(np.radians(15))], atol=1e-12
+        [q.x, q.y, q.z, q.w], [0, 0, np.sin(np.radians(15)), np.cos(np.radians(15))], rtol=0, atol=q_atol
     )
-    np.testing.assert_allclose(m.pose_to_transform(pose.pose), T, atol=1e-12)
+    atol = quaternion_round_trip_atol(F64, YAW_ATOL)
+    np.testing.assert_allclose(m.pose_to_transform(pose.pose), T, rtol=0, atol=atol)
 
 
+@pytest.mark.numerics
 def test_odometry_and_path_messages():
     T0, T1 = np.eye(4), make_transform(rotation_about_z(0.1), [1.0, 0.0, 0.0])
     twist = twist_between(T0, T1, 0.5)
-    np.testing.assert_allclose(twist[0], [2.0, 0, 0], atol=1e-12)
-    np.testing.assert_allclose(twist[1], [0, 0, 0.2], atol=1e-12)
+    np.testing.assert_array_equal(twist[0], [2.0, 0, 0])  # inv(I) T1 and 1 / 0.5: exact
+    # scipy's rotation vector of Rz(0.1) (entries TRIG off): Markley's quaternion, its norm, atan2
+    # and sin (4 ulp each): relative; x and y are differences of exact zeros
+    rtol = 4 * TRIG + gamma(20, F64)
+    np.testing.assert_allclose(twist[1], [0, 0, 0.2], rtol=rtol, atol=0)
     assert twist_between(T0, T1, 0.0) is None
     odo = m.odometry(T1, "odom", "velodyne", m.sec_to_stamp(1.0), twist)
     assert odo.child_frame_id == "velodyne" and odo.header.frame_id == "odom"
-    assert odo.twist.twist.linear.x == pytest.approx(2.0)
-    assert odo.twist.twist.angular.z == pytest.approx(0.2)
-    np.testing.assert_allclose(m.pose_to_transform(odo.pose.pose), T1, atol=1e-12)
+    assert odo.twist.twist.linear.x == 2.0
+    assert odo.twist.twist.angular.z == pytest.approx(0.2, rel=rtol, abs=0)
+    atol = quaternion_round_trip_atol(F64, TRIG)  # Rz(0.1): cos / sin of an exact angle
+    np.testing.assert_allclose(m.pose_to_transform(odo.pose.pose), T1, rtol=0, atol=atol)
     p = m.path([m.pose_stamped(T0, "odom", 0.0), m.pose_stamped(T1, "odom", 1.0)], "odom", 1.0)
     assert len(p.poses) == 2 and p.header.frame_id == "odom"
     tf = m.transform_stamped(T1, "odom", "velodyne", 1.0)
-    assert tf.child_frame_id == "velodyne" and tf.transform.translation.x == pytest.approx(1.0)
+    assert tf.child_frame_id == "velodyne" and tf.transform.translation.x == 1.0  # copied
 
 
 def test_stamps_are_exact():
@@ -213,9 +235,12 @@ def test_decode_time_units_are_seconds_from_the_stamp():
     fields = [Field("x", 0, FLOAT32), Field("y", 4, FLOAT32), Field("z", 8, FLOAT32), Field("t", 12, UINT32)]
     ns = np.linspace(0, 99_000_000, n).astype(np.uint32)
     msg = _msg(layout(dict(_xyz_columns(pts), t=ns), fields, point_step=16))
-    np.testing.assert_allclose(decode(msg).time, ns * 1e-9)
+    np.testing.assert_array_equal(decode(msg).time, ns * 1e-9)  # the same float64 product
     stamp = 1_700_000_000.25
     fields = fields[:3] + [Field("timestamp", 16, FLOAT64)]
     absolute = stamp + np.linspace(-0.1, 0.0, n)
     msg = _msg(layout(dict(_xyz_columns(pts), timestamp=absolute), fields, point_step=24), stamp=stamp)
-    np.testing.assert_allclose(decode(msg).time, np.linspace(-0.1, 0.0, n), atol=1e-6)
+    # one rounding of |stamp| each: the float64 field, sec_to_stamp's t * 1e9 and the decoder's
+    # sec + 1e-9 nanosec (the subtraction of two such close values is exact: Sterbenz)
+    atol = elementwise_rtol(F64, 2) * stamp
+    np.testing.assert_allclose(decode(msg).time, np.linspace(-0.1, 0.0, n), rtol=0, atol=atol)

@@ -1,5 +1,7 @@
 """Tests for the deterministic simulators in dipr_ros.sim."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -31,7 +33,22 @@ from dipr_ros.sim import (
 from dipr_ros.sim.lidar import beam_directions
 from dipr_ros.sim.scene import KIND_GROUND
 
+from numerics import PHYSICAL_TOLERANCE, elementwise_rtol, gamma, reduction_atol, unit_roundoff
+
 STEPS = 256  # reduced azimuth resolution keeps the tests fast
+F64 = np.float64
+# R^T R - I (2-norm) of sensor_pose's rotation: five chained <= 3-term steps over unit vectors
+# (normalise the ground normal, f . n, project f, normalise, cross product), 3 x entrywise
+SENSOR_POSE_DEFECT = 3 * reduction_atol(F64, 3, 1.0, depth=5)
+# np.linalg.inv (LAPACK gesv) of a pose: |A X - I| <= gamma(3n) |L| |U| |X| (Higham, ASNA Thm 9.4),
+# <= 3 * 3 * 4 in the rotation block (|L|, |X| <= 1, partial pivoting's growth <= 2^(3-1)), twice
+# in X^T X; a product of two poses adds 3 reduction_atol(3 terms of unit vectors)
+INVERSE_DEFECT = 2 * 36 * gamma(12, F64)
+PRODUCT_DEFECT = 3 * reduction_atol(F64, 3, 1.0)
+# rgbd's look_at: the same five steps (normalise, cross, normalise, cross, roll), and the roll's
+# (cos, sin) 2 TRIG off unit length (np.cos / np.sin: 4 ulp each)
+LOOK_AT_DEFECT = 3 * reduction_atol(F64, 3, 1.0, depth=5) + 2 * elementwise_rtol(F64, 4)
+RGBD_DEFECT = INVERSE_DEFECT + 2 * LOOK_AT_DEFECT + PRODUCT_DEFECT  # inv(look_at) @ look_at
 
 
 def _transform(points, T):
@@ -44,10 +61,15 @@ def _nn(source, target, T):
     return cKDTree(np.asarray(target, dtype=np.float64)).query(_transform(source, T))[0]
 
 
-def _assert_rigid(T):
+def _assert_rigid(T, defect):
+    """T is a rigid transform whose R^T R - I is within `defect` (2-norm) by construction."""
     assert T.shape == (4, 4) and T.dtype == np.float64
-    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
-    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0, abs=1e-9)
+    # R R^T - I: the defect and this product's own 3-term rounding
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), rtol=0, atol=defect + PRODUCT_DEFECT)
+    # det(R)^2 = det(I + D) within 3 |D| of 1; LU's backward error gamma(9) |L| |U| (<= 3 * 4,
+    # Higham Thm 9.3) moves det by <= ||R^-1||_F ||dR||_F <= sqrt(3) * 3 * 12 gamma(9)
+    det_atol = 1.5 * defect * (1 + defect) + math.sqrt(3) * 36 * gamma(9, F64) + gamma(3, F64)
+    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0, rel=0, abs=det_atol)
     np.testing.assert_array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
 
 
@@ -78,18 +100,21 @@ def test_street_scene_extent(street):
     assert y0 < 0.0 < y1
 
 
+@pytest.mark.numerics
 def test_culling_matches_brute_force(street):
     rng = np.random.default_rng(0)
     dirs = rng.normal(size=(6000, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     origin = np.array([120.0, 1.0, street.ground_height(120.0, 1.0) + 1.7])
     fast = raycast(street, origin, dirs, t_max=120.0)
-    # A single sector means no azimuth culling at all.
+    # A single sector means no azimuth culling at all. Culling only drops candidates: each ray's
+    # distance to a primitive is the same elementwise arithmetic either way, the nearest a min.
     slow = raycast(street, origin, dirs, t_max=120.0, rays_per_sector=10**9)
     np.testing.assert_array_equal(fast.t, slow.t)
     np.testing.assert_array_equal(fast.kind, slow.kind)
 
 
+@pytest.mark.numerics
 def test_ground_hit_is_first_crossing(street):
     ground_only = Scene.from_primitives(street.ground)
     pose = sensor_pose(street, 60.0, 2.0, 0.3)
@@ -99,26 +124,37 @@ def test_ground_hit_is_first_crossing(street):
     assert np.all(hits.kind[np.isfinite(hits.t)] == KIND_GROUND)
     ok = np.isfinite(hits.t)
     p = pose[:3, 3] + hits.t[ok, None] * dirs[ok]
-    np.testing.assert_allclose(p[:, 2], street.ground_height(p[:, 0], p[:, 1]), atol=1e-9)
+    # the residual z - h(x, y) of the root t of the patch's quadratic: the coefficients', the
+    # stable root formula's and this evaluation's rounding (<= 10 steps each) of its terms
+    magnitude = abs(pose[2, 3]) + hits.t[ok] * np.abs(dirs[ok, 2])
+    for profile, axis in ((street.ground.px, 0), (street.ground.py, 1)):
+        k = profile.segment(p[:, axis])
+        w = np.abs(pose[axis, 3] - profile.ref[k]) + hits.t[ok] * np.abs(dirs[ok, axis])
+        magnitude += np.abs(profile.a[k]) + np.abs(profile.b[k]) * w + np.abs(profile.c[k]) * w * w
+    atol = reduction_atol(F64, 9, 1.0, depth=2) * magnitude
+    assert np.all(np.abs(p[:, 2] - street.ground_height(p[:, 0], p[:, 1])) <= atol)
     # Dense marching: every ray is above the ground before its hit, and misses stay above it.
     ts = np.linspace(0.05, 150.0, 3000)
     q = pose[:3, 3] + ts[None, :, None] * dirs[:, None, :]  # (R, S, 3)
     above = q[..., 2] - street.ground_height(q[..., 0], q[..., 1]) > 0
-    before = ts[None, :] < np.where(ok, hits.t, np.inf)[:, None] - 1e-6
+    before = ts[None, :] < np.where(ok, hits.t, np.inf)[:, None] - PHYSICAL_TOLERANCE  # 1 mm before
     assert np.all(above | ~before)
 
 
+@pytest.mark.numerics
 def test_sensor_pose_on_ground(street):
     T = sensor_pose(street, 100.0, -1.5, 0.4, height=1.73)
-    _assert_rigid(T)
-    assert T[2, 3] == pytest.approx(street.ground_height(100.0, -1.5) + 1.73)
-    np.testing.assert_allclose(T[:3, 2], street.ground_normal(100.0, -1.5), atol=1e-12)
+    _assert_rigid(T, SENSOR_POSE_DEFECT)
+    # the height and the z axis are these very calls' results (same code, same inputs)
+    assert T[2, 3] == street.ground_height(100.0, -1.5) + 1.73
+    np.testing.assert_array_equal(T[:3, 2], street.ground_normal(100.0, -1.5))
     assert np.degrees(np.arctan2(T[1, 0], T[0, 0])) == pytest.approx(np.degrees(0.4), abs=0.5)
 
 
 # ----------------------------------------------------------------- LiDAR --
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("make_model", [hdl64, os1_64])
 def test_scan_shapes_ranges_rings(street, make_model):
     model = make_model(STEPS)
@@ -130,7 +166,8 @@ def test_scan_shapes_ranges_rings(street, make_model):
     assert out["time"].shape == (n,) and out["time"].dtype == np.float32
     assert 0.6 * STEPS * 64 < n < 0.97 * STEPS * 64  # dropout removes some returns
     r = np.linalg.norm(out["points"].astype(np.float64), axis=1)
-    assert r.min() >= model.min_range - 1e-4 and r.max() <= model.max_range + 1e-4
+    slack = elementwise_rtol(np.float32, 1) * model.max_range  # the points' float32 rounding
+    assert r.min() >= model.min_range - slack and r.max() <= model.max_range + slack
     assert out["ring"].max() < 64 and len(np.unique(out["ring"])) == 64
     assert out["time"].min() >= 0.0 and out["time"].max() < 1.0 / model.rate_hz
     assert out["intensity"].min() >= 0.0 and out["intensity"].max() <= 1.0
@@ -141,15 +178,20 @@ def test_scan_shapes_ranges_rings(street, make_model):
     assert np.median(elev[out["ring"] == 0]) < np.median(elev[out["ring"] == 63])
 
 
+@pytest.mark.numerics
 def test_presets():
     m = hdl64()
     assert m.num_beams == 64 and 1800 <= m.azimuth_steps <= 2100
-    assert max(m.elevation_deg) == pytest.approx(2.0) and min(m.elevation_deg) < -24.0
+    assert max(m.elevation_deg) == 2.0 and min(m.elevation_deg) < -24.0  # linspace's start: exact
     spacing = -np.diff(np.sort(m.elevation_deg)[::-1])
     assert spacing.max() > 1.3 * spacing.min()  # non-uniform like an HDL-64E
     o = os1_64()
     assert o.num_beams == 64 and o.azimuth_steps == 1024
-    assert np.allclose(np.diff(np.sort(o.elevation_deg)), 33.2 / 63)
+    # linspace: start + i step, two roundings of terms <= 16.6 + 33.2, and i times step's rounding
+    # (u 33.2); each difference and 33.2 / 63 one more
+    u = unit_roundoff(F64)
+    atol = 2 * (gamma(2, F64) * 49.8 + u * 33.2) + 2 * u * 33.2 / 63
+    assert np.allclose(np.diff(np.sort(o.elevation_deg)), 33.2 / 63, rtol=0, atol=atol)
     assert hdl64(100).azimuth_steps == 100
 
 
@@ -190,10 +232,11 @@ def test_occlusion_behind_wall():
 # ------------------------------------------------------------ LiDAR pairs --
 
 
+@pytest.mark.numerics
 def test_lidar_pair_ground_truth_small_baseline():
     pair = lidar_pair(1, baseline=2.0, max_yaw_deg=45.0, azimuth_steps=1024)
     T = pair["T_target_source"]
-    _assert_rigid(T)
+    _assert_rigid(T, INVERSE_DEFECT + 2 * SENSOR_POSE_DEFECT + PRODUCT_DEFECT)  # inv(pose) @ pose
     assert pair["source"].dtype == np.float32 and pair["target"].dtype == np.float32
     assert pair["source_intensity"].shape == (len(pair["source"]),)
     assert pair["target_intensity"].shape == (len(pair["target"]),)
@@ -245,10 +288,13 @@ def test_lidar_pair_seed_changes_output():
     assert not np.array_equal(a["T_target_source"], c["T_target_source"])
 
 
+@pytest.mark.numerics
 def test_lidar_drive():
     drive = lidar_drive(3, num_scans=5, speed_mps=10.0, rate_hz=10.0, azimuth_steps=128)
     assert len(drive["scans"]) == len(drive["poses"]) == len(drive["stamps"]) == 5
-    np.testing.assert_allclose(np.diff(drive["stamps"]), 0.1)
+    # k / rate_hz correctly rounded (u |stamp|); the difference and the literal 0.1 one rounding each
+    atol = unit_roundoff(F64) * 2 * (max(drive["stamps"]) + 0.1)
+    np.testing.assert_allclose(np.diff(drive["stamps"]), 0.1, rtol=0, atol=atol)
     poses = np.stack(drive["poses"])
     steps = np.linalg.norm(np.diff(poses[:, :2, 3], axis=0), axis=1)
     np.testing.assert_allclose(steps, 1.0, atol=0.02)
@@ -265,10 +311,12 @@ def test_lidar_drive():
 # ------------------------------------------------------------------ RGB-D --
 
 
+@pytest.mark.numerics
 def test_voxel_downsample():
     p = np.array([[0.001, 0.001, 0.001], [0.003, 0.003, 0.003], [0.5, 0.5, 0.5]])
     out = voxel_downsample(p, 0.01)
-    np.testing.assert_allclose(out, [[0.002, 0.002, 0.002], [0.5, 0.5, 0.5]])
+    rtol = elementwise_rtol(F64, 3)  # the sum of two, the division and the literal 0.002 (0.5 / 1: exact)
+    np.testing.assert_allclose(out, [[0.002, 0.002, 0.002], [0.5, 0.5, 0.5]], rtol=rtol, atol=0)
 
 
 def test_depth_image_and_fragment():
@@ -297,11 +345,12 @@ def test_depth_image_and_fragment():
 def test_rgbd_pair_overlap_and_ground_truth():
     pair = rgbd_pair(4, overlap=(0.3, 0.7))
     T, meta = pair["T_target_source"], pair["meta"]
-    _assert_rigid(T)
+    _assert_rigid(T, RGBD_DEFECT)
     assert meta["overlap_in_range"] and 0.3 <= meta["overlap"] <= 0.7
-    assert overlap_ratio(pair["source"], pair["target"], T) == pytest.approx(meta["overlap"])
+    # the same call on the same arrays as rgbd_pair's (same code path): bit-identical
+    assert overlap_ratio(pair["source"], pair["target"], T) == meta["overlap"]
     assert overlap_ratio(pair["source"], pair["target"], np.eye(4)) < 0.5 * meta["overlap"]
-    np.testing.assert_allclose(T, np.linalg.inv(meta["world_T_target"]) @ meta["world_T_source"])
+    np.testing.assert_array_equal(T, np.linalg.inv(meta["world_T_target"]) @ meta["world_T_source"])
     again = rgbd_pair(4, overlap=(0.3, 0.7))
     np.testing.assert_array_equal(pair["source"], again["source"])
     np.testing.assert_array_equal(pair["target"], again["target"])
