@@ -67,7 +67,7 @@ def test_params_file_agrees_with_the_parameter_table():
 
 def test_help_does_not_import_torch():
     code = (
-        "import sys; from dipr_ros.ros.register_node import main; rc = main(['register_node', "
+        "import sys; from dipr_ros.ros.node_main import main; rc = main(['register_node', "
         "'--help']); print('torch' in sys.modules, rc)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -249,7 +249,7 @@ def test_validate_builds_the_pipeline_for_cross_field_rules():
 
 # -- the console script ----------------------------------------------------------------------------
 def test_help_and_bad_arguments(capsys):
-    from dipr_ros.ros.register_node import main
+    from dipr_ros.ros.node_main import main
 
     assert main(["register_node", "--help"]) == 0
     text = capsys.readouterr().out

@@ -6,6 +6,10 @@ module points to its own layer or below, read from the source with `ast` (nothin
     network/, sim/     the learned matcher (a core plug-in), the simulators
     io/                PointCloud2, bags, trajectories, pair files, output files
     core/              config, geometry, pyramid, matching, LGR, classifier, pipeline
+
+and no two modules import each other, directly or around a circle, with imports at module level
+or deferred into a function alike (a deferred import hides a circle from Python, not from a
+reader: node_main imports register_node, never the other way round).
 """
 
 from __future__ import annotations
@@ -128,6 +132,96 @@ def test_imports_point_down(path, name, package):
 def test_no_private_names_across_packages(path, name, package):
     wrong = private_imports(path, name, package)
     assert not wrong, f"{name} imports private names of another package: {wrong}"
+
+
+def import_graph(modules) -> dict:
+    """{module: {imported dipr_ros module: first line}} over (path, name, package) triples, every
+    import statement counted (module level or in a function). `from pkg import x` is an import of
+    the submodule pkg.x when there is one, else of pkg; the parents a submodule import runs first
+    are not counted (a package's __init__ importing its submodules is no circle)."""
+    known = {name for _, name, _ in modules}
+    graph = {}
+    for path, name, package in modules:
+        edges = graph.setdefault(name, {})
+        for target, names, line, _ in _imports(path, package):
+            if not target.startswith("dipr_ros"):
+                continue
+            for to in [f"{target}.{n}" if f"{target}.{n}" in known else target for n in names] or [target]:
+                while to not in known and "." in to:
+                    to = to.rpartition(".")[0]
+                if to in known and to != name:
+                    edges.setdefault(to, line)
+    return graph
+
+
+def import_cycles(graph: dict) -> list[list[str]]:
+    """The circles of `graph`: its strongly connected components of more than one module
+    (Tarjan), each sorted, in order."""
+    index, low, stack, on_stack, cycles = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while not component or component[-1] != v:
+                component.append(stack.pop())
+                on_stack.discard(component[-1])
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(cycles)
+
+
+def _describe(graph: dict, cycle: list[str]) -> str:
+    members = set(cycle)
+    return ", ".join(
+        f"{a} (line {line}) -> {b}" for a in cycle for b, line in sorted(graph[a].items()) if b in members
+    )
+
+
+def test_no_import_cycles():
+    graph = import_graph(ALL)
+    cycles = import_cycles(graph)
+    assert not cycles, "modules that import each other: " + "; ".join(_describe(graph, c) for c in cycles)
+
+
+def test_the_cycle_check_catches_a_deferred_circle(tmp_path):
+    """A module-level import one way and a deferred one back (register_node <-> node_main as it
+    was) is a circle; a package __init__ importing its submodule is not; neither is one way."""
+    files = {
+        "ros/__init__.py": "from .node import Node\n",
+        "ros/node.py": "import sys\nfrom .main import main, usage\n",
+        "ros/main.py": "def main():\n    from . import node\n\ndef usage():\n    pass\n",
+        "ros/other.py": "from ..ros import node\nfrom .node import Node\n",
+    }
+    modules = []
+    for rel, text in files.items():
+        path = tmp_path / rel
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(text)
+        parts = ["dipr_ros", *Path(rel).with_suffix("").parts]
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        modules.append((path, name, name if parts[-1] == "__init__" else name.rpartition(".")[0]))
+    graph = import_graph(modules)
+    assert graph["dipr_ros.ros.other"] == {"dipr_ros.ros.node": 1}
+    cycles = import_cycles(graph)
+    assert cycles == [["dipr_ros.ros.main", "dipr_ros.ros.node"]]
+    assert _describe(graph, cycles[0]) == (
+        "dipr_ros.ros.main (line 2) -> dipr_ros.ros.node, dipr_ros.ros.node (line 2) -> dipr_ros.ros.main"
+    )
+    (tmp_path / "ros/node.py").write_text("import sys\n")  # one way only
+    assert import_cycles(import_graph(modules)) == []
 
 
 def test_the_core_names_only_its_plug_ins():

@@ -123,10 +123,10 @@ def node_executable() -> list[str]:
     if exe.is_file() and os.access(exe, os.X_OK):
         return [str(exe)]
     found = shutil.which("register_node")
-    return [found] if found else [sys.executable, "-m", "dipr_ros.ros.register_node"]
+    return [found] if found else [sys.executable, "-m", "dipr_ros.ros.node_main"]
 
 
-_MAIN = "\nimport sys\nfrom dipr_ros.ros.register_node import main\nsys.exit(main(sys.argv))\n"
+_MAIN = "\nimport sys\nfrom dipr_ros.ros.node_main import main\nsys.exit(main(sys.argv))\n"
 
 
 def node_command(

@@ -1,5 +1,7 @@
-"""register_node's command line: `--help` (the parameter table, without torch or the node
-machinery) and `main`, which runs the node until SIGINT / SIGTERM and shuts it down in order."""
+"""register_node's command line (the `register_node` console script, `python -m
+dipr_ros.ros.node_main`): `--help` (the parameter table, without torch or the node machinery) and
+`main`, which runs the node until SIGINT / SIGTERM and shuts it down in order. It imports the node
+(dipr_ros.ros.register_node) on use; the node never imports this module."""
 
 from __future__ import annotations
 
@@ -126,3 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.flush()
         os._exit(0)
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -4,20 +4,18 @@ Wiring only: parameters (dipr_ros.app.settings), subscriptions, publishers, the 
 its drop-oldest queue (dipr_ros.app.jobs); what the worker does with a job is
 dipr_ros.app.frontend, input stamp checks are dipr_ros.io.stamps, REP 105 frame math is
 dipr_ros.ros.frames, message conversion is dipr_ros.ros.messages, the parameter descriptors are
-dipr_ros.ros.parameters, the command line (`main`, `--help` without torch) is
-dipr_ros.ros.node_main; the algorithms are the core's.
+dipr_ros.ros.parameters; the algorithms are the core's. The command line (`main`, `--help`
+without torch; the `register_node` console script) is dipr_ros.ros.node_main, which imports this
+module (on use), never the other way round.
 """
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from collections import deque
 
-from .node_main import main, usage
-
-__all__ = ["RegisterNode", "main", "usage"]
+__all__ = ["RegisterNode"]
 
 HEARTBEAT_PERIOD_S = 1.0  # a status on /diagnostics at least this often (diagnostic_updater's)
 
@@ -561,7 +559,3 @@ class RegisterNode(Node):
     @property
     def shutdown_timeout(self) -> float:
         return float(self._values["shutdown_timeout"])
-
-
-if __name__ == "__main__":
-    sys.exit(main())
