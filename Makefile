@@ -11,6 +11,9 @@ PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
 VENV := $(CURDIR)/.venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.stamp
+LAYOUT_STAMP := $(VENV)/.layout_stamp
+# what scripts/venv_layout.py copies (setup.py's data_files; the folders for files added / removed)
+PACKAGE_DATA := package.xml resource/dipr_ros config launch $(wildcard config/*.yaml launch/*.launch.py)
 
 # One random domain per make invocation (override: make test TEST_ROS_DOMAIN_ID=42).
 ifndef TEST_ROS_DOMAIN_ID
@@ -23,25 +26,25 @@ TEST_ENV := $(RUN_ENV) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(T
 
 .PHONY: venv ros-tools run lint format test test-fast bench bench-realtime clean distclean
 
-venv: $(STAMP)
+venv: $(STAMP) $(LAYOUT_STAMP)
 
 # 1. the venv and the pinned dependencies;
 # 2. the package itself, editable (PEP 660: --use-pep517 so that pip never falls back to
 #    `setup.py develop`, which would honour setup.cfg's [develop] script_dir and put the console
-#    scripts in .venv/lib/dipr_ros instead of .venv/bin);
-# 3. what the editable install drops (data_files): the ament index marker and share/dipr_ros, as
-#    symlinks into the repo, so that get_package_share_directory('dipr_ros') works in the venv.
+#    scripts in .venv/lib/dipr_ros instead of .venv/bin).
 $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install -r requirements-dev.txt
 	$(VPY) -m pip install --no-deps --no-build-isolation --use-pep517 -e .
-	mkdir -p $(VENV)/share/ament_index/resource_index/packages $(VENV)/share/dipr_ros
-	touch $(VENV)/share/ament_index/resource_index/packages/dipr_ros
-	ln -sfn $(CURDIR)/package.xml $(VENV)/share/dipr_ros/package.xml
-	rm -rf $(VENV)/share/dipr_ros/config
-	ln -sfn $(CURDIR)/config $(VENV)/share/dipr_ros/config
-	rm -rf $(VENV)/share/dipr_ros/launch
-	ln -sfn $(CURDIR)/launch $(VENV)/share/dipr_ros/launch
+	touch $@
+
+# 3. what the editable install leaves out and a colcon install has, so that `ros2 run / pkg /
+#    launch` find the package with AMENT_PREFIX_PATH=.venv: every console script of setup.py as an
+#    executable in .venv/lib/dipr_ros/ (beside .venv/bin/<script>), and its data_files (the ament
+#    index marker, share/dipr_ros/{package.xml,config,launch}) as copies, re-made whenever one of
+#    them changes (or one is added or removed: the folders are prerequisites too).
+$(LAYOUT_STAMP): $(STAMP) scripts/venv_layout.py setup.py $(PACKAGE_DATA)
+	$(VPY) scripts/venv_layout.py $(VENV)
 	touch $@
 
 # The real ROS 2 tools a user has (ros2cli, ros2 launch, tf2_ros), which PyPI does not carry:
@@ -65,7 +68,7 @@ run: venv
 	$(RUN_ENV) $(VPY) -m dipr_ros.ros.live_demo
 
 # ruff (pinned in requirements-dev.txt; settings in pyproject.toml)
-LINT_PATHS := dipr_ros test benchmarks launch setup.py
+LINT_PATHS := dipr_ros test benchmarks launch scripts setup.py
 
 lint: venv
 	$(VPY) -m ruff check $(LINT_PATHS)
