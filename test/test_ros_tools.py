@@ -1,7 +1,8 @@
 """register_node driven with the real ROS 2 tools, as a user would: `ros2 pkg executables` and
-`ros2 launch` on a colcon install, `ros2 param set` / `load` sequences, `ros2 topic info -v` QoS,
-and a tf2_ros listener in this process looking up odom -> base_link from the node's TF while a
-static base_link -> velodyne is published here.
+`ros2 launch` on a colcon install (the same in the .venv layout: test_ros_venv_layout.py), `ros2
+param set` / `load` sequences, `ros2 topic info -v` QoS, and a tf2_ros listener in this process
+looking up odom -> base_link from the node's TF while a static base_link -> velodyne is published
+here.
 
 The tools are not on PyPI: `make ros-tools` (run by `make test`) builds them into .venv from
 ../shared/vendor/ros2_jazzy; without them every test here is skipped.
@@ -9,40 +10,28 @@ The tools are not on PyPI: `make ros-tools` (run by `make test`) builds them int
 
 from __future__ import annotations
 
-import importlib.util
-import os
-import signal
-import subprocess
-import sys
 import time
 import uuid
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
-ROS2 = Path(sys.executable).parent / "ros2"
-_MISSING = [m for m in ("tf2_ros", "launch_ros", "ros2cli") if importlib.util.find_spec(m) is None]
-if _MISSING or not ROS2.is_file():
-    pytest.skip(
-        f"the ROS 2 tools are not in this venv ({', '.join(_MISSING) or ROS2} missing): "
-        f"`make ros-tools` builds them from ../shared/vendor/ros2_jazzy, and skips when "
-        f"that folder is absent",
-        allow_module_level=True,
-    )
+from ros_cli import MISSING
+
+if MISSING:
+    pytest.skip(MISSING, allow_module_level=True)
 
 from dipr_ros.core.diagnostics import ERROR
 from dipr_ros.core.geometry import inverse_transform, relative_translation_error
-from dipr_ros.ros.harness import RegistrationClient, pose_matrix, ros_env, unique_namespace
+from dipr_ros.ros.harness import RegistrationClient, pose_matrix, unique_namespace
 from dipr_ros.ros.messages import stamp_key
 
 from colcon_build import EXECUTABLES, colcon_build, installed_env
+from ros_cli import CLI_SPIN, assert_node_stopped_cleanly, launch, ros2
 from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, running_node
 
 pytestmark = pytest.mark.ros
-
-CLI_SPIN = "5"  # s of discovery for each `ros2 ... --no-daemon` call (generous on a busy machine)
 
 
 @pytest.fixture(scope="module")
@@ -55,18 +44,6 @@ def drive():
 @pytest.fixture(scope="module")
 def install(tmp_path_factory):
     return colcon_build(tmp_path_factory.mktemp("colcon"))
-
-
-def ros2(*args, env=None, timeout=120) -> subprocess.CompletedProcess:
-    """`ros2 ARGS` (no daemon: nothing outlives the test)."""
-    return subprocess.run(
-        [str(ROS2), *args],
-        env=ros_env(env),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        stdin=subprocess.DEVNULL,
-    )
 
 
 def _next_diag(c, msg):
@@ -86,54 +63,30 @@ def test_ros2_pkg_executables_lists_every_console_script(install):
 
 def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_path):
     ns = unique_namespace("launch")
-    env = ros_env(installed_env(install))
-    env["ROS_LOG_DIR"] = str(tmp_path / "log")
-    log = open(tmp_path / "launch.out", "w+")
-    proc = subprocess.Popen(
-        [
-            str(ROS2),
-            "launch",
-            "dipr_ros",
-            "register_node.launch.py",
-            f"namespace:={ns}",
-            "points_topic:=cloud_in",
-            "preset:=kitti",
-            "base_frame:=base_link",
-        ],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        start_new_session=True,  # its own process group, as in a terminal
-    )
-    client = RegistrationClient(ns, context=ros_context)
-    try:
-        from rclpy.qos import qos_profile_sensor_data
-        from sensor_msgs.msg import PointCloud2
+    args = ["dipr_ros", "register_node.launch.py", f"namespace:={ns}", "points_topic:=cloud_in"]
+    args += ["preset:=kitti", "base_frame:=base_link"]
+    with launch(args, tmp_path / "launch.out", env=installed_env(install)) as term:
+        client = RegistrationClient(ns, context=ros_context)
+        try:
+            from rclpy.qos import qos_profile_sensor_data
+            from sensor_msgs.msg import PointCloud2
 
-        client.pubs["points"] = client.node.create_publisher(PointCloud2, "cloud_in", qos_profile_sensor_data)
-        assert client.wait_connected(("points",), DISCOVERY_TIMEOUT), log.read()
-        assert client.get_parameters(["base_frame", "mode"]) == {
-            "base_frame": "base_link",
-            "mode": "consecutive",
-        }
-        got = client.send_until_processed([("points", client.drive_cloud(drive, 0))], ANSWER_TIMEOUT)
-        assert got is not None
-        # base_frame reached the node: no extrinsic for it yet, said as an ERROR
-        assert got[1].level[0] == ERROR and "no transform base_link -> 'velodyne'" in got[1].message
-        # Ctrl-C in a terminal signals the foreground process group: launch and the node. (A
-        # SIGINT to launch alone can wait for output from a quiet child before launch handles its
-        # shutdown: ros2/launch_ros#199.)
-        os.killpg(proc.pid, signal.SIGINT)
-        rc = proc.wait(60)
-    finally:
-        client.close()
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)  # the node too
-    log.seek(0)
-    out = log.read()
-    assert rc == 0, out
-    assert "register_node: SIGINT: worker joined" in out and "finished cleanly" in out, out
+            client.pubs["points"] = client.node.create_publisher(
+                PointCloud2, "cloud_in", qos_profile_sensor_data
+            )
+            assert client.wait_connected(("points",), DISCOVERY_TIMEOUT), term.output()
+            assert client.get_parameters(["base_frame", "mode"]) == {
+                "base_frame": "base_link",
+                "mode": "consecutive",
+            }
+            got = client.send_until_processed([("points", client.drive_cloud(drive, 0))], ANSWER_TIMEOUT)
+            assert got is not None
+            # base_frame reached the node: no extrinsic for it yet, said as an ERROR
+            assert got[1].level[0] == ERROR and "no transform base_link -> 'velodyne'" in got[1].message
+        finally:
+            client.close()
+        rc = term.ctrl_c()
+    assert_node_stopped_cleanly(rc, term.output())
 
 
 def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_path):
