@@ -23,12 +23,13 @@ DIPR point cloud registration node (ROS 2 Jazzy).
   cloud dropped unpaired, and about once a second while idle. Every subscription and publisher
   but /tf takes QoS overrides, e.g. -p qos_overrides./points.subscription.reliability:=reliable
 
-Parameters (-p NAME:=VALUE or --params-file FILE, see config/register_node.yaml):
+Parameters (-p NAME:=VALUE or --params-file FILE; every one with its default in the installed
+$(ros2 pkg prefix --share dipr_ros)/config/register_node.yaml):
 {params}
 
 examples:
-  ros2 run dipr_ros register_node --ros-args --params-file config/register_node.yaml \\
-      -r points:=/velodyne_points
+  ros2 run dipr_ros register_node --ros-args --params-file \\
+      "$(ros2 pkg prefix --share dipr_ros)/config/register_node.yaml" -r points:=/velodyne_points
   ros2 launch dipr_ros register_node.launch.py points_topic:=/velodyne_points base_frame:=base_link
   register_node --ros-args -p mode:=pair -p pair_policy:=latest_target \\
       -r target_points:=/map_cloud -r source_points:=/velodyne_points
