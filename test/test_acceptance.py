@@ -15,6 +15,7 @@ from dipr_ros.sim import lidar_pair
 
 from conftest import sample_rectangle
 from data_paths import shared_dataset
+from numerics import gamma
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +99,7 @@ def test_corridor_and_tunnel_are_degenerate_along_their_axis(pipe, scene):
     assert abs(res.acceptance.weak_direction[0]) > 0.99
 
 
+@pytest.mark.numerics
 def test_translational_constraint():
     rng = np.random.default_rng(0)
     n = rng.normal(size=(500, 3))
@@ -105,7 +107,9 @@ def test_translational_constraint():
     assert ratio > 0.7  # every direction
     planar = np.c_[np.zeros(300), rng.normal(size=(300, 2))]
     ratio, weak = translational_constraint(planar)
-    assert ratio < 1e-9 and abs(weak[0]) > 0.999
+    # sum n n^T has an exactly zero row: eigh's backward error gamma(n^2) ||.|| leaves its eigenvalue
+    # within gamma(9) of the largest
+    assert ratio <= gamma(9, np.float64) and abs(weak[0]) > 0.999
     assert translational_constraint(np.zeros((2, 3))) == (0.0, (0.0, 0.0, 0.0))
 
 

@@ -51,7 +51,7 @@ def test_smoke_pairs(smoke):
     s = dipr["summary"]
     assert s["n"] == 2 and s["rr"] == 1.0 and s["errors"] == 0
     assert 0 < s["time_median_s"] <= s["time_p90_s"] < 120
-    assert s["time_ratio_vs_dipr_fpfh"] == pytest.approx(1.0)
+    assert s["time_ratio_vs_dipr_fpfh"] == 1.0  # its own median over itself: x / x is exactly 1
     assert 0 <= s["rre_median_deg"] < 5 and 0 <= s["rte_median_m"] < 2
     assert dipr["peak_rss_mib"] >= dipr["baseline_rss_mib"] > 0
     assert [r["success"] for r in dipr["pairs"]] == [True, True]

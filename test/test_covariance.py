@@ -9,7 +9,20 @@ from scipy.spatial.transform import Rotation
 
 from dipr_ros.core import covariance as cov
 
+from numerics import (
+    eigenvector_atol,
+    first_order_atol,
+    gamma,
+    quaternion_rotation_atol,
+    reduction_atol,
+    unit_roundoff,
+)
+
 SIGMA = 0.02  # m, correspondence noise of the Monte-Carlo fits
+F64 = np.float64
+# scipy's Rotation.from_rotvec(...).as_matrix(): the quaternion from sin / cos of theta / 2 and a
+# norm (<= 8 roundings per component), then its matrix
+SCIPY_ROTATION_ATOL = quaternion_rotation_atol(F64, gamma(8, F64))
 
 
 def _V(phi) -> np.ndarray:
@@ -35,6 +48,25 @@ def _transform(rotvec, t) -> np.ndarray:
     T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
     T[:3, 3] = t
     return T
+
+
+def _exp_atol(xi) -> np.ndarray:
+    """Entrywise bound (4, 4) of _exp(xi) against the exact exponential: the rotation's
+    (SCIPY_ROTATION_ATOL); t = V rho with V's entries <= 3 rounded ~11 times, and (1 - cos) /
+    theta^2 cancelling to 2 u / theta^2, times K (<= theta): 2 u / theta; below 1e-9 the dropped
+    terms of V = I + K / 2 (<= theta^2)."""
+    theta, rho = np.linalg.norm(xi[3:]), np.abs(xi[:3]).sum()
+    v_coef = theta**2 if theta < 1e-9 else 2 * unit_roundoff(F64) / theta
+    out = np.zeros((4, 4))
+    out[:3, :3] = SCIPY_ROTATION_ATOL
+    out[:3, 3] = (3 * gamma(11, F64) + v_coef) * rho
+    return out
+
+
+def _product(A, A_atol, B, B_atol):
+    """fl(A @ B) and its entrywise bound against the exact product of the exact factors."""
+    absA, absB = np.abs(A), np.abs(B)
+    return A @ B, A_atol @ absB + absA @ B_atol + gamma(A.shape[1], F64) * (absA @ absB)
 
 
 def _kabsch(p, q) -> np.ndarray:
@@ -103,6 +135,7 @@ def test_ros_convention_is_position_and_orientation_error(monte_carlo):
     assert np.max(np.abs(np.diag(predicted)[:3] / np.diag(ros)[:3] - 1)) > 0.2
 
 
+@pytest.mark.numerics
 def test_noise_floor_and_too_few_inliers():
     p = np.random.default_rng(1).uniform(-5, 5, size=(50, 3))
     exact = cov.registration_covariance(np.eye(4), _corr(p, p))
@@ -113,23 +146,50 @@ def test_noise_floor_and_too_few_inliers():
     np.testing.assert_array_equal(cov.registration_covariance(np.eye(4), c), cov.unknown())
 
 
+@pytest.mark.numerics
 def test_points_on_a_line_leave_the_rotation_about_it_unknown():
     x = np.linspace(-10, 10, 40)
     p = np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1)
     q = p + np.random.default_rng(2).normal(scale=SIGMA, size=p.shape)
     c = cov.registration_covariance(np.eye(4), _corr(p, q))
     var = np.diag(c)
-    assert var[3] == pytest.approx(cov.UNKNOWN_VARIANCE)  # rotation about x: no information
+    # rotation about x: no information. V diag(var) V^T's entry: the eigenvector of the zero
+    # eigenvalue within delta of e_rx (H = sum J^T J, J = [I, -[p]x], rounded as 40-term sums), so
+    # the variance is UNKNOWN_VARIANCE to 2 delta^2 (the other columns' share of it is <= delta^2
+    # of the smaller variances) and the 6-term reconstruction's rounding
+    y = p.astype(np.float32).astype(F64)
+    J = np.concatenate([np.tile(np.eye(3), (len(y), 1, 1)), -np.stack([cov.skew(v) for v in y])], axis=2)
+    w = np.linalg.eigvalsh(np.einsum("nki,nkj->ij", J, J))
+    delta = eigenvector_atol(F64, 6, w[-1], w[1] - w[0], reduction_atol(F64, len(y), w[-1]))
+    assert var[3] == pytest.approx(cov.UNKNOWN_VARIANCE, rel=2 * delta**2 + gamma(7, F64), abs=0)
     assert np.all(var[[0, 1, 2, 4, 5]] < 1e-3)
 
 
+@pytest.mark.numerics
 def test_adjoint_identity():
     rng = np.random.default_rng(3)
     E = _transform(rng.normal(size=3), rng.normal(size=3) * 2)
     xi = rng.normal(size=6) * 0.1
-    np.testing.assert_allclose(_exp(cov.adjoint(E) @ xi), E @ _exp(xi) @ np.linalg.inv(E), atol=1e-10)
+    # E within SCIPY_ROTATION_ATOL of a rigid transform (its rotation block; t is given). Left:
+    # Ad(E) xi (R, and [t]x R's 3-term products; a 6-term product) through _exp. Right: the two
+    # 4x4 products and inv(E): LU is backward stable (E + F, |F| <= gamma(3 n) |L||U| <= gamma(12)
+    # |E|), so inv(E) is off by |E^-1| (|E_atol| + gamma(12) |E|) |E^-1|
+    E_atol = np.zeros((4, 4))
+    E_atol[:3, :3] = SCIPY_ROTATION_ATOL
+    Ad, xi_ad = cov.adjoint(E), cov.adjoint(E) @ xi
+    Ad_atol = np.zeros((6, 6))
+    Ad_atol[:3, :3] = Ad_atol[3:, 3:] = SCIPY_ROTATION_ATOL
+    Ad_atol[:3, 3:] = np.abs(cov.skew(E[:3, 3])) @ (np.abs(E[:3, :3]) * gamma(3, F64) + SCIPY_ROTATION_ATOL)
+    xi_atol = Ad_atol @ np.abs(xi) + gamma(6, F64) * (np.abs(Ad) @ np.abs(xi))
+    left_atol = _exp_atol(xi_ad) + first_order_atol(_exp, xi_ad, xi_atol)
+    Ei = np.linalg.inv(E)
+    Ei_atol = np.abs(Ei) @ (E_atol + gamma(12, F64) * np.abs(E)) @ np.abs(Ei)
+    EX, EX_atol = _product(E, E_atol, _exp(xi), _exp_atol(xi))
+    right, right_atol = _product(EX, EX_atol, Ei, Ei_atol)
+    np.testing.assert_allclose(_exp(xi_ad), right, rtol=0, atol=(left_atol + right_atol).max())
 
 
+@pytest.mark.numerics
 def test_compose_against_sampled_poses():
     rng = np.random.default_rng(4)
     A, B = _transform([0.1, 0.2, 1.0], [5.0, 2.0, 0.5]), _transform([0.0, 0.1, -0.4], [2.0, 0.0, 1.0])
@@ -143,6 +203,7 @@ def test_compose_against_sampled_poses():
     assert ok, why
 
 
+@pytest.mark.numerics
 def test_change_frame_and_body_covariance():
     rng = np.random.default_rng(5)
     E, T = _transform([0.0, 0.3, 0.2], [0.5, 0.0, 1.8]), _transform([0.1, 0.0, 0.4], [4.0, 1.0, 0.0])
@@ -154,12 +215,15 @@ def test_change_frame_and_body_covariance():
     assert _close(np.cov(np.array(body).T), cov.body_covariance(L @ L, T), 0.08)[0]
 
 
+@pytest.mark.numerics
 def test_twist_covariance():
     rel, c = _transform([0, 0, 0.1], [1.0, 0, 0]), np.diag([4e-4] * 3 + [1e-4] * 3)
-    np.testing.assert_allclose(cov.twist_covariance(c, rel, 0.5), cov.body_covariance(c, rel) / 0.25)
+    # the same body_covariance call, over dt^2 = 0.25 (a power of two: exact)
+    np.testing.assert_array_equal(cov.twist_covariance(c, rel, 0.5), cov.body_covariance(c, rel) / 0.25)
     np.testing.assert_array_equal(cov.twist_covariance(c, rel, 0.0), cov.unknown())
 
 
+@pytest.mark.numerics
 def test_odometry_covariance_grows_with_keyframes_and_resets():
     oc = cov.OdometryCovariance()
     step, rel_cov = _transform([0, 0, 0.05], [1.0, 0, 0]), np.diag([1e-4] * 3 + [1e-5] * 3)
@@ -174,5 +238,5 @@ def test_odometry_covariance_grows_with_keyframes_and_resets():
     oc.reset()
     np.testing.assert_array_equal(oc.keyframe, np.zeros((6, 6)))
     sx, sr = cov.std_devs(np.diag([4.0, 9.0, 16.0, 1.0, 0.25, 0.0]))
-    np.testing.assert_allclose(sx, [2, 3, 4])
-    np.testing.assert_allclose(sr, [1, 0.5, 0])
+    np.testing.assert_array_equal(sx, [2, 3, 4])  # square roots of squares: exact
+    np.testing.assert_array_equal(sr, [1, 0.5, 0])

@@ -6,12 +6,15 @@ from scipy.spatial import cKDTree
 
 from dipr_ros.core.matchers import fpfh as fpfh_module
 from dipr_ros.core.matchers.fpfh import DIM, NUM_BINS, _angle_bin, fpfh, nearest_first, neighbour_pairs
-from dipr_ros.core.ops import estimate_normals, voxel_grid
+from dipr_ros.core.ops import estimate_normals, radius_neighbors, voxel_grid
 
 from conftest import random_transform, sample_rectangle, sample_sphere, structured_scene, transform_points
+from numerics import elementwise_rtol, gamma, jacobi_eigh3_atol, quaternion_rotation_atol, unit_roundoff
 
 RADIUS = 2.0
 MAX_NB = 48
+F64 = np.float64
+U32 = unit_roundoff(np.float32)
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +59,7 @@ def _neighbours(surface, p, radius, limit):
     d = np.linalg.norm(surface - p, axis=1)
     inside = np.nonzero(d < radius)[0]
     inside = inside[np.argsort(d[inside], kind="stable")][:limit]
-    keep = d[inside] > 1e-6
+    keep = d[inside] > fpfh_module.MIN_PAIR_DISTANCE
     return inside[keep], d[inside][keep]
 
 
@@ -85,13 +88,18 @@ def _fpfh_ref(q, nq, surface, normals, radius, limit):
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.numerics
 def test_shape_and_three_histograms_of_100(cloud):
     pts, normals, _, d = cloud
     assert d.shape == (len(pts), 33) and d.dtype == np.float32
     assert (d >= 0).all()
-    np.testing.assert_allclose(d.reshape(-1, 3, 11).sum(-1), 100.0, rtol=1e-5)
+    # the float64 normalisation (an 11-term sum, a division, a product), each entry cast to
+    # float32 (u32 of it), and this float32 11-term sum
+    atol = 100 * (gamma(13, F64) + U32 + gamma(10, np.float32))
+    np.testing.assert_allclose(d.reshape(-1, 3, 11).sum(-1), 100.0, rtol=0, atol=atol)
 
 
+@pytest.mark.numerics
 def test_matches_independent_reference(cloud):
     pts, normals, _, _ = cloud
     rng = np.random.default_rng(0)
@@ -99,11 +107,16 @@ def test_matches_independent_reference(cloud):
     d = fpfh(pts[q], normals[q], pts, normals, RADIUS, MAX_NB)
     ref = np.stack([_fpfh_ref(pts[i], normals[i], pts, normals, RADIUS, MAX_NB) for i in q])
     l1 = np.abs(d - ref).sum(1)
-    # float32 vs float64 may flip a pair across a bin edge now and then; nothing more
-    assert np.median(l1) < 1e-3, l1
+    # float32 vs float64 may flip a pair across a bin edge now and then; nothing more. Without a
+    # flip a row's L1 is the float32 cast of entries summing to 300 (u32 each) and the two float64
+    # evaluations' rounding (the neighbours' weighted sum and the normalisations: <= 4 MAX_NB
+    # operations on each entry)
+    no_flip = 300 * (U32 + 2 * gamma(4 * MAX_NB, F64))
+    assert np.median(l1) <= no_flip, l1
     assert l1.max() < 5.0, l1
 
 
+@pytest.mark.numerics
 def test_plane_puts_all_mass_in_the_middle_bins():
     """Coplanar points with equal normals: f1 = f2 = f3 = 0 for every pair -> bin 5 of each."""
     rng = np.random.default_rng(1)
@@ -113,16 +126,45 @@ def test_plane_puts_all_mass_in_the_middle_bins():
     d = fpfh(pts[q], normals[q], pts, normals, 1.0, 64)
     expected = np.zeros(33)
     expected[[5, 16, 27]] = 100.0
-    np.testing.assert_allclose(d, np.tile(expected, (len(q), 1)), atol=1e-3)
+    # exact: z = 0 and n = e_z make f2 = f3 = 0 and atan2(0, 1) = 0 exactly; a one-bin histogram
+    # normalises to 100 (1 +- 2 u64), which float32 rounds to 100
+    np.testing.assert_array_equal(d, np.tile(expected, (len(q), 1)))
 
 
+def _rotated_normal_atol(pts, T, radius, limit):
+    """Per point, how far the PCA normal of the rotated cloud may be from the rotated normal (the
+    same neighbours): each covariance C = sum x x^T (K centred neighbours) is off by 3 gamma(K + 3)
+    tr(C) in Frobenius norm (its rounding; the centroid's error cancels to first order), the
+    rotated one also by 12 K dp max|x| (transform_points' rounding and R's distance from a rotation,
+    dp per coordinate); the Jacobi solver's backward error in each; Davis-Kahan over the gap of the
+    two smallest eigenvalues; and the 3-term rotation of the normal (R within its bound)."""
+    R_atol = quaternion_rotation_atol(F64)
+    dp = gamma(4, F64) * (np.abs(pts).max() + np.abs(T[:3, 3]).max()) + 3 * R_atol * np.abs(pts).max()
+    idx = radius_neighbors(cKDTree(pts), pts, radius, limit)
+    out = np.empty(len(pts))
+    for i, row in enumerate(idx):
+        x = pts[row[row < len(pts)]]
+        x = x - x.mean(0)
+        w = np.linalg.eigvalsh(x.T @ x)
+        k, tr = len(x), w.sum()
+        E = 2 * 3 * gamma(k + 3, F64) * tr + 12 * k * dp * np.abs(x).max() + 2 * jacobi_eigh3_atol(F64) * tr
+        out[i] = 2 * E / (w[1] - w[0])
+    return out + gamma(3, F64) + 6 * R_atol
+
+
+@pytest.mark.numerics
 def test_rigid_invariance(cloud):
     pts, normals, vp, d = cloud
     rng = np.random.default_rng(2)
     T = random_transform(rng, max_translation=10.0)
     p2, vp2 = transform_points(pts, T), transform_points(vp[None], T)[0]
     n2, _ = estimate_normals(p2, cKDTree(p2), p2, 1.0, 32, vp2)
-    np.testing.assert_allclose(n2, normals @ T[:3, :3].T, atol=1e-5)
+    assert np.array_equal(
+        np.sort(radius_neighbors(cKDTree(p2), p2, 1.0, 32), 1),
+        np.sort(radius_neighbors(cKDTree(pts), pts, 1.0, 32), 1),
+    )
+    atol = _rotated_normal_atol(pts, T, 1.0, 32)
+    assert (np.abs(n2 - normals @ T[:3, :3].T) <= atol[:, None]).all()
     d2 = fpfh(p2, n2, p2, n2, RADIUS, MAX_NB, queries_are_surface=True)
     l1 = np.abs(d - d2).sum(1)
     other = np.abs(d - d[rng.permutation(len(d))]).sum(1)
@@ -140,25 +182,31 @@ def test_flipped_normals_change_the_descriptor(cloud):
     assert np.abs(d - d2).sum(1).mean() > 20
 
 
+@pytest.mark.numerics
 def test_queries_are_surface_matches_general_path(cloud):
+    """The same bits: each row's pairs (the same, nearest first, ties by index:
+    test_neighbour_pairs_nearest_first_ties_by_index) go through the same compiled loops in the
+    same order, whichever queries are computed with it."""
     pts, normals, _, _ = cloud
     part = pts[:, 0] < -4.0  # a smaller cloud of its own: one corner of the scene
     p, n = pts[part], normals[part]
     a = fpfh(p, n, p, n, RADIUS, MAX_NB, queries_are_surface=True)
     b = fpfh(p, n, p, n, RADIUS, MAX_NB, queries_are_surface=False)
-    np.testing.assert_allclose(a, b, atol=1e-4)
+    np.testing.assert_array_equal(a, b)
     # a given tree and a subset of the queries give the same rows
     sub = np.arange(0, len(p), 5)
     c = fpfh(p[sub], n[sub], p, n, RADIUS, MAX_NB, surface_tree=cKDTree(p))
-    np.testing.assert_allclose(a[sub], c, atol=1e-4)
+    np.testing.assert_array_equal(a[sub], c)
 
 
+@pytest.mark.numerics
 def test_queries_off_the_surface_use_surface_neighbours(cloud):
-    """A subset of queries gets exactly the rows of the full computation."""
+    """A subset of queries gets exactly the rows of the full computation (the same pairs through
+    the same loops)."""
     pts, normals, _, full = cloud
     sub = np.arange(0, len(pts), 7)
     part = fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB)
-    np.testing.assert_allclose(part, full[sub], atol=1e-4)
+    np.testing.assert_array_equal(part, full[sub])
 
 
 def _corner(rng, n, size=3.0):
@@ -216,6 +264,7 @@ def test_isolated_query_gives_finite_descriptor():
     assert d.shape == (1, 33) and np.isfinite(d).all()
 
 
+@pytest.mark.numerics
 def test_blocks_of_queries_give_the_same_descriptors(cloud, monkeypatch):
     import dipr_ros.core.matchers.fpfh as mod
 
@@ -231,13 +280,19 @@ def test_blocks_of_queries_give_the_same_descriptors(cloud, monkeypatch):
     np.testing.assert_array_equal(fpfh(pts[sub], normals[sub], pts, normals, RADIUS, MAX_NB), whole)
 
 
+@pytest.mark.numerics
 def test_angle_bin_equals_the_binned_atan2():
     """f1's bin by edge tests is the bin of atan2 (away from the edges, where rounding decides)."""
+    # within this many bins of an edge the two may disagree: atan2 (4 ulp of <= pi), + pi and the
+    # division (in bins: x 11 / 2 pi, and 2 roundings of <= 11), against the edge tests' sign of
+    # C |y| - S x (two products and a difference, the edges' cos / sin rounded: <= gamma(6) rad)
+    margin = (6 * unit_roundoff(F64) * np.pi + gamma(6, F64)) * NUM_BINS / (2 * np.pi)
+    margin += elementwise_rtol(F64, 2) * NUM_BINS
     rng = np.random.default_rng(5)
     for y, x in rng.normal(size=(20000, 2)):
         f1 = np.arctan2(y, x)
         edge = (f1 + np.pi) / (2 * np.pi / NUM_BINS)
-        if abs(edge - round(edge)) < 1e-9:
+        if abs(edge - round(edge)) <= margin:
             continue
         assert _angle_bin(y, x) == min(int(edge), NUM_BINS - 1)
     assert _angle_bin(0.0, -1.0) == NUM_BINS - 1 and _angle_bin(-0.0, -1.0) == 0  # +-pi

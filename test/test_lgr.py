@@ -1,5 +1,7 @@
 """dipr_ros.core.lgr: mutual top-k, patch hypotheses, global re-weighted refinement."""
 
+import inspect
+
 import numpy as np
 import pytest
 import torch
@@ -11,6 +13,10 @@ from dipr_ros.core.lgr import local_to_global_registration, mutual_topk_correspo
 from dipr_ros.core.ops import voxel_grid
 
 from conftest import random_transform, structured_scene, transform_points
+from numerics import quaternion_rotation_atol, reduction_atol, weighted_fit_atol
+
+F64 = np.float64
+ROTATION_ATOL = quaternion_rotation_atol(F64)  # random_transform's rotation, entrywise
 
 
 def _t(x, dtype=torch.float64):
@@ -130,9 +136,9 @@ def test_lgr_recovers_transform_with_half_outliers():
     assert (resid[res.inlier_masks.numpy()] < 0.05).all()
     np.testing.assert_array_equal(res.inlier_masks.numpy(), resid < 0.1)
     assert res.num_inliers == int(p["truth"].sum())
-    # scores and points are the entries of the correspondence matrix
+    # scores and points are the entries of the correspondence matrix (gathered: exact)
     b, i, j = np.nonzero(p["S"] > 0.05)
-    np.testing.assert_allclose(np.sort(res.corr_scores.numpy()), np.sort(p["S"][b, i, j]))
+    np.testing.assert_array_equal(np.sort(res.corr_scores.numpy()), np.sort(p["S"][b, i, j]))
 
 
 def test_lgr_float32():
@@ -145,13 +151,29 @@ def test_lgr_float32():
     assert relative_translation_error(T, p["T_gt"]) < 0.02
 
 
+@pytest.mark.numerics
 def test_lgr_best_hypothesis_without_refinement():
     """num_refinement_steps=0: the output is the patch hypothesis with the most global inliers."""
+    from dipr_ros.core.lgr import patch_correspondences
+
     p = _patch_problem(seed=2, noise=0.0)
     cfg = LGRConfig(topk=1, score_threshold=0.05, acceptance_radius=0.1, num_refinement_steps=0)
     res = _run(p, cfg)
-    # the all-inlier patch 0 is exact: it has every inlier of every patch
-    np.testing.assert_allclose(res.transform.numpy(), p["T_gt"], atol=1e-8)
+    # the all-inlier patch 0 is exact: it has every inlier of every patch. Its fit (lgr's
+    # uncentred H) against T_gt: src = T_gt^-1 ref up to R's distance from a rotation (times
+    # |ref - t|) and transform_points / inverse_transform's 3- and 4-term sums
+    m = _t(p["masks"], torch.bool)
+    corr = patch_correspondences(_t(p["ref"]), _t(p["src"]), m, m, _t(p["S"]), cfg)
+    sel = (corr.patch == 0).numpy()
+    src0, ref0, w0 = corr.src.numpy()[sel], corr.ref.numpy()[sel], corr.scores.numpy()[sel]
+    t = p["T_gt"][:3, 3]
+    mag = np.abs(ref0).max() + 2 * np.abs(t).max()
+    data = 3 * ROTATION_ATOL * mag + reduction_atol(F64, 4, mag)
+    rot_atol, trans_atol = weighted_fit_atol(src0, ref0, w0, F64, data, ROTATION_ATOL, t, centred=False)
+    T = res.transform.numpy()
+    np.testing.assert_allclose(T[:3, :3], p["T_gt"][:3, :3], rtol=0, atol=rot_atol)
+    np.testing.assert_allclose(T[:3, 3], t, rtol=0, atol=trans_atol)
+    np.testing.assert_array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
     assert res.num_inliers == int(p["truth"].sum())
 
 
@@ -206,7 +228,7 @@ def test_lgr_respects_masks():
     ref_pts = res.ref_corr_points.numpy()
     allowed = p["ref"][rm]
     d = cKDTree(allowed).query(ref_pts)[0]
-    assert (d < 1e-12).all()
+    assert (d == 0).all()  # gathered copies of allowed points
     assert len(ref_pts) == int((S > 0.05).sum())
 
 
@@ -229,6 +251,7 @@ def test_inlier_counts_equal_brute_force():
     assert got[0] > 100
 
 
+@pytest.mark.numerics
 def test_patch_hypotheses_equal_dense_weighted_fits():
     from dipr_ros.core.geometry import weighted_procrustes
     from dipr_ros.core.lgr import patch_correspondences, patch_hypotheses
@@ -241,7 +264,15 @@ def test_patch_hypotheses_equal_dense_weighted_fits():
     counts = np.bincount(corr.patch.numpy(), minlength=len(p["S"]))
     good = np.nonzero(counts >= 3)[0]
     assert len(hyps) == len(good) > 0
+    eps = inspect.signature(weighted_procrustes).parameters["eps"].default
     for h, c in zip(hyps, good):
         sel = corr.patch == int(c)
         exp = weighted_procrustes(corr.src[sel], corr.ref[sel], corr.scores[sel]).numpy()
-        np.testing.assert_allclose(h, exp, atol=1e-9)
+        # two fits of the same weighted optimum: lgr's uncentred H, the dense centred one (whose
+        # eps scales the centroids by W / (W + eps))
+        args = (corr.src[sel].numpy(), corr.ref[sel].numpy(), corr.scores[sel].numpy(), F64)
+        sparse = weighted_fit_atol(*args, t=h[:3, 3], centred=False)
+        dense = weighted_fit_atol(*args, t=h[:3, 3], eps=eps)
+        np.testing.assert_allclose(h[:3, :3], exp[:3, :3], rtol=0, atol=sparse[0] + dense[0])
+        np.testing.assert_allclose(h[:3, 3], exp[:3, 3], rtol=0, atol=sparse[1] + dense[1])
+        np.testing.assert_array_equal(h[3], exp[3])

@@ -15,6 +15,9 @@ from dipr_ros.core.local_map import LocalMap, voxel_keys
 from dipr_ros.core.ops import estimate_normals, voxel_grid
 
 from conftest import perturbation, structured_scene
+from numerics import elementwise_rtol, gamma, jacobi_eigh3_atol
+
+F64 = np.float64
 
 
 @pytest.fixture(scope="module")
@@ -40,23 +43,30 @@ def test_voxel_keys_are_exact():
     assert k[0] == k[1] and len(set(k.tolist())) == 3
 
 
+@pytest.mark.numerics
 def test_map_stays_bounded_over_a_long_drive(scene):
     cfg = LocalMapConfig(voxel_size=0.5, max_range=25.0, max_keyframes=8, max_points=6000)
     m = LocalMap(cfg)
     pts, normals = _with_normals(scene[0])
+    # the map's squared-distance test and this norm: two evaluations of a 3-term distance
+    reach = cfg.max_range * (1 + elementwise_rtol(F64, 6))
+    # normals unit to the Jacobi solver's rounding, rotated by R (4 ulp entries: 6 x that from
+    # orthonormal) in 3-term sums, then a 3-term norm
+    unit_atol = jacobi_eigh3_atol(F64) + 6 * elementwise_rtol(F64, 4) + gamma(3, F64) + gamma(4, F64)
     sizes = []
     for k in range(60):  # the same scene again and again, 3 m further each time
         pose = _pose(3.0 * k, 2.0 * k)
         m.insert(pts, normals, pose)
         sizes.append(len(m))
         assert len(m) <= cfg.max_points
-        assert (np.linalg.norm(m.points - pose[:3, 3], axis=1) <= cfg.max_range + 1e-9).all()
+        assert (np.linalg.norm(m.points - pose[:3, 3], axis=1) <= reach).all()
         assert (m.keyframes - m.born < cfg.max_keyframes).all()
         assert len(np.unique(m.keys)) == len(m.keys)  # one point per voxel
-        np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1.0, atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1.0, rtol=0, atol=unit_atol)
     assert max(sizes) == cfg.max_points and min(sizes[10:]) > 1000
 
 
+@pytest.mark.numerics
 def test_refinement_recovers_a_perturbed_pose_and_is_deterministic(scene):
     cfg = LocalMapConfig(voxel_size=0.3, initial_threshold=1.0, min_overlap=0.3)
     maps = [LocalMap(cfg) for _ in range(2)]

@@ -8,6 +8,10 @@ from dipr_ros.core.matching import coarse_matching, dual_softmax_scores, point_t
 from dipr_ros.core.ops import voxel_grid
 
 from conftest import structured_scene
+from numerics import dual_softmax_rtol, elementwise_rtol, gamma, reduction_atol, unit_roundoff
+
+F64 = np.float64
+U64 = unit_roundoff(F64)
 
 
 def _t(x, dtype=torch.float64):
@@ -62,6 +66,7 @@ def test_partition_empty_patch_and_padding_beyond_n():
     assert masks.sum(1).tolist() == [3, 2, 0]
 
 
+@pytest.mark.numerics
 def test_partition_float32_large_coordinates():
     """float32 input far from the origin still assigns each point to its true nearest node."""
     rng = np.random.default_rng(0)
@@ -73,8 +78,11 @@ def test_partition_float32_large_coordinates():
     idx, masks = idx.numpy(), masks.numpy()
     rows = np.nonzero(masks)[0]
     pts = idx[masks]
-    # assigned node distance equals the true minimum (to float32 precision)
-    np.testing.assert_allclose(d[pts, rows], d[pts].min(1), atol=2e-3)
+    # assigned node distance equals the true minimum, up to the float32 copies' rounding: each
+    # point-node distance moves by <= sqrt(3) u32 (|p| + |n|), the assigned one and the minimum
+    # in opposite directions; plus two evaluations of a float64 distance
+    moved = np.sqrt(3) * unit_roundoff(np.float32) * (np.abs(fine).max() + np.abs(nodes).max())
+    np.testing.assert_allclose(d[pts, rows], d[pts].min(1), rtol=elementwise_rtol(F64, 6), atol=2 * moved)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -84,6 +92,15 @@ def test_partition_float32_large_coordinates():
 def _unit_rows(rng, n, d):
     x = rng.normal(size=(n, d))
     return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def _logit_atol(D, T):
+    """Two evaluations of the logit -|a - b|^2 / T of unit descriptors of D entries: coarse
+    matching's 2 - 2 a.b (a D-term dot, |a||b| = 1, then 2 - x) and the brute force's D squared
+    differences (<= 4); _unit_rows' rows are unit to gamma(D) + 4 u, which 2 - 2 a.b assumes; each
+    divided by T (|z| <= 4 / T)."""
+    d2 = 2 * gamma(D, F64) + 4 * U64 + 4 * gamma(D + 2, F64) + 2 * (gamma(D, F64) + 4 * U64)
+    return d2 / T + 2 * U64 * 4 / T
 
 
 def _brute_coarse(rf, sf, rm, sm, T, dual):
@@ -96,6 +113,7 @@ def _brute_coarse(rf, sf, rm, sm, T, dual):
     return s, rv, sv, sorted(pairs, key=lambda x: -x[0])
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("dual", [True, False])
 def test_coarse_matching_against_brute_force(dual):
     rng = np.random.default_rng(1)
@@ -112,14 +130,22 @@ def test_coarse_matching_against_brute_force(dual):
     assert rm[ri].all() and sm[si].all()
     np.testing.assert_array_equal(ri, [p[1] for p in pairs[:k]])
     np.testing.assert_array_equal(si, [p[2] for p in pairs[:k]])
+    logit_atol = _logit_atol(16, T)
     if dual:
-        # dual normalisation s_ij^2 / (sum_k s_ik sum_k s_kj), exactly (scale-invariant)
-        np.testing.assert_allclose(sc, [p[0] for p in pairs[:k]], rtol=1e-10)
+        # dual normalisation s_ij^2 / (sum_k s_ik sum_k s_kj) (scale-invariant): the implementation
+        # works in the log domain, 2 z - lse_row - lse_col, two roundings of terms <= 4 |z| + 2 log n
+        n = max(rm.sum(), sm.sum())
+        log_domain = 2 * U64 * (4 * 4 / T + 2 * np.log(n))
+        rtol = dual_softmax_rtol(F64, logit_atol, n) + log_domain
+        np.testing.assert_allclose(sc, [p[0] for p in pairs[:k]], rtol=rtol, atol=0)
     else:
-        # exp(-d^2 / T) up to one common factor (the implementation shifts by the minimum)
+        # exp(-d^2 / T) up to one common factor: two ratios of exps of logits within logit_atol,
+        # each with two exps (4 ulp) and a division
         ratio = sc / np.array([p[0] for p in pairs[:k]])
-        np.testing.assert_allclose(ratio, ratio[0], rtol=1e-10)
-        assert sc.max() <= 1.0 + 1e-12
+        np.testing.assert_allclose(
+            ratio, ratio[0], rtol=float(np.expm1(2 * logit_atol)) + 2 * gamma(9, F64), atol=0
+        )
+        assert sc.max() <= 1.0  # the clamp keeps log s <= 0
 
 
 def test_coarse_matching_finds_planted_matches():
@@ -197,6 +223,7 @@ def _brute_dual_softmax(rf, sf, rm, sm, T):
     return out
 
 
+@pytest.mark.numerics
 def test_dual_softmax_against_brute_force_and_padding():
     rng = np.random.default_rng(5)
     C, K, D = 5, 12, 33
@@ -207,13 +234,18 @@ def test_dual_softmax_against_brute_force_and_padding():
     rm[2] = False  # a fully padded patch
     out = dual_softmax_scores(_t(rf), _t(sf), _t(rm, torch.bool), _t(sm, torch.bool), 0.05).numpy()
     assert out.shape == (C, K, K)
-    np.testing.assert_allclose(out, _brute_dual_softmax(rf, sf, rm, sm, 0.05), atol=1e-12)
+    # two evaluations of the logits <a, b> / T (a D-term dot of unit vectors, then the division)
+    logit_atol = (reduction_atol(F64, D, 1.0) + 2 * U64) / 0.05
+    rtol = dual_softmax_rtol(F64, logit_atol, K)
+    np.testing.assert_allclose(out, _brute_dual_softmax(rf, sf, rm, sm, 0.05), rtol=rtol, atol=0)
     valid = rm[:, :, None] & sm[:, None, :]
     assert (out[~valid] == 0).all()
     assert (out >= 0).all() and (out <= 1).all()
     assert np.isfinite(out).all()
-    # row sums of a product of two stochastic matrices are <= 1
-    assert (out.sum(2) <= 1 + 1e-9).all() and (out.sum(1) <= 1 + 1e-9).all()
+    # row sums of a product of two stochastic matrices are <= 1: the softmax's own sum is 1 to
+    # gamma(K + 6), this K-term sum to gamma(K)
+    one = 1 + 2 * gamma(K + 6, F64)
+    assert (out.sum(2) <= one).all() and (out.sum(1) <= one).all()
 
 
 def test_dual_softmax_peaks_on_identical_descriptors():
@@ -272,6 +304,7 @@ def test_group_patch_pairs_covers_every_pair_once():
     assert sorted((g.ref_size, g.src_size) for g in small) == [(8, 8), (12, 8)]
 
 
+@pytest.mark.numerics
 def test_coarse_matching_in_blocks_equals_one_matrix(monkeypatch):
     """Large node sets are scored block by block: the same correspondences (and with a prior)."""
     import dipr_ros.core.matching as mod
@@ -291,6 +324,25 @@ def test_coarse_matching_in_blocks_equals_one_matrix(monkeypatch):
         )
         for dual in (True, False)
     ]
-    for a, b in zip(whole, blocks):
+    # two code paths: the logits from (300, 16) and (5, 16) matrix products (two evaluations of a
+    # 16-term dot, 2 - 2 a.b, then / T, |z| <= 4 / T); each log-sum-exp of n terms within
+    # gamma(n + 6) + u |lse| (|lse| <= 4 / T + log n), the blocks' column sums chained by one
+    # logaddexp per block (u |lse| + 5 u each); then 2 z - lse_row - lse_col (two roundings) and
+    # exp (4 ulp, twice)
+    T, n_r, n_c = 0.1, int(rm.sum()), int(sm.sum())
+    n_blocks = -(-n_r // max(1, mod.DENSE_ENTRIES // n_c))
+    lse = 4 / T + np.log(max(n_r, n_c))
+    dz = (reduction_atol(F64, 16, 2.0) + 2 * 4 * U64) / T + 2 * U64 * 4 / T  # 2 - 2 a.b, then / T
+    d_row = dz + 2 * (gamma(n_c + 6, F64) + U64 * lse)
+    d_col = (
+        dz
+        + gamma(n_r + 6, F64)
+        + gamma(n_r // n_blocks + 7, F64)
+        + (n_blocks + 2) * U64 * lse
+        + n_blocks * 5 * U64
+    )
+    log_dual = 2 * dz + d_row + d_col + 2 * 2 * U64 * (2 * 4 / T + 2 * lse)
+    for dual, a, b in zip((True, False), whole, blocks):
         assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
-        np.testing.assert_allclose(a[2].numpy(), b[2].numpy(), rtol=1e-9)
+        rtol = float(np.expm1(log_dual if dual else dz)) + elementwise_rtol(F64, 4)
+        np.testing.assert_allclose(a[2].numpy(), b[2].numpy(), rtol=rtol, atol=0)

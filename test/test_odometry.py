@@ -29,15 +29,16 @@ def _gt(drive, k):
 def test_trajectory_and_keyframes(drive, pipe, policy, expected_keyframes):
     odo = ScanOdometry(pipe, keyframe_policy=policy, keyframe_distance=2.0, keyframe_angle_deg=30.0)
     ups = [odo.step(s) for s in drive["scans"]]
-    assert ups[0].keyframe and ups[0].result is None and np.allclose(ups[0].pose, np.eye(4))
+    assert ups[0].keyframe and ups[0].result is None and np.array_equal(ups[0].pose, np.eye(4))
     assert all(u.registered for u in ups)
     assert sum(u.keyframe for u in ups) == expected_keyframes
     err = [np.linalg.norm(u.pose[:3, 3] - _gt(drive, k)[:3, 3]) for k, u in enumerate(ups)]
     assert max(err) < 0.5, err
     assert relative_rotation_error(ups[-1].pose, _gt(drive, 4)) < 1.0
-    # with the 'angle' policy every scan is registered against scan 0 (straight drive)
+    # with the 'angle' policy every scan is registered against scan 0 (straight drive); its pose is
+    # the identity, and products with it are exact
     if policy == "angle":
-        np.testing.assert_allclose(ups[2].relative, ups[2].pose)
+        np.testing.assert_array_equal(ups[2].relative, ups[2].pose)
 
 
 @pytest.mark.slow
@@ -54,9 +55,9 @@ def test_bad_scan_keeps_state_and_reset(drive, pipe):
     np.testing.assert_array_equal(odo.pose, pose)
     plane = np.c_[np.random.default_rng(0).uniform(-30, 30, (20000, 2)), np.zeros(20000)]
     up = odo.step(plane)  # degenerate: registered=False, pose held, keyframe kept
-    assert not up.registered and not up.keyframe and np.allclose(up.pose, pose)
+    assert not up.registered and not up.keyframe and np.array_equal(up.pose, pose)
     odo.reset()
-    assert odo.count == 0 and np.allclose(odo.step(drive["scans"][2]).pose, np.eye(4))
+    assert odo.count == 0 and np.array_equal(odo.step(drive["scans"][2]).pose, np.eye(4))
 
 
 def test_invalid_policy(pipe):

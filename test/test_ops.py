@@ -18,6 +18,12 @@ from dipr_ros.core.ops import (
 )
 
 from conftest import sample_rectangle, sample_sphere, structured_scene
+from numerics import eigenvector_atol, elementwise_rtol, gamma, jacobi_eigh3_atol, reduction_atol
+
+F64 = np.float64
+JACOBI_ROUNDING = jacobi_eigh3_atol(F64)
+# jacobi_eigh3 stops at off <= 1e-32 ||m||_F^2: off-diagonal entries of Frobenius norm <= sqrt(2e-32) ||m||_F
+JACOBI_OFF = np.sqrt(2 * 1e-32)
 
 # ---------------------------------------------------------------------------------------------
 # voxel grid
@@ -32,6 +38,14 @@ def _brute_voxel_means(points, voxel):
     return {k: np.mean(v, axis=0) for k, v in groups.items()}
 
 
+def _voxel_mean_atol(points, voxel):
+    """Two evaluations (summation orders) of the mean of each voxel's points: the largest count
+    of terms and |p| (the mean's division is one more rounding: terms + 1)."""
+    _, counts = np.unique(np.floor(points / voxel).astype(np.int64), axis=0, return_counts=True)
+    return reduction_atol(F64, counts.max(), np.abs(points).max())
+
+
+@pytest.mark.numerics
 def test_voxel_grid_equals_brute_force_means():
     rng = np.random.default_rng(0)
     pts = rng.uniform(-3.0, 2.0, size=(3000, 3))  # negative coordinates on purpose
@@ -42,7 +56,9 @@ def test_voxel_grid_equals_brute_force_means():
     assert out.dtype == np.float64
     # output order = sorted voxel keys (lexicographic in x, y, z)
     keys = sorted(ref)
-    np.testing.assert_allclose(out, np.array([ref[k] for k in keys]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        out, np.array([ref[k] for k in keys]), rtol=0, atol=_voxel_mean_atol(pts, voxel)
+    )
 
 
 def test_voxel_grid_each_output_inside_its_voxel_and_counts():
@@ -55,6 +71,7 @@ def test_voxel_grid_each_output_inside_its_voxel_and_counts():
     assert set(out_keys) == occupied and len(out_keys) == len(occupied)
 
 
+@pytest.mark.numerics
 def test_voxel_grid_deterministic_and_order_independent():
     rng = np.random.default_rng(1)
     pts = rng.normal(size=(2000, 3)) * 4
@@ -62,26 +79,33 @@ def test_voxel_grid_deterministic_and_order_independent():
     b = voxel_grid(pts.copy(), 0.6)
     c = voxel_grid(pts[rng.permutation(len(pts))], 0.6)
     assert np.array_equal(a, b)
-    np.testing.assert_allclose(a, c, atol=1e-12)
+    np.testing.assert_allclose(a, c, rtol=0, atol=_voxel_mean_atol(pts, 0.6))  # another order of the sums
 
 
+@pytest.mark.numerics
 def test_voxel_grid_single_voxel_and_empty():
     pts = np.array([[0.1, 0.1, 0.1], [0.2, 0.3, 0.4], [0.9, 0.5, 0.0]])
-    np.testing.assert_allclose(voxel_grid(pts, 1.0), pts.mean(0, keepdims=True))
+    np.testing.assert_allclose(
+        voxel_grid(pts, 1.0), pts.mean(0, keepdims=True), rtol=0, atol=_voxel_mean_atol(pts, 1.0)
+    )
     assert voxel_grid(np.zeros((0, 3)), 0.5).shape == (0, 3)
     with pytest.raises(ValueError):
         voxel_grid(pts, 0.0)
 
 
+@pytest.mark.numerics
 def test_voxel_grid_large_offset():
     """Far-away coordinates (UTM-like) keep exact per-voxel means."""
     rng = np.random.default_rng(2)
     pts = rng.uniform(0, 10, size=(1500, 3)) + np.array([4.5e5, 5.4e6, 120.0])
     out = voxel_grid(pts, 1.0)
     ref = _brute_voxel_means(pts, 1.0)
-    np.testing.assert_allclose(out, np.array([ref[k] for k in sorted(ref)]), atol=1e-6)
+    np.testing.assert_allclose(
+        out, np.array([ref[k] for k in sorted(ref)]), rtol=0, atol=_voxel_mean_atol(pts, 1.0)
+    )
 
 
+@pytest.mark.numerics
 def test_voxel_grid_packed_sort_and_argsort_agree(monkeypatch):
     """The packed-key sort (the fast path) and the stable argsort give the same bits, and both
     sum each voxel's points in input order (equal to a sequential scatter-add)."""
@@ -152,6 +176,7 @@ def test_radius_neighbors_empty_inputs():
         radius_neighbors(tree, np.zeros((1, 3)), 1.0, 0)
 
 
+@pytest.mark.numerics
 def test_knn_matches_brute_force():
     rng = np.random.default_rng(4)
     support = rng.normal(size=(500, 3))
@@ -160,7 +185,8 @@ def test_knn_matches_brute_force():
     d = np.linalg.norm(queries[:, None] - support[None], axis=-1)
     ref_idx = np.argsort(d, axis=1)[:, :5]
     assert np.array_equal(idx, ref_idx)
-    np.testing.assert_allclose(dist, np.take_along_axis(d, ref_idx, 1), atol=1e-12)
+    # two evaluations of a 3-term Euclidean distance: differences, squares, sum, sqrt
+    np.testing.assert_allclose(dist, np.take_along_axis(d, ref_idx, 1), rtol=elementwise_rtol(F64, 6), atol=0)
     d1, i1 = knn(cKDTree(support), queries, 1)
     assert d1.shape == (60, 1) and np.array_equal(i1[:, 0], ref_idx[:, 0])
 
@@ -169,13 +195,14 @@ def test_knn_k_larger_than_support():
     support = np.eye(3)
     dist, idx = knn(cKDTree(support), np.zeros((2, 3)), 10)
     assert idx.shape == (2, 3)
-    np.testing.assert_allclose(dist, 1.0)
+    np.testing.assert_array_equal(dist, 1.0)  # sqrt(1 + 0 + 0): exact
 
 
 # ---------------------------------------------------------------------------------------------
 # normals
 
 
+@pytest.mark.numerics
 def test_normals_on_tilted_plane_oriented_to_viewpoint():
     rng = np.random.default_rng(5)
     n_true = np.array([1.0, -2.0, 3.0]) / np.linalg.norm([1.0, -2.0, 3.0])
@@ -189,7 +216,10 @@ def test_normals_on_tilted_plane_oriented_to_viewpoint():
     for viewpoint, sign in ((origin + 5 * n_true, 1.0), (origin - 5 * n_true, -1.0)):
         normals, valid = estimate_normals(pts, cKDTree(pts), q, 0.3, 32, viewpoint)
         assert valid.all()
-        np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-9)
+        # unit to the Jacobi rotations' rounding, then a 3-term norm
+        np.testing.assert_allclose(
+            np.linalg.norm(normals, axis=1), 1.0, rtol=0, atol=JACOBI_ROUNDING + gamma(4, F64)
+        )
         cos = normals @ (sign * n_true)
         assert cos.min() > 0.995, cos.min()
 
@@ -213,22 +243,40 @@ def test_normals_on_sphere_are_radial():
     assert (np.abs(cos) > 0.99).all()
 
 
+@pytest.mark.numerics
 def test_normals_invalid_when_too_few_neighbours():
     support = np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [10.0, 10, 10], [10.1, 10, 10]])
     queries = np.array([[0.2, 0.2, 0.0], [10.0, 10, 10]])
     normals, valid = estimate_normals(support, cKDTree(support), queries, 2.0, 8, viewpoint=(0, 0, 5))
     assert valid.tolist() == [True, False]
-    np.testing.assert_allclose(np.abs(normals[0]), [0, 0, 1], atol=1e-9)
+    # exact: the covariance's z row and column are zero, so no Jacobi rotation touches e_z
+    np.testing.assert_array_equal(np.abs(normals[0]), [0, 0, 1])
     assert normals[0, 2] > 0
     # fallback = unit direction to the viewpoint
     to_view = np.array([0, 0, 5.0]) - queries[1]
-    np.testing.assert_allclose(normals[1], to_view / np.linalg.norm(to_view), atol=1e-12)
+    # two evaluations of v / |v| (3 squares, a sum, sqrt, division) of a unit vector
+    np.testing.assert_allclose(
+        normals[1], to_view / np.linalg.norm(to_view), rtol=0, atol=elementwise_rtol(F64, 6)
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # input checks
 
 
+def _jacobi_backward(m):
+    """jacobi_eigh3's diagonal and vecs: an exact eigen-decomposition of m + E, ||E||_2 <= this."""
+    return (JACOBI_ROUNDING + JACOBI_OFF) * np.linalg.norm(m)
+
+
+def _reconstruction_atol(m):
+    """vecs diag(a) vecs^T against m: the backward error, vecs' distance from orthonormal (twice),
+    and the two products (3 terms, |terms| <= ||m||_2)."""
+    norm = np.linalg.norm(m, 2)
+    return _jacobi_backward(m) + 2 * JACOBI_ROUNDING * norm + reduction_atol(F64, 3, norm, depth=2)
+
+
+@pytest.mark.numerics
 def test_jacobi_eigh3_matches_lapack():
     rng = np.random.default_rng(4)
     vecs = np.empty((3, 3))
@@ -238,13 +286,25 @@ def test_jacobi_eigh3_matches_lapack():
         w, v = np.linalg.eigh(m)
         a = m.copy()
         smallest = jacobi_eigh3(a, vecs)
-        np.testing.assert_allclose(np.sort(np.diag(a)), w, atol=1e-9 * np.abs(w).max())
+        norm = np.abs(w).max()
+        # Weyl: each solver's eigenvalues within its backward error (LAPACK: gamma(n^2) ||m||_2)
+        np.testing.assert_allclose(
+            np.sort(np.diag(a)), w, rtol=0, atol=_jacobi_backward(m) + gamma(9, F64) * norm
+        )
         assert a[smallest, smallest] == np.diag(a).min()
-        assert abs(abs(vecs[:, smallest] @ v[:, 0]) - 1.0) < 1e-9
-        np.testing.assert_allclose(vecs.T @ vecs, np.eye(3), atol=1e-12)  # orthonormal columns
-        np.testing.assert_allclose(vecs @ np.diag(np.diag(a)) @ vecs.T, m, atol=1e-9 * np.abs(m).max())
+        # both smallest eigenvectors within Davis-Kahan of the exact one: |v_j - v_l| <= delta, so
+        # |v_j . v_l| >= 1 - delta^2 / 2, less their distance from unit length and the dot's rounding
+        delta = eigenvector_atol(F64, 3, norm, w[1] - w[0]) + 2 * _jacobi_backward(m) / (w[1] - w[0])
+        cos_atol = delta**2 / 2 + JACOBI_ROUNDING + gamma(9, F64) + gamma(3, F64)
+        assert abs(abs(vecs[:, smallest] @ v[:, 0]) - 1.0) <= cos_atol
+        orthonormal = 2 * JACOBI_ROUNDING + gamma(3, F64)
+        np.testing.assert_allclose(vecs.T @ vecs, np.eye(3), rtol=0, atol=orthonormal)  # orthonormal columns
+        np.testing.assert_allclose(
+            vecs @ np.diag(np.diag(a)) @ vecs.T, m, rtol=0, atol=_reconstruction_atol(m)
+        )
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize(
     "m", [np.diag([1.0, 1.0, 0.0]), np.diag([3.0, 1e-20, 1e-20]), np.zeros((3, 3)), np.eye(3) * 2.0]
 )
@@ -253,9 +313,13 @@ def test_jacobi_eigh3_degenerate(m):
     vecs = np.empty((3, 3))
     a = m.copy()
     smallest = jacobi_eigh3(a, vecs)
-    np.testing.assert_allclose(vecs.T @ vecs, np.eye(3), atol=1e-12)
-    assert a[smallest, smallest] == pytest.approx(np.linalg.eigvalsh(m)[0], abs=1e-12)
-    np.testing.assert_allclose(m @ vecs[:, smallest], a[smallest, smallest] * vecs[:, smallest], atol=1e-12)
+    np.testing.assert_allclose(vecs.T @ vecs, np.eye(3), rtol=0, atol=2 * JACOBI_ROUNDING + gamma(3, F64))
+    norm = np.linalg.norm(m, 2)
+    eig_atol = _jacobi_backward(m) + gamma(9, F64) * norm  # Weyl, both solvers
+    assert a[smallest, smallest] == pytest.approx(np.linalg.eigvalsh(m)[0], rel=0, abs=eig_atol)
+    np.testing.assert_allclose(
+        m @ vecs[:, smallest], a[smallest, smallest] * vecs[:, smallest], rtol=0, atol=_reconstruction_atol(m)
+    )
 
 
 def test_as_points_converts():

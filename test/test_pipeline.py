@@ -13,6 +13,7 @@ from dipr_ros.io.pairs import read_pairs
 from dipr_ros.sim import lidar_pair, rgbd_pair
 
 from data_paths import shared_dataset
+from numerics import PHYSICAL_TOLERANCE
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +49,7 @@ def test_sim_pair_registers_with_records(kitti_pipe, sim_pair):
         assert res.timings[key] > 0
 
 
+@pytest.mark.numerics
 def test_deterministic(kitti_pipe, sim_pair):
     a = kitti_pipe.register(sim_pair["source"], sim_pair["target"])
     b = DiprPipeline("kitti").register(sim_pair["source"], sim_pair["target"])
@@ -134,7 +136,7 @@ def test_icp_refinement_improves_sim_pair(sim_pair):
     m0, m1 = _ok(plain, sim_pair)[1], _ok(icp, sim_pair)[1]
     assert icp.refined and "refine" in icp.timings
     assert m1["rte_m"] < 0.1 and m1["rre_deg"] < 0.3
-    assert m1["rte_m"] <= m0["rte_m"] + 1e-6
+    assert m1["rte_m"] <= m0["rte_m"] + PHYSICAL_TOLERANCE  # not worse than without ICP (by > 1 mm)
 
 
 def test_sim_rgbd_pair_3dmatch_preset():
@@ -273,6 +275,7 @@ def test_prior_near_the_truth_is_accepted(kitti_pipe, sim_pair):
     assert m["rre_deg"] < 1.5 and m["rte_m"] < 0.5, m
 
 
+@pytest.mark.numerics
 def test_wrong_prior_falls_back_to_the_full_pipeline(kitti_pipe, sim_pair):
     T = sim_pair["T_target_source"]
     plain = kitti_pipe.register(sim_pair["source"], sim_pair["target"])

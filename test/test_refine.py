@@ -8,6 +8,10 @@ from dipr_ros.core.geometry import is_rigid, relative_rotation_error, relative_t
 from dipr_ros.core.refine import _so3_exp, point_to_plane_icp
 
 from conftest import perturbation, random_transform, structured_scene, transform_points
+from numerics import gamma, reduction_atol, rodrigues_rotation_atol, rotation_angle_atol_deg
+
+F64 = np.float64
+ROD_ATOL = rodrigues_rotation_atol(F64)  # conftest's axis_angle_rotation and _so3_exp, entrywise
 
 
 @pytest.fixture(scope="module")
@@ -22,11 +26,14 @@ def pair():
     return source, target, T_gt
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_icp_recovers_from_perturbation(pair, seed):
     source, target, T_gt = pair
     T_init = T_gt @ perturbation(3.0, 0.3, seed=seed)
-    assert relative_rotation_error(T_init, T_gt) == pytest.approx(3.0, abs=1e-6)
+    # R_gt R_p: a product of two Rodrigues rotations
+    rre_atol = rotation_angle_atol_deg(F64, 6 * ROD_ATOL + gamma(3, F64), 3.0)
+    assert relative_rotation_error(T_init, T_gt) == pytest.approx(3.0, rel=0, abs=rre_atol)
     assert relative_translation_error(T_init, T_gt) > 0.1
     T = point_to_plane_icp(source, target, T_init, ICPConfig())
     assert is_rigid(T)
@@ -60,14 +67,27 @@ def test_icp_iteration_budget_matters(pair):
     assert en < 0.02 and e1 > 2 * en
 
 
+@pytest.mark.numerics
 def test_so3_exp():
     w = np.array([0.1, -0.2, 0.3])
     R = _so3_exp(w)
     theta = np.linalg.norm(w)
-    # R rotates by theta about w: fixes the axis, det +1, trace 1 + 2 cos theta
-    np.testing.assert_allclose(R @ w, w, atol=1e-12)
-    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
-    assert np.trace(R) == pytest.approx(1 + 2 * np.cos(theta))
+    # R rotates by theta about w: fixes the axis, det +1, trace 1 + 2 cos theta (R within ROD_ATOL
+    # of the exact rotation, entrywise; then the tests' own 3-term products)
+    axis_atol = ROD_ATOL * np.abs(w).sum() + gamma(3, F64) * np.linalg.norm(w)
+    np.testing.assert_allclose(R @ w, w, rtol=0, atol=axis_atol)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), rtol=0, atol=6 * ROD_ATOL + gamma(3, F64))
+    # the diagonal, its 3-term sum, and 1 + 2 cos(theta)'s own rounding (cos 4 ulp)
+    assert np.trace(R) == pytest.approx(
+        1 + 2 * np.cos(theta), rel=0, abs=3 * ROD_ATOL + reduction_atol(F64, 3, 3.0)
+    )
     v = np.cross(w, [1.0, 0, 0])
-    np.testing.assert_allclose(np.cross(w / theta, v) @ (R @ v) / (v @ v), np.sin(theta), atol=1e-12)
-    np.testing.assert_allclose(_so3_exp(np.zeros(3)), np.eye(3))
+    # (a x v) . (R v) / |v|^2 = sin(theta): R's entries, and <= 12 roundings (w / theta, the
+    # cross product, R v, the dots, the division) of terms <= |v|^2
+    np.testing.assert_allclose(
+        np.cross(w / theta, v) @ (R @ v) / (v @ v),
+        np.sin(theta),
+        rtol=0,
+        atol=np.sqrt(3) * ROD_ATOL + gamma(12, F64),
+    )
+    np.testing.assert_array_equal(_so3_exp(np.zeros(3)), np.eye(3))  # I + K with K = 0: exact

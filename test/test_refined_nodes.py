@@ -16,6 +16,9 @@ from dipr_ros.core.refined_nodes import (
 )
 
 from conftest import structured_scene
+from numerics import elementwise_rtol, reduction_atol, unit_roundoff
+
+F64 = np.float64
 
 # ---------------------------------------------------------------------------------------------
 # a tiny brute-force DBSCAN for the weighted distance D[i, j] = ||p_i - p_j|| / w_i
@@ -122,9 +125,12 @@ def test_weighted_dbscan_edge_cases():
     assert weighted_dbscan(pts, np.ones(2), 1.0, 1).tolist() == [0, 1]  # minPts 1: all core
 
 
+@pytest.mark.numerics
 def test_score_weights():
     w = score_weights(np.array([0.2, 0.6, 1.0, 0.4]))
-    np.testing.assert_allclose(w, [0.5, 0.75, 1.0, 0.625])
+    # the map's 4 roundings; each input within u of its decimal moves it by 0.5 / (1.0 - 0.2) u
+    atol = elementwise_rtol(F64, 4) + 3 * 0.5 / 0.8 * unit_roundoff(F64)
+    np.testing.assert_allclose(w, [0.5, 0.75, 1.0, 0.625], rtol=0, atol=atol)
     np.testing.assert_array_equal(score_weights(np.full(4, 0.3)), np.ones(4))
 
 
@@ -161,7 +167,7 @@ def test_adaptive_dbscan_grows_while_clusters_increase():
     counts = [_count(weighted_dbscan(pts, w, eps0 * 1.1**s, m0 + s)) for s in range(5)]
     assert counts == [1, 2, 3, 4, 1]
     labels, eps, min_pts = adaptive_dbscan(pts, w, eps0, m0, max_steps=10)
-    assert eps == pytest.approx(eps0 * 1.1**3)
+    assert eps == pytest.approx(eps0 * 1.1**3, rel=elementwise_rtol(F64, 3))  # x 1.1 thrice, or 1.1^3 once
     assert min_pts == m0 + 3
     assert _count(labels) == 4
     # each blob is one cluster (grid corners may be noise)
@@ -191,6 +197,7 @@ def test_adaptive_dbscan_max_steps_and_no_clusters():
 # centroids, augmentation, dedupe
 
 
+@pytest.mark.numerics
 def test_cluster_centroids():
     rng = np.random.default_rng(5)
     pts = rng.normal(size=(50, 3))
@@ -198,10 +205,21 @@ def test_cluster_centroids():
     c = cluster_centroids(pts, labels)
     assert c.shape == (4, 3)
     for k in range(4):
-        np.testing.assert_allclose(c[k], pts[labels == k].mean(0), atol=1e-12)
-    np.testing.assert_allclose(cluster_centroids(pts, np.full(50, -1)), pts.mean(0, keepdims=True))
+        # bincount's sequential sums against np.mean's pairwise ones
+        atol = reduction_atol(F64, int((labels == k).sum()), np.abs(pts).max())
+        np.testing.assert_allclose(c[k], pts[labels == k].mean(0), rtol=0, atol=atol)
+    # no cluster: the same np.mean call
+    np.testing.assert_array_equal(cluster_centroids(pts, np.full(50, -1)), pts.mean(0, keepdims=True))
 
 
+def _steps_atol(ratio):
+    """Absolute error of log(ratio) / log(1.1), the ratio within 4 roundings: log's 4 ulp of
+    |log ratio| and the ratio's error, over log(1.1) (itself within 4 ulp), and the division."""
+    L = abs(np.log(ratio))
+    return elementwise_rtol(F64, 4) * (1 + L) / np.log(1.1) + elementwise_rtol(F64, 6) * L / np.log(1.1)
+
+
+@pytest.mark.numerics
 def test_augment_nearest_to_centroids():
     fine = voxel_grid(structured_scene(seed=6, n_points=10000), 0.5)
     centroids = np.array([[2.0, 1.0, 0.5], [-4.0, -3.0, 1.0], [6.0, -6.0, 0.2]])
@@ -212,11 +230,14 @@ def test_augment_nearest_to_centroids():
     expect = np.argsort(d)[:100]
     np.testing.assert_array_equal(idx, np.sort(expect))
     reach = np.sort(d)[99]
-    # the radius reached is the first 0.25 * 1.1^s that covers them
-    assert radius >= reach - 1e-12
-    assert radius / 1.1 < reach
+    # the radius reached is the first 0.25 * 1.1^s that covers them: up to the step count's
+    # rounding (a ceil of log(reach / 0.25) / log(1.1)), radius's power and product, and the two
+    # evaluations of the distance (the tree's and np.linalg.norm's)
+    rel = np.log(1.1) * _steps_atol(reach / 0.25) + elementwise_rtol(F64, 4) + elementwise_rtol(F64, 6)
+    assert radius >= reach * (1 - rel)
+    assert radius / 1.1 < reach * (1 + rel)
     s = np.log(radius / 0.25) / np.log(1.1)
-    assert abs(s - round(s)) < 1e-9
+    assert abs(s - round(s)) <= _steps_atol(radius / 0.25)
 
 
 def test_augment_small_requests():
@@ -286,7 +307,8 @@ def test_refine_nodes_dbscan(fine):
     up, us = dedupe_matches(pts, scores)
     labels, eps, m = adaptive_dbscan(up, score_weights(us), 1.0, 3, cfg.max_adapt_steps)
     assert (rn.eps, rn.min_pts) == (eps, m)
-    np.testing.assert_allclose(rn.centroids, cluster_centroids(up, labels))
+    # the same calls on the same arrays
+    np.testing.assert_array_equal(rn.centroids, cluster_centroids(up, labels))
 
 
 def test_refine_nodes_average(fine):
@@ -294,7 +316,8 @@ def test_refine_nodes_average(fine):
     cfg = RefinedNodesConfig(method="average", eps=[1.0])
     rn = refine_nodes(pts, scores, fine, 50, 1, cfg, np.random.default_rng(0))
     up, _ = dedupe_matches(pts, scores)
-    np.testing.assert_allclose(rn.centroids, up.mean(0, keepdims=True))  # duplicates removed
+    # duplicates removed; the same np.mean call
+    np.testing.assert_array_equal(rn.centroids, up.mean(0, keepdims=True))
     assert rn.num_clusters == 0 and len(rn.indices) == 50
     d = np.linalg.norm(fine - rn.centroids[0], axis=1)
     np.testing.assert_array_equal(rn.indices, np.sort(np.argsort(d)[:50]))
@@ -321,7 +344,7 @@ def test_refine_nodes_caps_and_iteration_eps(fine):
     rn1 = refine_nodes(pts, scores, fine, 500, 1, cfg, np.random.default_rng(0))
     assert rn1.num_clusters == 0  # eps 0.01: nothing dense, fall back to the mean
     up, _ = dedupe_matches(pts, scores)
-    np.testing.assert_allclose(rn1.centroids, up.mean(0, keepdims=True))
+    np.testing.assert_array_equal(rn1.centroids, up.mean(0, keepdims=True))  # the same np.mean
     small = refine_nodes(pts, scores, fine[:7], 500, 2, cfg, np.random.default_rng(0))
     assert sorted(small.indices.tolist()) == list(range(7))
 
@@ -329,5 +352,5 @@ def test_refine_nodes_caps_and_iteration_eps(fine):
 def test_refine_nodes_without_matches(fine):
     cfg = RefinedNodesConfig(method="dbscan", eps=[1.0])
     rn = refine_nodes(np.zeros((0, 3)), np.zeros(0), fine, 30, 1, cfg, np.random.default_rng(0))
-    np.testing.assert_allclose(rn.centroids, fine.mean(0, keepdims=True))
+    np.testing.assert_array_equal(rn.centroids, fine.mean(0, keepdims=True))  # the same np.mean
     assert len(rn.indices) == 30 and rn.num_clusters == 0

@@ -28,6 +28,7 @@ from dipr_ros.ros.harness import RegistrationClient, pose_matrix, unique_namespa
 from dipr_ros.ros.messages import stamp_key
 
 from colcon_build import EXECUTABLES, colcon_build, installed_env
+from numerics import elementwise_rtol, quaternion_rotation_atol, reduction_atol
 from ros_cli import CLI_SPIN, assert_node_stopped_cleanly, launch, ros2
 from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, running_node
 
@@ -177,7 +178,13 @@ def test_tf2_listener_sees_odom_to_base_link(ros_context, drive):
                 odom, "base_link", Time.from_msg(pose.header.stamp), Duration(seconds=1)
             ).transform
         )
-    np.testing.assert_allclose(seen, pose_matrix(pose), atol=1e-6)
+    # tf2 keeps the published TransformStamped but may compose it with identities / interpolate at
+    # ratio 0 (<= 3 quaternion products of 4 unit terms, a slerp's 2 sin): q off by q_tf, R(q) by 4 q_tf
+    q_tf = 2 * elementwise_rtol(np.float64, 4) + reduction_atol(np.float64, 4, 1.0, depth=3)
+    t_max = float(np.abs(seen[:3, 3]).max())
+    rotation = quaternion_rotation_atol(np.float64, q_tf) + quaternion_rotation_atol(np.float64)
+    atol = rotation + reduction_atol(np.float64, 4, 2 * t_max, depth=3)  # and <= 3 rotations of t
+    np.testing.assert_allclose(seen, pose_matrix(pose), rtol=0, atol=atol)
     expected = E @ inverse_transform(drive["poses"][0]) @ drive["poses"][2] @ inverse_transform(E)
     assert relative_translation_error(seen, expected) < 0.5
     assert "extrinsic base_link -> velodyne from TF" in node.output()
@@ -214,9 +221,8 @@ def test_tf_through_tf2_msgs_alone(ros_context, drive):
         assert c.wait_until(lambda: any(stamp_key(t.header.stamp) == key for t in seen), 10.0)
         tf = next(t for t in seen if stamp_key(t.header.stamp) == key)
         assert tf.child_frame_id == "velodyne"
-        np.testing.assert_allclose(
-            transform_to_matrix(tf.transform), pose_matrix(c.pose_by_stamp[key][1]), atol=1e-6
-        )
+        # the node's TFMessage and PoseStamped carry the same T's same rotation_to_quaternion
+        np.testing.assert_array_equal(transform_to_matrix(tf.transform), pose_matrix(c.pose_by_stamp[key][1]))
     finally:
         c.close()
         assert node.stop() == 0, node.output()

@@ -122,8 +122,8 @@ def test_inlier_ratio_metric():
     inl = np.r_[np.ones(7, bool), np.zeros(13, bool)]
     res = _result(ref, src, np.ones(20), inl)
     cfg = ClassifierConfig(metric="inlier_ratio")
-    assert inlier_ratio_metric(res, cfg) == pytest.approx(35.0)
-    assert SCClassifier(cfg).score(res) == pytest.approx(35.0)
+    assert inlier_ratio_metric(res, cfg) == 100.0 * 7 / 20  # the same exact arithmetic: 35
+    assert SCClassifier(cfg).score(res) == 100.0 * 7 / 20
     empty = _result(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool))
     assert inlier_ratio_metric(empty, cfg) == 0.0
     assert set(METRICS) == {"sc", "inlier_ratio"}

@@ -123,6 +123,6 @@ def test_delay_is_reported_only_when_meaningful(now, stamp, value, words):
     d, why = delay(now, stamp)
     assert (d is None) == (value is None)
     if value is not None:
-        assert d == pytest.approx(value) and why == ""
+        assert d == value and why == ""  # ns / NS: Python's int / int is correctly rounded
     else:
         assert words in why
