@@ -4,7 +4,9 @@ on every path of kernel_paths.KERNEL_PATHS (what other CPUs run by themselves, f
 Every path runs the same work (the dev pairs, the real 10 Hz bag through ScanOdometry) in its own
 process; the paths take turns in `--rounds` rounds (a slow spell of the shared machine falls on
 every path), quiet and, unless --no-hog, beside one busy-looping process. Pose differences are
-against the `native` path of the same round; times are the medians pooled over the rounds.
+against the `native` path of the same round; times are the medians pooled over the rounds, wall
+clock and the process's CPU time (what a path costs, less hit by other processes on a shared
+machine than the wall clock).
 
     .venv/bin/python benchmarks/bench_kernel_paths.py [--rounds 3] [--no-hog] [--out DIR]
 
@@ -89,11 +91,11 @@ def summarise(runs: list[dict], paths: list[str]) -> dict:
         times = {}
         for cond in sorted({r["condition"] for r in mine}):
             sel = [r for r in mine if r["condition"] == cond]
-            frames = [t for r in sel if r["bag"] for t in r["bag"]["frame_time_s"][1:]]  # first: no pair
-            pairs = [p["time_s"] for r in sel for p in r["pairs"].values()]
             times[cond] = {
-                "frame_median_s": float(np.median(frames)) if frames else None,
-                "pair_median_s": float(np.median(pairs)) if pairs else None,
+                "frame_median_s": pooled_median(sel, "frame_time_s"),
+                "frame_cpu_median_s": pooled_median(sel, "frame_cpu_s"),
+                "pair_median_s": pooled_median(sel, "time_s"),
+                "pair_cpu_median_s": pooled_median(sel, "cpu_s"),
             }
         out[name] = {
             "aten_capability": mine[0]["environment"]["aten_capability"],
@@ -106,11 +108,20 @@ def summarise(runs: list[dict], paths: list[str]) -> dict:
     base = out["native"]["times"]
     for name in paths:
         for cond, t in out[name]["times"].items():
-            ref = base[cond]["frame_median_s"]
-            t["frame_ratio_vs_native"] = (
-                None if not ref or t["frame_median_s"] is None else t["frame_median_s"] / ref
-            )
+            for key in ("frame_median_s", "frame_cpu_median_s", "pair_cpu_median_s"):
+                ref, mine = base[cond][key], t[key]
+                t[key.replace("median_s", "ratio")] = None if not ref or mine is None else mine / ref
     return out
+
+
+def pooled_median(runs: list[dict], key: str) -> float | None:
+    """Median of `key` over the runs' bag frames (frame_*: all but the first, which registers
+    nothing) or their pairs (time_s, cpu_s)."""
+    if key.startswith("frame_"):
+        values = [t for r in runs if r["bag"] for t in r["bag"][key][1:]]
+    else:
+        values = [p[key] for r in runs for p in r["pairs"].values()]
+    return float(np.median(values)) if values else None
 
 
 def pose_differences(run: dict, native: dict) -> dict:
@@ -161,7 +172,8 @@ def markdown(report: dict, json_name: str) -> str:
         "max translation diff m",
         "success agrees",
     ]
-    cols += [f"{c}: s/frame (x native)" for c in conds] + [f"{c}: s/pair" for c in conds]
+    cols += [f"{c}: s/frame (x native)" for c in conds]
+    cols += [f"{c}: CPU s/frame (x native)" for c in conds] + [f"{c}: CPU s/pair (x native)" for c in conds]
     rows = []
     for name, s in report["summary"].items():
         env = " ".join(f"{k}={v}" for k, v in report["paths"][name].items()) or "(none)"
@@ -173,10 +185,10 @@ def markdown(report: dict, json_name: str) -> str:
             f"{s['max_translation_m']:.2e}",
         ]
         row.append("yes" if s["success_agrees"] else "**no**")
-        for c in conds:
-            t = s["times"][c]
-            row.append(f"{fmt(t['frame_median_s'], '.3f')} ({fmt(t['frame_ratio_vs_native'], '.2f')})")
-        row += [fmt(s["times"][c]["pair_median_s"], ".3f") for c in conds]
+        for key in ("frame", "frame_cpu", "pair_cpu"):
+            for c in conds:
+                t = s["times"][c]
+                row.append(f"{fmt(t[key + '_median_s'], '.3f')} ({fmt(t[key + '_ratio'], '.2f')})")
         rows.append(row)
     return "\n".join(lines + md_table(cols, rows))
 

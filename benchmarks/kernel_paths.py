@@ -10,7 +10,7 @@ benchmark see on one machine what other CPUs would compute. `portable` sets all 
 that every x86-64 CPU runs the same way (the README's cross-machine reproducibility).
 
 `python kernel_paths.py OUT.json` (run under one path's environment) registers the dev pairs and
-runs the real 10 Hz bag through ScanOdometry, and writes the poses and times: what
+runs the real 10 Hz bag through ScanOdometry, and writes the poses, wall-clock and CPU times: what
 test_kernel_paths.py and bench_kernel_paths.py compare across paths. The environment is read when
 the libraries load, so every path runs in its own process (`run_on_path`).
 """
@@ -93,13 +93,14 @@ def dev_poses(root: Path) -> dict:
             continue
         pipe = DiprPipeline(preset)
         for sample in read_pairs(path):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = pipe.register(sample.source, sample.target)
             pairs[f"{name}/{sample.id}"] = {
                 "transform": res.transform.tolist(),
                 "success": bool(res.success),
                 "exit_stage": res.exit_stage,
                 "time_s": time.perf_counter() - t0,
+                "cpu_s": time.process_time() - c0,
             }
     return {"pairs": pairs, "bag": bag_odometry(root / REAL_BAG)}
 
@@ -119,13 +120,14 @@ def bag_odometry(path: Path) -> dict | None:
             msg = r.deserialize(m)
             clouds.append((bagio.stamp_to_ns(msg.header.stamp) * 1e-9, decode(msg).points))
     odo = ScanOdometry(DiprPipeline("kitti"))
-    poses, times = [], []
+    poses, times, cpu = [], [], []
     for stamp, xyz in clouds:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         up = odo.step(xyz, stamp=stamp)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)  # this process's CPU time: less hit by other processes
         poses.append(up.pose.tolist())
-    return {"poses": poses, "frame_time_s": times}
+    return {"poses": poses, "frame_time_s": times, "frame_cpu_s": cpu}
 
 
 def environment() -> dict:

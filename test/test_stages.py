@@ -10,7 +10,7 @@ from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.core.stages import StopReason, _padded
 from dipr_ros.sim import lidar_pair
 
-from numerics import reduction_atol, softmax_rtol, unit_roundoff
+from numerics import dual_softmax_rtol, reduction_atol, unit_roundoff
 
 
 @pytest.mark.slow
@@ -67,11 +67,10 @@ def _patch_score_rtol(temperature: float, dim: int) -> float:
     """Bound on the relative difference of one dual-softmax score (rows x cols) computed by two
     kernel paths: logits = <a, b> / T of unit float32 descriptors of `dim` entries, so each logit
     is within reduction_atol(dim, |a||b| = 1) / T plus the division's rounding (u |z| <= u / T)
-    of both paths; each softmax within softmax_rtol of that; the product adds one rounding."""
+    of both paths; then dual_softmax_rtol."""
     f32 = torch.float32
     logit_atol = (reduction_atol(f32, dim, 1.0) + 2 * unit_roundoff(f32)) / temperature
-    one = softmax_rtol(f32, logit_atol, dim)
-    return (1 + one) ** 2 - 1 + 2 * unit_roundoff(f32)
+    return dual_softmax_rtol(f32, logit_atol, dim)
 
 
 @pytest.mark.slow
