@@ -362,3 +362,11 @@ def test_from_dict_defaults_and_types():
     assert c == dataclasses.replace(LGRConfig(), topk=3, acceptance_radius=1.0)
     with pytest.raises(ConfigError, match="x.topk"):
         from_dict(LGRConfig, {"topk": -1}, prefix="x.")
+
+
+def test_a_value_given_to_a_section_names_its_keys_and_choices():
+    with pytest.raises(ConfigError) as err:
+        load_config("kitti", overrides={"matcher": "learnd"})
+    msg = str(err.value)
+    assert msg.startswith("matcher: is a section, not a value (got str 'learnd')")
+    assert "matcher.name is one of ['fpfh', 'learned']" in msg and "matcher.fpfh" in msg

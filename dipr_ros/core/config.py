@@ -389,7 +389,7 @@ T = typing.TypeVar("T")
 def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
     """Build dataclass `cls` from a nested dict; unknown keys and bad values raise ConfigError."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(_not_a_section(cls, data, prefix))
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
@@ -404,6 +404,23 @@ def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
         else:
             kwargs[name] = _check_value(key, value, f, typ)
     return cls(**kwargs)
+
+
+def _not_a_section(cls: type, value, prefix: str) -> str:
+    """What to say when section `cls` at `prefix` is given a value instead of a mapping: its keys,
+    and the valid values of the ones that take a choice (`--set matcher=learnd` meant
+    `matcher.name=learned`)."""
+    where = prefix.rstrip(".") or "config"
+    keys, choices = [], []
+    for f in dataclasses.fields(cls):
+        keys.append(f"{prefix}{f.name}")
+        if f.metadata.get("choices"):
+            choices.append(f"{prefix}{f.name} is one of {list(f.metadata['choices'])}")
+    hint = f" ({'; '.join(choices)})" if choices else ""
+    return (
+        f"{where}: is a section, not a value (got {type(value).__name__} {value!r}): set one of its "
+        f"keys, {', '.join(keys)}{hint}"
+    )
 
 
 def merge(base: dict, over: dict) -> dict:
