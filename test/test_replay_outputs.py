@@ -184,6 +184,15 @@ def test_json_copy_that_cannot_be_written(bag, tmp_path, capsys):
     )
 
 
+def test_a_bad_option_writes_nothing_and_the_corrected_rerun_runs(bag, tmp_path, capsys):
+    out = tmp_path / "o"
+    rc, _, err = _run([bag, "--topic", CLOUD, "--out", out, "--keyframe-distance", "-1"], capsys)
+    assert rc == 2 and err.startswith("dipr_replay: error: odometry.keyframe_distance: -1.0 is out of range")
+    assert not out.exists()
+    rc, stdout, _ = _run([bag, "--topic", CLOUD, "--out", out], capsys)
+    assert rc == 0 and "status complete" in stdout
+
+
 # ---------------------------------------------------------------------------------------------
 # a real full disk: a tmpfs of a few pages in a user and mount namespace of its own
 

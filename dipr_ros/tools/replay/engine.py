@@ -97,6 +97,7 @@ class Replay:
                 reader.require_topic(o.gt_topic, POSE_TYPES, "ground-truth (--gt-topic)")
             self.pipeline = DiprPipeline(o.preset, o.overrides)
             self.benchmark = self.pipeline.cfg.benchmark
+            self._make_frontend()  # validates the odometry options before any output exists
             self.outputs = ReplayOutputs(o)
             total = reader.topics[o.topic].count
             if o.max_scans:
@@ -162,13 +163,11 @@ class Replay:
             "\ndipr_replay: stopping after the current scan (again to stop now)", file=sys.stderr, flush=True
         )
 
-    def _loop(self, reader: BagReader) -> None:
+    def _make_frontend(self) -> None:
+        """The consecutive or pair front-end of the options (ConfigError for bad odometry options)."""
         from ...app.frontend import ConsecutiveFrontend, PairFrontend
 
         o = self.o
-        topics = (
-            [o.topic] + ([o.target_topic] if o.target_topic else []) + ([o.gt_topic] if o.gt_topic else [])
-        )
         diag_kw = dict(min_inliers_warn=o.min_inliers_warn, late_stage_warn=o.late_stage_warn)
         if o.mode == "consecutive":
             self.frontend = ConsecutiveFrontend(
@@ -184,6 +183,12 @@ class Replay:
         else:
             self.frontend = PairFrontend(self.pipeline, **diag_kw)
             self.matcher = PairMatcher(o.sync_slop, o.pair_policy, o.sync_buffer)
+
+    def _loop(self, reader: BagReader) -> None:
+        o = self.o
+        topics = (
+            [o.topic] + ([o.target_topic] if o.target_topic else []) + ([o.gt_topic] if o.gt_topic else [])
+        )
         ahead = ThreadPoolExecutor(1, "dipr_prepare") if o.mode == "consecutive" and o.prefetch else None
         pending = None  # (message, its preparation): finished once the next scan is under way
         clouds = 0
