@@ -34,6 +34,7 @@
   <exec_depend>python3-ruamel.yaml</exec_depend>
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-rosbags</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -494,30 +494,7 @@ def test_damaged_bag_partial_results(bags, tmp_path, capsys, storage, kind, prob
 # Ctrl-C
 
 
-class _FakePyplot:
-    """Stands in for matplotlib.pyplot (not a dependency): savefig writes a file."""
-
-    class _Obj:
-        def __getattr__(self, name):
-            return lambda *a, **k: None
-
-    def subplots(self, *a, **k):
-        fig = self._Obj()
-        fig.savefig = lambda f, **k: f.write(b"\x89PNG fake")  # a file object, as matplotlib takes
-        return fig, self._Obj()
-
-    def close(self, *a):
-        pass
-
-
-def test_interrupt_keeps_outputs(bags, tmp_path, monkeypatch):
-    import types
-
-    mpl = types.ModuleType("matplotlib")
-    mpl.use = lambda *a, **k: None
-    monkeypatch.setitem(sys.modules, "matplotlib", mpl)
-    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", _FakePyplot())
-
+def test_interrupt_keeps_outputs(bags, tmp_path):
     def hook(index, row):
         if index == 1:
             raise KeyboardInterrupt

@@ -5,7 +5,7 @@ engine   Replay: the bag through register_node's ROS-free frontend, finalised wh
 outputs  the output folder and its writers (poses, bag, pairs.jsonl, ground truth, summary)
 metrics  RRE / RTE / RR per pair, ATE / RPE of the trajectory
 summary  summary.json
-plot     trajectory.png (matplotlib optional)
+plot     trajectory.png: top view, error over time, exit stages over time
 table    the printed report
 cli      argument parser and main
 """

@@ -12,7 +12,8 @@ mode) with the node's parameters, and writes into the output folder:
   pairs.jsonl                                         one JSON row per registration
   summary.json                                        counts, rate, exit stages, stage times,
                                                       metrics (RRE/RTE, RR, ATE, RPE), problems
-  trajectory.png                                      when matplotlib is installed
+  trajectory.png                                      top view vs ground truth, error and exit
+                                                      stage over time (not with --no-plot)
 
 Outputs are written as the replay goes; a damaged bag is processed as far as it is readable and
 Ctrl-C (or SIGTERM) finalises everything written so far.

@@ -502,7 +502,7 @@ class Replay:
         if not self.o.plot or not self.poses:
             return None
         png, problem = plot_trajectory(
-            self.poses, plot_data, self.o.ate_align, f"{self.o.bag.name}: {self.o.topic}"
+            self.poses, plot_data, self.o.ate_align, f"{self.o.bag.name}: {self.o.topic}", self.rows
         )
         if png is not None:
             try:
