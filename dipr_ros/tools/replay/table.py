@@ -34,12 +34,9 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
         f"{rate['wall_s']:.1f} s (bag {rate['bag_duration_s']:.1f} s)"
     )
     lines.append(f"exit stages: {summary['exit_stages']}")
-    st = summary["stage_time_s"]
-    if st:
-        lines.append(
-            "stage time s (median): "
-            + ", ".join(f"{k} {v['median']:.3f}" for k, v in st.items() if v.get("n"))
-        )
+    line = stage_time_line(summary["stage_time_s"], summary["counts"]["pairs"])
+    if line:
+        lines.append(line)
     m = summary.get("metrics")
     if m:
         lines.append(
@@ -61,3 +58,30 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
     if len(summary["problems"]) > 20:
         lines.append(f"... {len(summary['problems']) - 20} more problems in summary.json")
     return "\n".join(lines)
+
+
+# what the registration's timings hold besides the stages (DiprPipeline.register's `timings`)
+PREPARATION = ("pyramid", "features")
+
+
+def stage_time_line(stage_time_s: dict, registrations: int) -> str:
+    """The median time of a registration, then of each stage over the registrations that ran it
+    (the stages run on different frames: their medians do not add up to the total), and whether
+    the clouds were prepared before the registration (prefetch), outside these times."""
+    total = stage_time_s.get("total") or {}
+    if not total.get("n"):
+        return ""
+    parts = [f"time per registration s (median of {total['n']}): {total['median']:.3f}"]
+    stages = [
+        f"{k} {v['median']:.3f} ({v['n']} of {registrations})"
+        for k, v in stage_time_s.items()
+        if v.get("n") and k != "total" and k not in PREPARATION
+    ]
+    if stages:
+        parts.append("by stage, median over the registrations that ran it: " + ", ".join(stages))
+    prepared = [k for k in PREPARATION if (stage_time_s.get(k) or {}).get("n")]
+    if prepared and all(stage_time_s[k]["max"] == 0.0 for k in prepared):
+        parts.append("clouds prepared before the registration (pyramid, features: not in these times)")
+    else:
+        parts += [f"{k} {stage_time_s[k]['median']:.3f}" for k in prepared]
+    return "; ".join(parts)
