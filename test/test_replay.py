@@ -225,6 +225,12 @@ def test_replay_trajectory_files(full, drive):
         T_gt = inverse_transform(drive["poses"][r["target_index"]]) @ drive["poses"][r["index"]]
         rte = np.linalg.norm(np.array(r["transform"])[:3, 3] - T_gt[:3, 3])
         atol = np.sqrt(3) * (2 * GT_ROUND_TRIP * t1 + reduction_atol(F64, 4, 2 * t1, depth=2))
+        assert rte == pytest.approx(r["registration_rte_m"], rel=0, abs=atol + elementwise_rtol(F64, 6) * rte)
+        # rte_m: the published poses' (poses_kitti.txt holds them exactly) between the same scans
+        pub = inverse_transform(kitti.poses[r["target_index"]]) @ kitti.poses[r["index"]]
+        rte = np.linalg.norm(pub[:3, 3] - T_gt[:3, 3])
+        p1 = float(np.abs(kitti.positions).sum(1).max())
+        atol += np.sqrt(3) * reduction_atol(F64, 4, 2 * p1, depth=2)
         assert rte == pytest.approx(r["rte_m"], rel=0, abs=atol + elementwise_rtol(F64, 6) * rte)
 
 

@@ -11,7 +11,7 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
     if rows:
         lines.append(
             f"{'pair':>5s} {'target':>6s} {'stamp s':>14s} {'ok':>3s} {'exit':>9s} "
-            f"{'inliers':>7s} {'time s':>7s} {'RRE deg':>8s} {'RTE m':>7s}"
+            f"{'inliers':>7s} {'time s':>7s} {'RRE deg':>8s} {'RTE m':>7s} {'reg RTE':>7s}"
         )
         half = max_rows // 2
         shown = rows if len(rows) <= max_rows else rows[:half] + [None] + rows[-half:]
@@ -23,7 +23,7 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
                 f"{r['index']:5d} {r['target_index']:6d} {r['stamp']:14.3f} "
                 f"{'yes' if r['success'] else 'NO':>3s} {r['exit_stage']:>9s} "
                 f"{r['inliers']:7d} {r['time_s']:7.3f} {fmt(r.get('rre_deg'), '8.3f')} "
-                f"{fmt(r.get('rte_m'), '7.3f')}"
+                f"{fmt(r.get('rte_m'), '7.3f')} {fmt(r.get('registration_rte_m'), '7.3f')}"
             )
         lines.append("")
     c, rate = summary["counts"], summary["rate"]
@@ -43,7 +43,10 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
             f"ground truth {m['gt_topic']}: {m['pairs_with_gt']} pairs, RR "
             f"{fmt(None if m['rr'] is None else 100 * m['rr'], '.1f')} %, median RRE "
             f"{fmt(m['rre_deg'].get('median'), '.3f')} deg, median RTE "
-            f"{fmt(m['rte_m'].get('median'), '.3f')} m"
+            f"{fmt(m['rte_m'].get('median'), '.3f')} m of the published poses; the registration "
+            f"before the local-map refinement (reg): median RRE "
+            f"{fmt(m['registration_rre_deg'].get('median'), '.3f')} deg, RTE "
+            f"{fmt(m['registration_rte_m'].get('median'), '.3f')} m"
         )
         if m.get("ate_m"):
             a, r = m["ate_m"], m["rpe"]
