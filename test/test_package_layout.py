@@ -45,8 +45,9 @@ ROSDEP_KEYS = {
     'ruamel': 'python3-ruamel.yaml',
     'torch': 'python3-torch',
     'rosbags': 'python3-rosbags',
+    'matplotlib': 'python3-matplotlib',
 }
-OPTIONAL_IMPORTS = {'matplotlib'}  # used when installed (dipr_replay's plot), not a dependency
+OPTIONAL_IMPORTS: set[str] = set()  # modules imported only when installed, not dependencies (none now)
 
 
 def _imported_modules() -> dict:
