@@ -35,6 +35,11 @@
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-rosbags</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- scan folders (dipr_ros.io.readers): .ply via plyfile, .pcd via pypcd4. python3-pypcd4 has
+       no rosdep key yet: install it with pip (pypcd4==1.5.1, requirements.txt), e.g.
+       PIP_BREAK_SYSTEM_PACKAGES=1 pip install pypcd4==1.5.1, before rosdep/colcon -->
+  <exec_depend>python3-plyfile</exec_depend>
+  <exec_depend>python3-pypcd4</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -34,7 +34,17 @@ setup(
     # and tools. The ROS 2 wheels (rclpy, the message packages) are not here: in a ROS workspace
     # ament / rosdep provide them (package.xml), and `make venv` installs them from
     # requirements.txt, where every version is pinned (it installs this package with --no-deps).
-    install_requires=['numpy', 'scipy', 'numba', 'torch', 'PyYAML', 'rosbags', 'matplotlib'],
+    install_requires=[
+        'numpy',
+        'scipy',
+        'numba',
+        'torch',
+        'PyYAML',
+        'rosbags',
+        'matplotlib',
+        'pypcd4',
+        'plyfile',
+    ],
     zip_safe=False,
     maintainer='dipr_ros maintainers',
     maintainer_email='maintainers@users.noreply.diprros.example',

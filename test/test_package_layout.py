@@ -45,6 +45,8 @@ ROSDEP_KEYS = {
     'ruamel': 'python3-ruamel.yaml',
     'torch': 'python3-torch',
     'rosbags': 'python3-rosbags',
+    'plyfile': 'python3-plyfile',
+    'pypcd4': 'python3-pypcd4',
 }
 OPTIONAL_IMPORTS = {'matplotlib'}  # used when installed (dipr_replay's plot), not a dependency
 

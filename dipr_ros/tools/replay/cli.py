@@ -31,6 +31,7 @@ from ...core.errors import DiprError
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
 from ...io.output_files import OutputError
+from ...io.readers import GT_FORMATS
 from ...io.sync import PAIR_POLICIES
 from ..pipeline_args import add_pipeline_args, overrides_from_args
 from .engine import Replay
@@ -54,8 +55,14 @@ def build_parser() -> argparse.ArgumentParser:
         "could not be written (full disk: the outputs keep what was written before, "
         "summary.json says failed), 130 interrupted (outputs kept).",
     )
-    p.add_argument("bag", type=Path, help="rosbag2 folder (metadata.yaml) or a .db3 / .mcap file")
-    p.add_argument("--topic", required=True, help="sensor_msgs/PointCloud2 topic to register")
+    p.add_argument(
+        "bag",
+        type=Path,
+        help="rosbag2 folder (metadata.yaml) or a .db3 / .mcap file, a ROS 1 .bag, or a folder of "
+        ".bin / .pcd / .ply / .npy scans",
+    )
+    p.add_argument("--topic", help="sensor_msgs/PointCloud2 topic to register (bags; a folder has one)")
+    add_reader_options(p)
     p.add_argument("--target-topic", help="pair mode: the PointCloud2 topic registered into")
     p.add_argument(
         "--mode",
@@ -166,6 +173,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def add_reader_options(p: argparse.ArgumentParser) -> None:
+    """The switches of the inputs besides a rosbag2 (dipr_ros.io.readers)."""
+    p.add_argument("--rate", type=float, help="a folder of scans: its rate in Hz (stamps i / rate)")
+    p.add_argument(
+        "--times",
+        type=Path,
+        help="a folder of scans: its stamps, a KITTI times.txt (default: one in / beside it)",
+    )
+    p.add_argument(
+        "--gt", type=Path, dest="gt_file", help="ground truth file: KITTI poses (pose i at scan i) or TUM"
+    )
+    p.add_argument(
+        "--gt-format", choices=GT_FORMATS, default="auto", help="of --gt (default: by its columns)"
+    )
+    p.add_argument(
+        "--calib", type=Path, help="KITTI calib.txt: its Tr moves the --gt camera poses to the LiDAR frame"
+    )
+
+
 def options_from_args(args) -> ReplayOptions:
     """ReplayOptions of parsed command-line arguments."""
     ov = overrides_from_args(args)
@@ -203,6 +229,11 @@ def options_from_args(args) -> ReplayOptions:
         plot=not args.no_plot,
         overwrite=args.overwrite,
         prefetch=not args.no_prefetch,
+        rate=args.rate,
+        times=args.times,
+        gt_file=args.gt_file,
+        gt_format=args.gt_format,
+        calib=args.calib,
     )
 
 

@@ -19,6 +19,7 @@ from ...core.pipeline import DiprPipeline, Result
 from ...io.bag_messages import pose_of
 from ...io.bag_reader import BagReader
 from ...io.output_files import OutputError
+from ...io.readers import GT_TOPIC, default_topic, open_source
 from ...io.reporting import Progress
 from ...io.ros_types import CLOUD_TYPE, POSE_TYPES, BagError, stamp_to_ns
 from ...io.sync import PairMatcher
@@ -87,9 +88,11 @@ class Replay:
     def run(self) -> dict:
         o = self.o
         check_options(o)
-        reader = BagReader(o.bag)
+        reader = self._open_reader()
         with reader:
             self.reader = reader
+            if not o.topic:  # a folder of scans: its own topic
+                o.topic = default_topic(reader)
             reader.require_topic(o.topic, [CLOUD_TYPE], "cloud (--topic)")
             if o.target_topic:
                 reader.require_topic(o.target_topic, [CLOUD_TYPE], "target cloud (--target-topic)")
@@ -154,6 +157,14 @@ class Replay:
             f"{self.failure}; stopped after {self.counts['clouds']} cloud(s), the outputs "
             f"in {self.o.out} keep what was written before and {said}"
         )
+
+    def _open_reader(self):
+        """The input as a bag's message stream: a rosbag2 is read by BagReader as always; a ROS 1
+        bag, a folder of scans and a --gt file by dipr_ros.io.readers."""
+        o = self.o
+        if o.gt_file is not None:
+            o.gt_topic = GT_TOPIC
+        return open_source(o.bag, o.rate, o.times, o.gt_file, o.gt_format, o.calib, o.topic)
 
     def _request_stop(self) -> None:
         """SIGINT / SIGTERM: stop after the current scan (a second one stops at once). A flag

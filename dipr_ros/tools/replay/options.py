@@ -11,6 +11,7 @@ from ...app.settings import MODES
 from ...core.errors import DiprError
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
+from ...io.readers import GT_FORMATS, GT_TOPIC
 
 # register_node's topics in the root namespace
 DEFAULT_POSE_TOPIC = "/pose"
@@ -22,8 +23,8 @@ DEFAULT_DIAG_TOPIC = "/diagnostics"
 class ReplayOptions:
     """What to replay and how (the command-line switches)."""
 
-    bag: Path
-    topic: str
+    bag: Path  # a rosbag2, a ROS 1 .bag or a folder of scans (dipr_ros.io.readers)
+    topic: str | None  # None: a folder of scans' own topic (a bag needs one)
     out: Path
     target_topic: str | None = None
     mode: str = NODE["mode"]
@@ -54,6 +55,13 @@ class ReplayOptions:
     overwrite: bool = False
     # consecutive mode: read, decode and prepare the next scan on a second thread
     prefetch: bool = NODE["prefetch"]
+    # a folder of scans: the stamps (one of them, or a times.txt in / beside the folder)
+    rate: float | None = None  # Hz
+    times: Path | None = None  # KITTI times.txt (seconds a line)
+    # ground truth from a file instead of --gt-topic: KITTI poses (+ calib.txt Tr) or TUM
+    gt_file: Path | None = None
+    gt_format: str = "auto"
+    calib: Path | None = None
 
 
 def check_options(o: ReplayOptions) -> None:
@@ -72,6 +80,10 @@ def check_options(o: ReplayOptions) -> None:
             )
     elif o.target_topic:
         raise DiprError("--target-topic is only used with --mode pair")
+    if o.gt_file is not None and o.gt_topic and o.gt_topic != GT_TOPIC:
+        raise DiprError("--gt FILE and --gt-topic both give the ground truth: use one")
+    if o.gt_format not in GT_FORMATS:
+        raise DiprError(f"--gt-format {o.gt_format!r}: expected one of {list(GT_FORMATS)}")
     if o.storage not in STORAGES:
         raise DiprError(f"--storage {o.storage!r}: expected one of {list(STORAGES)}")
     if o.ate_align not in traj.ALIGNMENTS:
