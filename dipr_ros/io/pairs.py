@@ -126,10 +126,20 @@ def _transform(p: dict, where: str) -> np.ndarray:
 
 
 def _cloud(root: Path, p: dict, key: str, where: str) -> np.ndarray:
-    """The (N, 3) array of the .npy file that p[key] names (relative to root)."""
+    """The (N, 3) array of the .npy file that p[key] names (relative to root); a .bin / .pcd / .ply
+    scan is read by dipr_ros.io.readers (its xyz, float32)."""
     expected = "an (N, 3) array of numbers in a .npy file"
     name = _value(p, key, where, str, f"the path of {expected}, relative to the pairs file")
     file = root / name
+    if file.suffix.lower() in (".bin", ".pcd", ".ply"):  # scan files, by the scan readers
+        from .readers import ReaderError, load_cloud
+
+        if not file.is_file():
+            raise PairsFileError(f"{where}: '{key}' file {file} not found") from None
+        try:
+            return load_cloud(file)[0]
+        except ReaderError as exc:
+            raise PairsFileError(f"{where}: '{key}' {exc}") from None
     try:
         cloud = np.load(file)
     except FileNotFoundError:
