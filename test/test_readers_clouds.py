@@ -102,7 +102,7 @@ def test_folder_sorted_naturally_with_stamps(tmp_path):
         write_bin(tmp_path / f"scan_{i}.bin", xyz + i, inten)
     folder = ScanFolder(tmp_path, rate=10)
     assert [f.name for f in folder.files] == ["scan_1.bin", "scan_2.bin", "scan_10.bin"]
-    assert folder.stamps == [0, 100_000_000, 200_000_000]
+    assert folder.stamps == [1, 100_000_000, 200_000_000]  # 0 is an unset header: 1 ns
     scans = list(folder.scans())
     np.testing.assert_array_equal(scans[2].points, xyz + 10)
     (tmp_path / "times.txt").write_text("1317646000.1\n1317646000.2\n1317646000.3\n")

@@ -77,17 +77,17 @@ def test_ros1_bag_round_trip(tmp_path):
 
 def test_ground_truth_file_merged_by_time(tmp_path):
     folder = write_folder(tmp_path / "scans", _clouds(), ".npy")
-    gt = write_tum(tmp_path / "gt.txt", [(k * 200_000_000 + 1, _pose(k)) for k in range(2)])
+    gt = write_tum(tmp_path / "gt.txt", [(k * 200_000_000 + 2, _pose(k)) for k in range(2)])
     with open_source(folder, rate=10, gt=gt) as reader:
         assert isinstance(reader, WithGroundTruth) and default_topic(reader) == "/points"
         assert reader.topics[GT_TOPIC].count == 2
         order = [(m.topic, m.timestamp) for m in reader.messages(["/points", GT_TOPIC])]
         assert order == [
-            ("/points", 0),
-            (GT_TOPIC, 1),
+            ("/points", 1),
+            (GT_TOPIC, 2),
             ("/points", 100_000_000),
             ("/points", 200_000_000),
-            (GT_TOPIC, 200_000_001),
+            (GT_TOPIC, 200_000_002),
         ]
         assert [m.topic for m in reader.messages([GT_TOPIC])] == [GT_TOPIC] * 2
         m = next(iter(reader.messages([GT_TOPIC])))
@@ -98,7 +98,7 @@ def test_ground_truth_file_merged_by_time(tmp_path):
         "".join(" ".join(repr(float(v)) for v in _pose(k)[:3].reshape(-1)) + "\n" for k in range(3))
     )
     with open_source(folder, rate=10, gt=kitti) as reader:  # pose i at scan i
-        assert [g[0] for g in reader.gt] == [0, 100_000_000, 200_000_000]
+        assert [g[0] for g in reader.gt] == [1, 100_000_000, 200_000_000]
 
 
 def test_open_source_picks_the_reader(tmp_path):

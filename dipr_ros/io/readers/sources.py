@@ -114,10 +114,13 @@ def default_times(folder: Path) -> Path | None:
     return None
 
 
+ZERO_STAMP_NS = 1  # what a stamp of 0 becomes (see ScanFolder._stamps)
+
+
 class ScanFolder(_StreamMixin):
     """A folder of .bin / .pcd / .ply / .npy scans as one cloud topic (SCAN_TOPIC unless named):
     stamps from a times.txt (given, or found in / beside the folder) or from `rate` (Hz, the first
-    scan at 0). A file is read when its message is deserialised: a bad one is a ReaderError for
+    scan at 0, i.e. 1 ns). A file is read when its message is deserialised: a bad one is a ReaderError for
     that cloud only."""
 
     def __init__(
@@ -134,6 +137,11 @@ class ScanFolder(_StreamMixin):
         self.storage = f"folder of {self.files[0].suffix.lower()} scans"
 
     def _stamps(self, rate, times) -> list[int]:
+        """The scans' stamps; one at exactly 0 (the first of --rate, of a KITTI times.txt) is
+        moved to 1 ns: a zero stamp is an unset header to the node, which skips that scan."""
+        return [s or ZERO_STAMP_NS for s in self._given_stamps(rate, times)]
+
+    def _given_stamps(self, rate, times) -> list[int]:
         n = len(self.files)
         if rate is not None:
             if times is not None:

@@ -1,0 +1,161 @@
+"""dipr_replay on the readers' inputs: the real raw22 bag's clouds written here as .bin / .pcd /
+.ply / .npy folders and as a ROS 1 bag replay to the rosbag2 replay's poses, bit for bit; a bad
+file is one unusable cloud; a folder of .pcd files goes to a trajectory and a plot in one command;
+pair mode on a ROS 1 bag."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dipr_ros.io.bag_messages import pose_of
+from dipr_ros.io.bag_reader import BagReader
+from dipr_ros.io.pointcloud2 import decode
+from dipr_ros.io.readers import Scan, cloud_message
+from dipr_ros.io.ros_types import CLOUD_TYPE, stamp_to_ns
+from dipr_ros.sim import lidar_drive
+from dipr_ros.tools import replay
+
+from data_paths import shared_data_root
+from scan_inputs import write_folder, write_ros1_bag, write_tum
+
+CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
+SCANS = 8  # of raw22's 22: enough for keyframes and the prior stage, short enough for the CPU
+
+
+def _run(argv, capsys, plot=False):
+    rc = replay.main([str(a) for a in argv] + ["--no-progress"] + ([] if plot else ["--no-plot"]))
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def _summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def raw22(tmp_path_factory):
+    """raw22's first SCANS clouds (decoded: points, intensity, header stamp) and ground truth, and
+    the rosbag2 replay of them (the reference)."""
+    bag = shared_data_root() / "rosbag_kitti_raw22"
+    if not (bag / "metadata.yaml").is_file():
+        pytest.skip(f"real data not available: {bag} (set DIPR_SHARED_DATA)")
+    clouds, stamps, gt, items = [], [], [], []
+    with BagReader(bag) as r:
+        for m in r.messages([CLOUD, GT]):
+            msg = r.deserialize(m)
+            if m.topic == CLOUD and len(clouds) < SCANS:
+                d = decode(msg)
+                clouds.append((d.points, d.intensity))
+                stamps.append(stamp_to_ns(msg.header.stamp))
+                items.append((CLOUD, m.timestamp, CLOUD_TYPE, msg))
+            elif m.topic == GT:
+                gt.append(pose_of(msg, m.msgtype)[:2])
+                items.append((GT, m.timestamp, m.msgtype, msg))
+    root = tmp_path_factory.mktemp("raw22")
+    out = root / "ref"
+    rc = replay.main([str(bag), "--topic", CLOUD, "--max-scans", str(SCANS), "--out", str(out)] + _QUIET)
+    assert rc == 0
+    return {
+        "bag": bag,
+        "root": root,
+        "clouds": clouds,
+        "stamps": stamps,
+        "gt": gt,
+        "items": items,
+        "ref": out,
+    }
+
+
+_QUIET = ["--no-progress", "--no-plot"]
+
+
+@pytest.mark.parametrize("suffix", [".bin", ".pcd", ".ply", ".npy"])
+def test_scan_folder_replays_like_the_rosbag2(raw22, tmp_path, capsys, suffix):
+    folder = write_folder(tmp_path / "scans", raw22["clouds"], suffix, raw22["stamps"])
+    rc, out, err = _run([folder, "--out", tmp_path / "out"], capsys)
+    assert rc == 0, err
+    s = _summary(tmp_path / "out")
+    assert s["status"] == "complete" and s["topic"] == "/points" and s["counts"]["clouds"] == SCANS
+    assert s["storage"] == f"folder of {suffix} scans"
+    for name in ("poses_tum.txt", "poses_kitti.txt", "poses_times.txt"):
+        assert (tmp_path / "out" / name).read_bytes() == (raw22["ref"] / name).read_bytes(), name
+
+
+def test_ros1_bag_replays_like_the_rosbag2(raw22, tmp_path, capsys):
+    bag = write_ros1_bag(tmp_path / "raw22.bag", raw22["items"])
+    rc, out, err = _run([bag, "--topic", CLOUD, "--max-scans", SCANS, "--out", tmp_path / "out"], capsys)
+    assert rc == 0, err
+    assert _summary(tmp_path / "out")["storage"] == "rosbag1"
+    for name in ("poses_tum.txt", "poses_kitti.txt"):
+        assert (tmp_path / "out" / name).read_bytes() == (raw22["ref"] / name).read_bytes(), name
+
+
+def test_ground_truth_file_gives_the_bag_topics_metrics(raw22, tmp_path, capsys):
+    """--gt FILE (TUM, as evo writes the bag's ground truth) gives the metrics --gt-topic gives."""
+    ref = tmp_path / "ref"
+    argv = ["--max-scans", SCANS, "--out"]
+    assert _run([raw22["bag"], "--topic", CLOUD, "--gt-topic", GT] + argv + [ref], capsys)[0] == 0
+    gt = write_tum(tmp_path / "gt_tum.txt", raw22["gt"])
+    folder = write_folder(tmp_path / "scans", raw22["clouds"], ".bin", raw22["stamps"])
+    rc, out, err = _run([folder, "--gt", gt] + argv + [tmp_path / "out"], capsys)
+    assert rc == 0, err
+    a, b = _summary(ref)["metrics"], _summary(tmp_path / "out")["metrics"]
+    assert b is not None and b.keys() == a.keys()
+    # the file's poses went through a TUM line: the metrics agree far within a millimetre / degree
+    for k in ("ate_rmse_m", "rre_deg_median", "rte_m_median"):
+        if k in a:
+            assert b[k] == pytest.approx(a[k], abs=1e-3), k
+
+
+def test_bad_file_is_one_unusable_cloud(raw22, tmp_path, capsys):
+    folder = write_folder(tmp_path / "scans", raw22["clouds"], ".pcd")
+    bad = folder / "scan_0003.pcd"
+    bad.write_text(bad.read_bytes().decode("latin-1").replace("FIELDS x y z", "FIELDS x y w", 1), "latin-1")
+    rc, out, err = _run([folder, "--rate", 10, "--out", tmp_path / "out"], capsys)
+    s = _summary(tmp_path / "out")
+    assert s["counts"]["clouds"] == SCANS and s["counts"]["cloud_errors"] == 1, s["counts"]
+    line = next(p for p in s["problems"] if "scan_0003.pcd" in p)
+    assert "scan_0003.pcd: field 'z' missing; expected x, y, z" in line
+    assert len((tmp_path / "out" / "poses_tum.txt").read_text().splitlines()) == SCANS - 1
+
+
+def test_pcd_folder_to_trajectory_and_plot_in_one_command(tmp_path, capsys, monkeypatch):
+    """`dipr_replay path/to/pcd_folder --rate 10`: no topic, no times.txt, the default output."""
+    drive = lidar_drive(seed=3, num_scans=4, speed_mps=6.0, rate_hz=2.0, azimuth_steps=500)
+    folder = write_folder(tmp_path / "pcd_folder", list(zip(drive["scans"], drive["intensities"])), ".pcd")
+    monkeypatch.chdir(tmp_path)
+    rc, out, err = _run([folder, "--rate", 10], capsys, plot=True)
+    assert rc == 0, err
+    out_dir = tmp_path / "dipr_replay_pcd_folder"
+    s = _summary(out_dir)
+    assert s["status"] == "complete" and s["counts"]["registered"] == 3
+    assert (out_dir / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    stamps = [float(line.split()[0]) for line in (out_dir / "poses_tum.txt").read_text().splitlines()]
+    assert stamps == pytest.approx([0.0, 0.1, 0.2, 0.3], abs=1e-3)  # the first at 1 ns
+
+
+def test_pair_mode_on_a_ros1_bag(tmp_path, capsys):
+    """Pair mode reads a ROS 1 bag as it reads a rosbag2: each /a cloud into the /b cloud."""
+    drive = lidar_drive(seed=3, num_scans=3, speed_mps=6.0, rate_hz=2.0, azimuth_steps=500)
+    items = []
+    for k in range(2):
+        ns = 1_700_000_000_000_000_000 + k * 500_000_000
+        src = cloud_message(Scan(ns, drive["scans"][k + 1], drive["intensities"][k + 1], "velodyne"))
+        tgt = cloud_message(Scan(ns, drive["scans"][k], drive["intensities"][k], "velodyne"))
+        items += [("/a", ns, CLOUD_TYPE, src), ("/b", ns, CLOUD_TYPE, tgt)]
+    bag = write_ros1_bag(tmp_path / "pairs.bag", items)
+    argv = ["--mode", "pair", "--topic", "/a", "--target-topic", "/b", "--out", tmp_path / "out"]
+    rc, out, err = _run([bag] + argv, capsys)
+    assert rc == 0, err
+    s = _summary(tmp_path / "out")
+    assert s["counts"]["pairs"] == 2 and s["counts"]["registered"] == 2, s["counts"]
+    for k, row in enumerate(
+        json.loads(x) for x in (tmp_path / "out" / "pairs.jsonl").read_text().splitlines()
+    ):
+        T = np.array(row["transform"])  # target_T_source: the step from scan k to scan k + 1
+        step = np.linalg.inv(drive["poses"][k]) @ drive["poses"][k + 1]
+        assert np.linalg.norm(T[:3, 3] - step[:3, 3]) < 0.2
