@@ -12,6 +12,8 @@ from dipr_ros.io.readers.sources import ros1_typestore
 
 from test_readers_clouds import WRITERS
 
+__all__ = ["WRITERS", "write_folder", "write_ros1_bag", "write_tum"]
+
 
 def write_folder(folder: Path, clouds, suffix: str, stamps=None) -> Path:
     """clouds [(points, intensity)] as scan_NNNN<suffix> files (+ times.txt of stamps ns)."""

@@ -156,3 +156,29 @@ def test_pairs_json_clouds_by_extension(tmp_path, suffix):
     (tmp_path / f"s{suffix}").write_bytes(b"\0" * 5)
     with pytest.raises(PairsFileError, match=rf"pairs\[0\] \(id '0'\): 'source' s{suffix}: "):
         read_pairs(tmp_path / "pairs.json")
+
+
+def test_dipr_eval_folder_of_scans_with_poses(tmp_path, capsys):
+    """A folder of scans + KITTI poses.txt (+ calib.txt) is a dipr_eval spec: consecutive pairs."""
+    from dipr_ros.tools import eval as dipr_eval
+
+    xyz, inten = _cloud(300)
+    for i in range(3):
+        write_ply(tmp_path / f"{i:06d}.ply", xyz + np.float32(i), inten)
+    poses = [np.eye(4) for _ in range(3)]
+    for i, T in enumerate(poses):
+        T[:3, 3] = (i, 0, 0)
+    (tmp_path / "poses.txt").write_text(
+        "".join(" ".join(str(float(v)) for v in T[:3].reshape(-1)) + "\n" for T in poses)
+    )
+    samples = read_pairs(tmp_path)
+    assert [s.id for s in samples] == ["000000<-000001", "000001<-000002"]
+    np.testing.assert_array_equal(samples[1].target, xyz + np.float32(1))
+    np.testing.assert_array_equal(samples[0].T_target_source, np.linalg.inv(poses[0]) @ poses[1])
+    (tmp_path / "calib.txt").write_text(
+        "Tr: " + " ".join(str(float(v)) for v in poses[2][:3].reshape(-1)) + "\n"
+    )
+    assert len(read_pairs(tmp_path)) == 2
+    (tmp_path / "poses.txt").write_text("1 0 0\n")
+    assert dipr_eval.main([str(tmp_path)]) == 2
+    assert "poses.txt: line 1: 3 numbers; expected 12" in capsys.readouterr().err

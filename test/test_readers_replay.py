@@ -13,6 +13,7 @@ import pytest
 
 from dipr_ros.io.bag_messages import pose_of
 from dipr_ros.io.bag_reader import BagReader
+from dipr_ros.io.pairs import read_pairs
 from dipr_ros.io.pointcloud2 import decode
 from dipr_ros.io.readers import Scan, cloud_message
 from dipr_ros.io.ros_types import CLOUD_TYPE, stamp_to_ns
@@ -159,3 +160,36 @@ def test_pair_mode_on_a_ros1_bag(tmp_path, capsys):
         T = np.array(row["transform"])  # target_T_source: the step from scan k to scan k + 1
         step = np.linalg.inv(drive["poses"][k]) @ drive["poses"][k + 1]
         assert np.linalg.norm(T[:3, 3] - step[:3, 3]) < 0.2
+
+
+@pytest.mark.parametrize("suffix", [".pcd", ".bin"])
+def test_dipr_eval_real_pair_through_the_readers(tmp_path, capsys, suffix):
+    """The real KITTI 00 pair's clouds written here as .pcd / .bin (pairs.json naming them, and a
+    folder with poses.txt) register as the .npy pairs.json does."""
+    from dipr_ros.tools import eval as dipr_eval
+
+    from data_paths import shared_dataset
+    from scan_inputs import WRITERS
+
+    src = shared_dataset("lidar_kitti00_f0_f1")
+    meta = json.loads(src.read_text())
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    for p in meta["pairs"]:
+        for key in ("target", "source"):
+            npy = src.parent / p[key]
+            name = Path(p[key]).with_suffix(suffix).name
+            WRITERS[suffix](folder / name, np.load(npy), np.load(npy.with_name(npy.stem + "_intensity.npy")))
+            p[key] = f"scans/{name}"
+    (tmp_path / "pairs.json").write_text(json.dumps(meta))
+    ref, got = tmp_path / "ref.json", tmp_path / "got.json"
+    assert dipr_eval.main([str(src), "--json", str(ref)]) == 0
+    assert dipr_eval.main([str(tmp_path / "pairs.json"), "--json", str(got)]) == 0
+    a, b = (json.loads(f.read_text())["pairs"][0] for f in (ref, got))
+    assert b["success"] and (b["rre_deg"], b["rte_m"]) == (a["rre_deg"], a["rte_m"])  # the same points
+    T = np.array(meta["pairs"][0]["T_target_source"])
+    (folder / "poses.txt").write_text(
+        "".join(" ".join(str(float(v)) for v in P[:3].reshape(-1)) + "\n" for P in (np.eye(4), T))
+    )
+    (one,) = dipr_eval.evaluate_samples(read_pairs(folder))["pairs"]
+    assert one["success"] and one["rre_deg"] == a["rre_deg"] and one["rte_m"] == a["rte_m"]

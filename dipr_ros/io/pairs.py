@@ -47,9 +47,14 @@ class PairsFileError(DiprError, ValueError):
 
 
 def read_pairs(pairs_json: str | Path) -> list[PairSample]:
-    """All pairs of one pairs.json (clouds loaded from paths relative to its folder)."""
+    """All pairs of one pairs.json (clouds loaded from paths relative to its folder), or of a folder
+    of scans with a KITTI poses.txt (dipr_ros.io.readers.folder_pairs: consecutive pairs)."""
     path = Path(pairs_json)
     if path.is_dir():
+        from .readers.folder_pairs import folder_pairs, is_pair_folder
+
+        if is_pair_folder(path):  # scans + poses.txt: consecutive pairs
+            return folder_pairs(path)
         path = path / "pairs.json"
     meta = _load(path)
     return [_sample(path, meta, i, p) for i, p in enumerate(meta["pairs"])]

@@ -133,7 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "pairs",
         nargs="+",
-        help="pairs.json files (or their folders), or simulated sets sim:lidar:N[:SEED] / sim:rgbd:N[:SEED]",
+        help="pairs.json files (or their folders), folders of .bin / .pcd / .ply / .npy scans with a "
+        "KITTI poses.txt (+ calib.txt): consecutive pairs, or simulated sets sim:lidar:N[:SEED] / "
+        "sim:rgbd:N[:SEED]",
     )
     p.add_argument("--preset", choices=PRESETS, help="preset for every pair (default: by benchmark)")
     add_pipeline_args(p)
