@@ -107,9 +107,17 @@ def test_ground_truth_file_gives_the_bag_topics_metrics(raw22, tmp_path, capsys)
     a, b = _summary(ref)["metrics"], _summary(tmp_path / "out")["metrics"]
     assert b is not None and b.keys() == a.keys()
     # the file's poses went through a TUM line: the metrics agree far within a millimetre / degree
-    for k in ("ate_rmse_m", "rre_deg_median", "rte_m_median"):
-        if k in a:
-            assert b[k] == pytest.approx(a[k], abs=1e-3), k
+    _same_metrics(a, b)
+
+
+def _same_metrics(a: dict, b: dict) -> None:
+    """The metrics of the same poses against the same ground truth, one through a TUM line: far
+    within a millimetre / a thousandth of a degree."""
+    assert a["pairs_with_gt"] == b["pairs_with_gt"] > 0 and a["rr"] == b["rr"]
+    for k in ("rre_deg", "rte_m"):
+        assert b[k]["median"] == pytest.approx(a[k]["median"], abs=1e-3), k
+    assert b["ate_m"]["n"] == a["ate_m"]["n"]
+    assert b["ate_m"]["rmse"] == pytest.approx(a["ate_m"]["rmse"], abs=1e-3)
 
 
 def test_bad_file_is_one_unusable_cloud(raw22, tmp_path, capsys):
@@ -193,3 +201,37 @@ def test_dipr_eval_real_pair_through_the_readers(tmp_path, capsys, suffix):
     )
     (one,) = dipr_eval.evaluate_samples(read_pairs(folder))["pairs"]
     assert one["success"] and one["rre_deg"] == a["rre_deg"] and one["rte_m"] == a["rte_m"]
+
+
+def test_cli_errors_name_what_is_wrong(raw22, tmp_path, capsys):
+    """A bag without --topic, a bad --gt file, --gt with --gt-topic: exit 2, one line, no outputs."""
+    rc, out, err = _run([raw22["bag"], "--out", tmp_path / "a"], capsys)
+    assert (
+        rc == 2
+        and "a bag needs --topic: its sensor_msgs/msg/PointCloud2 topics are ['/velodyne_points']" in err
+    )
+    folder = write_folder(tmp_path / "scans", raw22["clouds"][:2], ".npy")
+    (tmp_path / "gt.txt").write_text("0 1 2 3\n")
+    rc, out, err = _run([folder, "--rate", 10, "--gt", tmp_path / "gt.txt", "--out", tmp_path / "b"], capsys)
+    assert rc == 2 and err.strip().endswith(
+        "gt.txt: line 1: 4 numbers; expected 12 (KITTI 3x4 pose) or 8 (TUM t x y z qx qy qz qw)"
+    )
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "b").exists()
+    argv = [folder, "--rate", 10, "--gt", tmp_path / "gt.txt", "--gt-topic", GT, "--out", tmp_path / "c"]
+    rc, out, err = _run(argv, capsys)
+    assert rc == 2 and "--gt FILE and --gt-topic both give the ground truth" in err
+
+
+def test_ground_truth_file_with_a_rosbag2(raw22, tmp_path, capsys):
+    """--gt TUM merged into a rosbag2's messages gives the metrics its --gt-topic gives."""
+    argv = [raw22["bag"], "--topic", CLOUD, "--max-scans", SCANS, "--out"]
+    assert _run(argv + [tmp_path / "ref", "--gt-topic", GT], capsys)[0] == 0
+    gt = write_tum(tmp_path / "gt_tum.txt", raw22["gt"])
+    rc, out, err = _run(argv + [tmp_path / "out", "--gt", gt], capsys)
+    assert rc == 0, err
+    a, b = _summary(tmp_path / "ref"), _summary(tmp_path / "out")
+    assert b["gt_topic"] == "/ground_truth" and b["counts"]["poses"] == a["counts"]["poses"]
+    assert (tmp_path / "out" / "poses_tum.txt").read_bytes() == (
+        tmp_path / "ref" / "poses_tum.txt"
+    ).read_bytes()
+    _same_metrics(a["metrics"], b["metrics"])
