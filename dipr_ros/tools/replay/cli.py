@@ -1,7 +1,8 @@
-"""dipr_replay: register the point clouds of a rosbag2 offline (as fast as the CPU allows).
+"""dipr_replay: register the point clouds of a bag or a scan folder offline (as fast as the CPU allows).
 
 Reads a bag (sqlite3 or mcap, any ROS 2 distro's metadata, or a bare .db3 / .mcap file) with
-`rosbags`, runs each cloud through register_node's own ROS-free frontend (dipr_ros.app.frontend:
+`rosbags` (also a ROS 1 .bag, or a folder of .bin / .pcd / .ply / .npy scans: dipr_ros.io.readers),
+runs each cloud through register_node's own ROS-free frontend (dipr_ros.app.frontend:
 ScanOdometry over DiprPipeline in consecutive mode, DiprPipeline on PairMatcher pairs in pair
 mode) with the node's parameters, and writes into the output folder:
 
