@@ -147,8 +147,9 @@ def test_pcd_folder_to_trajectory_and_plot_in_one_command(tmp_path, capsys, monk
     assert stamps == pytest.approx([0.0, 0.1, 0.2, 0.3], abs=1e-3)  # the first at 1 ns
 
 
-def test_pair_mode_on_a_ros1_bag(tmp_path, capsys):
-    """Pair mode reads a ROS 1 bag as it reads a rosbag2: each /a cloud into the /b cloud."""
+def test_pair_mode_on_a_ros1_bag_and_on_folders(tmp_path, capsys):
+    """Pair mode reads a ROS 1 bag as it reads a rosbag2 (each /a cloud into the /b cloud), and
+    two folders (--target) as that bag."""
     drive = lidar_drive(seed=3, num_scans=3, speed_mps=6.0, rate_hz=2.0, azimuth_steps=500)
     items = []
     for k in range(2):
@@ -168,6 +169,17 @@ def test_pair_mode_on_a_ros1_bag(tmp_path, capsys):
         T = np.array(row["transform"])  # target_T_source: the step from scan k to scan k + 1
         step = np.linalg.inv(drive["poses"][k]) @ drive["poses"][k + 1]
         assert np.linalg.norm(T[:3, 3] - step[:3, 3]) < 0.2
+    stamps = [1_700_000_000_000_000_000 + k * 500_000_000 for k in range(2)]
+    clouds = list(zip(drive["scans"], drive["intensities"]))
+    src = write_folder(tmp_path / "src", clouds[1:], ".bin", stamps)
+    tgt = write_folder(tmp_path / "tgt", clouds[:2], ".bin", stamps)
+    rc, out, err = _run([src, "--mode", "pair", "--target", tgt, "--out", tmp_path / "folders"], capsys)
+    assert rc == 0, err
+    assert _summary(tmp_path / "folders")["target_topic"] == "/target_points"
+    for name in ("poses_tum.txt", "poses_kitti.txt"):
+        assert (tmp_path / "folders" / name).read_bytes() == (tmp_path / "out" / name).read_bytes(), name
+    rc, out, err = _run([src, "--target", tgt, "--out", tmp_path / "x"], capsys)
+    assert rc == 2 and "--target FOLDER is the target folder of --mode pair" in err
 
 
 @pytest.mark.parametrize("suffix", [".pcd", ".bin"])

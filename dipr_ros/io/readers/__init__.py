@@ -18,17 +18,19 @@ from pathlib import Path
 
 from ..bag_reader import SUFFIX_STORAGE, BagReader
 from ..ros_types import CLOUD_TYPE, BagError
-from .base import DEFAULT_FRAME, GT_TOPIC, SCAN_TOPIC, ReaderError, Scan
+from .base import DEFAULT_FRAME, GT_TOPIC, SCAN_TOPIC, TARGET_TOPIC, ReaderError, Scan
 from .clouds import CLOUD_SUFFIXES, load_cloud
 from .poses import GT_FORMATS, read_calib, read_ground_truth, read_kitti_poses, read_times, read_tum
-from .sources import Ros1Bag, ScanFolder, WithGroundTruth, cloud_message, scan_files
+from .sources import FolderPair, Ros1Bag, ScanFolder, WithGroundTruth, cloud_message, scan_files
 
 __all__ = [
     "CLOUD_SUFFIXES",
     "DEFAULT_FRAME",
+    "FolderPair",
     "GT_FORMATS",
     "GT_TOPIC",
     "SCAN_TOPIC",
+    "TARGET_TOPIC",
     "ReaderError",
     "Ros1Bag",
     "Scan",
@@ -74,10 +76,13 @@ def open_source(
     calib=None,
     topic: str | None = None,
     frame: str = DEFAULT_FRAME,
+    target=None,
 ):
     """The reader of `path` (use it as a context manager): a BagReader for a rosbag2 (as
     dipr_replay has always read them), Ros1Bag for a .bag, ScanFolder for a folder of scans;
-    with `gt` (a KITTI or TUM file) wrapped so that the poses are topic GT_TOPIC."""
+    with `target` (pair mode: a second folder of scans, topic TARGET_TOPIC, stamped like the
+    first: `rate` or its own times.txt) a FolderPair; with `gt` (a KITTI or TUM file) wrapped so
+    that the poses are topic GT_TOPIC."""
     p = Path(path)
     if not p.exists():
         raise BagError(f"bag not found: {p} ({EXPECTED})")
@@ -89,13 +94,19 @@ def open_source(
         reader = ScanFolder(p, rate, times, topic, frame)
     else:
         raise BagError(f"{p}: unknown input ({EXPECTED})")
-    if not isinstance(reader, ScanFolder) and (rate is not None or times is not None):
+    if target is not None:
+        if not isinstance(reader, ScanFolder):
+            raise ReaderError(
+                "--target FOLDER pairs two folders of scans; pair a bag's topics with --target-topic"
+            )
+        reader = FolderPair(reader, ScanFolder(target, rate, None, TARGET_TOPIC, frame))
+    if not isinstance(reader, (ScanFolder, FolderPair)) and (rate is not None or times is not None):
         raise ReaderError("--rate / --times give the stamps of a folder of scans; a bag has its own")
     if gt is None:
         if calib is not None:
             raise ReaderError("--calib applies to the KITTI poses of --gt")
         return reader
-    stamps = reader.stamps if isinstance(reader, ScanFolder) else None
+    stamps = reader.stamps if isinstance(reader, (ScanFolder, FolderPair)) else None
     return WithGroundTruth(reader, read_ground_truth(gt, gt_format, calib, stamps))
 
 
@@ -103,7 +114,7 @@ def default_topic(reader) -> str:
     """The cloud topic when --topic is not given: the folder's; a bag needs --topic."""
     if isinstance(reader, WithGroundTruth):
         reader = reader.inner
-    if isinstance(reader, ScanFolder):
+    if isinstance(reader, (ScanFolder, FolderPair)):
         return reader.topic
     clouds = [t.name for t in reader.topics.values() if t.msgtype == CLOUD_TYPE]
     raise BagError(f"a bag needs --topic: its {CLOUD_TYPE} topics are {clouds} ({reader.path})")

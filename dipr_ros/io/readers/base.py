@@ -12,6 +12,7 @@ from ..ros_types import BagError
 
 # the topics a folder of scans and a ground-truth file appear under in dipr_replay
 SCAN_TOPIC = "/points"
+TARGET_TOPIC = "/target_points"  # pair mode: the second folder
 GT_TOPIC = "/ground_truth"
 DEFAULT_FRAME = "lidar"
 

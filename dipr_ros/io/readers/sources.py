@@ -177,6 +177,25 @@ class ScanFolder(_StreamMixin):
         return cloud_message(Scan(msg.timestamp, pts, inten, self.frame, msg.connection))
 
 
+class FolderPair(_StreamMixin):
+    """Pair mode on folders: a source ScanFolder and a target ScanFolder (topic TARGET_TOPIC) as
+    one stream, merged by stamp."""
+
+    def __init__(self, source: ScanFolder, target: ScanFolder):
+        self.path, self.storage, self.stamps = source.path, source.storage, source.stamps
+        self.problems: list[str] = []
+        self.damaged = False
+        self.parts = {source.topic: source, target.topic: target}
+        self.topics = {**source.topics, **target.topics}
+        self.topic = source.topic
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        yield from heapq.merge(*(f.messages(topics) for f in self.parts.values()), key=lambda m: m.timestamp)
+
+    def deserialize(self, msg: BagMessage):
+        return self.parts[msg.topic].deserialize(msg)
+
+
 @lru_cache(maxsize=1)
 def ros1_typestore():
     from rosbags.typesys import Stores, get_typestore

@@ -183,6 +183,9 @@ def add_reader_options(p: argparse.ArgumentParser) -> None:
         help="a folder of scans: its stamps, a KITTI times.txt (default: one in / beside it)",
     )
     p.add_argument(
+        "--target", type=Path, dest="target_folder", help="pair mode on folders: the folder of target scans"
+    )
+    p.add_argument(
         "--gt", type=Path, dest="gt_file", help="ground truth file: KITTI poses (pose i at scan i) or TUM"
     )
     p.add_argument(
@@ -232,6 +235,7 @@ def options_from_args(args) -> ReplayOptions:
         prefetch=not args.no_prefetch,
         rate=args.rate,
         times=args.times,
+        target_folder=args.target_folder,
         gt_file=args.gt_file,
         gt_format=args.gt_format,
         calib=args.calib,

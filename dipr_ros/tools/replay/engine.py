@@ -164,7 +164,9 @@ class Replay:
         o = self.o
         if o.gt_file is not None:
             o.gt_topic = GT_TOPIC
-        return open_source(o.bag, o.rate, o.times, o.gt_file, o.gt_format, o.calib, o.topic)
+        return open_source(
+            o.bag, o.rate, o.times, o.gt_file, o.gt_format, o.calib, o.topic, target=o.target_folder
+        )
 
     def _request_stop(self) -> None:
         """SIGINT / SIGTERM: stop after the current scan (a second one stops at once). A flag

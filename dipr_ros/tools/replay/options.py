@@ -11,7 +11,7 @@ from ...app.settings import MODES
 from ...core.errors import DiprError
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
-from ...io.readers import GT_FORMATS, GT_TOPIC
+from ...io.readers import GT_FORMATS, GT_TOPIC, TARGET_TOPIC
 
 # register_node's topics in the root namespace
 DEFAULT_POSE_TOPIC = "/pose"
@@ -58,6 +58,7 @@ class ReplayOptions:
     # a folder of scans: the stamps (one of them, or a times.txt in / beside the folder)
     rate: float | None = None  # Hz
     times: Path | None = None  # KITTI times.txt (seconds a line)
+    target_folder: Path | None = None  # pair mode: the folder of target scans (TARGET_TOPIC)
     # ground truth from a file instead of --gt-topic: KITTI poses (+ calib.txt Tr) or TUM
     gt_file: Path | None = None
     gt_format: str = "auto"
@@ -66,6 +67,12 @@ class ReplayOptions:
 
 def check_options(o: ReplayOptions) -> None:
     """DiprError naming the switch when the options do not fit together."""
+    if o.target_folder is not None:
+        if o.mode != "pair":
+            raise DiprError("--target FOLDER is the target folder of --mode pair")
+        if o.target_topic and o.target_topic != TARGET_TOPIC:
+            raise DiprError("--target FOLDER and --target-topic both give the targets: use one")
+        o.target_topic = TARGET_TOPIC
     if o.mode not in MODES:
         raise DiprError(f"--mode {o.mode!r}: expected one of {list(MODES)}")
     if o.mode == "pair":
