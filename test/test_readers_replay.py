@@ -95,14 +95,33 @@ def test_ros1_bag_replays_like_the_rosbag2(raw22, tmp_path, capsys):
         assert (tmp_path / "out" / name).read_bytes() == (raw22["ref"] / name).read_bytes(), name
 
 
-def test_ground_truth_file_gives_the_bag_topics_metrics(raw22, tmp_path, capsys):
-    """--gt FILE (TUM, as evo writes the bag's ground truth) gives the metrics --gt-topic gives."""
+# a velodyne -> camera 0 calibration like KITTI's (axes permuted, a few cm offset)
+TR = np.array([[0.0, -1.0, 0.0, -0.004], [0.0, 0.0, -1.0, -0.076], [1.0, 0.0, 0.0, -0.272], [0, 0, 0, 1]])
+
+
+@pytest.mark.parametrize("form", ["tum", "kitti", "kitti+calib"])
+def test_ground_truth_file_gives_the_bag_topics_metrics(raw22, tmp_path, capsys, form):
+    """--gt FILE gives the metrics --gt-topic gives: the bag's ground truth as a TUM file, as KITTI
+    poses (pose i at scan i), and as KITTI camera poses Tr P Tr^-1 with a calib.txt holding Tr."""
     ref = tmp_path / "ref"
     argv = ["--max-scans", SCANS, "--out"]
     assert _run([raw22["bag"], "--topic", CLOUD, "--gt-topic", GT] + argv + [ref], capsys)[0] == 0
-    gt = write_tum(tmp_path / "gt_tum.txt", raw22["gt"])
+    gt_stamps = [s for s, _ in raw22["gt"]]
+    assert gt_stamps[:SCANS] == raw22["stamps"]  # pose i is at scan i
+    extra = []
+    if form == "tum":
+        gt = write_tum(tmp_path / "gt_tum.txt", raw22["gt"])
+    else:
+        poses = [T for _, T in raw22["gt"]]
+        if form == "kitti+calib":
+            poses = [TR @ T @ np.linalg.inv(TR) for T in poses]
+            (tmp_path / "calib.txt").write_text("Tr: " + " ".join(repr(float(v)) for v in TR[:3].reshape(-1)))
+            extra = ["--calib", tmp_path / "calib.txt"]
+        gt = tmp_path / "00.txt"
+        gt.write_text("".join(" ".join(repr(float(v)) for v in T[:3].reshape(-1)) + "\n" for T in poses))
+        extra += ["--gt-format", "kitti"]
     folder = write_folder(tmp_path / "scans", raw22["clouds"], ".bin", raw22["stamps"])
-    rc, out, err = _run([folder, "--gt", gt] + argv + [tmp_path / "out"], capsys)
+    rc, out, err = _run([folder, "--gt", gt] + extra + argv + [tmp_path / "out"], capsys)
     assert rc == 0, err
     a, b = _summary(ref)["metrics"], _summary(tmp_path / "out")["metrics"]
     assert b is not None and b.keys() == a.keys()
