@@ -54,7 +54,10 @@ def read_pairs(pairs_json: str | Path) -> list[PairSample]:
         from .readers.folder_pairs import folder_pairs, is_pair_folder
 
         if is_pair_folder(path):  # scans + poses.txt: consecutive pairs
-            return folder_pairs(path)
+            return [
+                PairSample(path.name, pid, "LiDAR", "lidar", src, tgt, T)
+                for pid, src, tgt, T in folder_pairs(path)
+            ]
         path = path / "pairs.json"
     meta = _load(path)
     return [_sample(path, meta, i, p) for i, p in enumerate(meta["pairs"])]

@@ -20,10 +20,9 @@ def is_pair_folder(path: Path) -> bool:
     return path.is_dir() and not (path / "pairs.json").exists() and (path / POSES_FILE).is_file()
 
 
-def folder_pairs(folder: str | Path, benchmark: str = "LiDAR") -> list:
-    """The PairSamples of consecutive scans of `folder` (ReaderError naming the file that fails)."""
-    from ..pairs import PairSample
-
+def folder_pairs(folder: str | Path) -> list[tuple]:
+    """(id, source (N, 3), target (M, 3), T_target_source) of each consecutive pair of `folder`
+    (ReaderError naming the file that fails); dipr_ros.io.pairs makes them PairSamples."""
     folder = Path(folder)
     files = scan_files(folder)
     calib = folder / CALIB_FILE
@@ -32,14 +31,11 @@ def folder_pairs(folder: str | Path, benchmark: str = "LiDAR") -> list:
         raise ReaderError(f"{POSES_FILE}: {len(poses)} poses for {len(files)} scans in {folder}")
     clouds = [load_cloud(f)[0] for f in files]
     return [
-        PairSample(
-            dataset=folder.name,
-            id=f"{files[i].stem}<-{files[i + 1].stem}",
-            benchmark=benchmark,
-            kind="lidar",
-            source=clouds[i + 1],
-            target=clouds[i],
-            T_target_source=np.linalg.inv(poses[i]) @ poses[i + 1],
+        (
+            f"{files[i].stem}<-{files[i + 1].stem}",
+            clouds[i + 1],
+            clouds[i],
+            np.linalg.inv(poses[i]) @ poses[i + 1],
         )
         for i in range(len(files) - 1)
     ]
