@@ -46,6 +46,8 @@ ROSDEP_KEYS = {
     'torch': 'python3-torch',
     'rosbags': 'python3-rosbags',
     'matplotlib': 'python3-matplotlib',
+    'plyfile': 'python3-plyfile',
+    'pypcd4': 'python3-pypcd4',
 }
 OPTIONAL_IMPORTS: set[str] = set()  # modules imported only when installed, not dependencies (none now)
 

@@ -47,9 +47,17 @@ class PairsFileError(DiprError, ValueError):
 
 
 def read_pairs(pairs_json: str | Path) -> list[PairSample]:
-    """All pairs of one pairs.json (clouds loaded from paths relative to its folder)."""
+    """All pairs of one pairs.json (clouds loaded from paths relative to its folder), or of a folder
+    of scans with a KITTI poses.txt (dipr_ros.io.readers.folder_pairs: consecutive pairs)."""
     path = Path(pairs_json)
     if path.is_dir():
+        from .readers.folder_pairs import folder_pairs, is_pair_folder
+
+        if is_pair_folder(path):  # scans + poses.txt: consecutive pairs
+            return [
+                PairSample(path.name, pid, "LiDAR", "lidar", src, tgt, T)
+                for pid, src, tgt, T in folder_pairs(path)
+            ]
         path = path / "pairs.json"
     meta = _load(path)
     return [_sample(path, meta, i, p) for i, p in enumerate(meta["pairs"])]
@@ -126,10 +134,20 @@ def _transform(p: dict, where: str) -> np.ndarray:
 
 
 def _cloud(root: Path, p: dict, key: str, where: str) -> np.ndarray:
-    """The (N, 3) array of the .npy file that p[key] names (relative to root)."""
+    """The (N, 3) array of the .npy file that p[key] names (relative to root); a .bin / .pcd / .ply
+    scan is read by dipr_ros.io.readers (its xyz, float32)."""
     expected = "an (N, 3) array of numbers in a .npy file"
     name = _value(p, key, where, str, f"the path of {expected}, relative to the pairs file")
     file = root / name
+    if file.suffix.lower() in (".bin", ".pcd", ".ply"):  # scan files, by the scan readers
+        from .readers import ReaderError, load_cloud
+
+        if not file.is_file():
+            raise PairsFileError(f"{where}: '{key}' file {file} not found") from None
+        try:
+            return load_cloud(file)[0]
+        except ReaderError as exc:
+            raise PairsFileError(f"{where}: '{key}' {exc}") from None
     try:
         cloud = np.load(file)
     except FileNotFoundError:
