@@ -12,6 +12,7 @@ import sqlite3
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from dipr_ros.io import bag as bagio
@@ -191,6 +192,38 @@ def test_a_bad_option_writes_nothing_and_the_corrected_rerun_runs(bag, tmp_path,
     assert not out.exists()
     rc, stdout, _ = _run([bag, "--topic", CLOUD, "--out", out], capsys)
     assert rc == 0 and "status complete" in stdout
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".pcd"])
+def test_save_map_writes_the_registered_scans(bag, tmp_path, capsys, suffix):
+    from dipr_ros.io.readers.clouds import load_cloud
+
+    path = tmp_path / f"map{suffix}"
+    rc, _, _ = _run(
+        [bag, "--topic", CLOUD, "--out", tmp_path / "o", "--save-map", path, "--map-voxel", "0.5"], capsys
+    )
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert rc == 0 and summary["map"] == {
+        "path": str(path),
+        "points": summary["map"]["points"],
+        "scans": 4,
+        "voxel_m": 0.5,
+        "written": True,
+    }
+    points, _ = load_cloud(path)
+    assert len(points) == summary["map"]["points"] > 100 and summary["outputs"]["map"] == str(path)
+    # one point per 0.5 m voxel: no two map points share a voxel
+    cells = np.floor(points.astype(np.float64) / 0.5)
+    assert len(np.unique(cells, axis=0)) == len(points)
+
+
+def test_save_map_options_are_checked_before_any_output(bag, tmp_path, capsys):
+    for extra, message in [
+        (["--save-map", tmp_path / "m.txt"], "m.txt: map format '.txt'; expected .ply or .pcd"),
+        (["--save-map", tmp_path / "m.ply", "--map-voxel", "0"], "--map-voxel 0.0 / --map-max-points"),
+    ]:
+        rc, _, err = _run([bag, "--topic", CLOUD, "--out", tmp_path / "o", *extra], capsys)
+        assert rc == 2 and message in err and not (tmp_path / "o").exists()
 
 
 # ---------------------------------------------------------------------------------------------

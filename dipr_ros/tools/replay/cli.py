@@ -15,6 +15,7 @@ mode) with the node's parameters, and writes into the output folder:
                                                       metrics (RRE/RTE, RR, ATE, RPE), problems
   trajectory.png                                      top view vs ground truth, error and exit
                                                       stage over time (not with --no-plot)
+  --save-map MAP.ply|MAP.pcd                          the registered scans as one voxel map
 
 Outputs are written as the replay goes; a damaged bag is processed as far as it is readable and
 Ctrl-C (or SIGTERM) finalises everything written so far.
@@ -170,6 +171,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
     p.add_argument("--no-plot", action="store_true", help="no trajectory.png")
+    p.add_argument(
+        "--save-map",
+        type=Path,
+        metavar="MAP.ply|MAP.pcd",
+        help="consecutive mode: write the registered scans as one map in the odometry frame",
+    )
+    p.add_argument(
+        "--map-voxel",
+        type=float,
+        default=d["map_voxel"],
+        help="m: one map point per voxel (default %(default)s)",
+    )
+    p.add_argument(
+        "--map-max-points",
+        type=int,
+        default=d["map_max_points"],
+        help="bounded memory: the voxel doubles when the map would hold more (default %(default)s)",
+    )
     p.add_argument("--json", type=Path, help="also write the summary here")
     return p
 
@@ -239,6 +258,9 @@ def options_from_args(args) -> ReplayOptions:
         gt_file=args.gt_file,
         gt_format=args.gt_format,
         calib=args.calib,
+        save_map=args.save_map,
+        map_voxel=args.map_voxel,
+        map_max_points=args.map_max_points,
     )
 
 

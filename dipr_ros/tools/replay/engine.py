@@ -16,8 +16,10 @@ from ...core.diagnostics import LEVEL_NAMES, diagnose
 from ...core.errors import DiprError
 from ...core.geometry import quaternion_to_rotation, rotation_to_quaternion
 from ...core.pipeline import DiprPipeline, Result
+from ...core.point_map import PointMap
 from ...io.bag_messages import pose_of
 from ...io.bag_reader import BagReader
+from ...io.map_file import write_map
 from ...io.output_files import OutputError
 from ...io.readers import GT_TOPIC, default_topic, open_source
 from ...io.reporting import Progress
@@ -58,6 +60,7 @@ class Replay:
         self.hooks = hooks or {}
         self.print = out
         self.rows: list[dict] = []
+        self.map: PointMap | None = None  # --save-map
         self.problems: list[str] = []
         self.counts = {
             "clouds": 0,
@@ -102,6 +105,7 @@ class Replay:
             self.benchmark = self.pipeline.cfg.benchmark
             self._make_frontend()  # validates the odometry options before any output exists
             self.outputs = ReplayOutputs(o)
+            self.map = PointMap(o.map_voxel, o.map_max_points) if o.save_map is not None else None
             total = reader.topics[o.topic].count
             if o.max_scans:
                 total = min(total, o.max_scans) if total else o.max_scans
@@ -358,6 +362,8 @@ class Replay:
         self.counts["decoded"] += 1
         if out.transform is not None:
             self._write_pose(m.timestamp, stamp, out.frame_id, out.child_frame_id, out.transform, out.twist)
+            if self.map is not None:  # the scan as registered (deskewed), at its published pose
+                self.map.insert(prepared.scan.points, self.poses[-1][1])
         row = None
         if res is not None:
             kf_index, kf_stamp = self._kf
@@ -505,11 +511,28 @@ class Replay:
         summary["plot"] = self._plot(plot_data)
         if summary["plot"]:
             summary["outputs"]["plot"] = summary["plot"]
+        if self.map is not None:
+            summary["map"] = self._save_map()
+            if summary["map"]["written"]:
+                summary["outputs"]["map"] = summary["map"]["path"]
         if metrics is not None and self.outputs.gt_written:
             summary["outputs"].update({"gt_tum": "gt_tum.txt", "gt_kitti": "gt_kitti.txt"})
         if self.failure is not None:
             summary["failure"] = self.failure
         return summary
+
+    def _save_map(self) -> dict:
+        """Write --save-map (what the map holds, whatever stopped the replay); a map that cannot
+        be written is a problem, not a lost replay."""
+        m = self.map
+        info = {"path": str(self.o.save_map), "points": len(m), "scans": m.scans, "voxel_m": m.voxel_size}
+        try:
+            write_map(self.o.save_map, m.points())
+            info["written"] = True
+        except OutputError as exc:
+            info["written"] = False
+            self.problems.append(f"no map: {exc}")
+        return info
 
     def _plot(self, plot_data) -> str | None:
         if not self.o.plot or not self.poses:

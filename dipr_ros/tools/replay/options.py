@@ -11,6 +11,7 @@ from ...app.settings import MODES
 from ...core.errors import DiprError
 from ...io import trajectory as traj
 from ...io.bag_writer import STORAGES
+from ...io.map_file import check_map_path
 from ...io.readers import GT_FORMATS, GT_TOPIC, TARGET_TOPIC
 
 # register_node's topics in the root namespace
@@ -63,6 +64,11 @@ class ReplayOptions:
     gt_file: Path | None = None
     gt_format: str = "auto"
     calib: Path | None = None
+    # consecutive mode: the registered scans as one map (.ply / .pcd), one point per voxel of the
+    # odometry frame; the voxel doubles whenever the map would hold more than map_max_points
+    save_map: Path | None = None
+    map_voxel: float = 0.1  # m
+    map_max_points: int = 2_000_000
 
 
 def check_options(o: ReplayOptions) -> None:
@@ -91,6 +97,15 @@ def check_options(o: ReplayOptions) -> None:
         raise DiprError("--gt FILE and --gt-topic both give the ground truth: use one")
     if o.gt_format not in GT_FORMATS:
         raise DiprError(f"--gt-format {o.gt_format!r}: expected one of {list(GT_FORMATS)}")
+    if o.save_map is not None:
+        if o.mode != "consecutive":
+            raise DiprError("--save-map needs --mode consecutive (a map of the registered scans)")
+        check_map_path(o.save_map)
+        if not o.map_voxel > 0 or o.map_max_points < 1:
+            raise DiprError(
+                f"--map-voxel {o.map_voxel!r} / --map-max-points {o.map_max_points!r}: "
+                f"expected > 0 m and >= 1"
+            )
     if o.storage not in STORAGES:
         raise DiprError(f"--storage {o.storage!r}: expected one of {list(STORAGES)}")
     if o.ate_align not in traj.ALIGNMENTS:
