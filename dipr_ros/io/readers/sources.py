@@ -14,10 +14,9 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from ...core.geometry import rotation_to_quaternion
+from ..bag_messages import pointcloud, pose_stamped
 from ..bag_reader import BagMessage, BagReader, TopicInfo
-from ..pointcloud2 import encode
-from ..ros_types import CLOUD_TYPE, POSE_STAMPED, BagError, typestore
+from ..ros_types import CLOUD_TYPE, POSE_STAMPED, BagError
 from .base import DEFAULT_FRAME, GT_TOPIC, SCAN_TOPIC, ReaderError, Scan
 from .clouds import CLOUD_SUFFIXES, load_cloud
 from .poses import read_times
@@ -42,45 +41,14 @@ class _StreamMixin:
         pass
 
 
-def _time(ns: int):
-    Time = typestore().types["builtin_interfaces/msg/Time"]
-    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
-
-
-def _header(ns: int, frame: str):
-    return typestore().types["std_msgs/msg/Header"](stamp=_time(ns), frame_id=frame)
-
-
 def cloud_message(scan: Scan):
     """A (rosbags) PointCloud2 of a scan: x, y, z[, intensity] float32, as a driver writes it."""
-    ts = typestore()
-    PointField = ts.types["sensor_msgs/msg/PointField"]
-    f = encode(scan.points, scan.intensity)
-    fields = [PointField(name=x.name, offset=x.offset, datatype=x.datatype, count=x.count) for x in f.fields]
-    return ts.types["sensor_msgs/msg/PointCloud2"](
-        header=_header(scan.stamp_ns, scan.frame_id),
-        height=f.height,
-        width=f.width,
-        fields=fields,
-        is_bigendian=f.is_bigendian,
-        point_step=f.point_step,
-        row_step=f.row_step,
-        data=np.frombuffer(f.data, dtype=np.uint8),
-        is_dense=f.is_dense,
-    )
+    return pointcloud(scan.stamp_ns, scan.frame_id, scan.points, scan.intensity)
 
 
 def pose_message(stamp_ns: int, T: np.ndarray, frame: str = "world"):
     """A (rosbags) PoseStamped of a 4x4 pose."""
-    ts = typestore()
-    qx, qy, qz, qw = rotation_to_quaternion(np.asarray(T)[:3, :3])
-    pose = ts.types["geometry_msgs/msg/Pose"](
-        position=ts.types["geometry_msgs/msg/Point"](x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-        orientation=ts.types["geometry_msgs/msg/Quaternion"](
-            x=float(qx), y=float(qy), z=float(qz), w=float(qw)
-        ),
-    )
-    return ts.types[POSE_STAMPED](header=_header(stamp_ns, frame), pose=pose)
+    return pose_stamped(stamp_ns, frame, T)
 
 
 def _natural(path: Path):
