@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from dipr_ros.io.pairs import PairsFileError, read_pairs
+from dipr_ros.io.pairs import PairsFileError, outline_pairs, read_pairs
 
 CLOUD = "an (N, 3) array of numbers in a .npy file"
 MATRIX = "a 4x4 matrix: a list of 4 rows of 4 finite numbers"
@@ -54,6 +54,24 @@ def test_valid_file_reads(pairs_dir):
     (pairs_dir / "pairs.json").write_text(json.dumps({"name": "x", "pairs": [_pair()]}))
     (s,) = read_pairs(pairs_dir)
     assert (s.id, s.benchmark, s.source.shape, s.source.dtype) == ("p0", "KITTI", (50, 3), np.float32)
+
+
+def test_selected_pairs_and_the_outline(pairs_dir):
+    """read_pairs(select) reads those pairs only (a broken pair elsewhere is not read); the
+    outline counts the pairs and names their clouds without loading one."""
+    broken = _pair(id="p1", source="clouds/missing.npy")
+    (pairs_dir / "pairs.json").write_text(
+        json.dumps({"name": "x", "pairs": [_pair(), broken, _pair(id="p2")]})
+    )
+    assert [s.id for s in read_pairs(pairs_dir, range(2, 3))] == ["p2"]
+    assert [s.id for s in read_pairs(pairs_dir, range(0, 1))] == ["p0"]
+    with pytest.raises(PairsFileError, match="missing.npy"):
+        read_pairs(pairs_dir, range(0, 2))
+    with pytest.raises(PairsFileError, match="pairs 2-3 asked for, it holds 3"):
+        read_pairs(pairs_dir, range(2, 4))
+    outline = outline_pairs(pairs_dir)
+    assert (len(outline), outline.name, outline.path) == (3, "x", pairs_dir / "pairs.json")
+    assert outline.clouds[1] == [pairs_dir / "clouds/missing.npy", pairs_dir / "clouds/t.npy"]
 
 
 def test_top_level_list(pairs_dir):

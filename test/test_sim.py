@@ -233,6 +233,11 @@ def test_lidar_pairs_baseline_yaw_and_determinism():
         assert abs(T[2, 2]) > np.cos(np.deg2rad(5.0))
     seeds = [p["meta"]["scene_seed"] for p in first]
     assert seeds[0] == seeds[1] != seeds[2] == seeds[3]
+    # from a later pair on: the same pairs (a chunk of a set is simulated on its own)
+    tail = list(lidar_pairs(4, 11, pairs_per_scene=2, start=3, **kwargs))
+    assert len(tail) == 1
+    np.testing.assert_array_equal(tail[0]["source"], first[3]["source"])
+    np.testing.assert_array_equal(tail[0]["T_target_source"], first[3]["T_target_source"])
     assert not np.array_equal(first[0]["T_target_source"], first[1]["T_target_source"])
 
 
@@ -314,3 +319,10 @@ def test_rgbd_pairs_share_rooms():
     for p in pairs:
         assert p["meta"]["overlap_in_range"] and 0.4 <= p["meta"]["overlap"] <= 0.6
     assert not np.array_equal(pairs[0]["T_target_source"], pairs[1]["T_target_source"])
+    # a later pair alone (simulated_pairs(start=...)): the same pair, id and all
+    from dipr_ros.sim.samples import simulated_pairs
+
+    (second,) = simulated_pairs("rgbd", 2, 9, start=1, pairs_per_room=2, overlap=(0.4, 0.6), camera=small)
+    assert second.id == "rgbd_9_001"
+    np.testing.assert_array_equal(second.source, pairs[1]["source"])
+    np.testing.assert_array_equal(second.T_target_source, pairs[1]["T_target_source"])

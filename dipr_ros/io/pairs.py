@@ -46,13 +46,47 @@ class PairsFileError(DiprError, ValueError):
     is expected there."""
 
 
-def read_pairs(pairs_json: str | Path) -> list[PairSample]:
-    """All pairs of one pairs.json (clouds loaded from paths relative to its folder)."""
+def pairs_file(pairs_json: str | Path) -> Path:
+    """The pairs.json that `pairs_json` names (the file, or a dataset folder holding it)."""
     path = Path(pairs_json)
-    if path.is_dir():
-        path = path / "pairs.json"
+    return path / "pairs.json" if path.is_dir() else path
+
+
+def read_pairs(pairs_json: str | Path, select: range | None = None) -> list[PairSample]:
+    """The pairs of one pairs.json (clouds loaded from paths relative to its folder): all of
+    them, or those at the indices `select` names (only their clouds are loaded)."""
+    path = pairs_file(pairs_json)
     meta = _load(path)
-    return [_sample(path, meta, i, p) for i, p in enumerate(meta["pairs"])]
+    pairs = meta["pairs"]
+    indices = range(len(pairs)) if select is None else select
+    if indices and (indices[0] < 0 or indices[-1] >= len(pairs)):
+        raise PairsFileError(
+            f"{path}: pairs {indices.start}-{indices.stop - 1} asked for, it holds {len(pairs)}"
+        )
+    return [_sample(path, meta, i, pairs[i]) for i in indices]
+
+
+@dataclass
+class PairsOutline:
+    """What a pairs.json holds, read without loading a cloud."""
+
+    path: Path  # the pairs.json
+    name: str  # the dataset name (as PairSample.dataset)
+    clouds: list  # per pair, the cloud files it names (source, target)
+
+    def __len__(self) -> int:
+        return len(self.clouds)
+
+
+def outline_pairs(pairs_json: str | Path) -> PairsOutline:
+    """The outline of a pairs.json (PairsFileError when the file cannot be used)."""
+    path = pairs_file(pairs_json)
+    meta = _load(path)
+    clouds = []
+    for p in meta["pairs"]:
+        names = [p.get(k) for k in ("source", "target")] if isinstance(p, dict) else []
+        clouds.append([path.parent / n for n in names if isinstance(n, str)])
+    return PairsOutline(path, meta.get("name", path.parent.name), clouds)
 
 
 def _load(path: Path) -> dict:

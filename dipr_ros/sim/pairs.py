@@ -159,16 +159,17 @@ def lidar_pair(
 
 
 def lidar_pairs(
-    n: int, seed: int, pairs_per_scene: int = 4, street_length: float = 300.0, **kwargs
+    n: int, seed: int, pairs_per_scene: int = 4, street_length: float = 300.0, start: int = 0, **kwargs
 ) -> Iterator[dict]:
-    """Yield ``n`` LiDAR pairs; pair ``i`` uses seed ``derive_seed(seed, 0, i)``.
+    """Yield LiDAR pairs ``start`` .. ``n - 1``; pair ``i`` uses seed ``derive_seed(seed, 0, i)``
+    (the same pair whatever ``start`` and ``n``).
 
     Consecutive blocks of ``pairs_per_scene`` pairs share one street (seed
     ``derive_seed(seed, 1, i // pairs_per_scene)``). ``kwargs`` go to
     :func:`lidar_pair`.
     """
     scene, scene_key = None, None
-    for i in range(n):
+    for i in range(start, n):
         block = i // max(int(pairs_per_scene), 1)
         if block != scene_key:
             scene_seed = derive_seed(seed, _TAG_SCENE, block)
@@ -338,15 +339,16 @@ def rgbd_pair(
     return dict(source=frag_b["points"], target=frag_a["points"], T_target_source=T_ab, meta=meta)
 
 
-def rgbd_pairs(n: int, seed: int, pairs_per_room: int = 3, **kwargs) -> Iterator[dict]:
-    """Yield ``n`` RGB-D pairs; pair ``i`` uses seed ``derive_seed(seed, 0, i)``.
+def rgbd_pairs(n: int, seed: int, pairs_per_room: int = 3, start: int = 0, **kwargs) -> Iterator[dict]:
+    """Yield RGB-D pairs ``start`` .. ``n - 1``; pair ``i`` uses seed ``derive_seed(seed, 0, i)``
+    (the same pair whatever ``start`` and ``n``).
 
     Blocks of ``pairs_per_room`` pairs share one room (seed
     ``derive_seed(seed, 1, i // pairs_per_room)``). ``kwargs`` go to
     :func:`rgbd_pair`.
     """
     room, room_key = None, None
-    for i in range(n):
+    for i in range(start, n):
         block = i // max(int(pairs_per_room), 1)
         if block != room_key:
             room_seed = derive_seed(seed, _TAG_SCENE, block)
