@@ -41,7 +41,6 @@ _DEFAULTS = {f.name: f.default for f in dataclasses.fields(ReplayOptions)}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    d = _DEFAULTS
     p = argparse.ArgumentParser(
         prog="dipr_replay",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -54,7 +53,21 @@ def build_parser() -> argparse.ArgumentParser:
         "summary.json says failed), 130 interrupted (outputs kept).",
     )
     p.add_argument("bag", type=Path, help="rosbag2 folder (metadata.yaml) or a .db3 / .mcap file")
-    p.add_argument("--topic", required=True, help="sensor_msgs/PointCloud2 topic to register")
+    add_replay_options(p)
+    p.add_argument("--out", type=Path, help="output folder (default ./dipr_replay_<bag name>)")
+    p.add_argument("--overwrite", action="store_true", help="replace outputs already in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
+    p.add_argument("--json", type=Path, help="also write the summary here")
+    return p
+
+
+def add_replay_options(p: argparse.ArgumentParser, topic_required: bool = True, shared: bool = True) -> None:
+    """Every switch of a replay but the bag and the command line's own (--out, --overwrite,
+    --progress, --no-progress, --json); without `shared`, not --preset and the pipeline group
+    either (dipr_batch declares those once, for bags and pair sets)."""
+    d = _DEFAULTS
+    p.add_argument("--topic", required=topic_required, help="sensor_msgs/PointCloud2 topic to register")
     p.add_argument("--target-topic", help="pair mode: the PointCloud2 topic registered into")
     p.add_argument(
         "--mode",
@@ -63,12 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="consecutive: scan-to-keyframe odometry on --topic (default); pair: "
         "each --topic cloud into the --target-topic cloud matched by stamp",
     )
-    p.add_argument(
-        "--preset",
-        default=d["preset"],
-        help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default {d['preset']})",
-    )
-    add_pipeline_args(p, ablations=False)
+    if shared:
+        p.add_argument(
+            "--preset",
+            default=d["preset"],
+            help=f"preset name ({', '.join(PRESETS)}) or a YAML path (default {d['preset']})",
+        )
+        add_pipeline_args(p, ablations=False)
     p.add_argument(
         "--no-prefetch",
         action="store_true",
@@ -97,8 +111,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=d["ate_align"],
         help="ATE alignment: se3 (Horn/Umeyama, default), sim3, origin, none",
     )
-    p.add_argument("--out", type=Path, help="output folder (default ./dipr_replay_<bag name>)")
-    p.add_argument("--overwrite", action="store_true", help="replace outputs already in --out")
     p.add_argument(
         "--storage",
         choices=STORAGES,
@@ -158,11 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--odom-topic", default=d["odom_topic"])
     p.add_argument("--diagnostics-topic", default=d["diagnostics_topic"])
     p.add_argument("--max-scans", type=int, default=d["max_scans"], help="stop after N --topic clouds")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--progress", action="store_true", help="progress bar even when not a terminal")
     p.add_argument("--no-plot", action="store_true", help="no trajectory.png")
-    p.add_argument("--json", type=Path, help="also write the summary here")
-    return p
 
 
 def options_from_args(args) -> ReplayOptions:
