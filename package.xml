@@ -34,6 +34,12 @@
   <exec_depend>python3-ruamel.yaml</exec_depend>
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-rosbags</exec_depend>
+  <!-- dipr_batch's engine, Dask distributed: optional. Only dipr_batch imports it, and only when it
+       runs on Dask (its inline engine needs neither); pip install '.[batch]' pins dask / distributed
+       2026.8.0 (setup.py), as requirements-dev.txt does for make venv / make test. The Debian /
+       Ubuntu packages are older releases than that pin. -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -16,6 +16,7 @@ CONSOLE_SCRIPTS = [
     'dipr_replay = dipr_ros.tools.replay:main',
     'dipr_play = dipr_ros.tools.play:main',
     'dipr_train = dipr_ros.tools.train:main',
+    'dipr_batch = dipr_ros.tools.batch:main',
 ]
 
 setup(
@@ -41,6 +42,8 @@ setup(
     description='DIPR point cloud registration (AAAI 2025) for ROS 2 Jazzy, with a ROS-free core.',
     license='Apache-2.0',
     # Not tests_require: with it, `colcon test` collects 0 tests.
-    extras_require={'test': ['pytest']},
+    # batch: dipr_batch's engine (Dask distributed; pinned as in requirements-dev.txt, which
+    # `make venv` / `make test` install)
+    extras_require={'test': ['pytest'], 'batch': ['dask==2026.8.0', 'distributed==2026.8.0']},
     entry_points={'console_scripts': CONSOLE_SCRIPTS},
 )

@@ -161,3 +161,33 @@ def test_the_contract_catches_wrong_arrows(tmp_path):
         "line 1: dipr_ros.network imported at module level (plug-ins load on use)",
         "line 5: core -> tools (dipr_ros.tools)",
     ]
+
+
+# dipr_batch: the engine (Dask distributed, an optional extra) is imported by its adapter only, and
+# the adapter by the command line only, when it starts the engine: the rest of the batch logic runs
+# and is tested without the engine installed
+ENGINE_IMPORTS = {"dask", "distributed"}
+ENGINE_ADAPTER = "dipr_ros.tools.batch.engine_dask"
+
+
+def _external_imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+def test_only_the_batch_engine_adapter_imports_the_engine():
+    wrong = [
+        name for path, name, _ in ALL if name != ENGINE_ADAPTER and _external_imports(path) & ENGINE_IMPORTS
+    ]
+    assert not wrong, f"import the engine outside {ENGINE_ADAPTER}: {wrong}"
+    users = []
+    for path, name, package in ALL:
+        for target, names, _line, top_level in _imports(path, package):
+            if target == ENGINE_ADAPTER or (target == "dipr_ros.tools.batch" and "engine_dask" in names):
+                users.append((name, top_level))
+    assert users == [("dipr_ros.tools.batch.cli", False)], users

@@ -45,6 +45,9 @@ ROSDEP_KEYS = {
     'ruamel': 'python3-ruamel.yaml',
     'torch': 'python3-torch',
     'rosbags': 'python3-rosbags',
+    # dipr_batch's engine (optional: the `batch` extra)
+    'dask': 'python3-dask',
+    'distributed': 'python3-distributed',
 }
 OPTIONAL_IMPORTS = {'matplotlib'}  # used when installed (dipr_replay's plot), not a dependency
 

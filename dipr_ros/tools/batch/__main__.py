@@ -1,0 +1,7 @@
+"""python -m dipr_ros.tools.batch: the dipr_batch command line."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,259 @@
+"""dipr_batch's driver and tasks without an engine (--engine inline: every task in this process):
+outputs as dipr_replay / dipr_eval write them, the merged report, --resume, inputs that fail
+alone, the command line's errors. The same with a real Dask cluster: test_batch_engine."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dipr_ros.tools import batch
+from dipr_ros.tools.batch import cpus, markers
+from dipr_ros.tools.eval import evaluate_samples
+from dipr_ros.tools.replay.options import ReplayOptions
+
+from batch_fixtures import (
+    CLOUD,
+    REPLAY_ARGS,
+    assert_same_poses,
+    record_task,
+    replay_sequentially,
+    write_bags,
+    write_corrupt_bag,
+)
+
+
+@pytest.fixture(autouse=True)
+def own_cpu_locks(tmp_path, monkeypatch):
+    monkeypatch.setenv(cpus.LOCK_DIR_VARIABLE, str(tmp_path / "cpu_locks"))
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bags")
+    good = write_bags(root, 3)
+    return good, write_corrupt_bag(root, good[0])
+
+
+@pytest.fixture(scope="module")
+def sequential(bags, tmp_path_factory):
+    return replay_sequentially(bags[0], tmp_path_factory.mktemp("sequential"))
+
+
+@pytest.fixture(scope="module")
+def first_run(bags, tmp_path_factory):
+    """dipr_batch --engine inline over the 3 bags and the corrupt one: (exit code, --out, stdout)."""
+    good, bad = bags
+    out = tmp_path_factory.mktemp("batch") / "out"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        rc = batch.main(
+            [
+                *map(str, good),
+                str(bad),
+                *REPLAY_ARGS,
+                "--engine",
+                "inline",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+    return rc, out, stdout.getvalue()
+
+
+def _report(out: Path) -> dict:
+    return json.loads((out / "report.json").read_text())
+
+
+@pytest.mark.slow
+def test_outputs_equal_sequential_dipr_replay(first_run, sequential):
+    rc, out, _ = first_run
+    assert rc == 1  # the corrupt bag
+    for name, seq in sequential.items():
+        assert_same_poses(out / name, seq)
+        summary, ref = (json.loads((f / "summary.json").read_text()) for f in (out / name, seq))
+        assert summary["counts"] == ref["counts"] and summary["metrics"] == ref["metrics"]
+        assert markers.read_done(out / name, json.loads((out / name / "done").read_text())["fingerprint"])
+    assert not (out / markers.TMP).exists()
+
+
+@pytest.mark.slow
+def test_the_report(first_run):
+    _, out, stdout = first_run
+    r = _report(out)
+    by_name = {e["name"]: e for e in r["inputs"]}
+    assert list(by_name) == ["drive0", "drive1", "drive2", "corrupt"]
+    for name in ("drive0", "drive1", "drive2"):
+        e = by_name[name]
+        assert (e["status"], e["scans"], e["pairs"], e["registered"], e["failures"], e["tries"]) == (
+            "complete",
+            5,
+            4,
+            4,
+            0,
+            1,
+        )
+        assert e["rr"] == 1.0 and e["ate_rmse_m"] < 0.5 and e["rpe_trans_rmse_m"] < 0.5 and e["time_s"] > 0
+    bad = by_name["corrupt"]
+    assert bad["status"] == "failed" and bad["out"] is None and not (out / "corrupt").exists()
+    assert CLOUD in bad["error"] and "corrupt" in bad["error"] and "\n" not in bad["error"]
+    t = r["totals"]
+    assert (t["inputs"], t["complete"], t["failed"], t["scans"], t["pairs"], t["rr"]) == (
+        4,
+        3,
+        1,
+        15,
+        12,
+        1.0,
+    )
+    assert r["engine"] == "inline" and r["status"] == "complete"
+    md = (out / "report.md").read_text()
+    assert md == stdout.split("wrote ")[0] and f"- `corrupt` ({bad['given']}): {bad['error']}" in md
+
+
+@pytest.mark.slow
+def test_resume_skips_complete_outputs_and_redoes_half_written_ones(first_run, sequential, bags, tmp_path):
+    _, first, _ = first_run
+    out = tmp_path / "out"
+    shutil.copytree(first, out)
+    # drive1: half-written (its marker gone, a file cut short); drive2: a file cut short only
+    (out / "drive1" / "done").unlink()
+    (out / "drive1" / "pairs.jsonl").write_text("")
+    (out / "drive2" / "poses_tum.txt").write_text("1.0 0 0")
+    stale = out / markers.TMP / "drive0.1.dead"  # what a killed attempt left
+    stale.mkdir(parents=True)
+    (stale / "poses_tum.txt").write_text("half")
+    kept = (out / "drive0" / "done").stat().st_mtime_ns
+    calls = []
+    opts = _options(bags, out, resume=True)
+    report = batch.run_batch(
+        opts, batch.InlineEngine, fn=functools.partial(record_task, calls), say=lambda s: None
+    )
+    assert sorted(calls) == ["corrupt", "drive1", "drive2"]  # a failed input is tried again
+    assert (out / "drive0" / "done").stat().st_mtime_ns == kept
+    for name, seq in sequential.items():
+        assert_same_poses(out / name, seq)
+    resumed = {e["name"]: e["resumed"] for e in report["inputs"]}
+    assert resumed == {"drive0": True, "drive1": False, "drive2": False, "corrupt": False}
+    assert report["totals"]["resumed"] == 1 and report["totals"]["complete"] == 3
+    assert not (out / markers.TMP).exists()
+    # all complete but the corrupt one: a second --resume runs it alone
+    calls.clear()
+    batch.run_batch(opts, batch.InlineEngine, fn=functools.partial(record_task, calls), say=lambda s: None)
+    assert calls == ["corrupt"]
+
+
+def _options(bags, out, **kw) -> batch.BatchOptions:
+    good, bad = bags
+    replay = ReplayOptions(
+        bag=Path("."),
+        topic=CLOUD,
+        out=Path("."),
+        gt_topic="/ground_truth/velodyne_pose",
+        plot=False,
+        progress=False,
+        overrides={"pipeline.threads": 1},
+    )
+    settings = batch.Settings(replay=replay, overrides={"pipeline.threads": 1})
+    return batch.BatchOptions(
+        names=[*map(str, good), str(bad)], out=out, settings=settings, progress=False, **kw
+    )
+
+
+@pytest.mark.slow
+def test_pair_sets_in_chunks_equal_dipr_eval(bags, tmp_path, capsys):
+    """A pair set in chunks of 3: eval.json holds dipr_eval's rows for every pair, in order; a
+    set with a missing cloud fails alone (its other chunks stay done)."""
+    from dipr_ros.io import bag as bagio
+    from dipr_ros.io.pointcloud2 import decode
+    from dipr_ros.io.trajectory import relative_to_first
+
+    clouds, poses = [], []
+    with bagio.BagReader(bags[0][1]) as r:
+        for m in r.messages():
+            msg = r.deserialize(m)
+            if m.topic == CLOUD:
+                clouds.append(decode(msg).points)
+            else:
+                poses.append(bagio.pose_of(msg, m.msgtype)[1])
+    ds = tmp_path / "set"
+    (ds / "clouds").mkdir(parents=True)
+    for k, c in enumerate(clouds):
+        np.save(ds / "clouds" / f"{k}.npy", c)
+    rel = relative_to_first(poses)
+    pairs = [
+        {
+            "id": f"p{k}",
+            "source": f"clouds/{k + 1}.npy",
+            "target": f"clouds/{k}.npy",
+            "benchmark": "KITTI",
+            "T_target_source": (np.linalg.inv(rel[k]) @ rel[k + 1]).tolist(),
+        }
+        for k in range(4)
+    ]
+    (ds / "pairs.json").write_text(json.dumps({"name": "drive", "kind": "lidar", "pairs": pairs}))
+    broken = tmp_path / "broken"
+    shutil.copytree(ds, broken)
+    (broken / "clouds" / "4.npy").unlink()
+    out = tmp_path / "out"
+    rc = batch.main(
+        [str(ds), str(broken), "--engine", "inline", "--chunk-size", "3", "--out", str(out), "--no-progress"]
+    )
+    assert rc == 1
+    report = json.loads((out / "set" / "eval.json").read_text())
+    from dipr_ros.io.pairs import read_pairs
+
+    ref = evaluate_samples(read_pairs(ds), None, {"pipeline.threads": 1})
+    timing = {"time_s", "timings", "stages"}
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in timing} for r in rows]
+    assert strip(report["pairs"]) == strip(json.loads(json.dumps(ref["pairs"], default=float)))
+    assert report["summary"]["drive"]["n"] == 4 and report["summary"]["drive"]["rr"] == 1.0
+    by_name = {e["name"]: e for e in _report(out)["inputs"]}
+    assert (
+        by_name["set"]["status"],
+        by_name["set"]["pairs"],
+        by_name["set"]["rr"],
+        by_name["set"]["tasks"],
+    ) == ("complete", 4, 1.0, 2)
+    assert by_name["broken"]["status"] == "failed" and "4.npy" in by_name["broken"]["error"]
+    assert markers.read_done(out / "broken" / "chunks" / "chunk_0000", _fingerprint(out, "broken", 0))
+    assert not (out / "broken" / "eval.json").exists()
+    assert "broken/chunk_0001: failed" in capsys.readouterr().err
+
+
+def _fingerprint(out: Path, name: str, chunk: int) -> str:
+    return json.loads((out / name / "chunks" / f"chunk_{chunk:04d}" / "done").read_text())["fingerprint"]
+
+
+def test_command_line_errors(tmp_path, capsys, bags):
+    good, _ = bags
+    cases = [
+        ([str(good[0]), "--engine", "inline"], "dipr_batch: error: --topic is needed: 1 input(s) are bags"),
+        ([str(good[0]), "--topic", CLOUD, "--set", "nope.key=1"], "dipr_batch: error: "),
+        ([str(good[0]), "--topic", CLOUD, "--resume", "--overwrite"], "pass one"),
+        ([str(tmp_path / "list.txt")], "dipr_batch: error: no inputs"),
+        ([str(good[0]), "--topic", CLOUD, "--mode", "pair"], "--mode pair needs --target-topic"),
+    ]
+    (tmp_path / "list.txt").write_text("# nothing yet\n")
+    for argv, message in cases:
+        assert batch.main([*argv, "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+    with pytest.raises(SystemExit):
+        batch.main([str(good[0]), "--chunk-size", "0"])
+
+
+@pytest.mark.slow
+def test_an_existing_batch_is_not_run_over(first_run, capsys):
+    _, out, _ = first_run
+    assert batch.main([str(out / "drive0"), "--topic", CLOUD, "--engine", "inline", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "holds a batch already" in err and "--resume" in err
