@@ -18,8 +18,11 @@ CLOUD, GT = "/velodyne_points", "/ground_truth/velodyne_pose"
 REPLAY_ARGS = ["--topic", CLOUD, "--gt-topic", GT, "--no-plot"]
 
 
-def write_bags(root: Path, n: int = 3, scans: int = 5) -> list[Path]:
-    """n bags of simulated drives (5 small HDL-64 sweeps each, 3 m apart), each its own drive."""
+SCANS = 4  # per bag (3 registrations)
+
+
+def write_bags(root: Path, n: int = 3, scans: int = SCANS) -> list[Path]:
+    """n bags of simulated drives (4 small HDL-64 sweeps each, 3 m apart), each its own drive."""
     paths = []
     for k in range(n):
         drive = lidar_drive(seed=10 + k, num_scans=scans, speed_mps=6.0, rate_hz=2.0, azimuth_steps=500)
@@ -92,3 +95,14 @@ def record_task(calls: list, task):
     """run_task, noting which task ran (InlineEngine: the same process)."""
     calls.append(task.id)
     return run_task(task)
+
+
+def kill_worker_always(victim: str, task):
+    """run_task, except that the bag `victim` kills the worker running it, every time, once its
+    first scan is through."""
+
+    def after_scan(index, row):
+        if task.name == victim:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return run_task(task, hooks={"after_scan": after_scan})

@@ -48,6 +48,24 @@ def ros_context():
     ctx.try_shutdown()
 
 
+@pytest.fixture(scope="session")
+def batch_bags(tmp_path_factory):
+    """([3 small bags of simulated drives], a corrupt bag) for the dipr_batch tests."""
+    from batch_fixtures import write_bags, write_corrupt_bag
+
+    root = tmp_path_factory.mktemp("batch_bags")
+    good = write_bags(root, 3)
+    return good, write_corrupt_bag(root, good[0])
+
+
+@pytest.fixture(scope="session")
+def batch_sequential(batch_bags, tmp_path_factory):
+    """dipr_replay of each of the 3 bags, one after another: bag name -> its output folder."""
+    from batch_fixtures import replay_sequentially
+
+    return replay_sequentially(batch_bags[0], tmp_path_factory.mktemp("batch_sequential"))
+
+
 @pytest.fixture
 def victim(tmp_path):
     """A file outside the output folder that a planted link points at."""

@@ -26,11 +26,10 @@ from batch_fixtures import (
     CLOUD,
     GT,
     REPLAY_ARGS,
+    SCANS,
     assert_same_poses,
+    kill_worker_always,
     kill_worker_once,
-    replay_sequentially,
-    write_bags,
-    write_corrupt_bag,
 )
 
 pytest.importorskip("distributed")
@@ -48,16 +47,13 @@ def own_cpu_locks(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def bags(tmp_path_factory):
-    root = tmp_path_factory.mktemp("bags")
-    good = write_bags(root, 3)
-    return good, write_corrupt_bag(root, good[0])
+def bags(batch_bags):
+    return batch_bags
 
 
 @pytest.fixture(scope="module")
-def sequential(bags, tmp_path_factory):
-    """dipr_replay of each bag, one after another: what the cluster's results must equal."""
-    return replay_sequentially(bags[0], tmp_path_factory.mktemp("sequential"))
+def sequential(batch_sequential):
+    return batch_sequential
 
 
 @pytest.fixture(scope="module")
@@ -152,10 +148,27 @@ def test_a_killed_worker_is_recovered(cluster, bags, sequential, tmp_path):
     for name, seq in sequential.items():
         assert_same_poses(out / name, seq)
         rows = (out / name / "pairs.jsonl").read_text().splitlines()
-        assert len(rows) == 4  # no registration lost or written twice
+        assert len(rows) == SCANS - 1  # no registration lost or written twice
     folders = sorted(p.name for p in out.iterdir())
     assert folders == [".lock", "drive0", "drive1", "drive2", "report.json", "report.md"]
     assert _records(out, ["drive1"])["drive1"]["attempt"] == 2
+
+
+def test_retries_are_bounded(cluster, bags, sequential, tmp_path):
+    """A bag that kills every worker it runs on fails alone after 1 + max_retries attempts, its
+    error in the report; the others complete."""
+    out = tmp_path / "out"
+    good, _ = bags
+    opts = _options(bags, out, names=[str(b) for b in good])
+    fn = functools.partial(kill_worker_always, "drive0")
+    report = batch.run_batch(opts, lambda: _Borrowed(cluster), fn=fn, say=lambda s: None)
+    by_name = {e["name"]: e for e in report["inputs"]}
+    bad = by_name["drive0"]
+    assert bad["status"] == "failed" and bad["tries"] == 3 and not (out / "drive0").exists()
+    assert "the task ended without a result after 3 attempt(s): KilledWorker" in bad["error"]
+    for name in ("drive1", "drive2"):
+        assert by_name[name]["status"] == "complete"
+        assert_same_poses(out / name, sequential[name])
 
 
 def test_resume(cluster, cli_run, bags, sequential, tmp_path):

@@ -22,11 +22,9 @@ from dipr_ros.tools.replay.options import ReplayOptions
 from batch_fixtures import (
     CLOUD,
     REPLAY_ARGS,
+    SCANS,
     assert_same_poses,
     record_task,
-    replay_sequentially,
-    write_bags,
-    write_corrupt_bag,
 )
 
 
@@ -36,15 +34,13 @@ def own_cpu_locks(tmp_path, monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def bags(tmp_path_factory):
-    root = tmp_path_factory.mktemp("bags")
-    good = write_bags(root, 3)
-    return good, write_corrupt_bag(root, good[0])
+def bags(batch_bags):
+    return batch_bags
 
 
 @pytest.fixture(scope="module")
-def sequential(bags, tmp_path_factory):
-    return replay_sequentially(bags[0], tmp_path_factory.mktemp("sequential"))
+def sequential(batch_sequential):
+    return batch_sequential
 
 
 @pytest.fixture(scope="module")
@@ -93,27 +89,15 @@ def test_the_report(first_run):
     assert list(by_name) == ["drive0", "drive1", "drive2", "corrupt"]
     for name in ("drive0", "drive1", "drive2"):
         e = by_name[name]
-        assert (e["status"], e["scans"], e["pairs"], e["registered"], e["failures"], e["tries"]) == (
-            "complete",
-            5,
-            4,
-            4,
-            0,
-            1,
-        )
+        counts = (e["status"], e["scans"], e["pairs"], e["registered"], e["failures"], e["tries"])
+        assert counts == ("complete", SCANS, SCANS - 1, SCANS - 1, 0, 1)
         assert e["rr"] == 1.0 and e["ate_rmse_m"] < 0.5 and e["rpe_trans_rmse_m"] < 0.5 and e["time_s"] > 0
     bad = by_name["corrupt"]
     assert bad["status"] == "failed" and bad["out"] is None and not (out / "corrupt").exists()
     assert CLOUD in bad["error"] and "corrupt" in bad["error"] and "\n" not in bad["error"]
     t = r["totals"]
-    assert (t["inputs"], t["complete"], t["failed"], t["scans"], t["pairs"], t["rr"]) == (
-        4,
-        3,
-        1,
-        15,
-        12,
-        1.0,
-    )
+    totals = (t["inputs"], t["complete"], t["failed"], t["scans"], t["pairs"], t["rr"])
+    assert totals == (4, 3, 1, 3 * SCANS, 3 * (SCANS - 1), 1.0)
     assert r["engine"] == "inline" and r["status"] == "complete"
     md = (out / "report.md").read_text()
     assert md == stdout.split("wrote ")[0] and f"- `corrupt` ({bad['given']}): {bad['error']}" in md
@@ -170,7 +154,7 @@ def _options(bags, out, **kw) -> batch.BatchOptions:
 
 @pytest.mark.slow
 def test_pair_sets_in_chunks_equal_dipr_eval(bags, tmp_path, capsys):
-    """A pair set in chunks of 3: eval.json holds dipr_eval's rows for every pair, in order; a
+    """A pair set in chunks of 2: eval.json holds dipr_eval's rows for every pair, in order; a
     set with a missing cloud fails alone (its other chunks stay done)."""
     from dipr_ros.io import bag as bagio
     from dipr_ros.io.pointcloud2 import decode
@@ -197,15 +181,15 @@ def test_pair_sets_in_chunks_equal_dipr_eval(bags, tmp_path, capsys):
             "benchmark": "KITTI",
             "T_target_source": (np.linalg.inv(rel[k]) @ rel[k + 1]).tolist(),
         }
-        for k in range(4)
+        for k in range(SCANS - 1)
     ]
     (ds / "pairs.json").write_text(json.dumps({"name": "drive", "kind": "lidar", "pairs": pairs}))
     broken = tmp_path / "broken"
     shutil.copytree(ds, broken)
-    (broken / "clouds" / "4.npy").unlink()
+    (broken / "clouds" / f"{SCANS - 1}.npy").unlink()
     out = tmp_path / "out"
     rc = batch.main(
-        [str(ds), str(broken), "--engine", "inline", "--chunk-size", "3", "--out", str(out), "--no-progress"]
+        [str(ds), str(broken), "--engine", "inline", "--chunk-size", "2", "--out", str(out), "--no-progress"]
     )
     assert rc == 1
     report = json.loads((out / "set" / "eval.json").read_text())
@@ -215,15 +199,15 @@ def test_pair_sets_in_chunks_equal_dipr_eval(bags, tmp_path, capsys):
     timing = {"time_s", "timings", "stages"}
     strip = lambda rows: [{k: v for k, v in r.items() if k not in timing} for r in rows]
     assert strip(report["pairs"]) == strip(json.loads(json.dumps(ref["pairs"], default=float)))
-    assert report["summary"]["drive"]["n"] == 4 and report["summary"]["drive"]["rr"] == 1.0
+    assert report["summary"]["drive"]["n"] == SCANS - 1 and report["summary"]["drive"]["rr"] == 1.0
     by_name = {e["name"]: e for e in _report(out)["inputs"]}
     assert (
         by_name["set"]["status"],
         by_name["set"]["pairs"],
         by_name["set"]["rr"],
         by_name["set"]["tasks"],
-    ) == ("complete", 4, 1.0, 2)
-    assert by_name["broken"]["status"] == "failed" and "4.npy" in by_name["broken"]["error"]
+    ) == ("complete", SCANS - 1, 1.0, 2)
+    assert by_name["broken"]["status"] == "failed" and f"{SCANS - 1}.npy" in by_name["broken"]["error"]
     assert markers.read_done(out / "broken" / "chunks" / "chunk_0000", _fingerprint(out, "broken", 0))
     assert not (out / "broken" / "eval.json").exists()
     assert "broken/chunk_0001: failed" in capsys.readouterr().err
