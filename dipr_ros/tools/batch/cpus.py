@@ -35,6 +35,15 @@ def thread_env(threads: int) -> dict:
     return {k: str(max(1, int(threads))) for k in THREAD_VARIABLES}
 
 
+def worker_env(threads: int) -> dict:
+    """The environment a worker process gets: its thread counts and, when set here, the folder of
+    the CPUs' lock files (a worker forked from a server process would not see a later change)."""
+    env = thread_env(threads)
+    if os.environ.get(LOCK_DIR_VARIABLE):
+        env[LOCK_DIR_VARIABLE] = os.environ[LOCK_DIR_VARIABLE]
+    return env
+
+
 def machine_cpus() -> list[int]:
     """The CPUs this process may run on (as it started, before any pinning)."""
     if not _ORIGINAL:

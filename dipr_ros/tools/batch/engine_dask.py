@@ -6,6 +6,17 @@ Why Dask and not Ray: on this project's 2-core machine a 2-worker local Dask clu
 task in well under a second, and their per-task costs (3-40 ms) are small against a task that
 replays a bag (benchmarks/bench_engines.py, RESULTS.md "Batch").
 
+Start: the workers fork from a server process that has imported the task code once
+(multiprocessing's forkserver, preloaded): a worker, a restarted one too, is ready in a fraction
+of a second instead of importing torch and the core anew (2 workers here: ready 4.7-6.7 s after the
+start instead of 11 s).
+
+Memory: Dask starts its workers with MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's
+dynamic mmap threshold, so that every large array is mapped and unmapped anew: DIPR runs about 1.5x
+slower so (measured on the real 22-scan bag: replay loop 2.2-2.7 s without, 3.7-4.2 s with). The
+local cluster's workers start without it; a worker of an existing cluster that has it is named in a
+warning.
+
 Retries: a task whose worker process dies is run again on another worker, `max_retries` times
 (the scheduler's `allowed-failures`; on an existing cluster its own setting, 3 by default), then
 it fails with KilledWorker and its input fails alone. Workers of an existing cluster should run
@@ -16,18 +27,26 @@ share its GIL and torch's thread setting.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import secrets
 
 from ... import __version__
 from ...core.errors import DiprError
-from .cpus import machine_cpus, thread_env
+from .cpus import machine_cpus, worker_env
+
+TASK_MODULE = "dipr_ros.tools.batch.task"
 
 
-def _worker_version() -> str:
-    """The dipr_ros version a worker imports (run on each worker)."""
+TRIM = "MALLOC_TRIM_THRESHOLD_"
+
+
+def _worker_facts() -> tuple:
+    """(the dipr_ros version a worker imports, its MALLOC_TRIM_THRESHOLD_), run on each worker."""
+    import os
+
     import dipr_ros
 
-    return dipr_ros.__version__
+    return dipr_ros.__version__, os.environ.get(TRIM)
 
 
 class DaskEngine:
@@ -47,7 +66,7 @@ class DaskEngine:
                 f"(dask / distributed), or run with --engine inline"
             ) from None
         self.distributed = distributed
-        self.cluster = None
+        self.cluster = self.client = self._config = None
         self.max_retries = max_retries
         if address:
             try:
@@ -56,7 +75,18 @@ class DaskEngine:
                 raise DiprError(f"--address {address}: cannot connect to a Dask scheduler ({exc})") from None
         else:
             n = workers or max(1, len(machine_cpus()) // max(1, threads))
-            with dask.config.set({"distributed.scheduler.allowed-failures": max_retries}):
+            config = {
+                "distributed.scheduler.allowed-failures": max_retries,
+                f"distributed.nanny.pre-spawn-environ.{TRIM}": None,
+            }
+            fork = "forkserver" in multiprocessing.get_all_start_methods()
+            if fork:
+                config["distributed.worker.multiprocessing-method"] = "forkserver"
+            # set while this engine lives: a nanny restarting a dead worker reads it then
+            self._config = dask.config.set(config)
+            try:
+                if fork:
+                    distributed.utils.get_mp_context().set_forkserver_preload(["distributed", TASK_MODULE])
                 self.cluster = distributed.LocalCluster(
                     n_workers=n,
                     threads_per_worker=1,
@@ -64,9 +94,12 @@ class DaskEngine:
                     host="127.0.0.1",
                     dashboard_address=None,
                     silence_logs=logging.ERROR,
-                    env=thread_env(threads),
+                    env=worker_env(threads),
                 )
-            self.client = distributed.Client(self.cluster)
+                self.client = distributed.Client(self.cluster)
+            except BaseException:
+                self.close()
+                raise
         try:
             self._check_workers()
         except BaseException:
@@ -76,14 +109,19 @@ class DaskEngine:
     def _check_workers(self) -> None:
         """Wait for a worker; DiprError when a worker imports another dipr_ros version."""
         self.client.wait_for_workers(1, timeout=120)
-        versions = self.client.run(_worker_version)
-        other = {w: v for w, v in versions.items() if v != __version__}
+        facts = self.client.run(_worker_facts)
+        other = {w: v for w, (v, _) in facts.items() if v != __version__}
         if other:
             raise DiprError(f"workers run another dipr_ros than this one ({__version__}): {other}")
         self.warnings = [
             f"worker {w} runs {n} threads: its tasks share one process (start workers with --nthreads 1)"
             for w, n in self.client.nthreads().items()
             if n > 1
+        ] + [
+            f"worker {w} has {TRIM}={trim} (Dask's default): DIPR runs about 1.5x slower there; start "
+            f"workers with the Dask setting distributed.nanny.pre-spawn-environ.{TRIM}: null"
+            for w, (_, trim) in facts.items()
+            if trim is not None
         ]
 
     def slots(self) -> int:
@@ -122,7 +160,13 @@ class DaskEngine:
 
     def close(self) -> None:
         try:
-            self.client.close()
+            if self.client is not None:
+                self.client.close()
         finally:
-            if self.cluster is not None:
-                self.cluster.close()
+            try:
+                if self.cluster is not None:
+                    self.cluster.close()
+            finally:
+                if self._config is not None:
+                    self._config.__exit__(None, None, None)
+                    self._config = None

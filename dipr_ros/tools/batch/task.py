@@ -37,6 +37,7 @@ def run_task(task: Task, hooks: dict | None = None) -> dict:
     attempt = markers.next_attempt(root, task.id)
     t0 = time.perf_counter()
     record = {"task": task.id, "name": task.name, "kind": task.kind, "input": task.input, "attempt": attempt}
+    record["started"] = time.time()  # the timeline of a batch (clocks of several machines may differ)
     work = markers.work_folder(root, task.id, attempt)
     s = task.settings
     with cpus.claim(s.threads, s.pin) as pinned:
