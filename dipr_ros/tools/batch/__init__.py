@@ -12,17 +12,48 @@ progress     done / running / failed / pending and the ETA on stderr
 runner       the driver: resume, tasks kept in flight on an engine, the report at the end
 engine       what the runner needs of an engine; InlineEngine (this process, one at a time)
 engine_dask  the Dask adapter (a local cluster, or an existing one with --address)
+forkserver   the process the local cluster's workers fork from, started early; preload: its warm-up
 cli          argument parser and main
 
-Everything but engine_dask imports no engine: the logic is tested without one.
+Everything but engine_dask imports no engine: the logic is tested without one. Importing this
+package imports nothing heavy: `main` starts the workers' forkserver first, so that it loads while
+this process imports the rest (the names below are imported when first used).
 """
 
-from .cli import build_parser, main
-from .engine import Engine, InlineEngine
-from .inputs import Input, expand
-from .plan import Settings, Task, plan
-from .runner import BatchOptions, run_batch
-from .task import run_task
+from __future__ import annotations
+
+import importlib
+import sys
+
+_WHERE = {
+    "BatchOptions": "runner",
+    "Engine": "engine",
+    "InlineEngine": "engine",
+    "Input": "inputs",
+    "Settings": "plan",
+    "Task": "plan",
+    "build_parser": "cli",
+    "expand": "inputs",
+    "run_batch": "runner",
+    "run_task": "task",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The dipr_batch command line (the console script)."""
+    from . import forkserver
+
+    forkserver.start_early(sys.argv[1:] if argv is None else list(argv))
+    from .cli import main as cli_main
+
+    return cli_main(argv)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:  # PEP 562: the module is imported on first use
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "BatchOptions",
@@ -34,7 +65,6 @@ __all__ = [
     "build_parser",
     "expand",
     "main",
-    "plan",
     "run_batch",
     "run_task",
 ]

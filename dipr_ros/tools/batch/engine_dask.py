@@ -6,10 +6,10 @@ Why Dask and not Ray: on this project's 2-core machine a 2-worker local Dask clu
 task in well under a second, and their per-task costs (3-40 ms) are small against a task that
 replays a bag (benchmarks/bench_engines.py, RESULTS.md "Batch").
 
-Start: the workers fork from a server process that has imported the task code once
-(multiprocessing's forkserver, preloaded): a worker, a restarted one too, is ready in a fraction
-of a second instead of importing torch and the core anew (2 workers here: ready 4.7-6.7 s after the
-start instead of 11 s).
+Start: the workers fork from a server process that has imported and warmed up the task code once
+(forkserver.py, preload.py): a worker, a restarted one too, is ready in a fraction of a second
+instead of importing torch and the core anew (2 workers here: ready 4.7-6.7 s after the start
+instead of 11 s).
 
 Memory: Dask starts its workers with MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's
 dynamic mmap threshold, so that every large array is mapped and unmapped anew: DIPR runs about 1.5x
@@ -27,15 +27,12 @@ share its GIL and torch's thread setting.
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import secrets
 
 from ... import __version__
 from ...core.errors import DiprError
+from . import forkserver
 from .cpus import machine_cpus, worker_env
-
-TASK_MODULE = "dipr_ros.tools.batch.task"
-
 
 TRIM = "MALLOC_TRIM_THRESHOLD_"
 
@@ -79,14 +76,15 @@ class DaskEngine:
                 "distributed.scheduler.allowed-failures": max_retries,
                 f"distributed.nanny.pre-spawn-environ.{TRIM}": None,
             }
-            fork = "forkserver" in multiprocessing.get_all_start_methods()
+            fork = forkserver.available()
             if fork:
                 config["distributed.worker.multiprocessing-method"] = "forkserver"
             # set while this engine lives: a nanny restarting a dead worker reads it then
             self._config = dask.config.set(config)
             try:
                 if fork:
-                    distributed.utils.get_mp_context().set_forkserver_preload(["distributed", TASK_MODULE])
+                    distributed.utils.get_mp_context()  # distributed's own preload list, then ours
+                    forkserver.prepare()
                 self.cluster = distributed.LocalCluster(
                     n_workers=n,
                     threads_per_worker=1,
