@@ -106,3 +106,14 @@ def kill_worker_always(victim: str, task):
             os.kill(os.getpid(), signal.SIGKILL)
 
     return run_task(task, hooks={"after_scan": after_scan})
+
+
+def interrupt_bag(victim: str, task):
+    """run_task, except that Ctrl-C arrives while the bag `victim` is replayed (after its second
+    scan; --engine inline: the replay in this process sees it)."""
+
+    def after_scan(index, row):
+        if task.name == victim and index == 1:
+            raise KeyboardInterrupt
+
+    return run_task(task, hooks={"after_scan": after_scan})

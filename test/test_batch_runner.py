@@ -5,6 +5,7 @@ alone, the command line's errors. The same with a real Dask cluster: test_batch_
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import io
 import json
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dipr_ros.core.errors import DiprError
 from dipr_ros.tools import batch
 from dipr_ros.tools.batch import cpus, markers
 from dipr_ros.tools.eval import evaluate_samples
@@ -24,6 +26,7 @@ from batch_fixtures import (
     REPLAY_ARGS,
     SCANS,
     assert_same_poses,
+    interrupt_bag,
     record_task,
 )
 
@@ -135,6 +138,34 @@ def test_resume_skips_complete_outputs_and_redoes_half_written_ones(first_run, s
     assert calls == ["corrupt"]
 
 
+@pytest.mark.slow
+def test_ctrl_c_stops_the_batch_and_resume_finishes_it(bags, sequential, tmp_path):
+    """Ctrl-C in the middle of drive1: the batch stops there (exit 130 on the command line), the
+    report says what finished, drive1's half-written outputs are not taken as done."""
+    out = tmp_path / "out"
+    opts = _options(bags, out)
+    with pytest.raises(KeyboardInterrupt):
+        batch.run_batch(
+            opts, batch.InlineEngine, fn=functools.partial(interrupt_bag, "drive1"), say=lambda s: None
+        )
+    report = _report(out)
+    assert report["status"] == "interrupted"
+    status = {e["name"]: e["status"] for e in report["inputs"]}
+    assert status == {
+        "drive0": "complete",
+        "drive1": "interrupted",
+        "drive2": "interrupted",
+        "corrupt": "interrupted",
+    }
+    assert not (out / "drive1").exists()  # its attempt stayed in the working folder
+    calls = []
+    resumed = dataclasses.replace(opts, resume=True)
+    batch.run_batch(resumed, batch.InlineEngine, fn=functools.partial(record_task, calls), say=lambda s: None)
+    assert calls == ["drive1", "drive2", "corrupt"]
+    for name, seq in sequential.items():
+        assert_same_poses(out / name, seq)
+
+
 def _options(bags, out, **kw) -> batch.BatchOptions:
     good, bad = bags
     replay = ReplayOptions(
@@ -241,3 +272,18 @@ def test_an_existing_batch_is_not_run_over(first_run, capsys):
     assert batch.main([str(out / "drive0"), "--topic", CLOUD, "--engine", "inline", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "holds a batch already" in err and "--resume" in err
+
+
+def test_an_engine_that_does_not_start(tmp_path, bags):
+    """The run ends with the engine's error; the report says so and that nothing ran."""
+    good, _ = bags
+
+    def no_engine():
+        raise DiprError("--address tcp://127.0.0.1:9: cannot connect to a Dask scheduler")
+
+    opts = dataclasses.replace(_options(bags, tmp_path / "out"), names=[str(good[0])])
+    with pytest.raises(DiprError, match="cannot connect"):
+        batch.run_batch(opts, no_engine, say=lambda s: None)
+    report = _report(tmp_path / "out")
+    assert report["status"].startswith("failed: --address tcp://127.0.0.1:9: cannot connect")
+    assert [e["status"] for e in report["inputs"]] == ["not run"]

@@ -125,6 +125,9 @@ def run_batch(
         except KeyboardInterrupt:
             run.status = "interrupted"
             raise
+        except BaseException as exc:  # the engine did not start, an output could not be written, ...
+            run.status = f"failed: {exc}"
+            raise
         finally:
             report = run.report(time.perf_counter() - t0)
             write_report(out, report)
@@ -241,8 +244,8 @@ class _Run:
             tries = sum(r.get("attempt", 1) for r in done)
             wall = sum(r.get("wall_s", 0.0) for r in done if r.get("task") not in self.resumed)
             entry = input_entry(p, record, tries, resumed, wall if not resumed else record.get("wall_s", 0.0))
-            if record is None and p.tasks and self.status == "interrupted":
-                entry["status"] = "interrupted"
+            if record is None and p.tasks and self.status != "complete":
+                entry["status"] = "interrupted" if self.status == "interrupted" else "not run"
             entries.append(entry)
         info = dict(self.info, status=self.status)
         return build_report(entries, wall_s, info)

@@ -64,7 +64,9 @@ def _run_bag(task: Task, work: Path, hooks: dict | None) -> dict:
     """dipr_replay of the bag into `work`; the record's figures from its summary."""
     opts = dataclasses.replace(task.settings.replay, bag=Path(task.input), out=work, progress=False)
     summary = Replay(opts, hooks, out=lambda *a, **k: None).run()
-    if summary["status"] not in markers.DONE_STATUSES:  # interrupted: not done
+    if summary["status"] == "interrupted":  # Ctrl-C (--engine inline: the replay saw it first)
+        raise KeyboardInterrupt
+    if summary["status"] not in markers.DONE_STATUSES:
         raise DiprError(f"replay {summary['status']}: " + "; ".join(summary["problems"][-1:]))
     return bag_figures(summary)
 
