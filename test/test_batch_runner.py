@@ -287,3 +287,33 @@ def test_an_engine_that_does_not_start(tmp_path, bags):
     report = _report(tmp_path / "out")
     assert report["status"].startswith("failed: --address tcp://127.0.0.1:9: cannot connect")
     assert [e["status"] for e in report["inputs"]] == ["not run"]
+
+
+def _fake_run(calls: list, task) -> dict:
+    calls.append(task.name)
+    return {
+        "task": task.id,
+        "name": task.name,
+        "status": "complete",
+        "error": "",
+        "attempt": 1,
+        "wall_s": 0.0,
+    }
+
+
+def test_the_largest_inputs_start_first(tmp_path):
+    """A batch cannot end before its longest bag: it is started first, the report keeps the order."""
+    for name, size in (("small", 10), ("large", 1000), ("medium", 100)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metadata.yaml").write_text("x")
+        (tmp_path / name / f"{name}_0.db3").write_bytes(b"0" * size)
+    opts = dataclasses.replace(
+        _options(([], tmp_path / "none"), tmp_path / "out"),
+        names=[str(tmp_path / n) for n in ("small", "large", "medium")],
+    )
+    calls = []
+    report = batch.run_batch(
+        opts, batch.InlineEngine, fn=functools.partial(_fake_run, calls), say=lambda s: None
+    )
+    assert calls == ["large", "medium", "small"]
+    assert [e["name"] for e in report["inputs"]] == ["small", "large", "medium"]

@@ -1,5 +1,6 @@
 """The batch driver, engine-free: inputs expanded and planned, complete outputs skipped
-(--resume), the other tasks kept in flight on an `Engine` as many at a time as it has slots,
+(--resume), the other tasks kept in flight on an `Engine` as many at a time as it has slots, the
+largest input first,
 pair sets merged as their last chunk finishes, progress on stderr and the merged report at the
 end, whatever stops the run (Ctrl-C included).
 
@@ -187,8 +188,9 @@ class _Run:
             self.progress.add_weight(t.weight)
 
     def loop(self, engine: Engine) -> None:
-        """Keep the engine's slots busy until every task has finished."""
-        queue = list(self.todo)
+        """Keep the engine's slots busy until every task has finished, the largest first (the batch
+        cannot end before its longest bag: started last, it would end alone)."""
+        queue = sorted(self.todo, key=lambda t: -t.weight)
         flying: dict = {}  # handle -> task
         by_name = {p.name: p for p in self.plans}
         while queue or flying:
