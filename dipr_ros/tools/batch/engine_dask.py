@@ -75,6 +75,13 @@ class DaskEngine:
             config = {
                 "distributed.scheduler.allowed-failures": max_retries,
                 f"distributed.nanny.pre-spawn-environ.{TRIM}": None,
+                # a worker's own bookkeeping takes the GIL from the task: its statistical profiler
+                # (stacks sampled every 10 ms), the 20 ms event-loop tick, the 100 ms memory check.
+                # Off / every second: a replay ran about 8 % faster (20.1-20.7 s against 21.7-22.7 s
+                # for 4 bags on 2 workers)
+                "distributed.worker.profile.enabled": False,
+                "distributed.admin.tick.interval": "1s",
+                "distributed.worker.memory.monitor-interval": "1s",
             }
             fork = forkserver.available()
             if fork:
