@@ -48,6 +48,9 @@ ROSDEP_KEYS = {
     'matplotlib': 'python3-matplotlib',
     'plyfile': 'python3-plyfile',
     'pypcd4': 'python3-pypcd4',
+    # dipr_batch's engine (optional: the `batch` extra)
+    'dask': 'python3-dask',
+    'distributed': 'python3-distributed',
 }
 OPTIONAL_IMPORTS: set[str] = set()  # modules imported only when installed, not dependencies (none now)
 
