@@ -25,6 +25,7 @@ FOREIGN_SECTIONS = (
     "## Measurement log (moved from the README)",
     "## Acceptance of results (bench_acceptance.py)",
     "## Real-time front-end",
+    "## Batch (dipr_batch, bench_batch.py)",
 )
 
 
