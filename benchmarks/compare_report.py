@@ -20,11 +20,12 @@ METHOD_LABELS = {
     "kiss_icp_no_ground": "KISS-ICP, ground removed",
 }
 # sections of RESULTS.md that this script does not write (the measurement log, bench_acceptance.py,
-# bench_realtime.py): kept as they are when it rewrites the file
+# bench_realtime.py, bench_kernel_paths.py, bench_batch.py): kept as they are when it rewrites the file
 FOREIGN_SECTIONS = (
     "## Measurement log (moved from the README)",
     "## Acceptance of results (bench_acceptance.py)",
     "## Real-time front-end",
+    "## CPU kernel paths (bench_kernel_paths.py)",
     "## Batch (dipr_batch, bench_batch.py)",
 )
 
