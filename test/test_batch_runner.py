@@ -151,17 +151,14 @@ def test_ctrl_c_stops_the_batch_and_resume_finishes_it(bags, sequential, tmp_pat
     report = _report(out)
     assert report["status"] == "interrupted"
     status = {e["name"]: e["status"] for e in report["inputs"]}
-    assert status == {
-        "drive0": "complete",
-        "drive1": "interrupted",
-        "drive2": "interrupted",
-        "corrupt": "interrupted",
-    }
+    # the largest inputs run first, so which bags finished before drive1 depends on their sizes
+    assert status["drive1"] == "interrupted" and status["corrupt"] == "interrupted"  # the smallest
+    assert set(status.values()) == {"complete", "interrupted"}
     assert not (out / "drive1").exists()  # its attempt stayed in the working folder
     calls = []
     resumed = dataclasses.replace(opts, resume=True)
     batch.run_batch(resumed, batch.InlineEngine, fn=functools.partial(record_task, calls), say=lambda s: None)
-    assert calls == ["drive1", "drive2", "corrupt"]
+    assert sorted(calls) == sorted(n for n, st in status.items() if st != "complete")
     for name, seq in sequential.items():
         assert_same_poses(out / name, seq)
 
