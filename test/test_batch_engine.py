@@ -187,3 +187,30 @@ def test_resume(cluster, cli_run, bags, sequential, tmp_path):
     for name, seq in sequential.items():
         assert_same_poses(out / name, seq)
     assert [e["status"] for e in report["inputs"]] == ["complete", "complete", "complete", "failed"]
+
+
+def test_an_existing_cluster_at_address(bags, sequential, tmp_path):
+    """--address: the tasks run on a cluster the user started (here a 2-worker one with Dask's own
+    defaults); the poses are those of the sequential replay, the report names the cluster, the
+    engine's warning names Dask's malloc setting, and the run leaves the cluster running."""
+    import distributed
+
+    good, _ = bags
+    out = tmp_path / "out"
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as theirs:
+        said = io.StringIO()
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            rc = batch.main(
+                [*map(str, good), *REPLAY_ARGS, "--address", theirs.scheduler_address, "--out", str(out)]
+            )
+        assert rc == 0, said.getvalue()
+        with distributed.Client(theirs) as client:
+            assert len(client.scheduler_info()["workers"]) == 2  # still running
+    for name, seq in sequential.items():
+        assert_same_poses(out / name, seq)
+    report = json.loads((out / "report.json").read_text())
+    assert (report["engine"], report["local_cluster"], report["workers"]) == ("dask", False, 2)
+    assert report["scheduler"] == theirs.scheduler_address
+    assert "MALLOC_TRIM_THRESHOLD_" in said.getvalue()
