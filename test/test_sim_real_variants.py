@@ -139,3 +139,16 @@ def test_real_bag_variants(raw22, full22, name):
             assert 0 < n < len(ref["points"])
     if name == "rate_half":
         assert len(real_sequence(raw22, name)) == 11 and seq.rate_hz == pytest.approx(5.0, abs=0.05)
+
+
+def test_livox_keyframe_bag_without_rings():
+    path = shared_data_root() / "rosbag_livox_hku2"
+    if not (path / "metadata.yaml").is_file():
+        pytest.skip(f"real data not available: {path} (set DIPR_SHARED_DATA)")
+    with pytest.raises(ValueError, match="num_rings=None"):
+        real_sequence(path, "full", max_scans=1)
+    seq = real_sequence(path, "front_wedge_70", num_rings=None, max_scans=3)
+    assert len(seq) == 3 and all(f["ring"] is None for f in seq.scans)
+    assert all(np.all(np.abs(azimuth_deg(f["points"])) <= 35.0) for f in seq.scans)
+    with pytest.raises(ValueError, match="no ring field"):
+        real_sequence(path, "rings_32", num_rings=None, max_scans=1)

@@ -250,7 +250,13 @@ def read_bag_scans(
                 refs[stamp] = T
                 continue
             cloud = decode(msg)
-            ring = None if num_rings is None else rings_from_scan_order(cloud.points, num_rings)
+            try:
+                ring = None if num_rings is None else rings_from_scan_order(cloud.points, num_rings)
+            except ValueError as exc:
+                raise ValueError(
+                    f"{path}: cloud {len(scans)} on {cloud_topic}: {exc}; "
+                    "num_rings=None reads it without rings"
+                ) from None
             scans.append(dict(points=cloud.points, intensity=cloud.intensity, ring=ring, time=cloud.time))
             cloud_stamps.append(stamp_to_ns(msg.header.stamp))
     missing = [s for s in cloud_stamps if s not in refs]
