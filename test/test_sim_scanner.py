@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from dipr_ros.core.deskew import deskew
 from dipr_ros.sim import Ground, LidarModel, Scanner, Scene, livox_avia, make_street_scene, sensor_pose, vlp16
 from dipr_ros.sim.scanner import CHUNK_S, scan
 
@@ -62,3 +63,21 @@ def test_a_moving_sensor_sees_the_skew():
 def test_chunk_must_be_positive():
     with pytest.raises(ValueError, match="chunk_s"):
         scan(Scene.from_primitives(Ground.flat()), lambda t: np.eye(4), vlp16(16), chunk_s=0.0)
+
+
+def test_core_deskew_undoes_the_skew():
+    # the conventions match dipr_ros.core.deskew: times after the stamp, the pose at the stamp
+    model = LidarModel("one", (0.0,), 720, min_range=0.1, max_range=100.0, range_noise=0.0, dropout=0.0)
+    scene = Scene.from_primitives(None, boxes=[(20.0, 0.0, 1.0, 0.1, 30.0, 3.0, 0.0, 0.5)])
+    speed = 10.0
+
+    def pose_at(t):
+        T = np.eye(4)
+        T[0, 3] = speed * t
+        return T
+
+    out = scan(scene, pose_at, model, np.random.default_rng(0))
+    fixed = deskew(out["points"], out["time"], np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    front = np.abs(np.degrees(np.arctan2(fixed[:, 1], fixed[:, 0]))) < 45.0
+    slack = speed * 0.5 * CHUNK_S + elementwise_rtol(np.float32, 4) * 20.0
+    assert np.abs(fixed[front, 0] - 19.9).max() <= slack  # the wall from the stamp's pose

@@ -110,3 +110,14 @@ def test_route_interpolation():
     assert yaw == pytest.approx(np.arctan(0.5), abs=tol)
     with pytest.raises(ValueError, match="outside the route"):
         r.at(r.length + 1.0)
+
+
+def test_pair_samples():
+    seq = sensor_sequence(SMALL, "indoor", 10.0, num_scans=3, seed=0)
+    pairs = seq.pair_samples(step=2)
+    assert [p.id for p in pairs] == ["vlp16_small/indoor/10hz:0-2"]
+    np.testing.assert_array_equal(pairs[0].T_target_source, seq.T_target_source(0, 2))
+    assert pairs[0].source is seq.scans[2]["points"] and pairs[0].target is seq.scans[0]["points"]
+    assert len(seq.pair_samples()) == 2
+    with pytest.raises(ValueError, match="step"):
+        seq.pair_samples(0)

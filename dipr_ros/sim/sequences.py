@@ -23,6 +23,7 @@ from typing import Iterator, Optional, Sequence, Union
 
 import numpy as np
 
+from ..io.pairs import PairSample
 from .campus import make_campus_scene
 from .indoor import make_indoor_scene
 from .keyframes import keyframe_cloud
@@ -67,6 +68,24 @@ class SensorSequence:
     def T_target_source(self, target: int, source: int) -> np.ndarray:
         """``inv(pose[target]) @ pose[source]``: maps frame ``source``'s points into frame ``target``."""
         return np.linalg.inv(self.poses[target]) @ self.poses[source]
+
+    def pair_samples(self, step: int = 1, benchmark: str = "KITTI") -> list[PairSample]:
+        """Frame ``k`` registered onto frame ``k - step`` for every ``k``: the pairs as the pair
+        datasets are read (:class:`dipr_ros.io.pairs.PairSample`, ids ``<name>:<target>-<source>``)."""
+        if step < 1:
+            raise ValueError(f"step: expected >= 1 frames between target and source, got {step}")
+        return [
+            PairSample(
+                dataset=self.name,
+                id=f"{self.name}:{k - step}-{k}",
+                benchmark=benchmark,
+                kind="lidar",
+                source=self.scans[k]["points"],
+                target=self.scans[k - step]["points"],
+                T_target_source=self.T_target_source(k - step, k),
+            )
+            for k in range(step, len(self.scans))
+        ]
 
 
 def make_scene(kind: str, seed: int, distance: float = 0.0) -> Scene:
