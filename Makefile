@@ -13,7 +13,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.stamp
 LAYOUT_STAMP := $(VENV)/.layout_stamp
 # what scripts/venv_layout.py copies (setup.py's data_files; the folders for files added / removed)
-PACKAGE_DATA := package.xml resource/dipr_ros config launch $(wildcard config/*.yaml launch/*.launch.py)
+PACKAGE_DATA := package.xml resource/dipr_ros config launch rviz $(wildcard config/*.yaml launch/*.launch.py rviz/*.rviz)
 
 # One random domain per make invocation (override: make test TEST_ROS_DOMAIN_ID=42).
 ifndef TEST_ROS_DOMAIN_ID
@@ -41,7 +41,7 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 # 3. what the editable install leaves out and a colcon install has, so that `ros2 run / pkg /
 #    launch` find the package with AMENT_PREFIX_PATH=.venv: every console script of setup.py as an
 #    executable in .venv/lib/dipr_ros/ (beside .venv/bin/<script>), and its data_files (the ament
-#    index marker, share/dipr_ros/{package.xml,config,launch}) as copies, re-made whenever one of
+#    index marker, share/dipr_ros/{package.xml,config,launch,rviz}) as copies, re-made whenever one of
 #    them changes (or one is added or removed: the folders are prerequisites too).
 $(LAYOUT_STAMP): $(STAMP) scripts/venv_layout.py setup.py $(PACKAGE_DATA)
 	$(VPY) scripts/venv_layout.py $(VENV)

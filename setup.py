@@ -30,6 +30,7 @@ setup(
         ('share/' + PACKAGE_NAME, ['package.xml']),
         ('share/' + PACKAGE_NAME + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + PACKAGE_NAME + '/launch', sorted(glob('launch/*.launch.py'))),
+        ('share/' + PACKAGE_NAME + '/rviz', sorted(glob('rviz/*.rviz'))),
     ],
     # What the package needs at run time besides ROS: a plain `pip install .` gets a working core
     # and tools. The ROS 2 wheels (rclpy, the message packages) are not here: in a ROS workspace

@@ -4,7 +4,7 @@
 # `/**:` matches the node under any name and namespace. Floating-point parameters must be written
 # with a decimal point (1.0, not 1): ROS rejects an integer for a double parameter.
 # Read-only parameters (mode, preset, matcher, device, overrides, queue_size, threads, prefetch,
-# warm_up, pair_policy, sync_buffer) need a restart; the others can be changed with
+# warm_up, pair_policy, sync_buffer, map_voxel, map_max_points) need a restart; the others can be changed with
 # `ros2 param set` and are validated.
 # QoS of every subscription and publisher but /tf: qos_overrides.<topic>.<subscription|publisher>.
 # <reliability|history|depth>, e.g. `qos_overrides./points.subscription.reliability: reliable`.
@@ -37,6 +37,13 @@
     tf_timeout: 1.0              # s a scan waits for base_frame -> sensor on TF (found once)
     path_max_length: 1000
     publish_tf: true             # odom -> base frame on /tf (tf2_ros, else tf2_msgs)
+    publish_clouds: true         # registered_scan (sensor frame) and local_map (odom_frame)
+    scan_period: 0.0             # s of stamps between two registered_scan messages (0 = every scan)
+    map_period: 1.0              # s of stamps between two local_map messages
+    keep_map: true               # keep the registered scans as a voxel map for ~/save_map
+    map_path: map.ply            # ~/save_map writes here (.ply or .pcd)
+    map_voxel: 0.1               # m, one map point per voxel (read-only)
+    map_max_points: 2000000      # the voxel doubles when the map would hold more (read-only)
     # input stamps and shutdown
     max_stamp_gap: 1.0           # s: larger forward jumps WARN; older than the keyframe by more resets
     shutdown_timeout: 5.0        # s: SIGINT / SIGTERM wait at most this long for the job in progress

@@ -12,7 +12,7 @@ replaced by a function that keeps its arguments), so nothing here repeats setup.
   executable in VENV/lib/<package>/, where ros2run / ros2pkg / launch_ros look
   (<prefix>/lib/<package>); it runs the same function as VENV/bin/<script>, with VENV's Python;
 * every data file (data_files: the ament index marker, share/<package>/package.xml, config/*.yaml,
-  launch/*.launch.py) as a real copy: ros2launch's search of share/<package> does not follow
+  launch/*.launch.py, rviz/*.rviz) as a real copy: ros2launch's search of share/<package> does not follow
   symbolic links to folders.
 
 VENV/lib/<package> and VENV/share/<package> belong to this script: they are rebuilt from

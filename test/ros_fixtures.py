@@ -36,13 +36,15 @@ def running_node(
     remaps: dict | None = None,
     params_file: str | None = None,
     prefix: str = "t",
+    clouds: bool = False,
 ):
-    """(NodeProcess, RegistrationClient) connected over DDS; the node gets SIGINT at the end."""
+    """(NodeProcess, RegistrationClient) connected over DDS; the node gets SIGINT at the end
+    (`clouds`: the client also collects registered_scan and local_map)."""
     ns = unique_namespace(prefix)
     node = NodeProcess(ns, params, remaps=remaps, params_file=params_file).start()
     client = None
     try:
-        client = RegistrationClient(ns, context=ctx)
+        client = RegistrationClient(ns, context=ctx, clouds=clouds)
         if not client.wait_connected(topics, DISCOVERY_TIMEOUT, node=node):
             pytest.fail(f"register_node did not connect within {DISCOVERY_TIMEOUT} s:\n{node.output()}")
         yield node, client

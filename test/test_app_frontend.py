@@ -56,11 +56,16 @@ def test_consecutive_frontend_survives_bad_input(sim_pair):
     first = fe.process(_job(_cloud(sim_pair["target"], "velodyne", 1.0)))
     assert first.diagnosis.level == OK and first.diagnosis.values["exit_stage"] == "none"
     np.testing.assert_array_equal(first.transform, np.eye(4))
+    # what the clouds show (dipr_ros.app.clouds): the scan as registered, the odometry's local map
+    np.testing.assert_array_equal(first.points, sim_pair["target"].astype(np.float64))
+    assert first.local_map is fe.odometry.map.points and len(first.local_map) > 0
     bad = fe.process(_job(_bad(malformed_variants()[0][1], 1.5)))
     assert bad.diagnosis.level == ERROR and "truncated data" in bad.diagnosis.message
     assert bad.transform is None and bad.timings["processing_s"] >= 0
+    assert bad.points is None and bad.local_map is None
     out = fe.process(_job(_cloud(sim_pair["source"], "velodyne", 2.0)))
     assert out.diagnosis.level in (OK, 1) and out.frame_id == "odom" and out.child_frame_id == "velodyne"
+    np.testing.assert_array_equal(out.points, sim_pair["source"].astype(np.float64))
     assert relative_translation_error(out.transform, sim_pair["T_target_source"]) < 0.5
     assert out.twist is not None and out.keyframe
     fe.reset()

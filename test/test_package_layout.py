@@ -195,7 +195,9 @@ def test_prefix_and_share(colcon_install, lookup):
     assert (share / 'package.xml').read_bytes() == (REPO / 'package.xml').read_bytes()
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PKG).is_file()
     shipped = sorted((REPO / 'config').glob('*.yaml')) + sorted((REPO / 'launch').glob('*.py'))
+    shipped += sorted((REPO / 'rviz').glob('*.rviz'))
     assert any(f.name == 'register_node.launch.py' for f in shipped)
+    assert any(f.name == 'dipr_ros.rviz' for f in shipped)
     for path in shipped:
         installed = share / path.parent.name / path.name
         assert installed.is_file(), f'{path.name} not installed under {installed.parent}'

@@ -240,11 +240,15 @@ def test_replay_output_bag(full):
     with bagio.BagReader(out / "bag") as r:
         assert not r.damaged
         topics = {t: (i.msgtype, i.count) for t, i in r.topics.items()}
-        # register_node's topics; a diagnostic after every scan, the first one included
+        # register_node's topics; a diagnostic after every scan, the first one included; the
+        # scans one a second (2 Hz: scans 0, 2, 4), the local map one per 5 s (scan 0)
         assert topics == {
             "/pose": (bagio.POSE_STAMPED, 5),
             "/odometry": (bagio.ODOMETRY, 5),
             "/diagnostics": (bagio.DIAGNOSTIC_ARRAY, 5),
+            "/tf": (bagio.TF_MESSAGE, 5),
+            "/registered_scan": (bagio.CLOUD_TYPE, 3),
+            "/local_map": (bagio.CLOUD_TYPE, 1),
         }
         msgs = {t: [r.deserialize(m) for m in r.messages([t])] for t in topics}
     for k, (p, o) in enumerate(zip(msgs["/pose"], msgs["/odometry"])):
@@ -271,6 +275,65 @@ def test_replay_output_bag(full):
         assert values["scan_index"] == str(k) and values["keyframe"] in ("true", "false")
         assert values["mode"] == "consecutive" and values["preset"] == "kitti"
         assert values["stamp"] == f"{int(row['stamp'])}.{round(row['stamp'] % 1 * 1e9):09d}"
+
+
+def _throttled(stamps_ns: list, period_s: float) -> list:
+    """The stamps a period-throttled stream keeps: the first, then each >= period after the last kept."""
+    kept = []
+    for s in stamps_ns:
+        if not kept or s - kept[-1] >= period_s * 1e9:
+            kept.append(s)
+    return kept
+
+
+def test_replay_output_bag_shows_the_run(full, bags, drive):
+    """The clouds as the node publishes them: the registered scan in the sensor frame (no point
+    times in these scans: as read), the local map in the odom frame, both at the scans' stamps
+    and throttled by them; /tf odom -> sensor places the scans (what Foxglove needs)."""
+    o = replay.ReplayOptions
+    stamps = bags["sqlite3"].stamps_ns
+    _, out = full
+    with bagio.BagReader(out / "bag") as r:
+        msgs = {t: [r.deserialize(m) for m in r.messages([t])] for t in r.topics}
+    scans, maps, tfs = msgs["/registered_scan"], msgs["/local_map"], msgs["/tf"]
+    scan_stamps = [bagio.stamp_to_ns(m.header.stamp) for m in scans]
+    assert scan_stamps == _throttled(stamps, o.scan_period) and len(scans) < len(stamps)
+    assert [bagio.stamp_to_ns(m.header.stamp) for m in maps] == _throttled(stamps, o.map_period)
+    for m, s in zip(scans, scan_stamps):
+        assert m.header.frame_id == "velodyne"
+        np.testing.assert_array_equal(decode(m).points, drive["scans"][stamps.index(s)])
+    assert all(m.header.frame_id == "odom" and m.width > 100 for m in maps)
+    for tf, pose in zip(tfs, msgs["/pose"]):
+        (t,) = tf.transforms
+        assert (t.header.frame_id, t.child_frame_id) == ("odom", "velodyne")
+        assert t.header.stamp == pose.header.stamp
+        p, q = pose.pose.position, pose.pose.orientation
+        assert (t.transform.translation.x, t.transform.translation.y, t.transform.translation.z) == (
+            p.x,
+            p.y,
+            p.z,
+        )
+        assert t.transform.rotation == q
+
+
+def test_no_clouds_leaves_them_out_of_the_bag(bags, tmp_path, capsys):
+    rc, stdout, _ = _run(
+        [
+            bags["sqlite3"].path,
+            "--topic",
+            CLOUD,
+            "--out",
+            tmp_path / "o",
+            "--no-clouds",
+            *FAST,
+            "--max-scans",
+            2,
+        ],
+        capsys,
+    )
+    assert rc == 0, stdout
+    with bagio.BagReader(tmp_path / "o" / "bag") as r:
+        assert set(r.topics) == {"/pose", "/odometry", "/diagnostics"}
 
 
 def test_replay_mcap_is_deterministic(full, bags, tmp_path, capsys):

@@ -127,7 +127,8 @@ def test_disk_full_in_the_bag_that_then_cannot_be_closed(bag, tmp_path, capsys, 
     monkeypatch.setattr(Writer, "write", full_write)
     monkeypatch.setattr(Writer, "close", full_close)
     out = tmp_path / "o"
-    rc, stdout, err = _run([bag, "--topic", CLOUD, "--out", out], capsys)
+    # the bag's three messages a scan (no clouds / TF): the 4th is scan 1's /pose
+    rc, stdout, err = _run([bag, "--topic", CLOUD, "--out", out, "--no-clouds"], capsys)
     reason = (
         f"{out}/bag: writing the bag failed (OperationalError: database or disk is full) after 4 message(s)"
     )

@@ -20,6 +20,7 @@ SCRIPT = REPO / "scripts" / "venv_layout.py"
 # setup.py's data_files (what colcon installs; test_package_layout checks a colcon build of them)
 SHARED = ["package.xml", *(f"{p.parent.name}/{p.name}" for p in sorted(REPO.glob("config/*.yaml")))]
 SHARED += [f"launch/{p.name}" for p in sorted(REPO.glob("launch/*.launch.py"))]
+SHARED += [f"rviz/{p.name}" for p in sorted(REPO.glob("rviz/*.rviz"))]
 
 
 def layout(*args, check: bool = False) -> subprocess.CompletedProcess:
@@ -112,7 +113,7 @@ def test_an_old_or_stale_layout_is_replaced(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "changed", ["setup.py", "package.xml", "resource/dipr_ros", "config", "launch", *SHARED[1:]]
+    "changed", ["setup.py", "package.xml", "resource/dipr_ros", "config", "launch", "rviz", *SHARED[1:]]
 )
 def test_make_refreshes_the_layout_when_a_package_file_changes(changed):
     """`make -n -W FILE venv`: what make would run were FILE modified (a folder: a file added or

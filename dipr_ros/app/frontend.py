@@ -42,6 +42,8 @@ class Outcome:
     result: object = None  # the core Result (None for the first scan / bad input)
     covariance: np.ndarray | None = None  # 6x6 of transform (core.covariance "left" convention)
     twist_covariance: np.ndarray | None = None  # 6x6 of twist, child frame
+    points: np.ndarray | None = None  # (N, 3) the scan as registered (deskewed), child frame
+    local_map: np.ndarray | None = None  # (M, 3) the odometry's local map, frame of `transform`
 
 
 @dataclass
@@ -280,6 +282,7 @@ class ConsecutiveFrontend(Frontend):
             twist = twist_between(self._last[1], upd.pose, dt)
         self._last = (job.stamp, upd.pose)
         out = Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe, result=upd.result)
+        out.points, out.local_map = upd.scan.points, self.odometry.map.points
         self._set_covariance(out, upd, dt)
         return out
 

@@ -17,6 +17,7 @@ from ..core.config import PRESETS, config_field, field_default
 from ..core.diagnostics import LATE_STAGE_WARN, MIN_INLIERS_WARN
 from ..core.errors import DiprError
 from ..core.overrides import overrides_from_switches, parse_overrides
+from ..io.map_file import MapFileError, check_map_path
 from ..io.sync import PAIR_POLICIES, SYNC_BUFFER, SYNC_SLOP_S
 
 MODES = ("consecutive", "pair")
@@ -203,6 +204,56 @@ PARAMS: tuple[Param, ...] = (
         "(with tf2_ros, else tf2_msgs; with neither, logged once)",
     ),
     Param(
+        "publish_clouds",
+        True,
+        "consecutive mode: publish the registered (deskewed) scan on `registered_scan` (its "
+        "sensor frame and stamp) and the local map on `local_map` (odom_frame, transient local)",
+    ),
+    Param(
+        "scan_period",
+        0.0,
+        "consecutive mode: least time between two `registered_scan` messages (s of the scans' "
+        "stamps; 0 = every scan)",
+        lo=0.0,
+        hi=3600.0,
+    ),
+    Param(
+        "map_period",
+        1.0,
+        "consecutive mode: least time between two `local_map` messages (s of the scans' "
+        "stamps; 0 = every scan)",
+        lo=0.0,
+        hi=3600.0,
+    ),
+    Param(
+        "keep_map",
+        True,
+        "consecutive mode: keep every registered scan in a voxel map of odom_frame for "
+        "`~/save_map` (a new trajectory starts a new map; false frees it)",
+    ),
+    Param(
+        "map_path",
+        "map.ply",
+        "consecutive mode: the file `~/save_map` writes (.ply or .pcd; relative to the node's "
+        "working directory)",
+    ),
+    Param(
+        "map_voxel",
+        0.1,
+        "consecutive mode: the kept map's voxel, one point each (m)",
+        lo=0.001,
+        hi=100.0,
+        read_only=True,
+    ),
+    Param(
+        "map_max_points",
+        2_000_000,
+        "consecutive mode: bounded memory: the voxel doubles when the kept map would hold more points",
+        lo=1,
+        hi=1_000_000_000,
+        read_only=True,
+    ),
+    Param(
         "max_stamp_gap",
         1.0,
         "input stamps: WARN when a stream's stamp jumps forward by more "
@@ -286,6 +337,11 @@ def check_value(name: str, value) -> str:
         return "odom_frame: must not be empty"
     if name == "base_to_sensor":
         return extrinsic_problem(value)
+    if name == "map_path":
+        try:
+            check_map_path(value)
+        except MapFileError as exc:
+            return f"map_path: {exc}"
     if name == "preset" and value not in PRESETS and not str(value).endswith((".yaml", ".yml")):
         return f"preset: {value!r} is neither one of {list(PRESETS)} nor a .yaml path"
     return ""

@@ -36,6 +36,7 @@ class OdometryUpdate:
     predicted: np.ndarray | None = None  # (4, 4) keyframe_T_sensor the motion model expected
     refinement: Refinement | None = None  # the local map refinement of the DIPR estimate
     rejected: str = ""  # why a registered step was not used (beyond the motion limits)
+    scan: PreparedCloud | None = None  # the scan as registered (deskewed), when it was
 
 
 class ScanOdometry:
@@ -167,7 +168,7 @@ class ScanOdometry:
             self.count += 1
             self.motion.update(stamp, self.pose)
             self._last = (stamp, self.pose.copy())
-            return OdometryUpdate(self.pose.copy(), None, None, True, True, index)
+            return OdometryUpdate(self.pose.copy(), None, None, True, True, index, scan=scan)
         # 1. DIPR against the keyframe, with the constant-velocity prediction as a gated prior
         predicted = self._prediction(stamp)
         result = self.pipeline.register(scan, self._keyframe, prior=predicted, cancel=cancel)
@@ -192,7 +193,9 @@ class ScanOdometry:
         new_kf = self._is_new_keyframe(rel)
         if new_kf:
             self._set_keyframe(scan)
-        return OdometryUpdate(self.pose.copy(), rel, result, True, new_kf, index, predicted, refinement)
+        return OdometryUpdate(
+            self.pose.copy(), rel, result, True, new_kf, index, predicted, refinement, scan=scan
+        )
 
     def _implausible(self, keyframe_T_scan: np.ndarray, stamp: float) -> str:
         """Why the step from the last registered scan to this one is faster than the limits, or ''."""

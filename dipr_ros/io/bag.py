@@ -22,6 +22,7 @@ from .bag_messages import (
     pointcloud,
     pose_of,
     pose_stamped,
+    tf_message,
 )
 from .bag_reader import BagMessage, BagReader, TopicInfo
 from .bag_writer import STORAGES, BagWriter
@@ -34,6 +35,7 @@ from .ros_types import (
     POSE_COV_STAMPED,
     POSE_STAMPED,
     POSE_TYPES,
+    TF_MESSAGE,
     TRANSFORM_STAMPED,
     BagError,
     ns_to_sec,
@@ -55,6 +57,7 @@ __all__ = [
     "POSE_STAMPED",
     "POSE_TYPES",
     "STORAGES",
+    "TF_MESSAGE",
     "TRANSFORM_STAMPED",
     "TopicInfo",
     "clock",
@@ -68,6 +71,7 @@ __all__ = [
     "pose_of",
     "pose_stamped",
     "stamp_to_ns",
+    "tf_message",
     "typestore",
     "write_drive_bag",
 ]

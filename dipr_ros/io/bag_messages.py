@@ -1,5 +1,5 @@
 """Message builders (rosbags dataclasses of the Jazzy typestore) for PointCloud2, PoseStamped,
-nav_msgs/Odometry, DiagnosticArray and rosgraph_msgs/Clock, and pose extraction from
+nav_msgs/Odometry, tf2_msgs/TFMessage, DiagnosticArray and rosgraph_msgs/Clock, and pose extraction from
 PoseStamped / PoseWithCovarianceStamped / Odometry / TransformStamped."""
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from .ros_types import (
     POSE_COV_STAMPED,
     POSE_STAMPED,
     POSE_TYPES,
+    TF_MESSAGE,
     TRANSFORM_STAMPED,
     BagError,
     stamp_to_ns,
@@ -82,6 +83,20 @@ def odometry(
             covariance=cov.copy(),
         ),
     )
+
+
+def tf_message(stamp_ns: int, parent: str, child: str, T: np.ndarray):
+    """tf2_msgs/TFMessage of one transform parent -> child (T = parent_T_child)."""
+    t = _types()
+    pose = make_pose(T)
+    p, q = pose.position, pose.orientation
+    transform = t["geometry_msgs/msg/Transform"](
+        translation=t["geometry_msgs/msg/Vector3"](x=p.x, y=p.y, z=p.z), rotation=q
+    )
+    stamped = t[TRANSFORM_STAMPED](
+        header=make_header(stamp_ns, parent), child_frame_id=str(child), transform=transform
+    )
+    return t[TF_MESSAGE](transforms=[stamped])
 
 
 def diagnostic_array(stamp_ns: int, statuses: Sequence[tuple]):

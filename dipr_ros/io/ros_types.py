@@ -15,6 +15,7 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 CLOCK = "rosgraph_msgs/msg/Clock"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 POSE_TYPES = (POSE_STAMPED, ODOMETRY, POSE_COV_STAMPED, TRANSFORM_STAMPED)
 INTERFACE_KINDS = ("msg", "srv", "action")
 _IDENTIFIER = r"[A-Za-z][A-Za-z0-9_]*"

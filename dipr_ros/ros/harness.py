@@ -261,19 +261,22 @@ class RegistrationClient:
     (filtered by status name), each with its receive time (time.monotonic()). Diagnostics and poses
     are indexed by the input's stamp ("sec.nanosec") so that a test can wait for a given scan;
     the node's idle heartbeats (statuses with a `state` value) are kept apart in `heartbeats`.
-    Call `rclpy.init()` first; `close()` stops the spin thread and destroys the node.
+    With `clouds` it also collects `registered_scan` (`scans`) and `local_map` (`local_maps`,
+    transient local as the node publishes it). Call `rclpy.init()` first; `close()` stops the
+    spin thread and destroys the node.
     """
 
-    def __init__(self, namespace: str, node_name: str = "register_node", context=None):
+    def __init__(self, namespace: str, node_name: str = "register_node", context=None, clouds: bool = False):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Odometry
         from nav_msgs.msg import Path as PathMsg
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, qos_profile_sensor_data
+        from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
         from sensor_msgs.msg import PointCloud2
 
+        from ..app.clouds import MAP_TOPIC, SCAN_TOPIC
         from . import messages
 
         self.m = messages
@@ -292,6 +295,8 @@ class RegistrationClient:
         self.poses: list = []  # (t_recv, PoseStamped)
         self.odometry: list = []
         self.paths: list = []
+        self.scans: list = []  # (t_recv, PointCloud2) of registered_scan (with `clouds`)
+        self.local_maps: list = []
         self.diagnostics: list = []  # (t_recv, status, values)
         self.heartbeats: list = []  # (t_recv, status, values)
         self.diag_by_stamp: dict = {}
@@ -304,6 +309,12 @@ class RegistrationClient:
             self.node.create_subscription(PathMsg, "path", self._record(self.paths), qos),
             self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos),
         ]
+        if clouds:
+            latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self._subs += [
+                self.node.create_subscription(PointCloud2, SCAN_TOPIC, self._record(self.scans), qos),
+                self.node.create_subscription(PointCloud2, MAP_TOPIC, self._record(self.local_maps), latched),
+            ]
         self._executor = SingleThreadedExecutor(context=context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True, name="dipr_client_spin")
@@ -428,9 +439,16 @@ class RegistrationClient:
 
     # -- services --------------------------------------------------------------------------------
     def call_reset(self, timeout: float = 10.0):
+        return self.call_trigger("reset", timeout)
+
+    def call_save_map(self, timeout: float = 30.0):
+        return self.call_trigger("save_map", timeout)
+
+    def call_trigger(self, service: str, timeout: float = 10.0):
+        """The response of the node's std_srvs/Trigger service `~/<service>`, or None."""
         from std_srvs.srv import Trigger
 
-        cli = self.node.create_client(Trigger, f"{self.node_fqn}/reset")
+        cli = self.node.create_client(Trigger, f"{self.node_fqn}/{service}")
         try:
             if not cli.wait_for_service(timeout_sec=timeout):
                 return None

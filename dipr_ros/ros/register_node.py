@@ -29,7 +29,7 @@ try:  # the node itself needs rclpy; `register_node --help` (main) does not
     from rclpy.clock import Clock, ClockType
     from rclpy.duration import Duration
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from rclpy.qos import DurabilityPolicy, QoSPolicyKind, QoSProfile, qos_profile_sensor_data
     from rclpy.qos_overriding_options import QoSOverridingOptions
     from rclpy.time import Time
     from sensor_msgs.msg import PointCloud2
@@ -46,7 +46,7 @@ class RegisterNode(Node):
 
     def __init__(self, node_name: str = "register_node", **kwargs):
         super().__init__(node_name, **kwargs)
-        from ..app import frontend, settings
+        from ..app import clouds, frontend, settings
         from ..app.jobs import DropOldestQueue
         from ..app.worker import PipelinedWorker
         from ..core.errors import ConfigError
@@ -79,6 +79,14 @@ class RegisterNode(Node):
                 **diag_kw,
             )
             self._topics = ("points",)
+            self._clouds = clouds.RunClouds(
+                v["publish_clouds"],
+                v["scan_period"],
+                v["map_period"],
+                v["keep_map"],
+                v["map_voxel"],
+                v["map_max_points"],
+            )
         else:
             self._frontend = frontend.PairFrontend(pipeline, **diag_kw)
             self._topics = ("source_points", "target_points")
@@ -112,6 +120,19 @@ class RegisterNode(Node):
         if self.mode == "consecutive":
             self._odom_pub = self.create_publisher(Odometry, "odometry", out_qos, qos_overriding_options=qos)
             self._path_pub = self.create_publisher(Path, "path", out_qos, qos_overriding_options=qos)
+            # clouds: durability overridable too; the map stays for late joiners (RViz2 started later)
+            kinds = ("HISTORY", "DEPTH", "RELIABILITY", "DURABILITY")
+            cloud_qos = QoSOverridingOptions([QoSPolicyKind[k] for k in kinds])
+            self._scan_pub = self.create_publisher(
+                PointCloud2, clouds.SCAN_TOPIC, QoSProfile(depth=1), qos_overriding_options=cloud_qos
+            )
+            self._map_pub = self.create_publisher(
+                PointCloud2,
+                clouds.MAP_TOPIC,
+                QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+                qos_overriding_options=cloud_qos,
+            )
+            self._save_map_srv = self.create_service(Trigger, "~/save_map", self._on_save_map)
             callbacks = [self._on_points]
         else:
             self._sync = PairMatcher(
@@ -314,6 +335,14 @@ class RegisterNode(Node):
         self.get_logger().info(response.message)
         return response
 
+    def _on_save_map(self, request, response):
+        """Write the kept map to map_path; a path that cannot be written is said in the response."""
+        path = self._values["map_path"]
+        response.success, response.message = self._clouds.save_map(path)
+        log = self.get_logger().info if response.success else self.get_logger().warning
+        log(f"~/save_map: {response.message}")
+        return response
+
     def _on_heartbeat(self) -> None:
         """While no other status went out for a period: the node's state and counters."""
         from ..core.diagnostics import Diagnosis
@@ -347,6 +376,7 @@ class RegisterNode(Node):
                 fe.configure(v["keyframe_policy"], v["keyframe_distance"], v["keyframe_angle_deg"])
                 fe.odom_frame, fe.sensor_frame = v["odom_frame"], v["sensor_frame"]
                 fe.max_stamp_gap = v["max_stamp_gap"]
+                self._clouds.configure(v["publish_clouds"], v["scan_period"], v["map_period"], v["keep_map"])
                 if self._path.maxlen != v["path_max_length"]:
                     self._path = deque(self._path, maxlen=v["path_max_length"])
         if reset and self.mode == "consecutive":
@@ -439,9 +469,19 @@ class RegisterNode(Node):
         self._path_pub.publish(m.path(list(self._path), outcome.frame_id, stamp))
         if self._send_tf is not None and v["publish_tf"] and child:
             self._send_tf(m.transform_stamped(T, outcome.frame_id, child, stamp))
+        self._publish_clouds(outcome, E, sensor)
         values["child_frame_id"] = child
         self._std_values(values, pose_cov, T)
         return ""
+
+    def _publish_clouds(self, outcome, E, sensor: str) -> None:
+        """The registered scan (its sensor frame, as KISS-ICP's `frame`) and the local map (odom
+        frame), when due (dipr_ros.app.clouds)."""
+        due, stamp = self._clouds.update(outcome, E), outcome.job.msg.header.stamp
+        if due.scan is not None:
+            self._scan_pub.publish(self._m.point_cloud2(due.scan, sensor, stamp))
+        if due.local_map is not None:
+            self._map_pub.publish(self._m.point_cloud2(due.local_map, outcome.frame_id, stamp))
 
     def _extrinsic(self, sensor: str):
         """(base_T_sensor, '') for clouds in frame `sensor`: identity without a base_frame, else

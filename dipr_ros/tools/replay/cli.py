@@ -8,8 +8,9 @@ mode) with the node's parameters, and writes into the output folder:
 
   poses_tum.txt, poses_kitti.txt (+ poses_times.txt)  estimated poses, TUM and KITTI (evo)
   gt_tum.txt, gt_kitti.txt                            ground truth at the same stamps (--gt-topic)
-  bag/                                                rosbag2: /pose, /odometry, /diagnostics
-                                                      (what register_node publishes)
+  bag/                                                rosbag2: /pose, /odometry, /diagnostics,
+                                                      /registered_scan, /local_map, /tf (what
+                                                      register_node publishes; clouds throttled)
   pairs.jsonl                                         one JSON row per registration
   summary.json                                        counts, rate, exit stages, stage times,
                                                       metrics (RRE/RTE, RR, ATE, RPE), problems
@@ -202,6 +203,24 @@ def add_replay_options(p: argparse.ArgumentParser, topic_required: bool = False,
         default=d["map_max_points"],
         help="bounded memory: the voxel doubles when the map would hold more (default %(default)s)",
     )
+    p.add_argument(
+        "--no-clouds",
+        action="store_true",
+        help="consecutive mode: no /registered_scan, /local_map and /tf in the output bag",
+    )
+    p.add_argument(
+        "--scan-period",
+        type=float,
+        default=d["scan_period"],
+        help="s of stamps between two /registered_scan messages in the bag (0 = every scan; "
+        "default %(default)s)",
+    )
+    p.add_argument(
+        "--map-period",
+        type=float,
+        default=d["map_period"],
+        help="s of stamps between two /local_map messages in the bag (default %(default)s)",
+    )
     add_reader_options(p)
 
 
@@ -273,6 +292,9 @@ def options_from_args(args) -> ReplayOptions:
         save_map=args.save_map,
         map_voxel=args.map_voxel,
         map_max_points=args.map_max_points,
+        publish_clouds=not args.no_clouds,
+        scan_period=args.scan_period,
+        map_period=args.map_period,
     )
 
 

@@ -10,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ...app.clouds import RunClouds
 from ...app.jobs import Job
 from ...app.signals import StopSignals
 from ...core.diagnostics import LEVEL_NAMES, diagnose
@@ -106,6 +107,10 @@ class Replay:
             self._make_frontend()  # validates the odometry options before any output exists
             self.outputs = ReplayOutputs(o)
             self.map = PointMap(o.map_voxel, o.map_max_points) if o.save_map is not None else None
+            # the bag's clouds (throttled as the node's); --save-map keeps its own map above
+            self.clouds = RunClouds(
+                o.publish_clouds, o.scan_period, o.map_period, False, o.map_voxel, o.map_max_points
+            )
             total = reader.topics[o.topic].count
             if o.max_scans:
                 total = min(total, o.max_scans) if total else o.max_scans
@@ -363,7 +368,9 @@ class Replay:
         if out.transform is not None:
             self._write_pose(m.timestamp, stamp, out.frame_id, out.child_frame_id, out.transform, out.twist)
             if self.map is not None:  # the scan as registered (deskewed), at its published pose
-                self.map.insert(prepared.scan.points, self.poses[-1][1])
+                self.map.insert(out.points, self.poses[-1][1])
+            due = self.clouds.update(out)
+            self.outputs.write_clouds(m.timestamp, stamp, out.frame_id, out.child_frame_id, due)
         row = None
         if res is not None:
             kf_index, kf_stamp = self._kf

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ...app.clouds import MAP_TOPIC, SCAN_TOPIC
 from ...app.settings import DEFAULTS as NODE
 from ...app.settings import MODES
 from ...core.errors import DiprError
@@ -18,6 +19,9 @@ from ...io.readers import GT_FORMATS, GT_TOPIC, TARGET_TOPIC
 DEFAULT_POSE_TOPIC = "/pose"
 DEFAULT_ODOM_TOPIC = "/odometry"
 DEFAULT_DIAG_TOPIC = "/diagnostics"
+DEFAULT_SCAN_TOPIC = "/" + SCAN_TOPIC
+DEFAULT_MAP_TOPIC = "/" + MAP_TOPIC
+TF_TOPIC = "/tf"
 
 
 @dataclass
@@ -67,8 +71,17 @@ class ReplayOptions:
     # consecutive mode: the registered scans as one map (.ply / .pcd), one point per voxel of the
     # odometry frame; the voxel doubles whenever the map would hold more than map_max_points
     save_map: Path | None = None
-    map_voxel: float = 0.1  # m
-    map_max_points: int = 2_000_000
+    map_voxel: float = NODE["map_voxel"]  # m
+    map_max_points: int = NODE["map_max_points"]
+    # consecutive mode: what shows the run in Foxglove / RViz2, in the output bag as register_node
+    # publishes it (dipr_ros.app.clouds): the registered scan and the local map, throttled by the
+    # scans' stamps (a scan a second, not every one: the bag stays a fraction of the input's
+    # size), and the odom -> sensor transforms on /tf that place the scans
+    publish_clouds: bool = NODE["publish_clouds"]
+    scan_period: float = 1.0  # s
+    map_period: float = 5.0  # s
+    scan_topic: str = DEFAULT_SCAN_TOPIC
+    map_topic: str = DEFAULT_MAP_TOPIC
 
 
 def check_options(o: ReplayOptions) -> None:
@@ -106,6 +119,8 @@ def check_options(o: ReplayOptions) -> None:
                 f"--map-voxel {o.map_voxel!r} / --map-max-points {o.map_max_points!r}: "
                 f"expected > 0 m and >= 1"
             )
+    if not (o.scan_period >= 0 and o.map_period >= 0):
+        raise DiprError(f"--scan-period {o.scan_period!r} / --map-period {o.map_period!r}: expected >= 0 s")
     if o.storage not in STORAGES:
         raise DiprError(f"--storage {o.storage!r}: expected one of {list(STORAGES)}")
     if o.ate_align not in traj.ALIGNMENTS:

@@ -1,5 +1,6 @@
 """The output folder of a replay and the writers in it: poses (TUM, KITTI), the output bag
-(/pose, /odometry, /diagnostics), pairs.jsonl, ground truth, summary.json, the plot.
+(/pose, /odometry, /diagnostics; in consecutive mode the clouds and /tf too), pairs.jsonl,
+ground truth, summary.json, the plot.
 
 Every file is created inside --out under its own name, never through a symbolic link (a link
 where an output goes is refused); a write that fails raises OutputError naming the file, and
@@ -15,11 +16,12 @@ import numpy as np
 
 from ...core.errors import DiprError
 from ...io import trajectory as traj
-from ...io.bag_messages import diagnostic_array, odometry, pose_stamped
+from ...io.bag_messages import diagnostic_array, odometry, pointcloud, pose_stamped, tf_message
 from ...io.bag_reader import BagReader
 from ...io.bag_writer import BagWriter
 from ...io.output_files import LineFile, OutputError, OutputFolder, cannot_write, write_atomic
-from ...io.ros_types import DIAGNOSTIC_ARRAY, ODOMETRY, POSE_STAMPED
+from ...io.ros_types import CLOUD_TYPE, DIAGNOSTIC_ARRAY, ODOMETRY, POSE_STAMPED, TF_MESSAGE
+from .options import TF_TOPIC
 
 BAG_DIR = "bag"
 POSE_FILES = ("poses_tum.txt", "poses_kitti.txt", "poses_times.txt")
@@ -79,6 +81,7 @@ class ReplayOutputs:
             raise
         self.gt_written = False
         self.bag_failed = False  # a write to the bag failed: it is checked when closed
+        self.clouds = opts.mode == "consecutive" and opts.publish_clouds
 
     def _open_bag(self, opts) -> BagWriter:
         """The output bag with register_node's topics (odometry in consecutive mode only)."""
@@ -87,6 +90,10 @@ class ReplayOutputs:
         if opts.mode == "consecutive":
             writer.add_topic(opts.odom_topic, ODOMETRY)
         writer.add_topic(opts.diagnostics_topic, DIAGNOSTIC_ARRAY)
+        if opts.mode == "consecutive" and opts.publish_clouds:
+            writer.add_topic(TF_TOPIC, TF_MESSAGE)
+            writer.add_topic(opts.scan_topic, CLOUD_TYPE)
+            writer.add_topic(opts.map_topic, CLOUD_TYPE)
         return writer
 
     def write_pose(self, bag_t: int, stamp: int, frame: str, child: str, T: np.ndarray, twist=None) -> None:
@@ -96,7 +103,19 @@ class ReplayOutputs:
         if self.o.mode == "consecutive":
             lin, ang = twist if twist is not None else ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             self._bag_write(self.o.odom_topic, bag_t, odometry(stamp, frame, child, T, lin, ang))
+            if self.clouds:
+                self._bag_write(TF_TOPIC, bag_t, tf_message(stamp, frame, child, T))
         self.traj_writer.add(int(stamp), T)
+
+    def write_clouds(self, bag_t: int, stamp: int, frame: str, child: str, clouds) -> None:
+        """The clouds due of a scan (dipr_ros.app.clouds.Clouds): the registered scan in its
+        sensor frame `child`, the local map in the odom frame `frame`."""
+        if not self.clouds:
+            return
+        if clouds.scan is not None:
+            self._bag_write(self.o.scan_topic, bag_t, pointcloud(stamp, child, clouds.scan))
+        if clouds.local_map is not None:
+            self._bag_write(self.o.map_topic, bag_t, pointcloud(stamp, frame, clouds.local_map))
 
     def write_diagnostics(self, bag_t: int, stamp: int, statuses: list) -> None:
         """A DiagnosticArray of (level, name, message, hardware_id, values) on /diagnostics."""
