@@ -78,6 +78,17 @@ def test_clouds_throttle_save_map_and_rviz_topics(ros_context, drive, tmp_path):
         # RViz2's topics (root namespace) are all published by the running node
         for name, topic in rviz_topics().items():
             assert c.node.count_publishers(ns + topic) > 0, (name, topic)
+        # QoS: reliable, the map transient local; each policy a (read-only) override parameter
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+        for topic, durability in (("registered_scan", "volatile"), ("local_map", "transient_local")):
+            (info,) = c.node.get_publishers_info_by_topic(f"{ns}/{topic}")
+            assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+            assert info.qos_profile.durability == DurabilityPolicy[durability.upper()]
+            names = [
+                f"qos_overrides.{ns}/{topic}.publisher.{p}" for p in ("durability", "reliability", "depth")
+            ]
+            assert list(c.get_parameters(names).values()) == [durability, "reliable", 1]
         late = _late_map(c, ns)  # transient local: the last map for a subscriber joining now
         assert late is not None and stamp_key(late.header.stamp) == keys[3]
 
@@ -93,7 +104,7 @@ def test_clouds_throttle_save_map_and_rviz_topics(ros_context, drive, tmp_path):
         bad = tmp_path / "missing" / "run.ply"
         assert c.set_parameters({"map_path": str(bad)}) == [("map_path", True, "")]
         res = c.call_save_map()
-        assert res is not None and not res.success
+        assert res is not None and not res.success, node.output()[-3000:]
         assert res.message.startswith(f"map not saved: {bad}: cannot write (No such file or directory)")
         [(_, ok, reason)] = c.set_parameters({"map_path": str(tmp_path / "run.txt")})
         assert not ok and "map_path" in reason and "expected .ply or .pcd" in reason

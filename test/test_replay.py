@@ -297,8 +297,8 @@ def test_replay_output_bag_shows_the_run(full, bags, drive):
         msgs = {t: [r.deserialize(m) for m in r.messages([t])] for t in r.topics}
     scans, maps, tfs = msgs["/registered_scan"], msgs["/local_map"], msgs["/tf"]
     scan_stamps = [bagio.stamp_to_ns(m.header.stamp) for m in scans]
-    assert scan_stamps == _throttled(stamps, o.scan_period) and len(scans) < len(stamps)
-    assert [bagio.stamp_to_ns(m.header.stamp) for m in maps] == _throttled(stamps, o.map_period)
+    assert scan_stamps == _throttled(stamps, o.bag_scan_period) and len(scans) < len(stamps)
+    assert [bagio.stamp_to_ns(m.header.stamp) for m in maps] == _throttled(stamps, o.bag_map_period)
     for m, s in zip(scans, scan_stamps):
         assert m.header.frame_id == "velodyne"
         np.testing.assert_array_equal(decode(m).points, drive["scans"][stamps.index(s)])

@@ -337,10 +337,14 @@ class RegisterNode(Node):
 
     def _on_save_map(self, request, response):
         """Write the kept map to map_path; a path that cannot be written is said in the response."""
-        path = self._values["map_path"]
-        response.success, response.message = self._clouds.save_map(path)
-        log = self.get_logger().info if response.success else self.get_logger().warning
-        log(f"~/save_map: {response.message}")
+        try:
+            response.success, response.message = self._clouds.save_map(self._values["map_path"])
+        except Exception as exc:  # a service callback that raises ends the node's spin
+            response.success, response.message = False, f"map not saved: {type(exc).__name__}: {exc}"
+        if response.success:  # rclpy: one severity per logging call site
+            self.get_logger().info(f"~/save_map: {response.message}")
+        else:
+            self.get_logger().warning(f"~/save_map: {response.message}")
         return response
 
     def _on_heartbeat(self) -> None:

@@ -205,20 +205,21 @@ def add_replay_options(p: argparse.ArgumentParser, topic_required: bool = False,
     )
     p.add_argument(
         "--no-clouds",
-        action="store_true",
+        dest="publish_clouds",
+        action="store_false",
         help="consecutive mode: no /registered_scan, /local_map and /tf in the output bag",
     )
     p.add_argument(
-        "--scan-period",
+        "--bag-scan-period",
         type=float,
-        default=d["scan_period"],
+        default=d["bag_scan_period"],
         help="s of stamps between two /registered_scan messages in the bag (0 = every scan; "
         "default %(default)s)",
     )
     p.add_argument(
-        "--map-period",
+        "--bag-map-period",
         type=float,
-        default=d["map_period"],
+        default=d["bag_map_period"],
         help="s of stamps between two /local_map messages in the bag (default %(default)s)",
     )
     add_reader_options(p)
@@ -292,9 +293,9 @@ def options_from_args(args) -> ReplayOptions:
         save_map=args.save_map,
         map_voxel=args.map_voxel,
         map_max_points=args.map_max_points,
-        publish_clouds=not args.no_clouds,
-        scan_period=args.scan_period,
-        map_period=args.map_period,
+        publish_clouds=args.publish_clouds,
+        bag_scan_period=args.bag_scan_period,
+        bag_map_period=args.bag_map_period,
     )
 
 

@@ -109,7 +109,7 @@ class Replay:
             self.map = PointMap(o.map_voxel, o.map_max_points) if o.save_map is not None else None
             # the bag's clouds (throttled as the node's); --save-map keeps its own map above
             self.clouds = RunClouds(
-                o.publish_clouds, o.scan_period, o.map_period, False, o.map_voxel, o.map_max_points
+                o.publish_clouds, o.bag_scan_period, o.bag_map_period, False, o.map_voxel, o.map_max_points
             )
             total = reader.topics[o.topic].count
             if o.max_scans:

@@ -75,11 +75,11 @@ class ReplayOptions:
     map_max_points: int = NODE["map_max_points"]
     # consecutive mode: what shows the run in Foxglove / RViz2, in the output bag as register_node
     # publishes it (dipr_ros.app.clouds): the registered scan and the local map, throttled by the
-    # scans' stamps (a scan a second, not every one: the bag stays a fraction of the input's
-    # size), and the odom -> sensor transforms on /tf that place the scans
+    # scans' stamps (a scan a second, not the node's every one: the bag stays a fraction of the
+    # input's size), and the odom -> sensor transforms on /tf that place the scans
     publish_clouds: bool = NODE["publish_clouds"]
-    scan_period: float = 1.0  # s
-    map_period: float = 5.0  # s
+    bag_scan_period: float = 1.0  # s
+    bag_map_period: float = 5.0  # s
     scan_topic: str = DEFAULT_SCAN_TOPIC
     map_topic: str = DEFAULT_MAP_TOPIC
 
@@ -119,8 +119,11 @@ def check_options(o: ReplayOptions) -> None:
                 f"--map-voxel {o.map_voxel!r} / --map-max-points {o.map_max_points!r}: "
                 f"expected > 0 m and >= 1"
             )
-    if not (o.scan_period >= 0 and o.map_period >= 0):
-        raise DiprError(f"--scan-period {o.scan_period!r} / --map-period {o.map_period!r}: expected >= 0 s")
+    if not (o.bag_scan_period >= 0 and o.bag_map_period >= 0):
+        raise DiprError(
+            f"--bag-scan-period {o.bag_scan_period!r} / --bag-map-period {o.bag_map_period!r}: "
+            f"expected >= 0 s"
+        )
     if o.storage not in STORAGES:
         raise DiprError(f"--storage {o.storage!r}: expected one of {list(STORAGES)}")
     if o.ate_align not in traj.ALIGNMENTS:
