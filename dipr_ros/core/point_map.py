@@ -53,8 +53,10 @@ class PointMap:
     def _merge(self, keys: np.ndarray, sums: np.ndarray, counts: np.ndarray) -> None:
         """Add per-point (or per-voxel) sums and counts under their keys."""
         new, inverse = np.unique(keys, return_inverse=True)  # (K,), (N,)
-        add_sums = np.zeros((len(new), 3))
-        np.add.at(add_sums, inverse, sums)
+        # (K, 3): bincount adds in input order, as np.add.at does, several times faster
+        add_sums = np.stack(
+            [np.bincount(inverse, weights=sums[:, i], minlength=len(new)) for i in range(3)], 1
+        )
         add_counts = np.bincount(inverse, weights=counts, minlength=len(new)).astype(np.int64)
         at = np.searchsorted(self._keys, new)  # (K,)
         found = np.zeros(len(new), bool)
@@ -63,9 +65,10 @@ class PointMap:
             self._sums[at[found]] += add_sums[found]
             self._counts[at[found]] += add_counts[found]
         fresh = ~found
-        self._keys = np.insert(self._keys, at[fresh], new[fresh])
-        self._sums = np.insert(self._sums, at[fresh], add_sums[fresh], axis=0)
-        self._counts = np.insert(self._counts, at[fresh], add_counts[fresh])
+        pos = at[fresh] + np.arange(int(fresh.sum()))  # (F,) the fresh voxels' rows once merged
+        self._keys = _interleave(self._keys, pos, new[fresh])
+        self._sums = _interleave(self._sums, pos, add_sums[fresh])
+        self._counts = _interleave(self._counts, pos, add_counts[fresh])
 
     def _coarsen(self) -> None:
         """Double the voxel and merge the voxels that now share one (barycentres stay exact)."""
@@ -74,3 +77,14 @@ class PointMap:
         self._keys = np.zeros(0, np.int64)
         self._sums, self._counts = np.zeros((0, 3)), np.zeros(0, np.int64)
         self._merge(self._key(centres), sums, counts)
+
+
+def _interleave(old: np.ndarray, pos: np.ndarray, add: np.ndarray) -> np.ndarray:
+    """`old` (M, ...) with the rows `add` (F, ...) at the sorted rows `pos` of the result: what
+    np.insert gives, in one scatter (np.insert is several times slower on a large map)."""
+    out = np.empty((len(old) + len(add),) + old.shape[1:], old.dtype)
+    keep = np.ones(len(out), bool)
+    keep[pos] = False
+    out[pos] = add
+    out[keep] = old
+    return out
