@@ -40,7 +40,7 @@
     publish_clouds: true         # registered_scan (sensor frame) and local_map (odom_frame)
     scan_period: 0.0             # s of stamps between two registered_scan messages (0 = every scan)
     map_period: 1.0              # s of stamps between two local_map messages
-    keep_map: true               # keep the registered scans as a voxel map for ~/save_map
+    keep_map: false              # keep the registered scans as a voxel map for ~/save_map
     map_path: map.ply            # ~/save_map writes here (.ply or .pcd)
     map_voxel: 0.1               # m, one map point per voxel (read-only)
     map_max_points: 2000000      # the voxel doubles when the map would hold more (read-only)

@@ -47,6 +47,7 @@ def test_clouds_throttle_save_map_and_rviz_topics(ros_context, drive, tmp_path):
         "keyframe_policy": "always",
         "scan_period": 0.0,
         "map_period": 1.0,
+        "keep_map": True,
         "map_voxel": 0.5,
         "map_path": str(tmp_path / "run.ply"),
         "odom_frame": "odom_clouds",

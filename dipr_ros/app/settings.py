@@ -225,9 +225,11 @@ PARAMS: tuple[Param, ...] = (
         lo=0.0,
         hi=3600.0,
     ),
+    # off by default: inserting a 118k-point scan at 0.1 m costs the worker about 60 ms, more
+    # than a registration
     Param(
         "keep_map",
-        True,
+        False,
         "consecutive mode: keep every registered scan in a voxel map of odom_frame for "
         "`~/save_map` (a new trajectory starts a new map; false frees it)",
     ),
