@@ -44,6 +44,7 @@ odometry:
   keyframe_distance: 0.2       # m
   max_speed: 5.0              # m/s: a faster step is retried with the full pipeline, then rejected
   max_turn_rate_deg: 360.0      # deg/s, likewise
+  recovery_threshold: 0.2      # m: the map search that retries a failed step (kitti 2 m outdoors)
   local_map:                   # refinement against the last keyframes (point-to-plane ICP)
     voxel_size: 0.05             # m: one map point and normal per voxel
     normal_radius: 0.1

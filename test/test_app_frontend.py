@@ -81,3 +81,44 @@ def test_pair_frontend_names_the_bad_side(sim_pair):
     out = fe.process(_job(_cloud(sim_pair["source"], "velodyne", 1.0), "pair", tgt))
     assert out.transform is not None and out.frame_id == "map" and out.child_frame_id == "velodyne"
     assert out.diagnosis.values["target_frame_id"] == "map"
+
+
+@pytest.mark.slow
+def test_consecutive_frontend_reports_recoveries_and_tracking_lost():
+    """Scan 2 rejected and saved on the local map (WARN); scans 4-6 fail every retry: two ERRORs
+    without a pose, then the re-anchor (WARN, a pose with an inflated covariance, counted once);
+    the scan index and the trajectory go on."""
+    from dipr_ros.core.diagnostics import WARN
+    from dipr_ros.core.pipeline import DiprPipeline
+    from dipr_ros.sim import lidar_drive
+
+    drive = lidar_drive(seed=5, num_scans=8, speed_mps=10.0, rate_hz=10.0)  # 1 m steps
+    pipe, strict = DiprPipeline("kitti"), DiprPipeline("kitti", {"acceptance.min_sc_fraction": 1.0})
+    fe = ConsecutiveFrontend(pipe)
+    reach = pipe.cfg.odometry.recovery_threshold
+    outs = []
+    for k, scan in enumerate(drive["scans"]):
+        fe.set_pipeline(strict if k in (2, 4, 5, 6) else pipe)
+        fe.odometry.configure(recovery_threshold=1e-3 if k in (4, 5, 6) else reach)
+        outs.append(fe.process(_job(_cloud(scan, "velodyne", 10.0 + 0.1 * k))))
+    saved = outs[2]
+    assert saved.diagnosis.level == WARN and "recovered by retry 'local_map'" in saved.diagnosis.message
+    assert saved.transform is not None and saved.recovery == "local_map"
+    assert saved.diagnosis.values["odometry.recovered_local_map"] == "1"
+    assert np.sqrt(saved.covariance[0, 0]) < 0.5
+    for k in (4, 5):
+        d = outs[k].diagnosis
+        assert d.level == ERROR and outs[k].transform is None and f"failure {k - 3} of 3" in d.message
+        assert d.values["odometry.failures_in_a_row"] == str(k - 3)
+    anchor = outs[6]
+    d = anchor.diagnosis
+    assert d.level == WARN and d.message.startswith("tracking lost") and d.values["tracking_gap"] == "true"
+    assert d.values["odometry.tracking_lost"] == "1" and d.values["scan_index"] == "6"
+    assert anchor.transform is not None and anchor.keyframe and anchor.recovery == "reanchor"
+    # the gap's uncertainty: at least a keyframe spacing (1 m), carried by the next pose
+    assert np.sqrt(anchor.covariance[0, 0]) >= fe.odometry.config.keyframe_distance
+    after = outs[7]
+    assert after.transform is not None and after.diagnosis.values["scan_index"] == "7"
+    assert after.covariance[0, 0] >= anchor.covariance[0, 0]
+    assert np.linalg.norm(after.transform[:3, 3]) > 5.0  # no jump back to the odom origin
+    assert fe.counters["tracking_lost"] == 1 and fe.counters["steps_failed"] == 3

@@ -11,6 +11,7 @@ from dipr_ros.core import covariance as cov
 
 from numerics import (
     eigenvector_atol,
+    elementwise_rtol,
     first_order_atol,
     gamma,
     quaternion_rotation_atol,
@@ -240,3 +241,49 @@ def test_odometry_covariance_grows_with_keyframes_and_resets():
     sx, sr = cov.std_devs(np.diag([4.0, 9.0, 16.0, 1.0, 0.25, 0.0]))
     np.testing.assert_array_equal(sx, [2, 3, 4])  # square roots of squares: exact
     np.testing.assert_array_equal(sr, [1, 0.5, 0])
+
+
+def test_point_to_plane_covariance_orders_translation_first():
+    """Information in the ICP's (omega, v) order -> covariance in (translation, rotation) order."""
+    info = np.diag([1.0, 4.0, 16.0, 100.0, 400.0, 1600.0])  # (omega, v): powers of two over 1e2
+    c = cov.point_to_plane_covariance(info, 0.5)  # sigma^2 = 0.25
+    np.testing.assert_allclose(
+        np.diag(c),
+        [0.25 / 100, 0.25 / 400, 0.25 / 1600, 0.25, 0.25 / 4, 0.25 / 16],
+        rtol=4 * gamma(6, F64),  # eigendecomposition of a diagonal matrix, then a division
+        atol=0,
+    )
+    floor = cov.point_to_plane_covariance(info, 0.0)  # no residual: the noise floor
+    assert floor[3, 3] == pytest.approx(cov.MIN_SIGMA_M**2, rel=4 * gamma(6, F64))
+    np.testing.assert_array_equal(cov.point_to_plane_covariance(None, 0.1), cov.unknown())
+
+
+def test_prediction_covariance_is_the_extrapolated_motion_with_a_floor():
+    moved = _transform([0, 0, np.radians(20.0)], [3.0, 4.0, 0.0])  # 5 m, 20 deg
+    c = cov.prediction_covariance(moved, 1.0, 10.0)
+    np.testing.assert_allclose(np.sqrt(np.diag(c)[:3]), 5.0, rtol=gamma(4, F64), atol=0)
+    # cos = (trace - 1) / 2 of entries within SCIPY_ROTATION_ATOL (+ its 3-term sum), through arccos
+    # (slope 1 / sin 20 deg, 4 ulp of its own), then the square root of the square (gamma(2))
+    dcos = 1.5 * SCIPY_ROTATION_ATOL + gamma(3, F64)
+    angle_atol = np.degrees(dcos / np.sin(np.radians(20.0)) + elementwise_rtol(F64, 4)) + 20.0 * gamma(2, F64)
+    np.testing.assert_allclose(np.degrees(np.sqrt(np.diag(c)[3:])), 20.0, rtol=0, atol=angle_atol)
+    still = cov.prediction_covariance(np.eye(4), 1.0, 10.0)  # no motion: one keyframe spacing
+    np.testing.assert_array_equal(np.diag(still)[:3], [1.0] * 3)
+    np.testing.assert_allclose(np.sqrt(np.diag(still)[3:]), np.radians(10.0), rtol=gamma(2, F64), atol=0)
+
+
+def test_odometry_covariance_recoveries_and_reanchor():
+    """Recoveries compose with the last pose's covariance (previous scan), add the map fit's to
+    the keyframe's (local map); a re-anchor's inflated covariance becomes the keyframe's."""
+    oc = cov.OdometryCovariance()
+    step, rel_cov = _transform([0, 0, 0.05], [1.0, 0, 0]), np.diag([1e-4] * 3 + [1e-5] * 3)
+    kf = oc.update(np.eye(4), rel_cov, new_keyframe=True)
+    last = oc.update(step, rel_cov, new_keyframe=False)
+    np.testing.assert_array_equal(oc.last, last)
+    np.testing.assert_array_equal(oc.update_from_last(step, rel_cov, False), cov.compose(last, step, rel_cov))
+    np.testing.assert_array_equal(oc.keyframe, kf)
+    np.testing.assert_array_equal(oc.update_on_map(rel_cov, True), kf + rel_cov)
+    gap = cov.prediction_covariance(step, 1.0, 10.0)
+    anchored = oc.reanchor(step, gap)
+    np.testing.assert_array_equal(oc.keyframe, anchored)
+    assert np.all(np.diag(anchored) >= np.diag(gap))

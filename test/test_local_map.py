@@ -114,3 +114,26 @@ def test_threshold_adapts_to_the_corrections_seen(scene):
     for seed in range(3):
         m.refine(source, perturbation(0.05, 0.02, seed=seed))
     assert 0.05 <= m.threshold() < 0.5  # 3 sigma of small corrections
+
+
+def test_a_wide_search_captures_a_prediction_the_refinement_cannot(scene):
+    """A pose 1.5 m off: beyond the refinement's allowed correction, within the search's distance;
+    the search converges to it without feeding the adaptive threshold, and the refinement from
+    there is accepted."""
+    cfg = LocalMapConfig(voxel_size=0.3, initial_threshold=0.5, max_correction=0.3, min_overlap=0.3)
+    m = LocalMap(cfg)
+    m.insert(*_with_normals(scene[0]), np.eye(4))
+    source = voxel_grid(scene[1], 0.6)
+    initial = perturbation(2.0, 1.5, seed=3)
+    assert not m.refine(source, initial).accepted
+    assert m.threshold() == cfg.initial_threshold
+    wide = m.search(source, initial, 3.0)
+    assert wide.accepted and wide.converged, wide.reason
+    assert m.threshold() == cfg.initial_threshold  # the search's correction is not a deviation
+    fine = m.refine(source, wide.transform)
+    assert fine.accepted, fine.reason
+    assert relative_translation_error(fine.transform, np.eye(4)) < 0.05
+    assert relative_rotation_error(fine.transform, np.eye(4)) < 0.2
+    assert fine.information.shape == (6, 6) and np.all(np.linalg.eigvalsh(fine.information) > 0)
+    lost = m.search(source, perturbation(2.0, 1.5, seed=3), 0.05)  # nothing within reach
+    assert not lost.accepted and np.array_equal(lost.transform, perturbation(2.0, 1.5, seed=3))

@@ -5,7 +5,7 @@ import pytest
 
 from dipr_ros.core.errors import ConfigError, InputError
 from dipr_ros.core.geometry import inverse_transform, relative_rotation_error
-from dipr_ros.core.odometry import ScanOdometry
+from dipr_ros.core.odometry import REANCHOR, ScanOdometry
 from dipr_ros.core.pipeline import DiprPipeline
 from dipr_ros.sim import lidar_drive
 
@@ -54,8 +54,10 @@ def test_bad_scan_keeps_state_and_reset(drive, pipe):
         odo.step(np.full((100, 3), np.nan))
     np.testing.assert_array_equal(odo.pose, pose)
     plane = np.c_[np.random.default_rng(0).uniform(-30, 30, (20000, 2)), np.zeros(20000)]
-    up = odo.step(plane)  # degenerate: registered=False, pose held, keyframe kept
-    assert not up.registered and not up.keyframe and np.array_equal(up.pose, pose)
+    expected = odo.motion.predict(2.0)  # the step counter is the stamp
+    up = odo.step(plane)  # degenerate: registered=False, pose predicted, keyframe kept, no retry
+    assert not up.registered and not up.keyframe and np.array_equal(up.pose, expected)
+    assert up.retries[0][0] == "all" and "degenerate" in up.retries[0][1] and up.failures == 1
     odo.reset()
     assert odo.count == 0 and np.array_equal(odo.step(drive["scans"][2]).pose, np.eye(4))
 
@@ -188,3 +190,121 @@ def test_scans_prepared_ahead_are_deskewed_with_the_latest_motion(pipe):
         )
         np.testing.assert_array_equal(ahead.step(current, stamp=stamps[k]).pose, poses[k])
     assert redone >= 2  # the prefetched scans were deskewed with a stale velocity (or none)
+
+
+# -- never lose track: the retries of a failed step and the re-anchor -----------------------------
+
+
+def _error(u, drive, k) -> float:
+    return float(np.linalg.norm(u.pose[:3, 3] - _gt(drive, k)[:3, 3]))
+
+
+@pytest.fixture(scope="module")
+def strict():
+    """A pipeline that rejects every registration (its acceptance asks for an SC score above the
+    number of fine points); its prepared clouds are the default pipeline's."""
+    return DiprPipeline("kitti", {"acceptance.min_sc_fraction": 1.0})
+
+
+@pytest.mark.slow
+def test_successful_steps_do_not_retry(drive10, pipe):
+    _, ups = _run(pipe, drive10["scans"][:6], [0.1 * k for k in range(6)])
+    assert all(u.registered and u.recovery == "" and u.retries == () and u.failures == 0 for u in ups)
+
+
+@pytest.mark.slow
+def test_rejected_steps_are_recovered_on_the_local_map(drive10, pipe, strict):
+    """Scans 4 and 5 are rejected by the acceptance; every scan is a keyframe (1 m steps), so the
+    previous scan is the keyframe, and the constant-velocity prediction found on the local map
+    saves them; the odometry then goes on as before."""
+    odo = ScanOdometry(pipe)
+    ups = []
+    for k in range(9):
+        odo.set_pipeline(strict if k in (4, 5) else pipe)
+        ups.append(odo.step(drive10["scans"][k], stamp=0.1 * k))
+    for k in (4, 5):
+        u = ups[k]
+        assert not u.result.success and u.recovery == "local_map" and u.registered, u.retries
+        assert [name for name, _ in u.retries] == ["previous_scan", "local_map"]
+        assert u.refinement.accepted and _error(u, drive10, k) < 0.1
+    assert all(u.registered and u.recovery == "" for k, u in enumerate(ups) if k not in (4, 5))
+    assert max(_error(u, drive10, k) for k, u in enumerate(ups)) < 0.2
+    assert odo.tracking_lost == 0
+
+
+@pytest.mark.slow
+def test_a_rejected_step_is_recovered_against_the_previous_scan(drive, pipe):
+    """The keyframe stays at scan 0 (policy angle, a straight drive); scan 3 is 7.5 m from it and
+    2.5 m from scan 2. With an acceptance between the SC fractions of the two registrations, the
+    keyframe's is rejected and the previous scan's is used."""
+    scans = drive["scans"][:4]
+    far = pipe.register(scans[3], scans[0]).acceptance.sc_fraction
+    near = pipe.register(scans[3], scans[2]).acceptance.sc_fraction
+    assert near > far  # what the test relies on
+    between = DiprPipeline("kitti", {"acceptance.min_sc_fraction": (far + near) / 2.0})
+    odo = ScanOdometry(pipe, keyframe_policy="angle", keyframe_angle_deg=30.0, motion_prior=False)
+    ups = [odo.step(s, stamp=0.25 * k) for k, s in enumerate(scans[:3])]
+    odo.set_pipeline(between)
+    u = odo.step(scans[3], stamp=0.75)
+    assert u.registered and u.recovery == "previous_scan" and u.retries == (("previous_scan", ""),)
+    assert u.result.success and not u.keyframe and _error(u, drive, 3) < 0.2
+    np.testing.assert_array_equal(u.reference, ups[2].pose)  # registered against scan 2
+    assert np.linalg.norm(u.relative[:3, 3]) > 5.0  # still relative to the keyframe, scan 0
+
+
+@pytest.mark.slow
+def test_a_garbage_scan_is_predicted_and_tracking_goes_on(drive10, pipe):
+    """A scan of noise between real ones: no retry saves it; its pose is the constant-velocity
+    prediction (not registered) and the next scan is registered against the keyframe again."""
+    noise = np.random.default_rng(1).uniform([-30, -30, -2], [30, 30, 5], (20000, 3))
+    scans = drive10["scans"][:4] + [noise] + drive10["scans"][5:7]
+    stamps = [0.1 * k for k in range(7)]
+    odo = ScanOdometry(pipe)
+    ups, predictions = [], []
+    for s, t in zip(scans, stamps):
+        predictions.append(odo.motion.predict(t))
+        ups.append(odo.step(s, stamp=t))
+    bad = ups[4]
+    assert not bad.registered and not bad.keyframe and bad.failures == 1 and bad.recovery == ""
+    np.testing.assert_array_equal(bad.pose, predictions[4])
+    assert _error(bad, drive10, 4) < 0.5  # the prediction of a constant-speed drive
+    assert [name for name, _ in bad.retries] == ["previous_scan", "local_map"] and bad.retries[1][1]
+    assert all(u.registered and u.failures == 0 for u in ups[5:]) and odo.tracking_lost == 0
+    assert max(_error(u, drive10, k) for k, u in zip([5, 6], ups[5:])) < 0.3
+
+
+@pytest.mark.slow
+def test_failures_in_a_row_reanchor_and_the_trajectory_goes_on(drive10, pipe, strict):
+    """Scans 4-6 fail every retry (the acceptance rejects all, the map search is given no reach):
+    4 and 5 are predicted, 6 re-anchors (tracking lost once) at its prediction, and scan 7 is
+    registered against it: the trajectory continues, without a jump to the identity."""
+    odo = ScanOdometry(pipe)
+    ups, predictions = [], {}
+    for k in range(9):
+        failing = k in (4, 5, 6)
+        odo.set_pipeline(strict if failing else pipe)
+        odo.configure(recovery_threshold=1e-3 if failing else pipe.cfg.odometry.recovery_threshold)
+        predictions[k] = odo.motion.predict(0.1 * k)
+        ups.append(odo.step(drive10["scans"][k], stamp=0.1 * k))
+    for k in (4, 5):
+        u = ups[k]
+        assert not u.registered and not u.keyframe and u.failures == k - 3 and u.recovery == ""
+        np.testing.assert_array_equal(u.pose, predictions[k])
+    anchor = ups[6]
+    assert anchor.recovery == REANCHOR and anchor.keyframe and not anchor.registered
+    assert anchor.failures == 3 and odo.tracking_lost == 1 and odo.failures == 0
+    np.testing.assert_array_equal(anchor.pose, predictions[6])
+    assert _error(anchor, drive10, 6) < 0.5
+    for k in (7, 8):
+        u = ups[k]
+        assert u.registered and u.recovery == "" and _error(u, drive10, k) < 0.5
+    assert np.linalg.norm(ups[7].pose[:3, 3]) > 5.0  # no jump back to the origin
+    assert odo.count == 9 and ups[7].index == 7
+
+
+def test_recovery_settings_are_validated(pipe):
+    for key, bad in (("max_failures", 0), ("recovery_threshold", 0.0), ("recovery_min_overlap", 1.5)):
+        with pytest.raises(ConfigError, match=f"odometry.{key}"):
+            ScanOdometry(pipe, **{key: bad})
+    odo = ScanOdometry(pipe, max_failures=5, recovery_threshold=3.0)
+    assert (odo.config.max_failures, odo.config.recovery_threshold) == (5, 3.0)

@@ -569,3 +569,28 @@ def test_sigint_subprocess_keeps_outputs(bags, tmp_path):
     assert len(traj.read_tum(out / "poses_tum.txt")) == n
     with bagio.BagReader(out / "bag") as r:
         assert not r.damaged and r.topics["/pose"].count == n
+
+
+def test_replay_reports_tracking_lost(bags, tmp_path, capsys):
+    """Every registration rejected, no map to search: with max_failures 2 scans 2 and 4 re-anchor
+    (tracking lost twice); the summary, the rows, the problems and the table say so, and the
+    trajectory keeps its poses across the gaps (0, 2 and 4)."""
+    strict = ["--set", "acceptance.min_sc_fraction=1.0", "--set", "odometry.local_map.enabled=false"]
+    strict += ["--set", "odometry.max_failures=2"]
+    out = tmp_path / "o"
+    rc, stdout, _ = _run([bags["sqlite3"].path, "--topic", CLOUD, "--out", out] + FAST + strict, capsys)
+    assert rc == 0
+    s = _summary(out)
+    t = s["tracking"]
+    assert t["tracking_lost"] == 2 and t["steps_failed"] == 4
+    assert t["recovered"] == {"no_prior": 0, "previous_scan": 0, "local_map": 0}
+    assert [(g["last_tracked_index"], g["reanchor_index"], g["scans_without_pose"]) for g in t["gaps"]] == [
+        (0, 2, 1),
+        (2, 4, 1),
+    ]
+    rows = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
+    assert [r.get("recovery", "") for r in rows] == ["", "reanchor", "", "reanchor"]
+    assert [r["target_index"] for r in rows] == [0, 0, 2, 2]
+    assert sum("tracking lost" in p for p in s["problems"]) == 2
+    assert s["counts"]["poses"] == 3 and len(traj.read_tum(out / "poses_tum.txt")) == 3
+    assert "2 tracking lost (re-anchored): gaps 0..2, 2..4" in stdout and "REANCHOR" in stdout

@@ -20,7 +20,7 @@ from ..core import covariance as cov
 from ..core.diagnostics import ERROR, LATE_STAGE_WARN, MIN_INLIERS_WARN, OK, WARN, Diagnosis, diagnose
 from ..core.errors import Cancelled, DiprError
 from ..core.geometry import inverse_transform
-from ..core.odometry import ScanOdometry
+from ..core.odometry import REANCHOR, RECOVERIES, ScanOdometry
 from ..core.pipeline import DiprPipeline, PreparedCloud
 from ..io.pointcloud2 import CloudDecodeError, DecodedCloud, decode
 from ..io.stamps import RESET, SKIP, keyframe_rule
@@ -38,6 +38,7 @@ class Outcome:
     child_frame_id: str = ""  # the sensor (source) frame
     twist: tuple | None = None  # (linear (3,), angular (3,)) in the child frame, consecutive mode
     keyframe: bool = False
+    recovery: str = ""  # consecutive mode: how a failed step was saved (core.odometry), or ''
     timings: dict = field(default_factory=dict)  # decode_s, prepare_s, register_s, processing_s
     result: object = None  # the core Result (None for the first scan / bad input)
     covariance: np.ndarray | None = None  # 6x6 of transform (core.covariance "left" convention)
@@ -189,6 +190,9 @@ class ConsecutiveFrontend(Frontend):
         self.sensor_frame = sensor_frame
         self.max_stamp_gap = max_stamp_gap  # io.stamps.keyframe_rule
         self.counters = {"prior_accepted": 0, "prior_rejected": 0, "no_prior": 0}
+        # failed steps saved by each retry, steps no retry saved, re-anchors ('tracking lost')
+        self.counters.update({f"recovered_{k}": 0 for k in RECOVERIES})
+        self.counters.update({"steps_failed": 0, "tracking_lost": 0})
         self.covariance = cov.OdometryCovariance()
         self._last: tuple | None = None  # (stamp, pose) of the last published pose
         self._keyframe_ns: int | None = None  # the keyframe's stamp
@@ -249,6 +253,7 @@ class ConsecutiveFrontend(Frontend):
             self.reset()
         upd = self.odometry.step(prepared.scan, stamp=job.stamp, cancel=cancel)
         self._count(upd.result)
+        self._count_recovery(upd)
         extra = {
             "scan_index": upd.index,
             "keyframe": str(upd.keyframe).lower(),
@@ -256,6 +261,8 @@ class ConsecutiveFrontend(Frontend):
             "points.invalid": cloud.num_invalid,
         }
         extra.update({f"odometry.{k}": v for k, v in self.counters.items()})
+        if upd.result is not None:
+            extra.update(self._recovery_values(upd))
         if upd.refinement is not None:
             extra.update(upd.refinement.values())
         if upd.result is None:  # the first scan: it defines the odom frame
@@ -268,30 +275,97 @@ class ConsecutiveFrontend(Frontend):
             )
         else:
             diag = self._diagnose(upd.result, extra)
-        if upd.rejected:  # registered, but not a plausible step: the trajectory holds
+        if upd.rejected and not upd.recovery:  # registered, but not a plausible step
             diag = Diagnosis(ERROR, f"step rejected: {upd.rejected}", {**diag.values, "exit_stage": "failed"})
-        if not upd.registered:
+        diag = self._recovery_diagnosis(upd, diag)
+        if not upd.registered and upd.recovery != REANCHOR:  # no pose (the prediction is not one)
             return Outcome(job, diag, None, self.odom_frame, child, result=upd.result)
         if upd.keyframe:
             self._keyframe_ns = job.stamp_ns
         twist = None
         dt = job.stamp - self._last[0] if self._last is not None else 0.0
+        last = self._last
         if self._last is not None:
             twist = twist_between(self._last[1], upd.pose, dt)
         self._last = (job.stamp, upd.pose)
         out = Outcome(job, diag, upd.pose, self.odom_frame, child, twist, upd.keyframe, result=upd.result)
-        self._set_covariance(out, upd, dt)
+        out.recovery = upd.recovery
+        self._set_covariance(out, upd, dt, last)
         return out
 
-    def _set_covariance(self, out: Outcome, upd, dt: float) -> None:
+    def _count_recovery(self, upd) -> None:
+        if upd.recovery in RECOVERIES:
+            self.counters[f"recovered_{upd.recovery}"] += 1
+        elif upd.result is not None and not upd.registered:
+            self.counters["steps_failed"] += 1
+            self.counters["tracking_lost"] += upd.recovery == REANCHOR
+
+    @staticmethod
+    def _recovery_values(upd) -> dict:
+        """Diagnostic values of the retries of a step (odometry.*)."""
+        values = {"odometry.recovery": upd.recovery or "none", "odometry.failures_in_a_row": upd.failures}
+        for name, why in upd.retries:
+            values[f"odometry.retry.{name}"] = why or "used"
+        return values
+
+    def _recovery_diagnosis(self, upd, diag: Diagnosis) -> Diagnosis:
+        """WARN for a step saved by a retry and for a re-anchor (the gap in tracking is flagged),
+        ERROR (as before) for a step no retry saved."""
+        first = upd.failure
+        if upd.recovery in RECOVERIES:
+            message = f"recovered by retry '{upd.recovery}' after: {first}"
+            if upd.registered and upd.result is not None and upd.result.success:
+                message += f"; {diag.message}"
+            return Diagnosis(WARN, message, diag.values)
+        if upd.recovery == REANCHOR:
+            return Diagnosis(
+                WARN,
+                f"tracking lost: {self.odometry.config.max_failures} steps in a row failed every "
+                f"retry (last: {first}); re-anchored on this scan at the constant-velocity "
+                f"prediction (gap in tracking, covariance inflated)",
+                {**diag.values, "exit_stage": "reanchor", "tracking_gap": "true"},
+            )
+        if upd.result is not None and not upd.registered:
+            tried = "; ".join(f"{k}: {v}" for k, v in upd.retries)
+            note = (
+                f" (failure {upd.failures} of {self.odometry.config.max_failures} in a row; retries: {tried})"
+            )
+            return Diagnosis(diag.level, diag.message + note, diag.values)
+        return diag
+
+    def _set_covariance(self, out: Outcome, upd, dt: float, last: tuple | None) -> None:
         """The pose's and the twist's covariance (core.covariance) of a registered scan."""
         if upd.result is None:  # the odom origin: exact; no motion seen yet
             out.covariance, out.twist_covariance = np.zeros((6, 6)), cov.unknown()
+            return
+        if upd.recovery in ("previous_scan", "local_map", REANCHOR):  # no_prior: as any step
+            self._recovered_covariance(out, upd, dt, last)
             return
         rel_cov = cov.registration_covariance(upd.result.transform, upd.result.correspondences)
         keyframe_pose = upd.pose @ inverse_transform(upd.relative)
         out.covariance = self.covariance.update(keyframe_pose, rel_cov, upd.keyframe)
         out.twist_covariance = cov.twist_covariance(rel_cov, upd.relative, dt)
+
+    def _recovered_covariance(self, out: Outcome, upd, dt: float, last: tuple | None) -> None:
+        """Covariances of a recovered step: the registration's composed with the previous pose's
+        (previous_scan; `reference` is that pose, which the frontend published last),
+        the map refinement's added to the keyframe's (local_map), or, on a re-anchor, the
+        previous pose's composed with the extrapolation over the gap, taken as wrong by as much as
+        it moves (at least a keyframe spacing): the new keyframe's, inherited by every later pose."""
+        c = self.odometry.config
+        step = inverse_transform(last[1]) @ upd.pose  # (4, 4) since the last published pose
+        if upd.recovery == REANCHOR:
+            gap = cov.prediction_covariance(step, c.keyframe_distance, c.keyframe_angle_deg)
+            out.covariance = self.covariance.reanchor(last[1], gap)
+            out.twist_covariance = cov.twist_covariance(gap, step, dt)
+            return
+        if upd.recovery == "local_map":
+            step_cov = cov.point_to_plane_covariance(upd.refinement.information, upd.refinement.residual)
+            out.covariance = self.covariance.update_on_map(step_cov, upd.keyframe)
+        else:  # registered against the previous scan
+            step_cov = cov.registration_covariance(upd.result.transform, upd.result.correspondences)
+            out.covariance = self.covariance.update_from_last(upd.reference, step_cov, upd.keyframe)
+        out.twist_covariance = cov.twist_covariance(step_cov, step, dt)
 
 
 class PairFrontend(Frontend):

@@ -256,6 +256,27 @@ class OdometryConfig:
     max_turn_rate_deg: float = setting(
         180.0, lo=0.0, lo_open=True, doc="a step implying a faster turn is retried, then rejected (deg/s)"
     )
+    max_failures: int = setting(
+        3,
+        lo=1,
+        hi=1000,
+        doc="steps in a row that fail every retry before the odometry re-anchors on the current "
+        "scan at the predicted pose (a 'tracking lost' event)",
+    )
+    recovery_threshold: float = setting(
+        2.0,
+        lo=0.0,
+        lo_open=True,
+        doc="correspondence distance (m) of the local map search that retries a failed step from "
+        "the constant-velocity prediction (at least the refinement's adaptive one; it bounds the "
+        "prediction error it can recover)",
+    )
+    recovery_min_overlap: float = setting(
+        0.5,
+        lo=0.0,
+        hi=1.0,
+        doc="fraction of scan points with a map match that a pose found by that search needs",
+    )
     local_map: LocalMapConfig = field(default_factory=LocalMapConfig)
 
 

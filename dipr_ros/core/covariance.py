@@ -70,6 +70,28 @@ def registration_covariance(transform: np.ndarray, correspondences: dict) -> np.
     return _scaled_inverse(H, sigma2)
 
 
+def point_to_plane_covariance(information: np.ndarray, rms_residual: float) -> np.ndarray:
+    """Left covariance (odom frame) of a point-to-plane ICP pose (local_map.Refinement) from its
+    Gauss-Newton information (6, 6), unknowns (omega, v), and the RMS residual of its matches
+    (the noise, at least MIN_SIGMA_M); `unknown()` without information."""
+    if information is None or not np.isfinite(rms_residual):
+        return unknown()
+    order = [3, 4, 5, 0, 1, 2]  # (omega, v) -> (translation, rotation)
+    H = np.asarray(information, dtype=np.float64)[np.ix_(order, order)]
+    return _scaled_inverse(H, max(float(rms_residual) ** 2, MIN_SIGMA_M**2))
+
+
+def prediction_covariance(motion: np.ndarray, floor_m: float, floor_deg: float) -> np.ndarray:
+    """Left covariance of a pose extrapolated by the constant-velocity model over a gap in which
+    nothing was registered: the extrapolated `motion` (4, 4) is taken as wrong by as much as it
+    moves (1 sigma = its translation / its rotation angle: the motion was not observed), and by
+    at least floor_m / floor_deg (the step the odometry resolves: a keyframe spacing)."""
+    t = max(float(np.linalg.norm(motion[:3, 3])), floor_m)
+    cos = np.clip((np.trace(motion[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    r = max(float(np.arccos(cos)), np.radians(floor_deg))
+    return np.diag([t * t] * 3 + [r * r] * 3)
+
+
 def _scaled_inverse(H: np.ndarray, scale: float) -> np.ndarray:
     """scale * H^-1 of a symmetric positive semi-definite H, with UNKNOWN_VARIANCE (not
     infinity) along directions that carry (nearly) no information."""
@@ -122,7 +144,9 @@ def std_devs(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class OdometryCovariance:
     """Covariance of odom_T_sensor built up from scan-to-keyframe registrations: each pose is the
     keyframe's pose composed with an independent registration; the first keyframe (the odom
-    origin) is exact."""
+    origin) is exact. The recoveries of a rejected step (core.odometry) compose with the previous
+    pose's covariance (`update_from_last`), add a map refinement's to the keyframe's
+    (`update_on_map`), or re-anchor on an extrapolated pose (`reanchor`)."""
 
     def __init__(self):
         self.reset()
@@ -130,10 +154,29 @@ class OdometryCovariance:
     def reset(self) -> None:
         """A new trajectory: the next keyframe is the origin."""
         self.keyframe = np.zeros((6, 6))
+        self.last = np.zeros((6, 6))  # of the last pose
 
     def update(self, keyframe_pose: np.ndarray, rel_cov: np.ndarray, new_keyframe: bool) -> np.ndarray:
         """The covariance of keyframe_pose @ rel; it becomes the keyframe's when `new_keyframe`."""
         cov = compose(self.keyframe, keyframe_pose, rel_cov)
+        return self._set(cov, new_keyframe)
+
+    def update_from_last(self, last_pose: np.ndarray, rel_cov: np.ndarray, new_keyframe: bool) -> np.ndarray:
+        """The covariance of last_pose @ rel (registered against the previous scan)."""
+        return self._set(compose(self.last, last_pose, rel_cov), new_keyframe)
+
+    def update_on_map(self, map_cov: np.ndarray, new_keyframe: bool) -> np.ndarray:
+        """The covariance of a pose registered to the local map (`map_cov`, odom frame): the map
+        is as uncertain as the keyframe that placed it last."""
+        return self._set(self.keyframe + map_cov, new_keyframe)
+
+    def reanchor(self, last_pose: np.ndarray, gap_cov: np.ndarray) -> np.ndarray:
+        """The covariance of last_pose @ gap, a pose extrapolated over a gap in tracking
+        (`prediction_covariance`); the new keyframe's, which every later pose inherits."""
+        return self._set(compose(self.last, last_pose, gap_cov), True)
+
+    def _set(self, cov: np.ndarray, new_keyframe: bool) -> np.ndarray:
+        self.last = cov
         if new_keyframe:
             self.keyframe = cov
         return cov

@@ -39,6 +39,10 @@ class Refinement:
     threshold: float  # correspondence distance used (m)
     correction: tuple  # (m, deg) between the initial and the refined transform
     time_s: float
+    converged: bool = False  # the last Gauss-Newton update was below `convergence`
+    # (6, 6) Gauss-Newton information of the final pose, unknowns (omega, v) (left perturbation
+    # in the odom frame): weighted sum of J^T J over the matches; None without a map
+    information: np.ndarray | None = None
 
     def values(self) -> dict:
         """Diagnostic key / values."""
@@ -137,15 +141,33 @@ class LocalMap:
         """Point-to-plane ICP (Geman-McClure weights) of `source` (N, 3, sensor frame) from
         `initial` (odom_T_sensor), accepted only when it is consistent and well supported."""
         t0 = time.perf_counter()
-        c = self.cfg
         thr = self.threshold()
         if self._tree is None or len(source) < 6:
-            return Refinement(
-                initial, False, "empty map", 0.0, 0.0, 0, thr, (0.0, 0.0), time.perf_counter() - t0
-            )
+            return self._empty(initial, thr, t0)
+        T, its, converged = self._icp(source, initial, thr)
+        return self._checked(source, initial, T, thr, its, t0, converged)
+
+    def search(self, source: np.ndarray, initial: np.ndarray, threshold: float) -> Refinement:
+        """The same ICP from a rough `initial` pose (a prediction, not a registration) with a wide
+        fixed correspondence distance `threshold` (m): it may move the pose by up to `threshold`,
+        must converge, and does not feed the adaptive threshold (its corrections measure the
+        prediction, not the registration). A capture step: refine its result before using it."""
+        t0 = time.perf_counter()
+        if self._tree is None or len(source) < 6:
+            return self._empty(initial, threshold, t0)
+        T, its, converged = self._icp(source, initial, threshold)
+        return self._checked(source, initial, T, threshold, its, t0, converged, wide=True)
+
+    @staticmethod
+    def _empty(initial, thr, t0) -> Refinement:
+        return Refinement(initial, False, "empty map", 0.0, 0.0, 0, thr, (0.0, 0.0), time.perf_counter() - t0)
+
+    def _icp(self, source, initial, thr) -> tuple[np.ndarray, int, bool]:
+        """(odom_T_sensor, iterations, converged) of the Gauss-Newton iterations from `initial`."""
+        c = self.cfg
         T, its = initial.copy(), 0
         kernel = thr / 3.0
-        for its in range(1, c.max_iterations + 1):  # noqa: B007 - the count is used after the loop
+        for its in range(1, c.max_iterations + 1):
             moved = apply_transform(source, T)
             _, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
             H, g, used, _ = _normal_equations(moved, idx, self.points, self.normals, kernel)
@@ -157,22 +179,27 @@ class LocalMap:
                 break
             T = se3_exp(np.r_[delta[3:], delta[:3]]) @ T
             if np.linalg.norm(delta) < c.convergence:
-                break
-        return self._checked(source, initial, T, thr, its, t0)
+                return T, its, True
+        return T, its, False
 
-    def _checked(self, source, initial, T, thr, its, t0) -> Refinement:
-        """The refinement with its residual / overlap, accepted or rejected by the configured bounds."""
+    def _checked(self, source, initial, T, thr, its, t0, converged, wide=False) -> Refinement:
+        """The refinement with its residual / overlap, accepted or rejected by the configured bounds
+        (`wide`: a search, whose correction is bounded by its distance and which must converge)."""
         c = self.cfg
         moved = apply_transform(source, T)
         _, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
-        _, _, used, squares = _normal_equations(moved, idx, self.points, self.normals, thr / 3.0)
+        H, _, used, squares = _normal_equations(moved, idx, self.points, self.normals, thr / 3.0)
         overlap = used / len(moved)
         residual = float(np.sqrt(squares / used)) if used else float("inf")
         corr = (relative_translation_error(T, initial), relative_rotation_error(T, initial))
         reason = ""
-        if overlap < c.min_overlap:
+        if wide and not converged:
+            reason = f"did not converge in {its} iterations"
+        elif overlap < c.min_overlap:
             reason = f"overlap {overlap:.2f} < {c.min_overlap:g}"
-        elif corr[0] > c.max_correction or corr[1] > c.max_correction_deg:
+        elif wide and corr[0] > thr:
+            reason = f"moved the prediction by {corr[0]:.2f} m, beyond the search distance {thr:g} m"
+        elif not wide and (corr[0] > c.max_correction or corr[1] > c.max_correction_deg):
             reason = (
                 f"moved the estimate by {corr[0]:.2f} m / {corr[1]:.2f} deg (limits "
                 f"{c.max_correction:g} m / {c.max_correction_deg:g} deg)"
@@ -180,7 +207,7 @@ class LocalMap:
         elif not residual <= thr / 2.0:
             reason = f"residual {residual:.3f} m > {thr / 2.0:.3f} m"
         accepted = not reason
-        if accepted:
+        if accepted and not wide:
             self._deviations = (self._deviations + [self._deviation(initial, T)])[-100:]
         return Refinement(
             T if accepted else initial,
@@ -192,6 +219,8 @@ class LocalMap:
             thr,
             corr,
             time.perf_counter() - t0,
+            converged,
+            H,
         )
 
 

@@ -4,6 +4,16 @@ Each scan is prepared once (`DiprPipeline.prepare`): as the source of its own re
 when it becomes the keyframe, as the target of the next ones. A constant-velocity prediction is
 passed to `register` as a gated prior; when its check fails the full global pipeline runs, so
 dropped scans and jumps are still bridged.
+
+A step that fails (or is rejected by the motion limits) is retried, the first retry that works
+being used (`OdometryUpdate.recovery`): without the prior (when the prior's stage was kept; a
+rejected prior already ran the global pipeline), against the previous registered scan (when it
+is not the keyframe: it is nearer), and from the constant-velocity prediction against the local
+map with a wide correspondence distance, then refined as usual. A step that no retry saves
+is predicted by constant velocity (not registered); after `odometry.max_failures` of them in a
+row the odometry re-anchors: the current scan becomes the keyframe at the predicted pose, the
+local map starts again from it (a map placed by the old anchor would pull the refinement towards
+a copy of the scene offset by the gap's error), and the trajectory goes on ('tracking lost').
 """
 
 from __future__ import annotations
@@ -36,6 +46,17 @@ class OdometryUpdate:
     predicted: np.ndarray | None = None  # (4, 4) keyframe_T_sensor the motion model expected
     refinement: Refinement | None = None  # the local map refinement of the DIPR estimate
     rejected: str = ""  # why a registered step was not used (beyond the motion limits)
+    # how a failed step was saved: '' (it was not: the first try worked, or nothing did), one of
+    # RECOVERIES, or 'reanchor' (max_failures in a row: the scan is the new keyframe, unregistered)
+    recovery: str = ""
+    retries: tuple = ()  # ((retry, why it did not work or ''), ...) in the order tried
+    failures: int = 0  # steps in a row that failed every retry, this one included
+    reference: np.ndarray | None = None  # (4, 4) odom_T_ of the scan `result` registered against
+    failure: str = ""  # why the registration against the keyframe was not used, when retried
+
+
+RECOVERIES = ("no_prior", "previous_scan", "local_map")  # the retries of a failed step, in order
+REANCHOR = "reanchor"
 
 
 class ScanOdometry:
@@ -43,7 +64,8 @@ class ScanOdometry:
 
     Keyframe policy: 'always' (every registered scan), 'distance' (moved >= keyframe_distance m or
     turned >= keyframe_angle_deg from the keyframe), 'angle' (turned >= keyframe_angle_deg).
-    A failed registration keeps the previous pose (constant position) and the keyframe.
+    A failed registration is retried (module doc); one that no retry saves keeps the keyframe
+    and predicts the pose, and max_failures of them in a row re-anchor the odometry.
     `config` defaults to the pipeline's `odometry` section; keyword arguments override its fields.
     """
 
@@ -69,6 +91,9 @@ class ScanOdometry:
         self.pose = np.eye(4)
         self.count = 0
         self._last: tuple | None = None  # (stamp, pose) of the last registered scan
+        self._previous: tuple | None = None  # (PreparedCloud, pose) of the last registered scan
+        self.failures = 0  # steps in a row that failed every retry
+        self.tracking_lost = 0  # re-anchors since the reset
         self.motion = ConstantVelocity()
         self.map = LocalMap(self.config.local_map)
 
@@ -77,6 +102,8 @@ class ScanOdometry:
         self.pipeline = pipeline
         if self._keyframe is not None and self._keyframe.key != pipeline.key:
             self._keyframe = pipeline.prepare(self._keyframe.points, "keyframe")
+        if self._previous is not None and self._previous[0].key != pipeline.key:
+            self._previous = (pipeline.prepare(self._previous[0].points, "scan"), self._previous[1])
 
     def prepare(self, points, times: np.ndarray | None = None) -> PreparedCloud:
         """A scan prepared for `step` (lets a caller prepare the next scan ahead, e.g. in a thread).
@@ -167,32 +194,177 @@ class ScanOdometry:
             self.count += 1
             self.motion.update(stamp, self.pose)
             self._last = (stamp, self.pose.copy())
+            self._previous = (scan, self.pose.copy())
             return OdometryUpdate(self.pose.copy(), None, None, True, True, index)
         # 1. DIPR against the keyframe, with the constant-velocity prediction as a gated prior
         predicted = self._prediction(stamp)
         result = self.pipeline.register(scan, self._keyframe, prior=predicted, cancel=cancel)
         self.count += 1
-        if not result.success:
-            return OdometryUpdate(self.pose.copy(), None, result, False, False, index, predicted)
+        why = result.failure_reason if not result.success else ""
         # 2. a step beyond the motion limits: once more without the prior, then rejected
-        why = self._implausible(result.transform, stamp) if timed else ""
-        if why and result.prior == "accepted":
+        rejected = self._implausible(result.transform, stamp) if timed and result.success else ""
+        failure = why or rejected
+        retries = []
+        if rejected and result.prior == "accepted":
             result = self.pipeline.register(scan, self._keyframe, cancel=cancel)
             why = self._implausible(result.transform, stamp) if result.success else result.failure_reason
-        if why:
-            return OdometryUpdate(
-                self.pose.copy(), None, result, False, False, index, predicted, rejected=why
+            retries.append((RECOVERIES[0], why))
+        elif rejected:
+            why = rejected
+        if not why:  # 3. refinement against the local map, then the keyframe rule
+            refinement = self._refine(scan, self._keyframe_pose @ result.transform)
+            pose = self._keyframe_pose @ result.transform if refinement is None else refinement.transform
+            recovery = RECOVERIES[0] if retries else ""
+            return self._registered(
+                scan,
+                stamp,
+                index,
+                pose,
+                result,
+                predicted,
+                refinement,
+                recovery,
+                retries,
+                self._keyframe_pose,
+                failure,
             )
-        # 3. refinement against the local map, then the keyframe rule
-        refinement = self._refine(scan, self._keyframe_pose @ result.transform)
-        self.pose = self._keyframe_pose @ result.transform if refinement is None else refinement.transform
+        # 4. the other retries (only on failure: the successful path above is unchanged)
+        return self._retry(scan, stamp, timed, index, result, predicted, rejected, retries, cancel, failure)
+
+    def _registered(
+        self, scan, stamp, index, pose, result, predicted, refinement, recovery, retries, reference, failure
+    ) -> OdometryUpdate:
+        """Apply a registered pose: motion model, previous scan, keyframe rule."""
+        self.pose = pose
+        self.failures = 0
         rel = inverse_transform(self._keyframe_pose) @ self.pose
         self.motion.update(stamp, self.pose)
         self._last = (stamp, self.pose.copy())
+        self._previous = (scan, self.pose.copy())
         new_kf = self._is_new_keyframe(rel)
         if new_kf:
             self._set_keyframe(scan)
-        return OdometryUpdate(self.pose.copy(), rel, result, True, new_kf, index, predicted, refinement)
+        return OdometryUpdate(
+            self.pose.copy(),
+            rel,
+            result,
+            True,
+            new_kf,
+            index,
+            predicted,
+            refinement,
+            recovery=recovery,
+            retries=tuple(retries),
+            reference=None if reference is None else reference.copy(),
+            failure=failure if recovery else "",
+        )
+
+    def _retry(
+        self, scan, stamp, timed, index, result, predicted, rejected, retries, cancel, failure
+    ) -> OdometryUpdate:
+        """The retries of a failed step against the previous scan and the local map; else a
+        predicted pose, or the re-anchor after max_failures in a row."""
+        if scan.degenerate:  # the scan itself is unusable: nothing can register it
+            retries.append(("all", f"the scan is degenerate: {scan.degenerate}"))
+        else:
+            # against the previous registered scan (nearer than the keyframe)
+            prev = self._previous
+            if prev is None or prev[0] is self._keyframe:
+                retries.append((RECOVERIES[1], "the previous registered scan is the keyframe"))
+            else:
+                prior = None
+                if self.config.motion_prior and self.motion.predict(stamp) is not None:
+                    prior = inverse_transform(prev[1]) @ self.motion.predict(stamp)
+                res = self.pipeline.register(scan, prev[0], prior=prior, cancel=cancel)
+                why = res.failure_reason if not res.success else ""
+                if not why and timed:
+                    why = self._implausible(
+                        inverse_transform(self._keyframe_pose) @ prev[1] @ res.transform, stamp
+                    )
+                retries.append((RECOVERIES[1], why))
+                if not why:
+                    refinement = self._refine(scan, prev[1] @ res.transform)
+                    pose = prev[1] @ res.transform if refinement is None else refinement.transform
+                    return self._registered(
+                        scan,
+                        stamp,
+                        index,
+                        pose,
+                        res,
+                        predicted,
+                        refinement,
+                        RECOVERIES[1],
+                        retries,
+                        prev[1],
+                        failure,
+                    )
+            # the prediction against the local map, with a wide search
+            refinement, why = self._search_map(scan, stamp)
+            if not why and timed:
+                why = self._implausible(inverse_transform(self._keyframe_pose) @ refinement.transform, stamp)
+            retries.append((RECOVERIES[2], why))
+            if not why:
+                return self._registered(
+                    scan,
+                    stamp,
+                    index,
+                    refinement.transform,
+                    result,
+                    predicted,
+                    refinement,
+                    RECOVERIES[2],
+                    retries,
+                    None,
+                    failure,
+                )
+        # every retry failed: constant velocity, then the re-anchor
+        self.failures += 1
+        extrapolated = self.motion.predict(stamp)
+        self.pose = self.pose.copy() if extrapolated is None else extrapolated
+        common = dict(rejected=rejected, retries=tuple(retries), failures=self.failures, failure=failure)
+        if self.failures < self.config.max_failures or scan.degenerate:  # never anchor on such a scan
+            return OdometryUpdate(self.pose.copy(), None, result, False, False, index, predicted, **common)
+        self.tracking_lost += 1
+        self.map.reset()
+        self.motion.update(stamp, self.pose)
+        self._last = (stamp, self.pose.copy())
+        self._previous = (scan, self.pose.copy())
+        self._set_keyframe(scan)
+        self.failures = 0
+        return OdometryUpdate(
+            self.pose.copy(), np.eye(4), result, False, True, index, predicted, recovery=REANCHOR, **common
+        )
+
+    def _search_map(self, scan: PreparedCloud, stamp: float) -> tuple[Refinement | None, str]:
+        """(the pose found from the constant-velocity prediction (the last pose without one) on the
+        local map, '') or (what was tried, why it is not used): a wide search (recovery_threshold,
+        at least the refinement's own adaptive distance), then the usual
+        refinement from its result, which must overlap the map by recovery_min_overlap and fix
+        every direction of translation (acceptance.min_constraint, as a registration must)."""
+        c = self.config
+        if not c.local_map.enabled:
+            return None, "the local map is disabled"
+        initial = self.motion.predict(stamp)
+        initial = self._last[1] if initial is None else initial
+        level = min(c.local_map.source_level, scan.pyramid.num_levels - 1)
+        source = scan.level_points(level)  # (N, 3) sensor frame
+        wide = self.map.search(source, initial, max(c.recovery_threshold, self.map.threshold()))
+        if not wide.accepted:
+            return wide, f"map search: {wide.reason}"
+        fine = self.map.refine(source, wide.transform)
+        if not fine.accepted:
+            return fine, f"map refinement: {fine.reason}"
+        if fine.overlap < c.recovery_min_overlap:
+            return (
+                fine,
+                f"map overlap {fine.overlap:.2f} < odometry.recovery_min_overlap {c.recovery_min_overlap:g}",
+            )
+        w = np.linalg.eigvalsh(fine.information[3:, 3:])  # (3,) translational information
+        weakest = float(w[0] / w[-1]) if w[-1] > 0 else 0.0
+        least = self.pipeline.cfg.acceptance.min_constraint
+        if weakest < least:
+            return fine, f"the map does not fix the translation (constraint {weakest:.4f} < {least:g})"
+        return fine, ""
 
     def _implausible(self, keyframe_T_scan: np.ndarray, stamp: float) -> str:
         """Why the step from the last registered scan to this one is faster than the limits, or ''."""
@@ -217,4 +389,4 @@ class ScanOdometry:
         return ""
 
 
-__all__ = ["KEYFRAME_POLICIES", "InputError", "OdometryUpdate", "ScanOdometry"]
+__all__ = ["KEYFRAME_POLICIES", "REANCHOR", "RECOVERIES", "InputError", "OdometryUpdate", "ScanOdometry"]

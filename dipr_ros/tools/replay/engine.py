@@ -197,6 +197,8 @@ class Replay:
                 **diag_kw,
             )
             self._kf = None  # (index, stamp ns) of the keyframe
+            self._tracked = None  # (index, stamp ns) of the last scan with a pose
+            self.gaps: list[dict] = []  # re-anchors ('tracking lost'): where tracking stopped and resumed
         else:
             self.frontend = PairFrontend(self.pipeline, **diag_kw)
             self.matcher = PairMatcher(o.sync_slop, o.pair_policy, o.sync_buffer)
@@ -366,13 +368,35 @@ class Replay:
                 self.map.insert(prepared.scan.points, self.poses[-1][1])
         row = None
         if res is not None:
-            kf_index, kf_stamp = self._kf
-            row = self._row(index, stamp, kf_stamp, kf_index, res, out, out.keyframe)
+            # the registration's target: the keyframe, or the previous scan it was retried against
+            target_index, target_stamp = self._tracked if out.recovery == "previous_scan" else self._kf
+            row = self._row(index, stamp, target_stamp, target_index, res, out, out.keyframe)
+            if out.recovery == "reanchor":
+                self._gap(index, stamp)
         self._write_diag(m.timestamp, stamp, out.diagnosis, job.frame_id, out)
         if out.keyframe:
             self._kf = (index, stamp)
             self.counts["keyframes"] += 1
+        if out.transform is not None:
+            self._tracked = (index, stamp)
         self._after(index, row or {"index": index, "stamp": stamp / 1e9, "first": True})
+
+    def _gap(self, index: int, stamp: int) -> None:
+        """A re-anchor on scan `index`: the scans since the last one with a pose had none."""
+        last_index, last_stamp = self._tracked
+        self.gaps.append(
+            {
+                "reanchor_index": index,
+                "reanchor_stamp": stamp / 1e9,
+                "last_tracked_index": last_index,
+                "last_tracked_stamp": last_stamp / 1e9,
+                "scans_without_pose": index - last_index - 1,
+            }
+        )
+        self._problem(
+            f"tracking lost: scans {last_index + 1}..{index - 1} had no pose; re-anchored on scan "
+            f"{index} at t={stamp} ns (the trajectory goes on from a predicted pose)"
+        )
 
     def _pair(self, src: tuple, tgt: tuple) -> None:
         s_msg, s_index, s_bag_t = src
@@ -454,6 +478,8 @@ class Replay:
         }
         if keyframe is not None:
             row["keyframe"] = bool(keyframe)
+        if outcome.recovery:  # consecutive mode: a failed step saved by a retry, or a re-anchor
+            row["recovery"] = outcome.recovery
         if res.failure_reason:
             row["failure_reason"] = res.failure_reason
         self.counts["pairs"] += 1

@@ -44,6 +44,7 @@ def build_summary(run, metrics: dict | None) -> dict:
             "realtime_factor": duration / wall if wall > 0 and duration > 0 else None,
         },
         "exit_stages": dict(run.exit_stages),
+        "tracking": tracking(run) if o.mode == "consecutive" else None,
         "stage_time_s": {
             k: stats(r["timings"][k] for r in run.rows if k in r["timings"]) for k in stage_keys
         },
@@ -63,4 +64,16 @@ def build_summary(run, metrics: dict | None) -> dict:
             "diagnostic_status_name": run.status_name,
         },
         "pairs": run.rows,
+    }
+
+
+def tracking(run) -> dict:
+    """How the odometry kept track (core.odometry): the failed steps saved by each retry, the steps
+    that no retry saved (no pose), the re-anchors ('tracking lost') and the gaps they closed."""
+    c = getattr(run.frontend, "counters", {})
+    return {
+        "recovered": {k.removeprefix("recovered_"): v for k, v in c.items() if k.startswith("recovered_")},
+        "steps_failed": c.get("steps_failed", 0),
+        "tracking_lost": c.get("tracking_lost", 0),
+        "gaps": list(getattr(run, "gaps", [])),
     }

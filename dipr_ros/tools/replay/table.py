@@ -21,7 +21,7 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
                 continue
             lines.append(
                 f"{r['index']:5d} {r['target_index']:6d} {r['stamp']:14.3f} "
-                f"{'yes' if r['success'] else 'NO':>3s} {r['exit_stage']:>9s} "
+                f"{'yes' if r['success'] else 'NO':>3s} {_exit(r):>9s} "
                 f"{r['inliers']:7d} {r['time_s']:7.3f} {fmt(r.get('rre_deg'), '8.3f')} "
                 f"{fmt(r.get('rte_m'), '7.3f')} {fmt(r.get('registration_rte_m'), '7.3f')}"
             )
@@ -34,6 +34,14 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
         f"{rate['wall_s']:.1f} s (bag {rate['bag_duration_s']:.1f} s)"
     )
     lines.append(f"exit stages: {summary['exit_stages']}")
+    t = summary.get("tracking")
+    if t:
+        recovered = ", ".join(f"{k} {v}" for k, v in t["recovered"].items())
+        gaps = ", ".join(f"{g['last_tracked_index']}..{g['reanchor_index']}" for g in t["gaps"])
+        lines.append(
+            f"tracking: steps recovered by retry ({recovered}), {t['steps_failed']} steps without a "
+            f"pose, {t['tracking_lost']} tracking lost (re-anchored){': gaps ' + gaps if gaps else ''}"
+        )
     line = stage_time_line(summary["stage_time_s"], summary["counts"]["pairs"])
     if line:
         lines.append(line)
@@ -61,6 +69,17 @@ def format_table(summary: dict, max_rows: int = 40) -> str:
     if len(summary["problems"]) > 20:
         lines.append(f"... {len(summary['problems']) - 20} more problems in summary.json")
     return "\n".join(lines)
+
+
+def _exit(row: dict) -> str:
+    """The exit stage, or for a step saved by a retry / a re-anchor (core.odometry) its name."""
+    names = {
+        "no_prior": "+noprior",
+        "previous_scan": "+prevscan",
+        "local_map": "+map",
+        "reanchor": "REANCHOR",
+    }
+    return names.get(row.get("recovery", ""), row["exit_stage"])
 
 
 # what the registration's timings hold besides the stages (DiprPipeline.register's `timings`)
