@@ -95,11 +95,11 @@ def test_consecutive_frontend_reports_recoveries_and_tracking_lost():
     drive = lidar_drive(seed=5, num_scans=8, speed_mps=10.0, rate_hz=10.0)  # 1 m steps
     pipe, strict = DiprPipeline("kitti"), DiprPipeline("kitti", {"acceptance.min_sc_fraction": 1.0})
     fe = ConsecutiveFrontend(pipe)
-    reach = pipe.cfg.odometry.recovery_threshold
     outs = []
     for k, scan in enumerate(drive["scans"]):
         fe.set_pipeline(strict if k in (2, 4, 5, 6) else pipe)
-        fe.odometry.configure(recovery_threshold=1e-3 if k in (4, 5, 6) else reach)
+        # scans 4-6: the pose found on the map (1 m in 0.1 s) is too fast as well
+        fe.odometry.configure(max_speed=5.0 if k in (4, 5, 6) else pipe.cfg.odometry.max_speed)
         outs.append(fe.process(_job(_cloud(scan, "velodyne", 10.0 + 0.1 * k))))
     saved = outs[2]
     assert saved.diagnosis.level == WARN and "recovered by retry 'local_map'" in saved.diagnosis.message

@@ -275,7 +275,8 @@ def test_a_garbage_scan_is_predicted_and_tracking_goes_on(drive10, pipe):
 
 @pytest.mark.slow
 def test_failures_in_a_row_reanchor_and_the_trajectory_goes_on(drive10, pipe, strict):
-    """Scans 4-6 fail every retry (the acceptance rejects all, the map search is given no reach):
+    """Scans 4-6 fail every retry (the acceptance rejects all registrations, and the pose found on
+    the local map, 1 m in 0.1 s, is faster than a max_speed of 5 m/s):
     4 and 5 are predicted, 6 re-anchors (tracking lost once) at its prediction, and scan 7 is
     registered against it: the trajectory continues, without a jump to the identity."""
     odo = ScanOdometry(pipe)
@@ -283,12 +284,13 @@ def test_failures_in_a_row_reanchor_and_the_trajectory_goes_on(drive10, pipe, st
     for k in range(9):
         failing = k in (4, 5, 6)
         odo.set_pipeline(strict if failing else pipe)
-        odo.configure(recovery_threshold=1e-3 if failing else pipe.cfg.odometry.recovery_threshold)
+        odo.configure(max_speed=5.0 if failing else pipe.cfg.odometry.max_speed)
         predictions[k] = odo.motion.predict(0.1 * k)
         ups.append(odo.step(drive10["scans"][k], stamp=0.1 * k))
     for k in (4, 5):
         u = ups[k]
         assert not u.registered and not u.keyframe and u.failures == k - 3 and u.recovery == ""
+        assert "faster than odometry.max_speed" in dict(u.retries)["local_map"]
         np.testing.assert_array_equal(u.pose, predictions[k])
     anchor = ups[6]
     assert anchor.recovery == REANCHOR and anchor.keyframe and not anchor.registered
