@@ -130,8 +130,9 @@ def test_a_wide_search_captures_a_prediction_the_refinement_cannot(scene):
     wide = m.search(source, initial, 3.0)
     assert wide.accepted and wide.converged, wide.reason
     assert m.threshold() == cfg.initial_threshold  # the search's correction is not a deviation
-    fine = m.refine(source, wide.transform)
+    fine = m.refine(source, wide.transform, record=False)
     assert fine.accepted, fine.reason
+    assert m.threshold() == cfg.initial_threshold  # nor is the refinement of its result
     assert relative_translation_error(fine.transform, np.eye(4)) < 0.05
     assert relative_rotation_error(fine.transform, np.eye(4)) < 0.2
     assert fine.information.shape == (6, 6) and np.all(np.linalg.eigvalsh(fine.information) > 0)

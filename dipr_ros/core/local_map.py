@@ -137,15 +137,17 @@ class LocalMap:
         theta = np.radians(relative_rotation_error(delta, np.eye(4)))
         return float(np.linalg.norm(delta[:3, 3]) + 2.0 * self.cfg.max_range * np.sin(theta / 2.0))
 
-    def refine(self, source: np.ndarray, initial: np.ndarray) -> Refinement:
+    def refine(self, source: np.ndarray, initial: np.ndarray, record: bool = True) -> Refinement:
         """Point-to-plane ICP (Geman-McClure weights) of `source` (N, 3, sensor frame) from
-        `initial` (odom_T_sensor), accepted only when it is consistent and well supported."""
+        `initial` (odom_T_sensor), accepted only when it is consistent and well supported.
+        `record`: an accepted correction feeds the adaptive threshold (False when `initial` is not
+        a registration's estimate, e.g. the result of `search`: its correction measures nothing)."""
         t0 = time.perf_counter()
         thr = self.threshold()
         if self._tree is None or len(source) < 6:
             return self._empty(initial, thr, t0)
         T, its, converged = self._icp(source, initial, thr)
-        return self._checked(source, initial, T, thr, its, t0, converged)
+        return self._checked(source, initial, T, thr, its, t0, converged, record=record)
 
     def search(self, source: np.ndarray, initial: np.ndarray, threshold: float) -> Refinement:
         """The same ICP from a rough `initial` pose (a prediction, not a registration) with a wide
@@ -182,7 +184,7 @@ class LocalMap:
                 return T, its, True
         return T, its, False
 
-    def _checked(self, source, initial, T, thr, its, t0, converged, wide=False) -> Refinement:
+    def _checked(self, source, initial, T, thr, its, t0, converged, wide=False, record=True) -> Refinement:
         """The refinement with its residual / overlap, accepted or rejected by the configured bounds
         (`wide`: a search, whose correction is bounded by its distance and which must converge)."""
         c = self.cfg
@@ -207,7 +209,7 @@ class LocalMap:
         elif not residual <= thr / 2.0:
             reason = f"residual {residual:.3f} m > {thr / 2.0:.3f} m"
         accepted = not reason
-        if accepted and not wide:
+        if accepted and record and not wide:
             self._deviations = (self._deviations + [self._deviation(initial, T)])[-100:]
         return Refinement(
             T if accepted else initial,

@@ -351,7 +351,7 @@ class ScanOdometry:
         wide = self.map.search(source, initial, max(c.recovery_threshold, self.map.threshold()))
         if not wide.accepted:
             return wide, f"map search: {wide.reason}"
-        fine = self.map.refine(source, wide.transform)
+        fine = self.map.refine(source, wide.transform, record=False)  # no DIPR estimate to judge
         if not fine.accepted:
             return fine, f"map refinement: {fine.reason}"
         if fine.overlap < c.recovery_min_overlap:
