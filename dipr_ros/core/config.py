@@ -222,6 +222,13 @@ class LocalMapConfig:
     max_keyframes: int = setting(20, lo=1, hi=100000, doc="points inserted more keyframes ago are dropped")
     max_points: int = setting(300000, lo=100, doc="map size bound (the oldest points go first)")
     max_iterations: int = setting(15, lo=1, hi=500, doc="Gauss-Newton iterations")
+    search_iterations: int = setting(
+        60,
+        lo=1,
+        hi=2000,
+        doc="Gauss-Newton iterations of the wide search that retries a failed step from a "
+        "prediction (it starts farther from the answer than a refinement; odometry.recovery_*)",
+    )
     convergence: float = setting(1e-3, lo=0.0, lo_open=True, doc="stop when the update is below this")
     initial_threshold: float = setting(
         0.9, lo=0.0, lo_open=True, doc="correspondence distance until deviations are known (m)"

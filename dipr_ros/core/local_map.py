@@ -146,30 +146,31 @@ class LocalMap:
         thr = self.threshold()
         if self._tree is None or len(source) < 6:
             return self._empty(initial, thr, t0)
-        T, its, converged = self._icp(source, initial, thr)
+        T, its, converged = self._icp(source, initial, thr, self.cfg.max_iterations)
         return self._checked(source, initial, T, thr, its, t0, converged, record=record)
 
     def search(self, source: np.ndarray, initial: np.ndarray, threshold: float) -> Refinement:
         """The same ICP from a rough `initial` pose (a prediction, not a registration) with a wide
         fixed correspondence distance `threshold` (m): it may move the pose by up to `threshold`,
-        must converge, and does not feed the adaptive threshold (its corrections measure the
-        prediction, not the registration). A capture step: refine its result before using it."""
+        must converge within `search_iterations`, and does not feed the adaptive threshold (its
+        corrections measure the prediction, not the registration). A capture step: refine its
+        result before using it."""
         t0 = time.perf_counter()
         if self._tree is None or len(source) < 6:
             return self._empty(initial, threshold, t0)
-        T, its, converged = self._icp(source, initial, threshold)
+        T, its, converged = self._icp(source, initial, threshold, self.cfg.search_iterations)
         return self._checked(source, initial, T, threshold, its, t0, converged, wide=True)
 
     @staticmethod
     def _empty(initial, thr, t0) -> Refinement:
         return Refinement(initial, False, "empty map", 0.0, 0.0, 0, thr, (0.0, 0.0), time.perf_counter() - t0)
 
-    def _icp(self, source, initial, thr) -> tuple[np.ndarray, int, bool]:
+    def _icp(self, source, initial, thr, iterations: int) -> tuple[np.ndarray, int, bool]:
         """(odom_T_sensor, iterations, converged) of the Gauss-Newton iterations from `initial`."""
         c = self.cfg
         T, its = initial.copy(), 0
         kernel = thr / 3.0
-        for its in range(1, c.max_iterations + 1):
+        for its in range(1, iterations + 1):
             moved = apply_transform(source, T)
             _, idx = self._tree.query(moved, k=1, distance_upper_bound=thr, workers=threads.workers())
             H, g, used, _ = _normal_equations(moved, idx, self.points, self.normals, kernel)
