@@ -100,9 +100,12 @@ class ScanOdometry:
     def set_pipeline(self, pipeline: DiprPipeline) -> None:
         """Register with another pipeline from now on (the keyframe is re-prepared if needed)."""
         self.pipeline = pipeline
+        previous_is_keyframe = self._previous is not None and self._previous[0] is self._keyframe
         if self._keyframe is not None and self._keyframe.key != pipeline.key:
             self._keyframe = pipeline.prepare(self._keyframe.points, "keyframe")
-        if self._previous is not None and self._previous[0].key != pipeline.key:
+        if previous_is_keyframe:
+            self._previous = (self._keyframe, self._previous[1])
+        elif self._previous is not None and self._previous[0].key != pipeline.key:
             self._previous = (pipeline.prepare(self._previous[0].points, "scan"), self._previous[1])
 
     def prepare(self, points, times: np.ndarray | None = None) -> PreparedCloud:
