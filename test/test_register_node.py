@@ -528,3 +528,42 @@ def test_base_frame_with_the_parameter_extrinsic(ros_context, drive):
         assert "no transform base_link -> 'lidar_2'" in got[1].message, got[1].message
     assert node.last_rc == 0
     assert "extrinsic base_link -> velodyne from parameter base_to_sensor" in node.output()
+
+
+def test_tracking_lost_reanchors_and_the_path_goes_on(ros_context, drive):
+    """Every registration rejected, no local map: with odometry.max_failures 2, scans 2 and 4
+    re-anchor (WARN 'tracking lost', a pose with an inflated covariance); scans 1, 3 and 5 have no
+    pose (ERROR); the path keeps the poses of scans 0, 2 and 4 (no reset)."""
+    overrides = [
+        "acceptance.min_sc_fraction=1.0",
+        "odometry.local_map.enabled=false",
+        "odometry.max_failures=2",
+    ]
+    params = {"odom_frame": "odom", "overrides": overrides, "max_local_iterations": 0}
+    with running_node(ros_context, params) as (node, c):
+        keys, diags = [], []
+        for k in range(5):
+            msg = c.drive_cloud(drive, k, "velodyne")
+            key = stamp_key(msg.header.stamp)
+            if k == 0:
+                got = c.send_until_processed([("points", msg)], ANSWER_TIMEOUT)
+            else:
+                c.publish(msg)
+                got = c.wait_diag(key, ANSWER_TIMEOUT)
+            assert got is not None, f"scan {k}: no diagnostic\n{node.output()}"
+            keys.append(key)
+            diags.append(got)
+        levels = [d[1].level[0] for d in diags]
+        assert levels == [OK, ERROR, WARN, ERROR, WARN], [d[1].message for d in diags]
+        assert diags[2][1].message.startswith("tracking lost") and diags[2][2]["tracking_gap"] == "true"
+        assert diags[4][2]["odometry.tracking_lost"] == "2" and diags[4][2]["scan_index"] == "4"
+        assert c.wait_until(lambda: keys[4] in c.pose_by_stamp and c.paths, 10.0)
+        assert c.wait_until(lambda: stamp_key(c.paths[-1][1].header.stamp) == keys[4], 10.0)
+        path = c.paths[-1][1]
+        assert [stamp_key(p.header.stamp) for p in path.poses] == [keys[0], keys[2], keys[4]]
+        assert keys[1] not in c.pose_by_stamp and keys[3] not in c.pose_by_stamp
+        odo = {stamp_key(o.header.stamp): o for _, o in c.odometry}
+        var = np.diag(np.reshape(odo[keys[4]].pose.covariance, (6, 6)))
+        assert np.all(var[:3] >= 1.0)  # at least a keyframe spacing (1 m) of uncertainty
+    assert node.last_rc == 0, node.output()
+    assert "Traceback" not in node.output()
