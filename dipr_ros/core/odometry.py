@@ -270,56 +270,24 @@ class ScanOdometry:
         if scan.degenerate:  # the scan itself is unusable: nothing can register it
             retries.append(("all", f"the scan is degenerate: {scan.degenerate}"))
         else:
-            # against the previous registered scan (nearer than the keyframe)
-            prev = self._previous
-            if prev is None or prev[0] is self._keyframe:
-                retries.append((RECOVERIES[1], "the previous registered scan is the keyframe"))
-            else:
-                prior = None
-                if self.config.motion_prior and self.motion.predict(stamp) is not None:
-                    prior = inverse_transform(prev[1]) @ self.motion.predict(stamp)
-                res = self.pipeline.register(scan, prev[0], prior=prior, cancel=cancel)
-                why = res.failure_reason if not res.success else ""
-                if not why and timed:
-                    why = self._implausible(
-                        inverse_transform(self._keyframe_pose) @ prev[1] @ res.transform, stamp
-                    )
-                retries.append((RECOVERIES[1], why))
+            for name, attempt in ((RECOVERIES[1], self._against_previous), (RECOVERIES[2], self._on_map)):
+                found, why = attempt(scan, stamp, timed, cancel)
+                retries.append((name, why))
                 if not why:
-                    refinement = self._refine(scan, prev[1] @ res.transform)
-                    pose = prev[1] @ res.transform if refinement is None else refinement.transform
+                    res, pose, refinement, reference = found
                     return self._registered(
                         scan,
                         stamp,
                         index,
                         pose,
-                        res,
+                        result if res is None else res,
                         predicted,
                         refinement,
-                        RECOVERIES[1],
+                        name,
                         retries,
-                        prev[1],
+                        reference,
                         failure,
                     )
-            # the prediction against the local map, with a wide search
-            refinement, why = self._search_map(scan, stamp)
-            if not why and timed:
-                why = self._implausible(inverse_transform(self._keyframe_pose) @ refinement.transform, stamp)
-            retries.append((RECOVERIES[2], why))
-            if not why:
-                return self._registered(
-                    scan,
-                    stamp,
-                    index,
-                    refinement.transform,
-                    result,
-                    predicted,
-                    refinement,
-                    RECOVERIES[2],
-                    retries,
-                    None,
-                    failure,
-                )
         # every retry failed: constant velocity, then the re-anchor
         self.failures += 1
         extrapolated = self.motion.predict(stamp)
@@ -327,6 +295,43 @@ class ScanOdometry:
         common = dict(rejected=rejected, retries=tuple(retries), failures=self.failures, failure=failure)
         if self.failures < self.config.max_failures or scan.degenerate:  # never anchor on such a scan
             return OdometryUpdate(self.pose.copy(), None, result, False, False, index, predicted, **common)
+        self._reanchor(scan, stamp)
+        return OdometryUpdate(
+            self.pose.copy(), np.eye(4), result, False, True, index, predicted, recovery=REANCHOR, **common
+        )
+
+    def _against_previous(self, scan, stamp, timed, cancel) -> tuple[tuple | None, str]:
+        """((result, pose, refinement, odom_T_previous), '') of the scan registered against the
+        previous registered scan (nearer than the keyframe), or (None, why not)."""
+        prev = self._previous
+        if prev is None or prev[0] is self._keyframe:
+            return None, "the previous registered scan is the keyframe"
+        expected = self.motion.predict(stamp) if self.config.motion_prior else None
+        prior = None if expected is None else inverse_transform(prev[1]) @ expected
+        res = self.pipeline.register(scan, prev[0], prior=prior, cancel=cancel)
+        if not res.success:
+            return None, res.failure_reason
+        if timed:
+            why = self._implausible(inverse_transform(self._keyframe_pose) @ prev[1] @ res.transform, stamp)
+            if why:
+                return None, why
+        refinement = self._refine(scan, prev[1] @ res.transform)
+        pose = prev[1] @ res.transform if refinement is None else refinement.transform
+        return (res, pose, refinement, prev[1]), ""
+
+    def _on_map(self, scan, stamp, timed, cancel) -> tuple[tuple | None, str]:
+        """((None, pose, refinement, None), '') of the prediction found on the local map
+        (`_search_map`), or (None, why not)."""
+        refinement, why = self._search_map(scan, stamp)
+        if not why and timed:
+            why = self._implausible(inverse_transform(self._keyframe_pose) @ refinement.transform, stamp)
+        if why:
+            return None, why
+        return (None, refinement.transform, refinement, None), ""
+
+    def _reanchor(self, scan: PreparedCloud, stamp: float) -> None:
+        """Tracking lost: `scan` becomes the keyframe at the current (predicted) pose, in a local
+        map that starts again from it; the motion model goes on from the prediction."""
         self.tracking_lost += 1
         self.map.reset()
         self.motion.update(stamp, self.pose)
@@ -334,9 +339,6 @@ class ScanOdometry:
         self._previous = (scan, self.pose.copy())
         self._set_keyframe(scan)
         self.failures = 0
-        return OdometryUpdate(
-            self.pose.copy(), np.eye(4), result, False, True, index, predicted, recovery=REANCHOR, **common
-        )
 
     def _search_map(self, scan: PreparedCloud, stamp: float) -> tuple[Refinement | None, str]:
         """(the pose found from the constant-velocity prediction (the last pose without one) on the
