@@ -10,8 +10,10 @@ mode) with the node's parameters, and writes into the output folder:
   gt_tum.txt, gt_kitti.txt                            ground truth at the same stamps (--gt-topic)
   bag/                                                rosbag2: /pose, /odometry, /diagnostics
                                                       (what register_node publishes)
-  pairs.jsonl                                         one JSON row per registration
+  pairs.jsonl                                         one JSON row per registration (`recovery`:
+                                                      a failed step saved by a retry, a re-anchor)
   summary.json                                        counts, rate, exit stages, stage times,
+                                                      tracking (recoveries, tracking lost, gaps),
                                                       metrics (RRE/RTE, RR, ATE, RPE), problems
   trajectory.png                                      top view vs ground truth, error and exit
                                                       stage over time (not with --no-plot)
