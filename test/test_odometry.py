@@ -217,11 +217,16 @@ def test_rejected_steps_are_recovered_on_the_local_map(drive10, pipe, strict):
     """Scans 4 and 5 are rejected by the acceptance; every scan is a keyframe (1 m steps), so the
     previous scan is the keyframe, and the constant-velocity prediction found on the local map
     saves them; the odometry then goes on as before."""
-    odo = ScanOdometry(pipe)
-    ups = []
-    for k in range(9):
-        odo.set_pipeline(strict if k in (4, 5) else pipe)
-        ups.append(odo.step(drive10["scans"][k], stamp=0.1 * k))
+    runs = []
+    for _ in range(2):  # the same input twice: the same bits
+        odo = ScanOdometry(pipe)
+        ups = []
+        for k in range(9):
+            odo.set_pipeline(strict if k in (4, 5) else pipe)
+            ups.append(odo.step(drive10["scans"][k], stamp=0.1 * k))
+        runs.append(ups)
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a.pose, b.pose)
     for k in (4, 5):
         u = ups[k]
         assert not u.result.success and u.recovery == "local_map" and u.registered, u.retries
