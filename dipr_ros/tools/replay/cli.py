@@ -11,8 +11,10 @@ mode) with the node's parameters, and writes into the output folder:
   bag/                                                rosbag2: /pose, /odometry, /diagnostics,
                                                       /registered_scan, /local_map, /tf (what
                                                       register_node publishes; clouds throttled)
-  pairs.jsonl                                         one JSON row per registration
+  pairs.jsonl                                         one JSON row per registration (`recovery`:
+                                                      a failed step saved by a retry, a re-anchor)
   summary.json                                        counts, rate, exit stages, stage times,
+                                                      tracking (recoveries, tracking lost, gaps),
                                                       metrics (RRE/RTE, RR, ATE, RPE), problems
   trajectory.png                                      top view vs ground truth, error and exit
                                                       stage over time (not with --no-plot)
