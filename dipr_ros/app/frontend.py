@@ -261,6 +261,7 @@ class ConsecutiveFrontend(Frontend):
             "keyframe": str(upd.keyframe).lower(),
             "points.decoded": len(cloud.points),
             "points.invalid": cloud.num_invalid,
+            "odometry.length_scale": f"{self.odometry.scale:.3g}",
         }
         extra.update({f"odometry.{k}": v for k, v in self.counters.items()})
         if upd.result is not None:

@@ -19,9 +19,11 @@ KEYFRAME_POLICIES = ("distance", "angle", "always")
 INT64_MAX = 2**63 - 1  # integers go to numpy / torch as int64: none may be larger
 
 
-def setting(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
-    """A dataclass field with range / choice metadata checked by `from_dict`."""
-    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc}
+def setting(default, *, lo=None, hi=None, lo_open=False, choices=None, doc="", resolution=False):
+    """A dataclass field with range / choice metadata checked by `from_dict`. `resolution`: a
+    length (m) at the data's resolution (a voxel, a radius, a match distance), scaled with the
+    data (dipr_ros.core.data_scale); lengths of the motion or the sensor (ranges) are not."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc, "resolution": resolution}
     if isinstance(default, list):
         return field(default_factory=lambda d=default: list(d), metadata=meta)
     return field(default=default, metadata=meta)
@@ -56,12 +58,23 @@ class PyramidConfig:
         lo=0.0,
         lo_open=True,  # 6 levels: 0.3 ... 9.6 m
         doc="level-0 voxel (m); each level doubles it",
+        resolution=True,
     )
     num_levels: int = setting(6, lo=3, hi=8, doc="pyramid depth (KITTI 6, 3DMatch 5)")
     base_radius: float = setting(4.25, lo=0.0, lo_open=True, doc="neighbour radius in voxels of the level")
     neighbor_limits: list = setting([65, 63, 70, 74, 69, 58], doc="max neighbours per level")
     fine_level: int = setting(2, lo=0, hi=7, doc="level whose points form the patches (paper: 2)")
     max_points: int = setting(0, lo=0, doc="random subsample of level 0 beyond this count (0 = off)")
+    # keyframe clouds of 3-5k points (another SLAM system's) are ~1 m apart: at the fixed lengths
+    # their normals and features have no neighbours (simulated OS1-64 keyframes, campus: 7.6 m
+    # off after 15 m; scaled 1.3-2x: 3-7 cm). Dense scans (spacing 0.02-0.1 m) are not scaled.
+    spacing_voxels: float = setting(
+        0.5,
+        lo=0.0,
+        hi=100.0,
+        doc="consecutive mode: the level-0 voxel is at least this many times the first scan's median "
+        "point spacing; a sparser scan scales every resolution length up by the ratio (0 = fixed lengths)",
+    )
 
 
 @dataclass
@@ -69,8 +82,10 @@ class FPFHConfig:
     """Training-free matcher: FPFH at fine points, pooled FPFH at nodes."""
 
     normal_level: int = setting(1, lo=0, hi=7, doc="pyramid level used to estimate normals")
-    normal_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="normal estimation radius (m)")
-    feature_radius: float = setting(4.8, lo=0.0, lo_open=True, doc="FPFH support radius (m)")
+    normal_radius: float = setting(
+        1.2, lo=0.0, lo_open=True, doc="normal estimation radius (m)", resolution=True
+    )
+    feature_radius: float = setting(4.8, lo=0.0, lo_open=True, doc="FPFH support radius (m)", resolution=True)
     max_neighbors: int = setting(64, lo=4, hi=512, doc="neighbours per FPFH histogram")
     # dual-normalised exp(-d^2 / T) on unit Hellinger-FPFH node descriptors
     coarse_temperature: float = setting(
@@ -108,7 +123,7 @@ class LGRConfig:
     topk: int = setting(2, lo=1, hi=16, doc="mutual top-k inside each patch pair")
     score_threshold: float = setting(0.01, lo=0.0, hi=1.0, doc="minimum point-match score")
     # paper 0.6 (learned); = the fine voxel for FPFH
-    acceptance_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="inlier radius (m)")
+    acceptance_radius: float = setting(1.2, lo=0.0, lo_open=True, doc="inlier radius (m)", resolution=True)
     min_local_correspondences: int = setting(
         3, lo=3, hi=8192, doc="correspondences for a patch hypothesis (at most points_per_patch x topk)"
     )
@@ -121,7 +136,9 @@ class ClassifierConfig:
 
     enabled: bool = setting(True, doc="early exit on; off runs every local stage")
     metric: str = setting("sc", choices=("sc", "inlier_ratio"), doc="exit metric")
-    sc_distance: float = setting(0.3, lo=0.0, lo_open=True, doc="hard SC length tolerance (m)")
+    sc_distance: float = setting(
+        0.3, lo=0.0, lo_open=True, doc="hard SC length tolerance (m)", resolution=True
+    )
     max_correspondences: int = setting(1000, lo=10, hi=10000, doc="cap on correspondences scored")
     # paper 30; the authors' code 150: below it the sim pairs that failed at the global stage
     # (SC 55-82) go on to local stages
@@ -135,10 +152,12 @@ class RefinedNodesConfig:
     """Refined Nodes: adaptive DBSCAN, centroids, neighbourhood augmentation."""
 
     method: str = setting("dbscan", choices=("dbscan", "random", "average"), doc="node selection")
-    eps: list = setting([3.0, 3.0, 3.0, 3.0], doc="DBSCAN radius per local iteration (m)")
+    eps: list = setting([3.0, 3.0, 3.0, 3.0], doc="DBSCAN radius per local iteration (m)", resolution=True)
     min_pts: int = setting(5, lo=1, doc="DBSCAN density threshold")
     max_adapt_steps: int = setting(10, lo=0, hi=100, doc="bound on the adaptive eps / minPts loop")
-    augment_radius: float = setting(0.25, lo=0.0, lo_open=True, doc="initial augmentation radius (m)")
+    augment_radius: float = setting(
+        0.25, lo=0.0, lo_open=True, doc="initial augmentation radius (m)", resolution=True
+    )
     augment_growth: float = setting(1.1, lo=1.0, lo_open=True, doc="radius growth per step")
     max_nodes: int = setting(256, lo=1, hi=4096, doc="cap on refined nodes")
     min_nodes: int = setting(5, lo=1, hi=4096, doc="stop the local loop below this many nodes")
@@ -148,10 +167,14 @@ class RefinedNodesConfig:
 class ICPConfig:
     """Optional point-to-plane ICP seeded by the pipeline's transform."""
 
-    voxel_size: float = setting(0.3, lo=0.0, lo_open=True, doc="ICP voxel (m)")
-    max_correspondence_distance: float = setting(1.0, lo=0.0, lo_open=True, doc="max pair distance (m)")
+    voxel_size: float = setting(0.3, lo=0.0, lo_open=True, doc="ICP voxel (m)", resolution=True)
+    max_correspondence_distance: float = setting(
+        1.0, lo=0.0, lo_open=True, doc="max pair distance (m)", resolution=True
+    )
     max_iterations: int = setting(30, lo=1, hi=500, doc="Gauss-Newton iterations")
-    normal_radius: float = setting(1.0, lo=0.0, lo_open=True, doc="normal radius on the target (m)")
+    normal_radius: float = setting(
+        1.0, lo=0.0, lo_open=True, doc="normal radius on the target (m)", resolution=True
+    )
     convergence: float = setting(1e-5, lo=0.0, lo_open=True, doc="stop when the update is below this")
 
 
@@ -174,6 +197,7 @@ class AcceptanceConfig:
         lo=0.0,
         lo_open=True,  # the fine voxel
         doc="distance of an overlapping point (m)",
+        resolution=True,
     )
     # right >= 0.25; a corridor 0.002, a tunnel 0.0003
     min_constraint: float = setting(
@@ -192,13 +216,18 @@ class PriorConfig:
         lo=0.0,
         lo_open=True,
         doc="node pairs farther apart than this under the prior are not matched (m)",
+        resolution=True,
     )
     # else the global stage runs; real KITTI-raw steps score 0.15-0.27
     min_sc_fraction: float = setting(
         0.065, lo=0.0, hi=1.0, doc="SC score / fine points the prior stage needs to be accepted"
     )
     max_translation: float = setting(
-        0.5, lo=0.0, lo_open=True, doc="largest accepted distance from the prediction (m)"
+        0.5,
+        lo=0.0,
+        lo_open=True,
+        doc="largest accepted distance from the prediction (m)",
+        resolution=True,
     )
     max_rotation_deg: float = setting(
         2.0, lo=0.0, lo_open=True, doc="largest accepted rotation from the prediction (deg)"
@@ -210,11 +239,17 @@ class LocalMapConfig:
     """Consecutive mode: refinement of each DIPR estimate against a map of the last keyframes."""
 
     enabled: bool = setting(True, doc="point-to-plane ICP against the local map after DIPR")
-    voxel_size: float = setting(0.6, lo=0.0, lo_open=True, doc="map voxel: one point and normal each (m)")
+    voxel_size: float = setting(
+        0.6, lo=0.0, lo_open=True, doc="map voxel: one point and normal each (m)", resolution=True
+    )
     map_level: int = setting(1, lo=0, hi=7, doc="pyramid level of the keyframe points put in the map")
     source_level: int = setting(2, lo=0, hi=7, doc="pyramid level of the scan points registered to the map")
     normal_radius: float = setting(
-        1.2, lo=0.0, lo_open=True, doc="normal estimation radius of map points (m)"
+        1.2,
+        lo=0.0,
+        lo_open=True,
+        doc="normal estimation radius of map points (m)",
+        resolution=True,
     )
     max_range: float = setting(
         100.0, lo=0.0, lo_open=True, doc="map points farther from the sensor are dropped (m)"
@@ -231,11 +266,21 @@ class LocalMapConfig:
     )
     convergence: float = setting(1e-3, lo=0.0, lo_open=True, doc="stop when the update is below this")
     initial_threshold: float = setting(
-        0.9, lo=0.0, lo_open=True, doc="correspondence distance until deviations are known (m)"
+        0.9,
+        lo=0.0,
+        lo_open=True,
+        doc="correspondence distance until deviations are known (m)",
+        resolution=True,
     )
-    min_threshold: float = setting(0.1, lo=0.0, lo_open=True, doc="lower bound of the adaptive distance (m)")
+    min_threshold: float = setting(
+        0.1, lo=0.0, lo_open=True, doc="lower bound of the adaptive distance (m)", resolution=True
+    )
     max_correction: float = setting(
-        0.5, lo=0.0, lo_open=True, doc="a refinement moving the DIPR estimate more is rejected (m)"
+        0.5,
+        lo=0.0,
+        lo_open=True,
+        doc="a refinement moving the DIPR estimate more is rejected (m)",
+        resolution=True,
     )
     max_correction_deg: float = setting(
         2.0, lo=0.0, lo_open=True, doc="a refinement turning the DIPR estimate more is rejected (deg)"
@@ -277,6 +322,7 @@ class OdometryConfig:
         doc="correspondence distance (m) of the local map search that retries a failed step from "
         "the constant-velocity prediction (at least the refinement's adaptive one; it bounds the "
         "prediction error it can recover)",
+        resolution=True,
     )
     recovery_min_overlap: float = setting(
         0.5,

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import data_scale
 from .config import KEYFRAME_POLICIES, OdometryConfig, from_dict
 from .deskew import deskew
 from .errors import ConfigError, InputError
@@ -71,22 +72,27 @@ class ScanOdometry:
     """
 
     def __init__(self, pipeline: DiprPipeline, config: OdometryConfig | None = None, **overrides):
-        self.pipeline = pipeline
+        self.scale = 1.0  # of the resolution lengths, from the first scan (dipr_ros.core.data_scale)
+        self.pipeline = self._base_pipeline = pipeline
         self.configure(config or pipeline.cfg.odometry, **overrides)
         self.reset()
 
     def configure(self, config: OdometryConfig | None = None, **overrides) -> None:
-        """New odometry settings (validated; the trajectory is kept)."""
-        base = dataclasses.asdict(config or self.config)
+        """New odometry settings (validated; the trajectory is kept; the data's scale applies)."""
+        base = dataclasses.asdict(config or self._base_config)
         unknown = sorted(set(overrides) - set(base))
         if unknown:
             raise ConfigError(f"unknown odometry setting '{unknown[0]}'; known: {sorted(base)}")
-        self.config = from_dict(OdometryConfig, {**base, **overrides}, "odometry.")
+        self._base_config = from_dict(OdometryConfig, {**base, **overrides}, "odometry.")
+        self.config = data_scale.scaled(self._base_config, self.scale)
         if hasattr(self, "map"):
             self.map.cfg = self.config.local_map
 
     def reset(self) -> None:
-        """Forget the keyframe and the trajectory (the next scan starts at identity)."""
+        """Forget the keyframe and the trajectory (the next scan starts at identity and sets the
+        data's scale again)."""
+        if self.scale != 1.0:
+            self.scale, self.pipeline, self.config = 1.0, self._base_pipeline, self._base_config
         self._keyframe: PreparedCloud | None = None
         self._keyframe_pose = np.eye(4)
         self.pose = np.eye(4)
@@ -99,8 +105,10 @@ class ScanOdometry:
         self.map = LocalMap(self.config.local_map)
 
     def set_pipeline(self, pipeline: DiprPipeline) -> None:
-        """Register with another pipeline from now on (the keyframe is re-prepared if needed)."""
-        self.pipeline = pipeline
+        """Register with another pipeline from now on (the keyframe is re-prepared if needed; the
+        data's scale applies to it)."""
+        self._base_pipeline = pipeline
+        self.pipeline = pipeline = self._scaled_pipeline(self.scale)
         previous_is_keyframe = self._previous is not None and self._previous[0] is self._keyframe
         if self._keyframe is not None and self._keyframe.key != pipeline.key:
             self._keyframe = pipeline.prepare(self._keyframe.points, "keyframe")
@@ -108,6 +116,23 @@ class ScanOdometry:
             self._previous = (self._keyframe, self._previous[1])
         elif self._previous is not None and self._previous[0].key != pipeline.key:
             self._previous = (pipeline.prepare(self._previous[0].points, "scan"), self._previous[1])
+
+    def _scaled_pipeline(self, factor: float) -> DiprPipeline:
+        base = self._base_pipeline
+        return base if factor == 1.0 else DiprPipeline(data_scale.scaled(base.cfg, factor))
+
+    def _set_scale(self, points: np.ndarray) -> None:
+        """The resolution lengths from the first scan's point spacing (pyramid.spacing_voxels);
+        the learned matcher keeps the lengths its network was trained at."""
+        cfg = self._base_pipeline.cfg
+        if cfg.matcher.name != "fpfh":
+            return
+        factor = data_scale.length_scale(points, cfg.pyramid.voxel_size, cfg.pyramid.spacing_voxels)
+        if factor != self.scale:
+            self.scale = factor
+            self.pipeline = self._scaled_pipeline(factor)
+            self.config = data_scale.scaled(self._base_config, factor)
+            self.map = LocalMap(self.config.local_map)
 
     def prepare(self, points, times: np.ndarray | None = None) -> PreparedCloud:
         """A scan prepared for `step` (lets a caller prepare the next scan ahead, e.g. in a thread).
@@ -193,7 +218,9 @@ class ScanOdometry:
         stamp = float(index if stamp is None else stamp)
         # a scan prepared ahead (e.g. in a thread) before a pipeline change or the last step's motion
         scan = self.prepare(scan, times) if not isinstance(scan, PreparedCloud) else self._current(scan)
-        if self._keyframe is None:  # the first scan defines the odometry frame
+        if self._keyframe is None:  # the first scan defines the odometry frame and the scale
+            self._set_scale(scan.points)
+            scan = self._current(scan)
             self._set_keyframe(scan)
             self.count += 1
             self.motion.update(stamp, self.pose)
