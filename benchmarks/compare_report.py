@@ -27,6 +27,7 @@ FOREIGN_SECTIONS = (
     "## Real-time front-end",
     "## CPU kernel paths (bench_kernel_paths.py)",
     "## Batch (dipr_batch, bench_batch.py)",
+    "## Sensors (bench_sensors.py)",
 )
 
 

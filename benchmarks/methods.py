@@ -91,13 +91,17 @@ def make_small_gicp(job: dict):
     return run
 
 
-def kiss_config(voxel: float | None, threads: int):
-    """KISS-ICP config: its defaults (voxel = max_range / 100) unless `voxel`; no deskewing
-    (the simulated sweeps are cast from one pose, and the pairs carry no per-point times)."""
+def kiss_config(voxel: float | None, threads: int, max_range: float | None = None):
+    """KISS-ICP config: its defaults (max_range 100 m, voxel = max_range / 100) unless `voxel` /
+    `max_range`; no deskewing (the simulated sweeps are cast from one pose, and the pairs carry
+    no per-point times)."""
     from kiss_icp.config import load_config
 
     cfg = load_config(None)
     cfg.data.deskew = False
+    if max_range is not None:  # as a config file would set it: the voxel follows (max_range / 100)
+        cfg.data.max_range = float(max_range)
+        cfg.mapping.voxel_size = float(max_range) / 100.0
     cfg.registration.max_num_threads = int(threads)
     if voxel is not None:
         cfg.mapping.voxel_size = float(voxel)
@@ -268,13 +272,14 @@ def odometry_stepper(job: dict):
             except DiprError as exc:
                 return odo.pose.copy(), False, {"exit_stage": "error", "error": str(exc)}
             stage = u.result.exit_stage if u.result is not None else "first_scan"
-            return u.pose, u.registered, {"exit_stage": stage, "keyframe": u.keyframe}
+            info = {"exit_stage": stage, "keyframe": u.keyframe, "recovery": getattr(u, "recovery", "")}
+            return u.pose, u.registered, info
 
         return step
     if job["method"] in ("kiss_icp", "kiss_icp_no_ground"):
         from kiss_icp.kiss_icp import KissICP
 
-        kiss = KissICP(kiss_config(None, job["threads"]))
+        kiss = KissICP(kiss_config(None, job["threads"], job.get("max_range")))
         no_times = np.zeros(0)
         z_min = NO_GROUND_Z if job["method"] == "kiss_icp_no_ground" else -np.inf
 

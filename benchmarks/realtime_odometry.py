@@ -229,7 +229,14 @@ def jump_outcomes(est: np.ndarray, seq: dict, registered: list[bool]) -> list[di
 def frame_rows(res: dict) -> list[dict]:
     """Per-frame record for the JSON: times, registered, exit stage."""
     return [
-        {"frame_s": f, "decode_s": d, "step_s": s, "registered": r, "exit_stage": i.get("exit_stage")}
+        {
+            "frame_s": f,
+            "decode_s": d,
+            "step_s": s,
+            "registered": r,
+            "exit_stage": i.get("exit_stage"),
+            "recovery": i.get("recovery"),
+        }
         for f, d, s, r, i in zip(
             res["frame_s"], res["decode_s"], res["step_s"], res["registered"], res["info"]
         )
