@@ -242,7 +242,7 @@ def run_cases(preset: str, cases: list) -> list:
 
 
 def accepted(row: dict, th: dict) -> bool:
-    return row.get("today", False) and all(row.get(f, 0.0) >= th.get(f, 0.0) for f in FEATURES)
+    return row.get("today", False) and all(row.get(f, 0.0) >= v for f, v in th.items())
 
 
 def score(rows: list, th: dict) -> dict:
@@ -261,21 +261,21 @@ def score(rows: list, th: dict) -> dict:
     }
 
 
-def fit_thresholds(rows: list) -> dict:
-    """Thresholds with zero false accepts and the most right results kept; among equals the ones
-    furthest below the right results (candidates: low quantiles of each measure over the right
-    results)."""
-    right = np.array([[r[f] for f in FEATURES] for r in rows if "refused" not in r and r["right"]]).reshape(
-        -1, len(FEATURES)
+def fit_thresholds(rows: list, features: tuple = FEATURES) -> dict:
+    """Thresholds on `features` with zero false accepts and the most right results kept; among
+    equals the ones furthest below the right results (candidates: low quantiles of each measure
+    over the right results)."""
+    right = np.array([[r[f] for f in features] for r in rows if "refused" not in r and r["right"]]).reshape(
+        -1, len(features)
     )
     wrong = np.array(
-        [[r[f] for f in FEATURES] for r in rows if "refused" not in r and not r["right"] and r.get("today")]
-    ).reshape(-1, len(FEATURES))
+        [[r[f] for f in features] for r in rows if "refused" not in r and not r["right"] and r.get("today")]
+    ).reshape(-1, len(features))
     if not len(right):
-        return {f: 0.0 for f in FEATURES}
+        return {f: 0.0 for f in features}
     qs = np.r_[np.linspace(0.0, 0.05, 11), np.linspace(0.1, 0.9, 9)]
-    grids = [np.r_[0.0, np.quantile(right[:, i], qs) * 0.9] for i in range(len(FEATURES))]
-    best, best_key = np.zeros(len(FEATURES)), None
+    grids = [np.r_[0.0, np.quantile(right[:, i], qs) * 0.9] for i in range(len(features))]
+    best, best_key = np.zeros(len(features)), None
     for th in itertools.product(*grids):
         th = np.asarray(th)
         if len(wrong) and (wrong >= th).all(1).any():
@@ -284,7 +284,7 @@ def fit_thresholds(rows: list) -> dict:
         margin = float(np.min(np.median(right, 0) / np.maximum(th, 1e-9)))  # how far below typical
         if best_key is None or (kept, margin) > best_key:
             best, best_key = th, (kept, margin)
-    return dict(zip(FEATURES, (float(x) for x in best)))
+    return dict(zip(features, (float(x) for x in best)))
 
 
 # -- report -------------------------------------------------------------------------------------

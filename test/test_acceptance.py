@@ -121,18 +121,24 @@ def test_check_names_the_failed_measure():
         inlier_ratio=0.05,
         sc_score=90.0,
         sc_fraction=0.045,
+        sc_ratio=0.09,
         overlap=0.7,
         residual=0.3,
         constraint=0.4,
         weak_direction=(0.0, 0.0, 1.0),
     )
-    off = dict(min_inlier_ratio=0.0, min_sc_fraction=0.0, min_overlap=0.0, min_constraint=0.0)
+    off = dict(
+        min_inlier_ratio=0.0, min_sc_fraction=0.0, min_sc_ratio=0.0, min_overlap=0.0, min_constraint=0.0
+    )
     cfg = AcceptanceConfig(**{**off, "min_sc_fraction": 0.06, "min_overlap": 0.5})
     assert check(acc, cfg) == "SC score 90 (0.045 of the fine points) < acceptance.min_sc_fraction 0.06"
     assert check(acc, AcceptanceConfig(**{**off, "min_overlap": 0.8})).startswith(
         "overlap 0.700 of the aligned"
     )
     assert check(acc, AcceptanceConfig(**{**off, "min_inlier_ratio": 0.1})).startswith("inlier ratio 0.050")
+    assert check(acc, AcceptanceConfig(**{**off, "min_sc_ratio": 0.1})) == (
+        "SC score 90 (0.090 of the correspondences scored) < acceptance.min_sc_ratio 0.1"
+    )
     assert check(acc, AcceptanceConfig(**off)) == ""
 
 

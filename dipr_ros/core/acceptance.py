@@ -20,7 +20,10 @@ class Acceptance:
     inliers: int  # LGR inliers of the kept stage
     inlier_ratio: float  # inliers / correspondences of the kept stage
     sc_score: float  # SC score of the kept stage's inliers
-    sc_fraction: float  # sc_score / fine points of the smaller cloud (comparable across densities)
+    sc_fraction: float  # sc_score / fine points of the smaller cloud
+    # sc_score / the most it could be: min(correspondences, classifier.max_correspondences); it
+    # does not grow with the clouds' point counts (benchmarks/bench_acceptance_sensors.py)
+    sc_ratio: float
     overlap: float  # fraction of source fine points within overlap_radius of a target one
     residual: float  # RMS distance (m) of those pairs
     constraint: float  # weakest / strongest eigenvalue of the overlap's translational information
@@ -49,9 +52,10 @@ def measure(
     ref_normals: np.ndarray,
     src_fine: np.ndarray,
     cfg: AcceptanceConfig,
+    sc_cap: int,
 ) -> Acceptance:
     """The measures of transform T (4, 4) between the (centred) fine levels of source and target;
-    `sc` is the SC score of the stage's inliers."""
+    `sc` is the SC score of the stage's inliers, scored on at most `sc_cap` of them."""
     n_corr = int(len(lgr.corr_scores))
     inliers = lgr.num_inliers
     moved = apply_transform(src_fine, T)  # (N_s, 3)
@@ -66,6 +70,7 @@ def measure(
         inliers / n_corr if n_corr else 0.0,
         float(sc),
         float(sc) / smaller,
+        float(sc) / min(n_corr, sc_cap) if n_corr else 0.0,
         overlap,
         residual,
         constraint,
@@ -95,6 +100,11 @@ def check(acc: Acceptance, cfg: AcceptanceConfig) -> str:
         return (
             f"SC score {acc.sc_score:.0f} ({acc.sc_fraction:.3f} of the fine points) < "
             f"acceptance.min_sc_fraction {cfg.min_sc_fraction:g}"
+        )
+    if acc.sc_ratio < cfg.min_sc_ratio:
+        return (
+            f"SC score {acc.sc_score:.0f} ({acc.sc_ratio:.3f} of the correspondences scored) < "
+            f"acceptance.min_sc_ratio {cfg.min_sc_ratio:g}"
         )
     if acc.overlap < cfg.min_overlap:
         return f"overlap {acc.overlap:.3f} of the aligned clouds < acceptance.min_overlap {cfg.min_overlap:g}"

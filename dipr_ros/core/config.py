@@ -188,6 +188,12 @@ class AcceptanceConfig:
     min_sc_fraction: float = setting(
         0.055, lo=0.0, hi=1.0, doc="SC score of the kept stage / fine points of the smaller cloud"
     )
+    # off until calibrated on the far pairs and indoor fragments too: over 14 simulated sensors and
+    # the real bags, left-one-sensor-out thresholds on it kept as many or more right results than
+    # on sc_fraction, with as few or fewer false accepts (RESULTS.md, acceptance across sensors)
+    min_sc_ratio: float = setting(
+        0.0, lo=0.0, hi=1.0, doc="SC score of the kept stage / min(correspondences, classifier cap)"
+    )
     # right >= 0.71, wrong <= 0.58 (a second guard)
     min_overlap: float = setting(
         0.45, lo=0.0, hi=1.0, doc="fraction of source fine points near a target one after alignment"

@@ -443,6 +443,7 @@ class DiprPipeline:
             ref.fine_normals(self.cfg),
             src.pyramid.points[fine],
             self.cfg.acceptance,
+            self.cfg.classifier.max_correspondences,
         )
         if ok:
             why = check(acc, self.cfg.acceptance)
