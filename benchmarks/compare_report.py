@@ -28,6 +28,7 @@ FOREIGN_SECTIONS = (
     "## CPU kernel paths (bench_kernel_paths.py)",
     "## Batch (dipr_batch, bench_batch.py)",
     "## Sensors (bench_sensors.py)",
+    "## Acceptance across sensors (bench_acceptance_sensors.py)",
 )
 
 
