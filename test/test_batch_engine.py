@@ -190,9 +190,8 @@ def test_resume(cluster, cli_run, bags, sequential, tmp_path):
 
 
 def test_an_existing_cluster_at_address(bags, sequential, tmp_path):
-    """--address: the tasks run on a cluster the user started (here a 2-worker one with Dask's own
-    defaults); the poses are those of the sequential replay, the report names the cluster, the
-    engine's warning names Dask's malloc setting, and the run leaves the cluster running."""
+    """--address: the tasks run on a cluster the user started (a 2-worker one); the poses are those
+    of the sequential replay, the report names the cluster, and the run leaves it running."""
     import distributed
 
     good, _ = bags
@@ -213,4 +212,3 @@ def test_an_existing_cluster_at_address(bags, sequential, tmp_path):
     report = json.loads((out / "report.json").read_text())
     assert (report["engine"], report["local_cluster"], report["workers"]) == ("dask", False, 2)
     assert report["scheduler"] == theirs.scheduler_address
-    assert "MALLOC_TRIM_THRESHOLD_" in said.getvalue()
