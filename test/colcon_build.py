@@ -18,7 +18,7 @@ PKG = "dipr_ros"
 # What a source checkout of the package consists of; everything else (.venv, .git, build/,
 # benchmarks/, test/) stays out of the temporary workspace.
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg"]
-PACKAGE_DIRS = [PKG, "resource", "config", "launch"]
+PACKAGE_DIRS = [PKG, "resource", "config", "launch", "rviz"]
 
 
 def setup_py_literals():
