@@ -171,7 +171,8 @@ def run_all(runner, sequences: list[dict], pythons: dict, hog: bool) -> dict:
         for name, m in method_table(seq).items():
             if pythons.get(m["role"]) is None:
                 continue
-            for cond in conditions(hog and seq["rate_hz"] == 10.0 and name != "kiss_icp_range"):
+            ten_hz = round(seq["rate_hz"]) == 10  # a recording's rate is its stamps' (9.99 Hz ...)
+            for cond in conditions(hog and ten_hz and name != "kiss_icp_range"):
                 job = dict(m["job"], task="sequence", npz=seq["npz"], warmup_frames=WARMUP_FRAMES)
                 res = run_job(
                     runner,
