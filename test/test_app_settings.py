@@ -13,7 +13,8 @@ import pytest
 import yaml
 
 from dipr_ros.app import settings
-from dipr_ros.core.config import DiprConfig, config_field, field_default
+from dipr_ros.core.config import DiprConfig, config_field
+from dipr_ros.core.config_fields import field_default
 from dipr_ros.core.diagnostics import LATE_STAGE_WARN, MIN_INLIERS_WARN
 from dipr_ros.io.sync import SYNC_BUFFER, SYNC_SLOP_S
 

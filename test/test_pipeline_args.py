@@ -3,7 +3,8 @@ switches, with the choices, ranges and defaults of the config fields they set.""
 
 import pytest
 
-from dipr_ros.core.config import config_field, field_default
+from dipr_ros.core.config import config_field
+from dipr_ros.core.config_fields import field_default
 from dipr_ros.tools import demo, train
 from dipr_ros.tools import eval as dipr_eval
 from dipr_ros.tools.pipeline_args import overrides_from_args

@@ -13,7 +13,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ..core.config import PRESETS, config_field, field_default
+from ..core.config import PRESETS, config_field
+from ..core.config_fields import field_default
 from ..core.diagnostics import LATE_STAGE_WARN, MIN_INLIERS_WARN
 from ..core.errors import DiprError
 from ..core.overrides import overrides_from_switches, parse_overrides

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.config import PRESETS, config_field, field_default
+from ..core.config import PRESETS, config_field
+from ..core.config_fields import field_default
 from ..core.errors import DiprError
 from ..core.evaluation import evaluate
 from ..core.geometry import inverse_transform, relative_rotation_error, relative_translation_error

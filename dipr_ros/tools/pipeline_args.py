@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..core.config import config_field, field_default
+from ..core.config import config_field
+from ..core.config_fields import field_default
 from ..core.overrides import overrides_from_switches
 
 

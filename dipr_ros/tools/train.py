@@ -14,7 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from ..core.config import PRESETS, config_field, dotted_to_nested, field_default, load_config, merge
+from ..core.config import PRESETS, config_field, dotted_to_nested, load_config, merge
+from ..core.config_fields import field_default
 from ..core.errors import DiprError
 from ..core.overrides import parse_overrides
 from ..core.pipeline import resolve_device
