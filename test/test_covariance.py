@@ -287,3 +287,13 @@ def test_odometry_covariance_recoveries_and_reanchor():
     anchored = oc.reanchor(step, gap)
     np.testing.assert_array_equal(oc.keyframe, anchored)
     assert np.all(np.diag(anchored) >= np.diag(gap))
+
+
+def test_pose_std_values():
+    from dipr_ros.core.covariance import pose_std_values
+
+    assert pose_std_values(None, np.eye(4)) == {}
+    cov = np.diag([0.01, 0.01, 0.01, 0.04, 0.04, 0.04])  # rotation first or not: all equal here
+    v = pose_std_values(cov, np.eye(4))
+    assert set(v) == {"pose_std.xyz_m", "pose_std.rpy_deg"}
+    assert [len(v[k].split()) for k in sorted(v)] == [3, 3]

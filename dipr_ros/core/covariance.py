@@ -180,3 +180,14 @@ class OdometryCovariance:
         if new_keyframe:
             self.keyframe = cov
         return cov
+
+
+def pose_std_values(cov: np.ndarray | None, T: np.ndarray) -> dict:
+    """The pose's standard deviations as diagnostic key / values ({} without a covariance)."""
+    if cov is None:
+        return {}
+    st, sr = std_devs(ros_pose_covariance(cov, T))
+    return {
+        "pose_std.xyz_m": " ".join(f"{x:.4f}" for x in st),
+        "pose_std.rpy_deg": " ".join(f"{x:.3f}" for x in np.degrees(sr)),
+    }

@@ -416,6 +416,7 @@ class RegisterNode(Node):
             self.get_logger().error(f"publishing failed: {type(exc).__name__}: {exc}")
 
     def _publish(self, outcome, wait_s: float, depth: int) -> None:
+        from ..core.covariance import pose_std_values
         from ..core.diagnostics import ERROR, Diagnosis
         from ..io.stamps import with_issues
 
@@ -429,7 +430,7 @@ class RegisterNode(Node):
                 self._pose_pub.publish(
                     self._m.pose_stamped(outcome.transform, outcome.frame_id, job.msg.header.stamp)
                 )
-                self._std_values(values, outcome.covariance, outcome.transform)
+                values.update(pose_std_values(outcome.covariance, outcome.transform))
         diag = with_issues(outcome.diagnosis, job.issues)
         if problem:
             diag = Diagnosis(ERROR, f"{problem}; {diag.message}", diag.values)
@@ -443,7 +444,7 @@ class RegisterNode(Node):
 
     def _publish_odometry(self, outcome, values: dict) -> str:
         """Pose, odometry, path and TF of odom -> base frame; or why they cannot be published."""
-        from ..core.covariance import ros_pose_covariance
+        from ..core.covariance import pose_std_values, ros_pose_covariance
         from . import frames
 
         m, v, stamp = self._m, self._applied, outcome.job.msg.header.stamp
@@ -475,7 +476,7 @@ class RegisterNode(Node):
             self._send_tf(m.transform_stamped(T, outcome.frame_id, child, stamp))
         self._publish_clouds(outcome, E, sensor)
         values["child_frame_id"] = child
-        self._std_values(values, pose_cov, T)
+        values.update(pose_std_values(pose_cov, T))
         return ""
 
     def _publish_clouds(self, outcome, E, sensor: str) -> None:
@@ -526,19 +527,6 @@ class RegisterNode(Node):
             return None, f"not on TF within tf_timeout = {timeout:g} s"
         t = self._tf_buffer.lookup_transform(base, sensor, Time())
         return self._m.transform_to_matrix(t.transform), ""
-
-    @staticmethod
-    def _std_values(values: dict, cov, T) -> None:
-        """The pose's standard deviations (core.covariance model) as diagnostic values."""
-        import numpy as np
-
-        from ..core.covariance import ros_pose_covariance, std_devs
-
-        if cov is None:
-            return
-        st, sr = std_devs(ros_pose_covariance(cov, T))
-        values["pose_std.xyz_m"] = " ".join(f"{x:.4f}" for x in st)
-        values["pose_std.rpy_deg"] = " ".join(f"{x:.3f}" for x in np.degrees(sr))
 
     def _timing_values(self, outcome, wait_s: float, depth: int) -> dict:
         """Latency (when meaningful, with its clock) and the per-job times."""
