@@ -29,6 +29,7 @@ FOREIGN_SECTIONS = (
     "## Batch (dipr_batch, bench_batch.py)",
     "## Sensors (bench_sensors.py)",
     "## Acceptance across sensors (bench_acceptance_sensors.py)",
+    "## Far pairs (bench_far_pairs.py)",
 )
 
 

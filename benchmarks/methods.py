@@ -53,7 +53,13 @@ def pipeline_run(pipe):
 
     def run(source, target):
         r = pipe.register(source, target)
-        return r.transform, r.success, {"exit_stage": r.exit_stage, "stages_run": r.stages_run}
+        info = {"exit_stage": r.exit_stage, "stages_run": r.stages_run, "failure_reason": r.failure_reason}
+        if r.acceptance is not None:
+            a = r.acceptance
+            info.update(
+                sc_fraction=a.sc_fraction, sc_ratio=a.sc_ratio, overlap=a.overlap, residual=a.residual
+            )
+        return r.transform, r.success, info
 
     return run
 

@@ -17,7 +17,7 @@
     overrides: [""]              # extra pipeline settings, e.g. ["lgr.acceptance_radius=1.0"]
     max_local_iterations: -1     # -1: the preset's value (kitti: 2); 0..8
     classifier_enabled: true     # SC Classifier early exit
-    refine: none                 # none | icp
+    refine: icp                  # none | icp (pair mode; consecutive mode: the local map refines)
     queue_size: 1                # bounded worker queue, oldest dropped (counted) when full
     threads: 1                   # CPU threads of torch and KD-tree queries (0 = all cores)
     prefetch: true               # prepare the next cloud on a second thread while one is registered

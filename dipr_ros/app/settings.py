@@ -102,7 +102,11 @@ PARAMS: tuple[Param, ...] = (
         pipeline=True,
     ),
     config_param(
-        "refine", "pipeline.refine", "final refinement: none or icp (point-to-plane)", pipeline=True
+        "refine",
+        "pipeline.refine",
+        "final refinement of a pair result: none or icp (point-to-plane); consecutive mode: "
+        "the local map refines",
+        pipeline=True,
     ),
     Param(
         "queue_size",

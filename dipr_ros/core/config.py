@@ -17,6 +17,7 @@ from .errors import ConfigError
 
 PRESETS = ("kitti", "3dmatch", "3dlomatch")
 KEYFRAME_POLICIES = ("distance", "angle", "always")
+REFINEMENTS = ("none", "icp")
 
 
 def config_field(key: str) -> dataclasses.Field:
@@ -113,6 +114,14 @@ class LGRConfig:
         3, lo=3, hi=8192, doc="correspondences for a patch hypothesis (at most points_per_patch x topk)"
     )
     num_refinement_steps: int = setting(5, lo=0, hi=50, doc="re-weighted global Procrustes steps")
+    # paper 1 (the hypothesis with the most inliers, then refined); refining the best 64 first
+    # registers far pairs (real KITTI-raw 14-15 m apart: 8 of 8 against 2; bench_far_pairs.py)
+    refined_hypotheses: int = setting(
+        64, lo=1, hi=4096, doc="hypotheses refined before the one with the most inliers is kept"
+    )
+    first_refinement_radius: float = setting(
+        2.0, lo=1.0, hi=10.0, doc="the first refinement step's inliers lie within this many acceptance radii"
+    )
 
 
 @dataclass
@@ -150,9 +159,11 @@ class RefinedNodesConfig:
 
 @dataclass
 class ICPConfig:
-    """Optional point-to-plane ICP seeded by the pipeline's transform."""
+    """Point-to-plane ICP of an accepted pair result (pipeline.refine), seeded by its transform."""
 
-    voxel_size: float = setting(0.3, lo=0.0, lo_open=True, doc="ICP voxel (m)", resolution=True)
+    # 0.5: pair refinement on by default; 0.3 costs 2.4x the time (0.22 against 0.09 s a real
+    # KITTI-raw pair) for the same pose to 1-2 cm
+    voxel_size: float = setting(0.5, lo=0.0, lo_open=True, doc="ICP voxel (m)", resolution=True)
     max_correspondence_distance: float = setting(
         1.0, lo=0.0, lo_open=True, doc="max pair distance (m)", resolution=True
     )
@@ -329,7 +340,13 @@ class PipelineConfig:
     """Dynamic iteration and run-time options."""
 
     max_local_iterations: int = setting(2, lo=0, hi=8, doc="local stages after the global one")
-    refine: str = setting("none", choices=("none", "icp"), doc="final refinement")
+    # icp: the pair pose no longer depends on where the voxel grids fall (real KITTI-raw pairs
+    # shifted by up to 150 m: <= 0.1 cm against 10-27 cm unrefined; bench_far_pairs.py)
+    refine: str = setting(
+        "icp",
+        choices=REFINEMENTS,
+        doc="final refinement of an accepted result (consecutive mode: the local map refines instead)",
+    )
     device: str = setting("cpu", choices=("cpu", "cuda", "auto"), doc="torch device for dense stages")
     threads: int = setting(1, lo=0, hi=1024, doc="CPU threads of torch and KD-tree queries (0 = all cores)")
     seed: int = setting(0, lo=0, hi=INT64_MAX, doc="seed of every random choice")

@@ -1,5 +1,10 @@
-"""Local-to-Global Registration: patch hypotheses by weighted Procrustes, the one with the most
-global inliers, then re-weighted global Procrustes steps. No RANSAC.
+"""Local-to-Global Registration: patch hypotheses by weighted Procrustes, the best of them refined by
+re-weighted global Procrustes steps, and the refined one with the most global inliers. No RANSAC.
+
+A patch's fit extrapolates its small rotation error over the whole scene: at 10-15 m between two
+scans the right patch hypotheses miss most of the global inliers 30 m away, and an unrefined
+wrong one can count more (real KITTI-raw pairs 14-15 m apart: 2 of 8 right with the paper's one
+refined hypothesis, 8 of 8 refining 64 from twice the radius; benchmarks/bench_far_pairs.py).
 
 Works on the sparse list of point correspondences of all patch pairs (`Correspondences`); the
 transform estimation runs in float64 whatever the dtype of the points.
@@ -12,10 +17,8 @@ from dataclasses import dataclass
 import torch
 
 from .config import LGRConfig
-from .geometry import weighted_procrustes
 
-PRESCORE_CORRESPONDENCES = 2048  # hypotheses are first counted on this many correspondences
-RESCORE_HYPOTHESES = 16  # the best ones of those are counted on all of them
+PRESCORE_CORRESPONDENCES = 2048  # hypotheses are first ranked on this many correspondences
 
 
 @dataclass
@@ -148,13 +151,23 @@ def _rigid_from_cross_covariance(H: torch.Tensor, src_c: torch.Tensor, ref_c: to
     return T
 
 
-def inlier_counts(hyps: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: float) -> torch.Tensor:
-    """Correspondences within sqrt(r2) under each of H transforms (H, 4, 4): (H,), one matrix product.
+def _residual_terms(src: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """(L, 16) per-correspondence terms of |R s + t - r|^2 that do not depend on (R, t)."""
+    s, r = src.double(), ref.double()  # (L, 3)
+    return torch.cat([(r[:, :, None] * s[:, None, :]).reshape(-1, 9), s, r, torch.ones_like(s[:, :1])], dim=1)
+
+
+def squared_residuals(
+    hyps: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, terms: torch.Tensor | None = None
+) -> torch.Tensor:
+    """|R s + t - r|^2 (H, L) of every correspondence under each of H transforms (H, 4, 4), one
+    matrix product (float64; `terms` = _residual_terms(src, ref) when already computed):
 
     |R s + t - r|^2 = |s|^2 + |r|^2 + |t|^2 + 2 (R^T t).s - 2 vec(R).vec(r s^T) - 2 t.r
     """
     R, t = hyps[:, :3, :3], hyps[:, :3, 3]  # (H, 3, 3), (H, 3)
     s, r = src.double(), ref.double()  # (L, 3)
+    terms = _residual_terms(s, r) if terms is None else terms  # (L, 16)
     coeff = torch.cat(
         [
             -2.0 * R.reshape(-1, 9),
@@ -164,22 +177,40 @@ def inlier_counts(hyps: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: 
         ],
         dim=1,
     )  # (H, 16)
-    terms = torch.cat(
-        [(r[:, :, None] * s[:, None, :]).reshape(-1, 9), s, r, torch.ones_like(s[:, :1])], dim=1
-    )  # (L, 16)
-    d2 = coeff @ terms.T + ((s * s).sum(1) + (r * r).sum(1))[None]  # (H, L)
-    return (d2 < r2).sum(dim=1)
+    return coeff @ terms.T + ((s * s).sum(1) + (r * r).sum(1))[None]  # (H, L)
 
 
-def _residual_inliers(T: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: float) -> torch.Tensor:
-    return ((src @ T[:3, :3].T + T[:3, 3] - ref) ** 2).sum(-1) < r2
+def inlier_counts(hyps: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: float) -> torch.Tensor:
+    """Correspondences within sqrt(r2) under each of H transforms (H, 4, 4): (H,)."""
+    return (squared_residuals(hyps, src, ref) < r2).sum(dim=1)
+
+
+def refine_hypotheses(
+    hyps: torch.Tensor, corr: "Correspondences", r2: float, first_r2: float, steps: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Re-weighted global Procrustes on each of H hypotheses (H, 4, 4) at once: every step refits
+    each to its inliers (within sqrt(first_r2) for the first step, sqrt(r2) after), weighted by
+    the match scores. Returns the transforms (H, 4, 4) and their inlier counts within sqrt(r2) (H,)."""
+    src, ref = corr.src.double(), corr.ref.double()  # (L, 3)
+    terms = _residual_terms(src, ref)  # (L, 16): r s^T, s, r, 1
+    # weighted sums of r s^T, s, r and of the weights, in one product with a (H, L) weight matrix
+    weighted = torch.cat([terms[:, :15], torch.ones_like(src[:, :1])], dim=1) * corr.scores.double()[:, None]
+    T = hyps
+    inliers = (squared_residuals(T, src, ref, terms) < (first_r2 if steps else r2)).double()  # (H, L)
+    for _ in range(steps):
+        sums = inliers @ weighted  # (H, 16)
+        enough = inliers.sum(1) >= 3  # (H,) a refit needs 3 correspondences
+        w_sum = sums[:, 15:16].clamp(min=1e-12)  # (H, 1)
+        src_c, ref_c = sums[:, 9:12] / w_sum, sums[:, 12:15] / w_sum  # (H, 3)
+        # sum w (s - s_c)(r - r_c)^T; terms hold r s^T, so transpose to s r^T
+        H = (sums[:, :9] / w_sum).view(-1, 3, 3).transpose(1, 2) - src_c[:, :, None] * ref_c[:, None, :]
+        T = torch.where(enough[:, None, None], _rigid_from_cross_covariance(H, src_c, ref_c), T)
+        inliers = (squared_residuals(T, src, ref, terms) < r2).double()
+    return T, inliers.sum(1)
 
 
 def register_correspondences(
-    corr: Correspondences,
-    cfg: LGRConfig,
-    prescore: int = PRESCORE_CORRESPONDENCES,
-    rescore: int = RESCORE_HYPOTHESES,
+    corr: Correspondences, cfg: LGRConfig, prescore: int = PRESCORE_CORRESPONDENCES
 ) -> LGRResult:
     """LGR over the correspondences of C patch pairs."""
     dev = corr.scores.device
@@ -196,26 +227,20 @@ def register_correspondences(
             0,
             False,
         )
-    # 2. the hypothesis with the most global inliers (preemptive: all hypotheses on an evenly
-    #    strided subset, the best few on everything)
+    # 2. the hypotheses with the most global inliers, counted on an evenly strided subset
     r2 = cfg.acceptance_radius**2
-    src, ref = corr.src.double(), corr.ref.double()
     stride = max(1, len(corr) // prescore)
-    counts = inlier_counts(hyps, src[::stride], ref[::stride], r2)
-    if stride > 1:
-        top = counts.topk(min(rescore, len(hyps))).indices
-        T = hyps[top[int(inlier_counts(hyps[top], src, ref, r2).argmax())]]
-    else:
-        T = hyps[int(counts.argmax())]
-    # 3. re-weighted global Procrustes on the inliers
-    inliers = _residual_inliers(T, src, ref, r2)
-    w = corr.scores.double()
-    for _ in range(cfg.num_refinement_steps):
-        if int(inliers.sum()) < 3:
-            break
-        T = weighted_procrustes(src, ref, w * inliers)
-        inliers = _residual_inliers(T, src, ref, r2)
-    return LGRResult(T, corr.ref, corr.src, corr.scores, inliers, len(hyps), True)
+    counts = inlier_counts(hyps, corr.src[::stride], corr.ref[::stride], r2)  # (H,)
+    order = torch.sort(counts, descending=True, stable=True).indices  # ties: patch order
+    best = hyps[order[: cfg.refined_hypotheses]]  # (B, 4, 4)
+    # 3. each refined by re-weighted global Procrustes on its inliers, from a wider radius first;
+    #    the one with the most inliers wins (refining on a subset, or fewer steps, loses far
+    #    pairs: real KITTI-raw 14-15 m apart 6 or 4 of 7 against 7)
+    first_r2 = (cfg.first_refinement_radius * cfg.acceptance_radius) ** 2
+    refined, counts = refine_hypotheses(best, corr, r2, first_r2, cfg.num_refinement_steps)
+    win = int(torch.argmax(counts))  # the first of equals
+    inliers = squared_residuals(refined[win : win + 1], corr.src, corr.ref)[0] < r2  # (L,)
+    return LGRResult(refined[win], corr.ref, corr.src, corr.scores, inliers, len(hyps), True)
 
 
 def local_to_global_registration(

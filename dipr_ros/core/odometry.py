@@ -190,6 +190,11 @@ class ScanOdometry:
         if self.config.local_map.enabled:
             self.map.insert(*self._map_points(scan), self.pose)
 
+    @property
+    def _refine_mode(self) -> str | None:
+        """The pipeline's final refinement of a step: none where the local map refines it."""
+        return "none" if self.config.local_map.enabled else None
+
     def _refine(self, scan: PreparedCloud, pose: np.ndarray) -> Refinement | None:
         c = self.config.local_map
         if not c.enabled:
@@ -229,7 +234,9 @@ class ScanOdometry:
             return OdometryUpdate(self.pose.copy(), None, None, True, True, index, scan=scan)
         # 1. DIPR against the keyframe, with the constant-velocity prediction as a gated prior
         predicted = self._prediction(stamp)
-        result = self.pipeline.register(scan, self._keyframe, prior=predicted, cancel=cancel)
+        result = self.pipeline.register(
+            scan, self._keyframe, prior=predicted, cancel=cancel, refine=self._refine_mode
+        )
         self.count += 1
         why = result.failure_reason if not result.success else ""
         # 2. a step beyond the motion limits: once more without the prior, then rejected
@@ -237,7 +244,7 @@ class ScanOdometry:
         failure = why or rejected
         retries = []
         if rejected and result.prior == "accepted":
-            result = self.pipeline.register(scan, self._keyframe, cancel=cancel)
+            result = self.pipeline.register(scan, self._keyframe, cancel=cancel, refine=self._refine_mode)
             why = self._implausible(result.transform, stamp) if result.success else result.failure_reason
             retries.append((RECOVERIES[0], why))
         elif rejected:
@@ -346,7 +353,7 @@ class ScanOdometry:
             return None, "the previous registered scan is the keyframe"
         expected = self.motion.predict(stamp) if self.config.motion_prior else None
         prior = None if expected is None else inverse_transform(prev[1]) @ expected
-        res = self.pipeline.register(scan, prev[0], prior=prior, cancel=cancel)
+        res = self.pipeline.register(scan, prev[0], prior=prior, cancel=cancel, refine=self._refine_mode)
         if not res.success:
             return None, res.failure_reason
         if timed:

@@ -11,7 +11,7 @@ import torch
 
 from . import threads
 from .acceptance import Acceptance, check, measure
-from .config import DiprConfig, load_config
+from .config import REFINEMENTS, DiprConfig, load_config
 from .errors import Cancelled, ConfigError, InputError
 from .geometry import is_rigid, relative_rotation_error, relative_translation_error
 from .lgr import LGRResult
@@ -151,16 +151,23 @@ class DiprPipeline:
 
     # -- main entry ----------------------------------------------------------------------------
     @torch.inference_mode()
-    def register(self, source, target, prior: np.ndarray | None = None, cancel=None) -> Result:
+    def register(
+        self, source, target, prior: np.ndarray | None = None, cancel=None, refine: str | None = None
+    ) -> Result:
         """T_target_source of a source (N, 3) and a target (M, 3) cloud (metres) or PreparedClouds.
 
         `prior` (4, 4): a predicted T_target_source (e.g. constant velocity, wheel odometry); the
         stage it restricts is kept only when it passes its check, else the global pipeline runs.
         `cancel`: an object with is_set() (threading.Event); when set, the call raises Cancelled
-        between stages. Raises InputError for unusable clouds; returns success=False when no
-        trustworthy transform was found.
+        between stages. `refine` ("none", "icp"): this call's final refinement instead of
+        pipeline.refine (consecutive mode: the local map refines). Raises InputError for
+        unusable clouds; returns success=False when no trustworthy transform was found.
         """
         t_start = time.perf_counter()
+        if refine is not None and refine not in REFINEMENTS:
+            raise ConfigError(
+                f"refine: {refine!r}; expected one of {list(REFINEMENTS)} or None (pipeline.refine)"
+            )
         timings = {"pyramid": 0.0, "features": 0.0}
         # 1. both clouds prepared (a PreparedCloud is used as it is)
         ref = self._prepared(target, "target", timings)
@@ -184,7 +191,16 @@ class DiprPipeline:
             why = self._prior_check(stage, prior, ref, src)
             if not why:
                 return self._finish(
-                    ref, src, stages, stage, StopReason.PRIOR_ACCEPTED, timings, counts, t_start, "accepted"
+                    ref,
+                    src,
+                    stages,
+                    stage,
+                    StopReason.PRIOR_ACCEPTED,
+                    timings,
+                    counts,
+                    t_start,
+                    "accepted",
+                    refine,
                 )
             prior_note = f"rejected: {why}"
         # 3. the global stage, and the SC Classifier's early exit
@@ -198,7 +214,7 @@ class DiprPipeline:
         else:  # 4. local stages on Refined Nodes
             kept, stop = self._local_stages(ref, src, kept, stages, cancel)
         # 5. acceptance, optional ICP, result
-        return self._finish(ref, src, stages, kept, stop, timings, counts, t_start, prior_note)
+        return self._finish(ref, src, stages, kept, stop, timings, counts, t_start, prior_note, refine)
 
     # -- steps ---------------------------------------------------------------------------------
     def _matching_mib(self, ref: PreparedCloud, src: PreparedCloud) -> float:
@@ -359,9 +375,11 @@ class DiprPipeline:
         counts: dict,
         t_start: float,
         prior_note: str,
+        refine: str | None = None,
     ) -> Result:
         """Acceptance of the kept stage, optional ICP, and the Result."""
         cfg = self.cfg
+        refine = cfg.pipeline.refine if refine is None else refine
         for s in stages:
             timings[s.record.name] = s.record.time_s
         kept.record.accepted = True
@@ -375,7 +393,7 @@ class DiprPipeline:
         }
         success, reason, acceptance = self._accept(kept, ref, src)
         refined = False
-        if success and cfg.pipeline.refine == "icp":
+        if success and refine == "icp":
             t = time.perf_counter()
             T = point_to_plane_icp(
                 src.icp_points(cfg.icp), ref.icp_target(cfg.icp), T, cfg.icp, source_voxelised=True

@@ -17,9 +17,9 @@ from .errors import InputError
 from .matchers import CloudFeatures, Matcher, Nodes
 from .matchers.fpfh import DIM, QUERY_CHUNK
 from .matching import point_to_node_partition
-from .ops import as_points, estimate_normals, finite_points, voxel_grid
+from .ops import as_points, estimate_normals, finite_points
 from .pyramid import Pyramid
-from .refine import IcpTarget, icp_target
+from .refine import IcpTarget, anchored_voxel_grid, icp_target
 
 
 def settings_key(cfg: DiprConfig, device: torch.device) -> tuple:
@@ -77,17 +77,20 @@ class PreparedCloud:
         return self.pyramid.points[level] + self.origin
 
     def icp_points(self, cfg: ICPConfig) -> np.ndarray:
-        """Level-0 points voxelised for ICP (cached per voxel size)."""
+        """The input points (centred) voxelised for ICP on a grid anchored at their mean, cached
+        per voxel size: they do not depend on where the cloud's frame puts the grid, nor does the
+        refined pose (the pyramid's levels do: the unrefined pose moves by 5-25 cm when the same
+        clouds are shifted)."""
         key = ("points", cfg.voxel_size)
         if key not in self._icp:
-            self._icp[key] = voxel_grid(self.pyramid.points[0], cfg.voxel_size)
+            self._icp[key] = anchored_voxel_grid(self.points - self.origin, cfg.voxel_size)
         return self._icp[key]
 
     def icp_target(self, cfg: ICPConfig) -> IcpTarget:
-        """This cloud as an ICP target: voxels, KD-tree and normals (cached per setting)."""
+        """This cloud as an ICP target: icp_points, KD-tree and normals (cached per setting)."""
         key = ("target", cfg.voxel_size, cfg.normal_radius)
         if key not in self._icp:
-            self._icp[key] = icp_target(self.pyramid.points[0], cfg)
+            self._icp[key] = icp_target(self.icp_points(cfg), cfg, voxelised=True)
         return self._icp[key]
 
 

@@ -33,9 +33,18 @@ class IcpTarget:
     valid: np.ndarray  # (M,) bool, normal estimated from >= 3 neighbours
 
 
-def icp_target(target: np.ndarray, cfg: ICPConfig) -> IcpTarget:
-    """The voxelised target with its KD-tree and normals."""
-    tgt = voxel_grid(target, cfg.voxel_size)
+def anchored_voxel_grid(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """voxel_grid (M, 3) of points (N, 3) on a grid whose corner is the points' mean: the same
+    voxels wherever a frame puts the cloud."""
+    if len(points) == 0:
+        return voxel_grid(points, voxel_size)
+    anchor = points.mean(axis=0)  # (3,)
+    return voxel_grid(points - anchor, voxel_size) + anchor
+
+
+def icp_target(target: np.ndarray, cfg: ICPConfig, voxelised: bool = False) -> IcpTarget:
+    """The voxelised target (unless `voxelised` already) with its KD-tree and normals."""
+    tgt = target if voxelised else voxel_grid(target, cfg.voxel_size)
     tree = cKDTree(tgt)
     normals, valid = estimate_normals(tgt, tree, tgt, cfg.normal_radius)
     return IcpTarget(tgt, tree, normals, valid)

@@ -22,7 +22,7 @@ class PairSample:
     kind: str  # "lidar" | "rgbd"
     source: np.ndarray  # (N, 3) float32
     target: np.ndarray  # (M, 3) float32
-    T_target_source: np.ndarray  # (4, 4) float64
+    T_target_source: np.ndarray | None  # (4, 4) float64; None: no transform (a negative pair)
     overlap: float | None = None
 
     def score(self, result, correspondences: bool = False) -> dict:

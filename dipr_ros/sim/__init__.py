@@ -10,12 +10,14 @@
 * :mod:`.sensors`: every sensor by name, :mod:`.sequences`: scan sequences with ground truth for
   (sensor, scene, rate), :mod:`.real_variants`: ring / rate / wedge / voxel variants of a real bag,
 * :mod:`.rgbd`: indoor rooms and fused depth-camera fragments (3DMatch-like),
-* :mod:`.pairs`: registration pairs and drives with ground-truth transforms.
+* :mod:`.pairs`: registration pairs and drives with ground-truth transforms,
+* :mod:`.far_pairs`: pairs of a sequence by separation, revisits the other way, negatives.
 
 All transforms are 4x4 float64 with ``p_target = R @ p_source + t``.
 """
 
 from .campus import make_campus_scene
+from .far_pairs import SEPARATIONS_M, negative_pairs, opposite_pairs, separation_pairs
 from .indoor import make_indoor_scene
 from .keyframes import KeyframeSpec, keyframe_cloud, voxel_to_count
 from .lidar import (
@@ -77,6 +79,7 @@ __all__ = [
     "Route",
     "SCENE_NAMES",
     "SENSOR_NAMES",
+    "SEPARATIONS_M",
     "Scanner",
     "Scene",
     "SceneBuilder",
@@ -103,6 +106,8 @@ __all__ = [
     "make_indoor_scene",
     "make_room",
     "make_street_scene",
+    "negative_pairs",
+    "opposite_pairs",
     "os0_128",
     "os1_64",
     "overlap_ratio",
@@ -114,6 +119,7 @@ __all__ = [
     "rgbd_pairs",
     "sample_view",
     "scan",
+    "separation_pairs",
     "sensor_pose",
     "sensor_sequence",
     "sensor_sequences",
