@@ -26,6 +26,7 @@ far_pairs_<date>.json and the RESULTS.md section "Far pairs (bench_far_pairs.py)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
 import sys
@@ -57,7 +58,13 @@ def sim_sets(sensors: list[str], seeds: list[int], per_bucket: int, seconds: flo
 
     sets, negatives = {}, []
     for sensor in sensors:
-        seqs = [sensor_sequence(sensor, "street", 2.0, seconds=seconds, seed=s, deskewed=True) for s in seeds]
+        seqs = [  # named by seed too: the pair ids stay unique
+            dataclasses.replace(seq, name=f"{seq.name}/seed{s}")
+            for s, seq in (
+                (s, sensor_sequence(sensor, "street", 2.0, seconds=seconds, seed=s, deskewed=True))
+                for s in seeds
+            )
+        ]
         for name, make in (("", separation_pairs), ("_opposite", opposite_pairs)):
             merged: dict = {}
             for seq in seqs:
@@ -240,6 +247,8 @@ def parent_main(args) -> int:
     }
     groups["negatives"] = {"negatives": negatives + real_neg}
     flat = [(name, b, s) for name, buckets in groups.items() for b, pairs in buckets.items() for s in pairs]
+    if len({s.id for _, _, s in flat}) != len(flat):
+        raise RuntimeError("pair ids repeat: the verification of one pair would score another")
     print(f"{len(flat)} pairs; verification ICP ...", flush=True)
     verified = {s.id: verification(s) for _, _, s in flat if s.T_target_source is not None}
     need = {m: ANCHOR_MODULES.get(m, ["dipr_ros"]) for m in args.methods}

@@ -28,6 +28,15 @@ ANSWER_TIMEOUT = 60.0  # one registration on a busy 2-core machine
 PAIR_TOPICS = ("source_points", "target_points")  # the pair-mode subscriptions
 
 
+# pipeline.refine (icp by default) refines pair results; a consecutive step runs it only without
+# the local map: these tests start without either and set refine to icp
+NO_MAP_NO_REFINE = {
+    "keyframe_policy": "always",
+    "refine": "none",
+    "overrides": ["odometry.local_map.enabled=false"],
+}
+
+
 @contextlib.contextmanager
 def running_node(
     ctx,

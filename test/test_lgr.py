@@ -13,7 +13,7 @@ from dipr_ros.core.lgr import local_to_global_registration, mutual_topk_correspo
 from dipr_ros.core.ops import voxel_grid
 
 from conftest import random_transform, structured_scene, transform_points
-from numerics import quaternion_rotation_atol, reduction_atol, weighted_fit_atol
+from numerics import PHYSICAL_TOLERANCE, quaternion_rotation_atol, reduction_atol, weighted_fit_atol
 
 F64 = np.float64
 ROTATION_ATOL = quaternion_rotation_atol(F64)  # random_transform's rotation, entrywise
@@ -276,3 +276,87 @@ def test_patch_hypotheses_equal_dense_weighted_fits():
         np.testing.assert_allclose(h[:3, :3], exp[:3, :3], rtol=0, atol=sparse[0] + dense[0])
         np.testing.assert_allclose(h[:3, 3], exp[:3, 3], rtol=0, atol=sparse[1] + dense[1])
         np.testing.assert_array_equal(h[3], exp[3])
+
+
+# ---------------------------------------------------------------------------------------------
+# refining several hypotheses (far pairs)
+
+
+def _rotation_about(axis_point: np.ndarray, angle_deg: float) -> np.ndarray:
+    """A rotation by angle_deg about the vertical axis through axis_point (4, 4)."""
+    a = np.radians(angle_deg)
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    T[:3, 3] = axis_point - T[:3, :3] @ axis_point
+    return T
+
+
+def _far_pair_correspondences(seed: int = 0):
+    """A right patch whose own fit is 3 deg off (about its centre), a compact wrong patch with
+    more correspondences, and 200 right correspondences 25-40 m from the right patch, each in a
+    patch of its own (too few for a hypothesis): the far-pair case of bench_far_pairs.py."""
+    from dipr_ros.core.lgr import Correspondences
+
+    rng = np.random.default_rng(seed)
+    T_gt = random_transform(rng, max_translation=5.0)
+    centre = np.array([0.0, 0.0, 1.0])
+    T_a = T_gt @ _rotation_about(centre, 3.0)  # the right patch's exact fit
+    T_w = T_gt.copy()
+    T_w[:3, 3] += [10.0, -6.0, 0.0]  # a wrong transform
+    src_a = centre + rng.uniform(-1.0, 1.0, (20, 3))
+    src_b = np.array([-15.0, 20.0, 1.0]) + rng.uniform(-1.0, 1.0, (40, 3))
+    r, phi = rng.uniform(25.0, 40.0, 200), rng.uniform(0, 2 * np.pi, 200)
+    src_far = np.stack([r * np.cos(phi), r * np.sin(phi), rng.uniform(0.0, 5.0, 200)], axis=1)
+    src = np.concatenate([src_a, src_b, src_far])
+    ref = np.concatenate(
+        [transform_points(src_a, T_a), transform_points(src_b, T_w), transform_points(src_far, T_gt)]
+    )
+    patch = np.concatenate([np.zeros(20), np.ones(40), 2 + np.arange(200)]).astype(np.int64)
+    corr = Correspondences(
+        torch.from_numpy(ref),
+        torch.from_numpy(src),
+        torch.ones(len(src), dtype=torch.float64),
+        torch.from_numpy(patch),
+        202,
+    )
+    return corr, T_gt, T_w
+
+
+def test_refining_several_hypotheses_from_a_wider_radius_finds_the_far_pair():
+    from dipr_ros.core.lgr import register_correspondences
+
+    corr, T_gt, T_w = _far_pair_correspondences()
+    paper = LGRConfig(acceptance_radius=1.2, refined_hypotheses=1, first_refinement_radius=1.0)
+    res = register_correspondences(corr, paper)
+    # the wrong patch has the most inliers unrefined (40 against 20) and is the one refined
+    assert res.num_inliers == 40
+    assert relative_translation_error(res.transform.numpy(), T_w) < 1e-6
+    # refining both from the acceptance radius: the right one reaches none of the far inliers
+    narrow = LGRConfig(acceptance_radius=1.2, refined_hypotheses=64, first_refinement_radius=1.0)
+    assert register_correspondences(corr, narrow).num_inliers == 40
+    # from twice the radius the right one takes them all in and wins
+    res = register_correspondences(corr, LGRConfig(acceptance_radius=1.2))
+    assert res.num_inliers >= 200
+    assert relative_translation_error(res.transform.numpy(), T_gt) < 0.5
+    assert relative_rotation_error(res.transform.numpy(), T_gt) < 1.0
+
+
+def test_refine_hypotheses_equals_one_weighted_fit_per_hypothesis():
+    """The batched refit of each hypothesis is weighted_procrustes on its inliers, step by step."""
+    from dipr_ros.core.geometry import weighted_procrustes
+    from dipr_ros.core.lgr import refine_hypotheses, squared_residuals
+
+    corr, T_gt, T_w = _far_pair_correspondences(seed=1)
+    corr.scores = torch.from_numpy(np.random.default_rng(1).uniform(0.2, 1.0, len(corr)))
+    hyps = torch.from_numpy(np.stack([T_gt, T_w, T_gt @ _rotation_about(np.zeros(3), 2.0)]))
+    r2, first_r2 = 1.2**2, 2.4**2
+    got, counts = refine_hypotheses(hyps, corr, r2, first_r2, 3)
+    for h in range(len(hyps)):
+        T = hyps[h]
+        inl = squared_residuals(T[None], corr.src, corr.ref)[0] < first_r2
+        for _ in range(3):
+            T = weighted_procrustes(corr.src, corr.ref, corr.scores * inl)
+            inl = squared_residuals(T[None], corr.src, corr.ref)[0] < r2
+        # uncentred sums against centred ones: equal to far below a millimetre
+        np.testing.assert_allclose(got[h].numpy(), T.numpy(), rtol=0, atol=PHYSICAL_TOLERANCE)
+        assert int(counts[h]) == int(inl.sum())

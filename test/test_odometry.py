@@ -1,5 +1,7 @@
 """ScanOdometry on a simulated drive: accumulated poses, keyframe policies, failures, reset."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -39,6 +41,19 @@ def test_trajectory_and_keyframes(drive, pipe, policy, expected_keyframes):
     # the identity, and products with it are exact
     if policy == "angle":
         np.testing.assert_array_equal(ups[2].relative, ups[2].pose)
+
+
+def test_the_local_map_refines_a_step_instead_of_the_pair_icp(drive, pipe):
+    """pipeline.refine (icp by default) is for pair results: a step is refined by the local map,
+    or, with the map off, by the pair ICP."""
+    assert pipe.cfg.pipeline.refine == "icp"
+    odo = ScanOdometry(pipe)
+    up = [odo.step(s) for s in drive["scans"][:2]][-1]
+    assert up.registered and not up.result.refined and up.refinement is not None
+    odo = ScanOdometry(pipe)
+    odo.configure(local_map=dict(dataclasses.asdict(pipe.cfg.odometry.local_map), enabled=False))
+    ups = [odo.step(s) for s in drive["scans"][:2]]
+    assert ups[1].registered and ups[1].result.refined and ups[1].refinement is None
 
 
 @pytest.mark.slow

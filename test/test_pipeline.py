@@ -131,12 +131,44 @@ def test_inlier_ratio_metric(sim_pair):
 
 
 def test_icp_refinement_improves_sim_pair(sim_pair):
-    plain = DiprPipeline("kitti").register(sim_pair["source"], sim_pair["target"])
-    icp = DiprPipeline("kitti", {"pipeline.refine": "icp"}).register(sim_pair["source"], sim_pair["target"])
+    plain = DiprPipeline("kitti", {"pipeline.refine": "none"}).register(
+        sim_pair["source"], sim_pair["target"]
+    )
+    icp = DiprPipeline("kitti").register(sim_pair["source"], sim_pair["target"])  # the default
     m0, m1 = _ok(plain, sim_pair)[1], _ok(icp, sim_pair)[1]
-    assert icp.refined and "refine" in icp.timings
+    assert icp.refined and "refine" in icp.timings and not plain.refined
     assert m1["rte_m"] < 0.1 and m1["rre_deg"] < 0.3
     assert m1["rte_m"] <= m0["rte_m"] + PHYSICAL_TOLERANCE  # not worse than without ICP (by > 1 mm)
+
+
+def _shifted(T: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """T_target_source between clouds shifted by `offset`, back in the unshifted frames."""
+    S = np.eye(4)
+    S[:3, 3] = offset
+    return np.linalg.inv(S) @ T @ S
+
+
+def test_the_default_pair_pose_does_not_depend_on_where_the_frame_puts_the_grids(kitti_pipe, sim_pair):
+    """The same clouds shifted by up to 150 m (the voxel grids fall elsewhere): the refined pose
+    is the same to 1 cm / 0.05 deg (the unrefined one moves by several cm)."""
+    rng = np.random.default_rng(5)
+    offsets = [np.array([123.0, 0.0, 0.0])] + [rng.uniform(-150.0, 150.0, 3) * [1, 1, 0.1] for _ in range(3)]
+    src, tgt = sim_pair["source"].astype(np.float64), sim_pair["target"].astype(np.float64)
+    base = kitti_pipe.register(src, tgt)
+    assert base.success and base.refined
+    for o in offsets:
+        res = kitti_pipe.register(src + o, tgt + o)
+        assert res.success, (o, res.failure_reason)
+        T = _shifted(res.transform, o)
+        m = evaluate(T, base.transform, "KITTI")
+        assert m["rte_m"] <= 0.01 and m["rre_deg"] <= 0.05, (o, m)
+
+
+def test_a_call_names_its_own_refinement(kitti_pipe, sim_pair):
+    res = kitti_pipe.register(sim_pair["source"], sim_pair["target"], refine="none")
+    assert res.success and not res.refined and "refine" not in res.timings
+    with pytest.raises(ConfigError, match="refine"):
+        kitti_pipe.register(sim_pair["source"], sim_pair["target"], refine="gicp")
 
 
 def test_sim_rgbd_pair_3dmatch_preset():

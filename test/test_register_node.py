@@ -22,7 +22,7 @@ from dipr_ros.ros.messages import cloud_fields_to_msg, sec_to_stamp, stamp_key
 from cloud_variants import malformed_variants
 from data_paths import REPO, shared_dataset
 from numerics import quaternion_round_trip_atol
-from ros_fixtures import ANSWER_TIMEOUT, PAIR_TOPICS, running_node
+from ros_fixtures import ANSWER_TIMEOUT, NO_MAP_NO_REFINE, PAIR_TOPICS, running_node
 
 pytestmark = pytest.mark.ros
 
@@ -464,8 +464,8 @@ def test_live_demo_runs_over_dds(tmp_path):
 # -- parameters applied in order (issue 11) ---------------------------------------------------------
 def test_several_parameter_changes_before_a_scan_all_apply(ros_context, drive):
     """refine icp, then other parameters before the next scan: every change reaches the worker
-    (the last one used to replace the pending pipeline)."""
-    with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
+    (the last one used to replace the pending pipeline). No local map: the pair ICP refines."""
+    with running_node(ros_context, NO_MAP_NO_REFINE) as (node, c):
         assert (
             c.send_until_processed([("points", c.drive_cloud(drive, 0, "velodyne"))], ANSWER_TIMEOUT)
             is not None

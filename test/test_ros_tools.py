@@ -30,7 +30,7 @@ from dipr_ros.ros.messages import stamp_key
 from colcon_build import EXECUTABLES, colcon_build, installed_env
 from numerics import elementwise_rtol, quaternion_rotation_atol, reduction_atol
 from ros_cli import CLI_SPIN, assert_node_stopped_cleanly, launch, ros2
-from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, running_node
+from ros_fixtures import ANSWER_TIMEOUT, DISCOVERY_TIMEOUT, NO_MAP_NO_REFINE, running_node
 
 pytestmark = pytest.mark.ros
 
@@ -91,7 +91,7 @@ def test_ros2_launch_with_arguments_and_ctrl_c(install, ros_context, drive, tmp_
 
 
 def test_ros2_param_set_and_load_apply_on_the_next_scan(ros_context, drive, tmp_path):
-    with running_node(ros_context, {"keyframe_policy": "always"}) as (node, c):
+    with running_node(ros_context, NO_MAP_NO_REFINE) as (node, c):
         fqn = c.node_fqn
         assert c.send_until_processed([("points", c.drive_cloud(drive, 0))], ANSWER_TIMEOUT)
         for name, value in (("refine", "icp"), ("keyframe_distance", "2.0"), ("min_inliers_warn", "10")):

@@ -9,7 +9,7 @@ from enum import Enum
 
 import torch
 
-from .config import DiprConfig
+from .config import DiprConfig, LGRConfig
 from .lgr import Correspondences, LGRResult, patch_correspondences, register_correspondences
 from .matchers import CloudFeatures, Matcher, Nodes
 from .matching import coarse_matching, group_patch_pairs
@@ -107,9 +107,10 @@ class BasicMatchingModule:
         src_nodes: Nodes,
         num_correspondences: int | None = None,
         allowed: torch.Tensor | None = None,
+        lgr: LGRConfig | None = None,
     ) -> LGRResult:
         """LGR result of stage `stage` (0 = global) on these nodes; `allowed` (M, N) restricts
-        the node pairs (a motion prior)."""
+        the node pairs (a motion prior), `lgr` replaces the config's LGR settings."""
         m = self.cfg.matching
         # 1. node descriptors
         ref_f, src_f = self.matcher.encode_nodes(stage, ref, src, ref_nodes, src_nodes)
@@ -127,7 +128,7 @@ class BasicMatchingModule:
         # 3. point correspondences inside the C patch pairs
         corr = self.patch_correspondences(stage, ref, src, ref_nodes, src_nodes, ref_idx, src_idx)
         # 4. local-to-global registration
-        result = register_correspondences(corr, self.cfg.lgr)
+        result = register_correspondences(corr, lgr or self.cfg.lgr)
         result.num_node_correspondences = len(ref_idx)
         return result
 
