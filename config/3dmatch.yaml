@@ -55,4 +55,5 @@ odometry:
     max_correction_deg: 5.0
 pipeline:
   max_local_iterations: 3
+  refine: none                # the pair ICP does not pay indoors: +0.19-0.28 s a dev pair (2x), RMSE 3.2/3.7/4.7 -> 2.9/5.5/3.7 cm
   max_extent: 100.0           # m across: wider clouds are rejected (units?)

@@ -115,7 +115,7 @@ class LGRConfig:
     )
     num_refinement_steps: int = setting(5, lo=0, hi=50, doc="re-weighted global Procrustes steps")
     # paper 1 (the hypothesis with the most inliers, then refined); refining the best 64 first
-    # registers far pairs (real KITTI-raw 14-15 m apart: 8 of 8 against 2; bench_far_pairs.py)
+    # registers far pairs (real KITTI-raw 14-15 m apart, acceptance off: 7 of 7 against 1)
     refined_hypotheses: int = setting(
         64, lo=1, hi=4096, doc="hypotheses refined before the one with the most inliers is kept"
     )
@@ -341,7 +341,7 @@ class PipelineConfig:
 
     max_local_iterations: int = setting(2, lo=0, hi=8, doc="local stages after the global one")
     # icp: the pair pose no longer depends on where the voxel grids fall (real KITTI-raw pairs
-    # shifted by up to 150 m: <= 0.1 cm against 10-27 cm unrefined; bench_far_pairs.py)
+    # shifted by up to 150 m: <= 0.1 cm against 10-27 cm unrefined; test_pipeline.py)
     refine: str = setting(
         "icp",
         choices=REFINEMENTS,

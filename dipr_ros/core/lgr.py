@@ -3,8 +3,8 @@ re-weighted global Procrustes steps, and the refined one with the most global in
 
 A patch's fit extrapolates its small rotation error over the whole scene: at 10-15 m between two
 scans the right patch hypotheses miss most of the global inliers 30 m away, and an unrefined
-wrong one can count more (real KITTI-raw pairs 14-15 m apart: 2 of 8 right with the paper's one
-refined hypothesis, 8 of 8 refining 64 from twice the radius; benchmarks/bench_far_pairs.py).
+wrong one can count more (real KITTI-raw pairs 14-15 m apart, acceptance off: 1 of 7 right with
+the paper's one refined hypothesis, 7 of 7 refining 64 from twice the radius).
 
 Works on the sparse list of point correspondences of all patch pairs (`Correspondences`); the
 transform estimation runs in float64 whatever the dtype of the points.
