@@ -239,8 +239,31 @@ def register_correspondences(
     first_r2 = (cfg.first_refinement_radius * cfg.acceptance_radius) ** 2
     refined, counts = refine_hypotheses(best, corr, r2, first_r2, cfg.num_refinement_steps)
     win = int(torch.argmax(counts))  # the first of equals
-    inliers = squared_residuals(refined[win : win + 1], corr.src, corr.ref)[0] < r2  # (L,)
-    return LGRResult(refined[win], corr.ref, corr.src, corr.scores, inliers, len(hyps), True)
+    # 4. the winner refined until its inliers no longer change: near-equal candidates (one
+    #    CPU's last digits may pick the other) end at the same transform
+    T, inliers = _converged(
+        refined[win : win + 1], corr, r2, CONVERGENCE_STEPS if cfg.num_refinement_steps else 0
+    )
+    return LGRResult(T[0], corr.ref, corr.src, corr.scores, inliers, len(hyps), True)
+
+
+CONVERGENCE_STEPS = 20  # bound on the winner's further refinement steps
+
+
+def _converged(
+    T: torch.Tensor, corr: Correspondences, r2: float, steps: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """T (1, 4, 4) refined step by step until its inliers (L,) within sqrt(r2) stop changing."""
+    inliers = squared_residuals(T, corr.src, corr.ref)[0] < r2  # (L,)
+    for _ in range(steps):
+        T_next, _ = refine_hypotheses(T, corr, r2, r2, 1)
+        nxt = squared_residuals(T_next, corr.src, corr.ref)[0] < r2
+        if int(nxt.sum()) < 3:
+            break
+        T, done, inliers = T_next, bool(torch.equal(nxt, inliers)), nxt
+        if done:
+            break
+    return T, inliers
 
 
 def local_to_global_registration(
