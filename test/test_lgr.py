@@ -350,7 +350,7 @@ def test_refine_hypotheses_equals_one_weighted_fit_per_hypothesis():
     corr.scores = torch.from_numpy(np.random.default_rng(1).uniform(0.2, 1.0, len(corr)))
     hyps = torch.from_numpy(np.stack([T_gt, T_w, T_gt @ _rotation_about(np.zeros(3), 2.0)]))
     r2, first_r2 = 1.2**2, 2.4**2
-    got, counts = refine_hypotheses(hyps, corr, r2, first_r2, 3)
+    got, got_inliers = refine_hypotheses(hyps, corr, r2, first_r2, 3)
     for h in range(len(hyps)):
         T = hyps[h]
         inl = squared_residuals(T[None], corr.src, corr.ref)[0] < first_r2
@@ -359,4 +359,4 @@ def test_refine_hypotheses_equals_one_weighted_fit_per_hypothesis():
             inl = squared_residuals(T[None], corr.src, corr.ref)[0] < r2
         # uncentred sums against centred ones: equal to far below a millimetre
         np.testing.assert_allclose(got[h].numpy(), T.numpy(), rtol=0, atol=PHYSICAL_TOLERANCE)
-        assert int(counts[h]) == int(inl.sum())
+        assert torch.equal(got_inliers[h], inl)

@@ -186,27 +186,41 @@ def inlier_counts(hyps: torch.Tensor, src: torch.Tensor, ref: torch.Tensor, r2: 
 
 
 def refine_hypotheses(
-    hyps: torch.Tensor, corr: "Correspondences", r2: float, first_r2: float, steps: int
+    hyps: torch.Tensor,
+    corr: "Correspondences",
+    r2: float,
+    first_r2: float,
+    steps: int,
+    until_stable: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Re-weighted global Procrustes on each of H hypotheses (H, 4, 4) at once: every step refits
     each to its inliers (within sqrt(first_r2) for the first step, sqrt(r2) after), weighted by
-    the match scores. Returns the transforms (H, 4, 4) and their inlier counts within sqrt(r2) (H,)."""
+    the match scores. `until_stable` (one hypothesis): stop early once the inliers no longer
+    change, or keep the last transform with >= 3 of them. Returns the transforms (H, 4, 4) and
+    their inliers within sqrt(r2) (H, L) bool."""
     src, ref = corr.src.double(), corr.ref.double()  # (L, 3)
     terms = _residual_terms(src, ref)  # (L, 16): r s^T, s, r, 1
     # weighted sums of r s^T, s, r and of the weights, in one product with a (H, L) weight matrix
     weighted = torch.cat([terms[:, :15], torch.ones_like(src[:, :1])], dim=1) * corr.scores.double()[:, None]
     T = hyps
-    inliers = (squared_residuals(T, src, ref, terms) < (first_r2 if steps else r2)).double()  # (H, L)
+    inliers = squared_residuals(T, src, ref, terms) < (first_r2 if steps else r2)  # (H, L)
     for _ in range(steps):
-        sums = inliers @ weighted  # (H, 16)
-        enough = inliers.sum(1) >= 3  # (H,) a refit needs 3 correspondences
+        w = inliers.double()  # (H, L)
+        sums = w @ weighted  # (H, 16)
+        enough = w.sum(1) >= 3  # (H,) a refit needs 3 correspondences
         w_sum = sums[:, 15:16].clamp(min=1e-12)  # (H, 1)
         src_c, ref_c = sums[:, 9:12] / w_sum, sums[:, 12:15] / w_sum  # (H, 3)
         # sum w (s - s_c)(r - r_c)^T; terms hold r s^T, so transpose to s r^T
         H = (sums[:, :9] / w_sum).view(-1, 3, 3).transpose(1, 2) - src_c[:, :, None] * ref_c[:, None, :]
-        T = torch.where(enough[:, None, None], _rigid_from_cross_covariance(H, src_c, ref_c), T)
-        inliers = (squared_residuals(T, src, ref, terms) < r2).double()
-    return T, inliers.sum(1)
+        T_next = torch.where(enough[:, None, None], _rigid_from_cross_covariance(H, src_c, ref_c), T)
+        nxt = squared_residuals(T_next, src, ref, terms) < r2
+        if until_stable and int(nxt.sum()) < 3:
+            break
+        stable = until_stable and bool(torch.equal(nxt, inliers))
+        T, inliers = T_next, nxt
+        if stable:
+            break
+    return T, inliers
 
 
 def register_correspondences(
@@ -237,33 +251,16 @@ def register_correspondences(
     #    the one with the most inliers wins (refining on a subset, or fewer steps, loses far
     #    pairs: real KITTI-raw 14-15 m apart 6 or 4 of 7 against 7)
     first_r2 = (cfg.first_refinement_radius * cfg.acceptance_radius) ** 2
-    refined, counts = refine_hypotheses(best, corr, r2, first_r2, cfg.num_refinement_steps)
-    win = int(torch.argmax(counts))  # the first of equals
+    refined, inliers = refine_hypotheses(best, corr, r2, first_r2, cfg.num_refinement_steps)
+    win = int(torch.argmax(inliers.sum(1)))  # the first of equals
     # 4. the winner refined until its inliers no longer change: near-equal candidates (one
     #    CPU's last digits may pick the other) end at the same transform
-    T, inliers = _converged(
-        refined[win : win + 1], corr, r2, CONVERGENCE_STEPS if cfg.num_refinement_steps else 0
-    )
-    return LGRResult(T[0], corr.ref, corr.src, corr.scores, inliers, len(hyps), True)
+    steps = CONVERGENCE_STEPS if cfg.num_refinement_steps else 0
+    T, inliers = refine_hypotheses(refined[win : win + 1], corr, r2, r2, steps, until_stable=True)
+    return LGRResult(T[0], corr.ref, corr.src, corr.scores, inliers[0], len(hyps), True)
 
 
 CONVERGENCE_STEPS = 20  # bound on the winner's further refinement steps
-
-
-def _converged(
-    T: torch.Tensor, corr: Correspondences, r2: float, steps: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """T (1, 4, 4) refined step by step until its inliers (L,) within sqrt(r2) stop changing."""
-    inliers = squared_residuals(T, corr.src, corr.ref)[0] < r2  # (L,)
-    for _ in range(steps):
-        T_next, _ = refine_hypotheses(T, corr, r2, r2, 1)
-        nxt = squared_residuals(T_next, corr.src, corr.ref)[0] < r2
-        if int(nxt.sum()) < 3:
-            break
-        T, done, inliers = T_next, bool(torch.equal(nxt, inliers)), nxt
-        if done:
-            break
-    return T, inliers
 
 
 def local_to_global_registration(
