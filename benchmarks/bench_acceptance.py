@@ -32,17 +32,23 @@ from dipr_ros.io.pairs import PairSample, read_pairs
 from dipr_ros.io.reporting import write_json
 from dipr_ros.sim.samples import simulated_pairs
 
+from harness import add_run_args, uptime
 from results_md import replace_section
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 FEATURES = ("sc_fraction", "inlier_ratio", "overlap")
-ZERO = {
-    "acceptance.min_sc_fraction": 0.0,
-    "acceptance.min_inlier_ratio": 0.0,
-    "acceptance.min_overlap": 0.0,
-    "acceptance.min_constraint": 0.0,
+# the measures whose thresholds are fitted, per preset: the indoor presets check the SC ratio, the
+# overlap and the constraint (RESULTS.md, indoor acceptance held out by scene)
+PRESET_FEATURES = {
+    "3dmatch": ("sc_ratio", "overlap", "constraint"),
+    "3dlomatch": ("sc_ratio", "overlap", "constraint"),
 }
+RECORDED = ("sc_fraction", "sc_ratio", "inlier_ratio", "overlap", "constraint")
+ZERO = {f"acceptance.min_{f}": 0.0 for f in RECORDED}
+FRAGMENTS = "rgbd_real_fragments"
+OVERLAP_BUCKETS = ((0.3, ">= 30 %"), (0.05, "5-30 %"), (0.0, "< 5 %"))  # (lower bound, name)
+O3D_ITERATIONS = 4_000_000
 
 
 @dataclass
@@ -55,6 +61,12 @@ class Case:
     target: np.ndarray
     T: np.ndarray | None  # None: unrelated clouds, any success is a false accept
     benchmark: str = "KITTI"
+    scenes: tuple = ()  # the real scenes its clouds show (the held-out folds); () simulated
+    overlap: float | None = None  # measured overlap of a right pair (its bucket)
+
+    @property
+    def id(self) -> str:  # as a PairSample (pair_sets.write_pairs_npz)
+        return self.name
 
 
 # -- the sets -----------------------------------------------------------------------------------
@@ -151,8 +163,11 @@ def lidar_cases(n_sim: int, n_cross: int) -> list[Case]:
     return cases
 
 
-def rgbd_cases(n_sim: int, n_low: int, n_cross: int, overlap=(0.3, 0.7)) -> list[Case]:
-    """Right-candidate and wrong RGB-D pairs for the 3dmatch presets."""
+def rgbd_cases(
+    n_sim: int, n_low: int, n_cross: int, overlap=(0.3, 0.7), fragments: int | None = None
+) -> list[Case]:
+    """Right-candidate and wrong RGB-D pairs for the 3dmatch presets (`fragments`: this many of the
+    real fragment pairs, evenly spread; None: all)."""
     sim = simulated_pairs("rgbd", n_sim, 0, overlap=overlap)
     low = simulated_pairs("rgbd", n_low, 1, overlap=(0.05, 0.3))
     real = _real("rgbd_3dmatch_dev")
@@ -171,7 +186,14 @@ def rgbd_cases(n_sim: int, n_low: int, n_cross: int, overlap=(0.3, 0.7)) -> list
         Case(s.id, "simulated room, 5-30 % overlap", s.source, s.target, s.T_target_source, "3DMatch")
         for s in low
     ]
-    cases += [Case(s.id, "real dev pair", s.source, s.target, s.T_target_source, "3DMatch") for s in real]
+    cases += [  # 3DMatch's fragments of 7-scenes-redkitchen: the kitchen of the real fragments
+        Case(s.id, "real dev pair", s.source, s.target, s.T_target_source, "3DMatch", ("redkitchen",))
+        for s in real
+    ]
+    real_fragments = fragment_cases()
+    if fragments is not None:
+        real_fragments = real_fragments[:: max(1, len(real_fragments) // max(1, fragments))]
+    cases += real_fragments
     cases += _cross(sim + low, 3, n_cross, "unrelated: other simulated room", "3DMatch")
     for k, s in enumerate((sim + real)[:20]):
         cases.append(
@@ -184,6 +206,38 @@ def rgbd_cases(n_sim: int, n_low: int, n_cross: int, overlap=(0.3, 0.7)) -> list
                 "3DMatch",
             )
         )
+    return cases
+
+
+def bucket_of(overlap: float) -> str:
+    return next(name for lo, name in OVERLAP_BUCKETS if overlap >= lo)
+
+
+def _scenes(pair_id: str) -> tuple:
+    """The scenes of a fragment pair id ('redkitchen_01_to_tabletop_00': redkitchen, tabletop)."""
+    return tuple(sorted({part.rsplit("_", 1)[0] for part in pair_id.split("_to_")}))
+
+
+def fragment_cases() -> list[Case]:
+    """The real indoor fragments (../shared/data/rgbd_real_fragments): the right-candidate pairs of
+    each scene, grouped by scene and overlap bucket, and the negatives (other scene, or no
+    overlap: any success is a false accept, whatever transform the file gives)."""
+    root = DATA / FRAGMENTS
+    if not (root / "negatives.json").is_file():
+        return []
+    cases = []
+    for s in read_pairs(root / "pairs.json"):
+        scenes = _scenes(s.id)
+        group = f"real fragments, {scenes[0]}, {bucket_of(s.overlap)} overlap"
+        cases.append(Case(s.id, group, s.source, s.target, s.T_target_source, s.benchmark, scenes, s.overlap))
+    clouds: dict = {}  # negatives.json has no transforms (read_pairs wants one): its clouds as they are
+    group = "unrelated: real fragments of another scene or without overlap"
+    for p in json.loads((root / "negatives.json").read_text())["pairs"]:
+        for k in ("source", "target"):
+            if p[k] not in clouds:
+                clouds[p[k]] = np.load(root / p[k])
+        src, tgt = clouds[p["source"]], clouds[p["target"]]
+        cases.append(Case(p["id"], group, src, tgt, None, "3DMatch", _scenes(p["id"]), 0.0))
     return cases
 
 
@@ -215,9 +269,11 @@ def run_case(pipe: DiprPipeline, case: Case) -> dict | None:
         "exit_stage": res.exit_stage,
         "failure_reason": res.failure_reason,
         "time_s": res.timings["total"],
+        "scenes": list(case.scenes),
+        "overlap_gt": case.overlap,
     }
     if acc is not None:
-        row.update({k: getattr(acc, k) for k in FEATURES + ("sc_score", "inliers", "residual", "constraint")})
+        row.update({k: getattr(acc, k) for k in RECORDED + ("sc_score", "inliers", "residual")})
         row["fine_points"] = [res.num_points.get("source_fine"), res.num_points.get("target_fine")]
     return row
 
@@ -227,7 +283,8 @@ def preset_cases(preset: str, quick: bool) -> list[Case]:
     if preset == "kitti":
         return lidar_cases(n_sim=12 if quick else 120, n_cross=8 if quick else 160)
     overlap = (0.3, 0.7) if preset == "3dmatch" else (0.1, 0.3)
-    return rgbd_cases(6 if quick else 60, 3 if quick else 30, 6 if quick else 170, overlap=overlap)
+    n = (6, 3, 6, 8) if quick else (60, 30, 170, None)
+    return rgbd_cases(*n[:3], overlap=overlap, fragments=n[3])
 
 
 def run_cases(preset: str, cases: list) -> list:
@@ -287,6 +344,91 @@ def fit_thresholds(rows: list, features: tuple = FEATURES) -> dict:
     return dict(zip(features, (float(x) for x in best)))
 
 
+def counts(rows: list, th: dict) -> dict:
+    """Right results accepted, wrong results (pairs with a transform) and negatives (no
+    transform exists) accepted under thresholds `th`."""
+    ok = [r for r in rows if "refused" not in r]
+    right = [r for r in ok if r["right"]]
+    wrong = [r for r in ok if r.get("has_gt", True) and not r["right"] and r.get("today")]
+    neg = [r for r in ok if not r.get("has_gt", True)]
+    return {
+        "right": len(right),
+        "accepted_right": sum(accepted(r, th) for r in right),
+        "wrong": len(wrong),
+        "wrong_accepted": sum(accepted(r, th) for r in wrong),
+        "negatives": len(neg),
+        "negatives_accepted": sum(accepted(r, th) for r in neg),
+    }
+
+
+def held_out(rows: list, features: tuple) -> list[dict]:
+    """Thresholds fitted without each real scene (on the simulated pairs and the other scenes) and
+    scored on the rows that show it; then fitted on the simulated pairs alone, scored on all the
+    real ones. A pair across two scenes belongs to the fold of each."""
+    scenes = sorted({s for r in rows for s in r.get("scenes", [])})
+    folds = [
+        (
+            f"all but {x}",
+            lambda r, x=x: x not in r.get("scenes", []),
+            x,
+            lambda r, x=x: x in r.get("scenes", []),
+        )
+        for x in scenes
+    ]
+    folds.append(("simulation", lambda r: not r.get("scenes"), "all real", lambda r: bool(r.get("scenes"))))
+    out = []
+    for fit_name, in_fit, test_name, in_test in folds:
+        fit = [r for r in rows if in_fit(r)]
+        test = [r for r in rows if in_test(r)]
+        th = fit_thresholds(fit, features)
+        out.append(
+            {
+                "fitted_on": fit_name,
+                "scored_on": test_name,
+                "thresholds": th,
+                "fit": counts(fit, th),
+                "test": counts(test, th),
+            }
+        )
+    return out
+
+
+def open3d_rows(cases: list, notes: list, timeout: float) -> dict:
+    """name -> {right, time_s} of Open3D FPFH + RANSAC (4M iterations, 0.999; the 3dmatch voxel)
+    on `cases`, run in a worker of the interpreter that imports open3d; {} (with a note) without."""
+    import tempfile
+
+    from harness import JobRunner, find_interpreters
+    from methods import anchor_params
+    from pair_sets import write_pairs_npz
+
+    python = find_interpreters({"o3d_ransac": ["open3d"]}, notes)["o3d_ransac"]
+    if python is None or not cases:
+        return {}
+    params = dict(anchor_params("rgbd", load_config("3dmatch").icp.max_correspondence_distance))
+    params["ransac_iterations"] = O3D_ITERATIONS
+    with tempfile.TemporaryDirectory() as tmp:
+        npz = str(write_pairs_npz(Path(tmp) / "pairs.npz", cases))
+        job = {"task": "pairs", "method": "o3d_ransac", "npz": npz, "params": params, "seed": 0}
+        res = JobRunner(Path(tmp), 1, timeout, Path(__file__))(job, "Open3D FPFH + RANSAC", python=python)
+    if "error" in res:
+        notes.append(f"Open3D: {res['error']}")
+        return {}
+    out = {}
+    for case, row in zip(cases, res["rows"]):
+        right = case.T is not None and bool(
+            evaluate(
+                np.asarray(row["T"]),
+                case.T,
+                case.benchmark,
+                case.source.astype(np.float64),
+                case.target.astype(np.float64),
+            )["success"]
+        )
+        out[case.name] = {"right": right, "time_s": row["time_s"]}
+    return out
+
+
 # -- report -------------------------------------------------------------------------------------
 def table(preset: str, rows: list, configured: dict, fitted: dict) -> str:
     lines = [
@@ -330,6 +472,55 @@ def table(preset: str, rows: list, configured: dict, fitted: dict) -> str:
     return "\n".join(lines)
 
 
+def held_out_table(folds: list) -> str:
+    lines = [
+        "Held out by scene (fitted with zero false accepts on the first column's rows, scored on the "
+        "second's; right accepted / right, wrong results accepted / wrong, negatives accepted / negatives):",
+        "",
+        "| fitted on | scored on | thresholds | fit: right | fit: wrong | fit: negatives | "
+        "test: right | test: wrong | test: negatives |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for f in folds:
+        cells = [
+            f"{c['accepted_right']}/{c['right']} | {c['wrong_accepted']}/{c['wrong']} | "
+            f"{c['negatives_accepted']}/{c['negatives']}"
+            for c in (f["fit"], f["test"])
+        ]
+        th = _fmt(f["thresholds"]) or "-"
+        lines.append(f"| {f['fitted_on']} | {f['scored_on']} | {th} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
+def bucket_table(rows: list, th: dict, o3d: dict) -> str:
+    """The real fragments by scene and overlap bucket: RR (right and accepted) with the preset's
+    thresholds, right results rejected, wrong results / negatives accepted; Open3D beside."""
+    real = [r for r in rows if r["group"].startswith(("real fragments", "unrelated: real fragments"))]
+    if not real:
+        return ""
+    lines = [
+        "Real fragments (rgbd_real_fragments), the preset's thresholds; Open3D FPFH + RANSAC "
+        f"({O3D_ITERATIONS:,} iterations) on the same pairs:",
+        "",
+        "| set | pairs | right (checks off) | RR (right, accepted) | right rejected | wrong accepted | "
+        "Open3D RR | DIPR s / pair (median) | Open3D s / pair |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for g in sorted({r["group"] for r in real}):
+        rs = [r for r in real if r["group"] == g]
+        c = counts(rs, th)
+        o = [o3d[r["name"]] for r in rs if r["name"] in o3d]
+        o3d_rr = f"{sum(x['right'] for x in o) / len(o):.0%}" if o and c["negatives"] == 0 else "-"
+        o3d_t = f"{np.median([x['time_s'] for x in o]):.2f}" if o else "-"
+        acc = c["negatives_accepted"] if c["negatives"] else c["wrong_accepted"]
+        rr = f"{c['accepted_right'] / len(rs):.0%}" if not c["negatives"] else "-"
+        lines.append(
+            f"| {g} | {len(rs)} | {c['right']} | {rr} | {c['right'] - c['accepted_right']} | {acc} | "
+            f"{o3d_rr} | {np.median([r['time_s'] for r in rs if 'time_s' in r]):.2f} | {o3d_t} |"
+        )
+    return "\n".join(lines)
+
+
 def _fmt(th: dict) -> str:
     return "(" + ", ".join(f"{k} >= {v:.3g}" for k, v in th.items() if v) + ")" if any(th.values()) else ""
 
@@ -346,30 +537,57 @@ def main(argv=None) -> int:
         default=None,
         help="score the rows of an earlier run's JSON instead of registering again",
     )
+    ap.add_argument(
+        "--open3d",
+        action="store_true",
+        help="also run Open3D FPFH + RANSAC on the real fragments (the interpreter that imports open3d)",
+    )
+    add_run_args(ap, "acceptance_<date>.json")
     args = ap.parse_args(argv)
-    report = {"date": datetime.date.today().isoformat(), "machine": platform.platform(), "presets": {}}
+    if args.worker:
+        from harness import worker_main
+        from methods import pairs_worker
+
+        return worker_main(*args.worker, {"pairs": pairs_worker})
+    report = {
+        "date": datetime.date.today().isoformat(),
+        "machine": platform.platform(),
+        "uptime": uptime(),
+        "presets": {},
+        "notes": [],
+    }
     sections = []
-    earlier = json.loads(args.rows_from.read_text())["presets"] if args.rows_from else {}
+    earlier = json.loads(args.rows_from.read_text()) if args.rows_from else {}
+    o3d = earlier.get("open3d", {})
+    if args.open3d and not o3d:
+        o3d = open3d_rows(fragment_cases(), report["notes"], args.job_timeout)
+    report["open3d"] = o3d
     for preset in args.presets:
         rows = (
-            earlier[preset]["rows"]
-            if preset in earlier
+            earlier["presets"][preset]["rows"]
+            if preset in earlier.get("presets", {})
             else run_cases(preset, preset_cases(preset, args.quick))
         )
+        features = PRESET_FEATURES.get(preset, FEATURES)
         cfg = load_config(preset).acceptance
-        configured = {f: getattr(cfg, f"min_{f}") for f in FEATURES}
-        fitted = fit_thresholds(rows)
-        sections.append(table(preset, rows, configured, fitted))
+        configured = {f: getattr(cfg, f"min_{f}") for f in features}
+        fitted = fit_thresholds(rows, features)
+        folds = held_out(rows, features) if any(r.get("scenes") for r in rows) else []
+        parts = [table(preset, rows, configured, fitted), held_out_table(folds) if folds else ""]
+        parts.append(bucket_table(rows, configured, o3d))
+        sections.append("\n\n".join(p for p in parts if p))
         print(sections[-1], "\n")
         report["presets"][preset] = {
             "configured": configured,
             "fitted": fitted,
+            "held_out": folds,
             "rows": rows,
             "today": score(rows, {}),
             "with_configured": score(rows, configured),
             "with_fitted": score(rows, fitted),
         }
-    out = args.json or ROOT / "benchmarks" / "results" / f"acceptance_{report['date']}.json"
+    report["uptime_end"] = uptime()
+    out = args.json or (args.out or ROOT / "benchmarks" / "results") / f"acceptance_{report['date']}.json"
     write_json(out, report)
     if args.results_md:
         _update_results(args.results_md, "\n\n".join(sections), report["date"])

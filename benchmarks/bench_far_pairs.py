@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from harness import JobRunner, add_run_args, find_interpreters, machine_info, uptime, worker_main
-from methods import anchor_params, library_versions, make_adapter, set_threads, timed_call
-from pair_sets import load_pairs_npz, write_pairs_npz
+from methods import anchor_params, pairs_worker
+from pair_sets import write_pairs_npz
 from results_md import fmt, md_table, pct, replace_section
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -304,17 +304,6 @@ def parent_main(args) -> int:
 
 # =============================================================================================
 # worker side
-
-
-def pairs_worker(job: dict) -> dict:
-    set_threads(job)
-    run = make_adapter(job)
-    rows = []
-    for pid, source, target in load_pairs_npz(job["npz"]):
-        row = timed_call(run, source, target)
-        row["id"] = pid
-        rows.append(row)
-    return {"rows": rows, "versions": library_versions(job["method"])}
 
 
 def main(argv=None) -> int:

@@ -213,6 +213,20 @@ def timed_call(run, source, target) -> dict:
     return row
 
 
+def pairs_worker(job: dict) -> dict:
+    """Worker task 'pairs': job['method'] on every pair of job['npz'] (pair_sets.write_pairs_npz)."""
+    from pair_sets import load_pairs_npz
+
+    set_threads(job)
+    run = make_adapter(job)
+    rows = []
+    for pid, source, target in load_pairs_npz(job["npz"]):
+        row = timed_call(run, source, target)
+        row["id"] = pid
+        rows.append(row)
+    return {"rows": rows, "versions": library_versions(job["method"])}
+
+
 # =============================================================================================
 # odometry methods
 

@@ -10,7 +10,9 @@ classifier:
 refined_nodes:
   eps: [0.25, 0.30, 0.35, 0.40]
   min_pts: 5
-acceptance:
-  min_sc_fraction: 0.065          # SC / fine points; with min_overlap: recall 98 %, 85 of 233 wrong results still accepted (RESULTS.md)
+acceptance:                  # zero false accepts on the real fragments + simulated rooms (RESULTS.md)
+  min_sc_ratio: 0.15
+  min_overlap: 0.21
+  min_constraint: 0.17
 pipeline:
   max_local_iterations: 4

@@ -29,11 +29,12 @@ icp:
   voxel_size: 0.025
   max_correspondence_distance: 0.1
   normal_radius: 0.08
-acceptance:                  # calibrated: benchmarks/bench_acceptance.py
-  min_sc_fraction: 0.06          # SC / fine points; with min_overlap: recall 99 %, 102 of 211 wrong results still accepted (RESULTS.md)
-  min_overlap: 0.12
-  overlap_radius: 0.1          # m: the fine voxel
-  min_constraint: 0.002         # right results >= 0.0047 (planar rooms)
+acceptance:                  # calibrated on the real fragments + simulated rooms, held out by scene: benchmarks/bench_acceptance.py
+  min_sc_fraction: 0.0           # off: the smaller cloud's point count sets it (a small fragment of another scene: 0.28-0.62)
+  min_sc_ratio: 0.143            # SC / correspondences scored: negatives <= 0.152, right >= 0.159 (RESULTS.md)
+  min_overlap: 0.25
+  overlap_radius: 0.05           # m: two level-0 voxels (at 10 cm a point of another room lies near some surface)
+  min_constraint: 0.031          # right results >= 0.047 (planar rooms)
 prior:                       # a predicted transform (odometry: constant velocity) restricts coarse matching
   num_correspondences: 256
   node_radius: 0.6             # m: node pairs farther apart under the prediction are not matched

@@ -92,3 +92,92 @@ def test_rows_from_an_earlier_run_and_the_results_section(bench, tmp_path):
     assert "## Other\n\nkept" in text and "## Acceptance of results (bench_acceptance.py)" in text
     bench._update_results(md, "again", "2026-01-01")  # replaces the section, keeps the rest
     assert md.read_text().count("## Acceptance of results") == 1 and "again" in md.read_text()
+
+
+def _scene_row(right, sc_ratio, overlap, scenes, has_gt=True, group="real fragments, a, >= 30 % overlap"):
+    return {
+        "name": f"{'-'.join(scenes)}{sc_ratio}{overlap}{right}",
+        "group": group,
+        "right": right,
+        "today": True,
+        "has_gt": has_gt,
+        "scenes": list(scenes),
+        "sc_ratio": sc_ratio,
+        "overlap": overlap,
+        "constraint": 0.3,
+        "time_s": 0.2,
+    }
+
+
+def test_counts_tell_wrong_results_from_negatives(bench):
+    rows = [
+        _scene_row(True, 0.3, 0.5, ("a",)),
+        _scene_row(False, 0.2, 0.5, ("a",)),  # a wrong result of a pair that has a transform
+        _scene_row(False, 0.2, 0.5, ("a", "b"), has_gt=False),  # no transform exists
+        {"name": "x", "group": "g", "refused": "too few points"},
+    ]
+    c = bench.counts(rows, {"sc_ratio": 0.1})
+    assert c == {
+        "right": 1,
+        "accepted_right": 1,
+        "wrong": 1,
+        "wrong_accepted": 1,
+        "negatives": 1,
+        "negatives_accepted": 1,
+    }
+    assert bench.counts(rows, {"sc_ratio": 0.25})["negatives_accepted"] == 0
+
+
+def test_held_out_fits_without_the_scene_it_scores(bench):
+    # scene b's negatives reach an SC ratio that nothing in simulation or scene a shows: thresholds
+    # fitted without b accept them, thresholds fitted with b (on a's fold) do not
+    sim = [_scene_row(True, 0.4, 0.6, ()), _scene_row(False, 0.1, 0.6, ())]
+    a = [_scene_row(True, 0.38, 0.5, ("a",)), _scene_row(False, 0.15, 0.4, ("a",))]
+    b = [_scene_row(True, 0.5, 0.7, ("b",)), _scene_row(False, 0.36, 0.6, ("a", "b"), has_gt=False)]
+    folds = {f["scored_on"]: f for f in bench.held_out(sim + a + b, ("sc_ratio", "overlap"))}
+    assert set(folds) == {"a", "b", "all real"}
+    assert folds["b"]["fitted_on"] == "all but b"
+    assert folds["b"]["fit"]["negatives"] == 0 and folds["b"]["test"]["negatives"] == 1
+    assert folds["b"]["test"]["negatives_accepted"] == 1  # the fit never saw them
+    assert folds["a"]["fit"]["negatives_accepted"] == 0 and folds["a"]["test"]["accepted_right"] == 1
+    text = bench.held_out_table(list(folds.values()))
+    assert "| all but b | b |" in text and "| simulation | all real |" in text
+
+
+def test_the_bucket_table_puts_open3d_beside_the_same_pairs(bench):
+    rows = [
+        _scene_row(True, 0.3, 0.5, ("a",)),
+        _scene_row(True, 0.1, 0.5, ("a",)),  # right but rejected by the threshold
+        _scene_row(False, 0.3, 0.5, ("a", "b"), False, "unrelated: real fragments of another scene"),
+        _scene_row(True, 0.4, 0.5, (), group="simulated room"),  # not in the table
+    ]
+    o3d = {rows[0]["name"]: {"right": True, "time_s": 3.0}, rows[1]["name"]: {"right": False, "time_s": 5.0}}
+    text = bench.bucket_table(rows, {"sc_ratio": 0.2}, o3d)
+    assert "| real fragments, a, >= 30 % overlap | 2 | 2 | 50% | 1 | 0 | 50% | 0.20 | 4.00 |" in text
+    assert "| unrelated: real fragments of another scene | 1 | 0 | - | 0 | 1 | - | 0.20 | - |" in text
+    assert bench.bucket_table(rows[3:], {}, {}) == ""
+
+
+def test_fragment_pairs_are_labelled_by_scene_and_bucket(bench):
+    assert bench._scenes("redkitchen_01_to_tabletop_00") == ("redkitchen", "tabletop")
+    assert [bench.bucket_of(x) for x in (0.31, 0.3, 0.29, 0.05, 0.0)] == [">= 30 %"] * 2 + ["5-30 %"] * 2 + [
+        "< 5 %"
+    ]
+    if not (bench.DATA / bench.FRAGMENTS / "negatives.json").is_file():
+        pytest.skip("../shared/data/rgbd_real_fragments is not here")
+    cases = bench.fragment_cases()
+    negatives = [c for c in cases if c.T is None]
+    assert len(negatives) == 40 and len(cases) == 202
+    assert all(c.group.startswith("unrelated") for c in negatives)
+    assert {c.scenes for c in cases if c.T is not None} == {("redkitchen",), ("tabletop",)}
+    assert all(c.overlap >= 0.05 for c in cases if c.T is not None)
+
+
+def test_open3d_is_skipped_with_a_note_where_no_interpreter_has_it(bench, monkeypatch):
+    import harness
+
+    monkeypatch.setattr(
+        harness, "find_interpreters", lambda needs, notes: notes.append("no open3d") or {"o3d_ransac": None}
+    )
+    notes = []
+    assert bench.open3d_rows([object()], notes, 10.0) == {} and notes == ["no open3d"]
