@@ -7,7 +7,9 @@ Usage: .venv/bin/python benchmarks/bench_acceptance_sensors.py [--sensors NAME .
 Pairs per simulated sensor (dipr_ros.sim.sensor_sequence, every sensor of SENSOR_NAMES, in the
 street, campus and indoor scenes at 10 Hz): frames (k, k + step) of one sequence, right when the
 result passes the KITTI rule (RRE < 5 deg, RTE < 2 m) and wrong otherwise, plus pairs of frames of
-two different scenes (always wrong). Real ones: the raw22 HDL-64 bag and its variants
+two different scenes (always wrong); pair-mode pairs 5-30 m apart (bench_far_pairs.py's sets of
+the simulated HDL-64 / OS1-64 streets and the real raw22 drive, with their negatives). Real ones:
+the raw22 HDL-64 bag and its variants
 (dipr_ros.sim.real_variants: VLP-16-like rings, the 70 deg wedge, keyframe clouds) and the Livox
 keyframe bag, with their reference poses. Every pair is registered with the kitti preset, the
 lengths scaled from the target's point spacing as consecutive mode does (dipr_ros.core.data_scale),
@@ -31,7 +33,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from bench_acceptance import ZERO, fit_thresholds, score
+from bench_acceptance import RECORDED, ZERO, fit_thresholds, score
 
 from dipr_ros.core import data_scale
 from dipr_ros.core.config import load_config
@@ -55,6 +57,7 @@ MEASURE_SETS = {
     "invariant": ("sc_ratio", "inlier_ratio", "overlap"),
 }
 QUICK = {"sensors": ["vlp16", "os1_64_keyframe"], "frames": 5, "steps": [1, 3]}
+FAR_SENSORS = ("hdl64", "os1_64")  # the simulated sensors of the far-pair sets (bench_far_pairs.py)
 
 
 # -- the pairs ------------------------------------------------------------------------------------
@@ -136,8 +139,62 @@ def cross_rows(seqs: dict, sensor: str) -> list[dict]:
     return rows
 
 
-def collect(sensors, frames: int, steps, seed: int, data: Path) -> list[dict]:
+def far_rows(sensors, seed: int, data: Path, per_bucket: int = 4) -> list[dict]:
+    """Pair-mode pairs 5-30 m apart (bench_far_pairs' sets: simulated streets, revisits the other
+    way, the real raw22 drive up to 16 m) and their negatives, for the sensors that have them."""
+    from bench_far_pairs import real_sets, sim_sets
+
     rows = []
+    for sensor in [s for s in FAR_SENSORS if s in sensors]:
+        sets, negatives = sim_sets([sensor], [seed], per_bucket, 8.0)
+        for name, buckets in sets.items():
+            for b, pairs in buckets.items():
+                for p in pairs:
+                    pipe = scaled_pipeline(p.target)
+                    rows.append(
+                        run_pair(pipe, p.source, p.target, p.T_target_source, sensor, f"{name}, {b:g} m")
+                    )
+        for p in negatives:
+            rows.append(
+                run_pair(
+                    scaled_pipeline(p.target),
+                    p.source,
+                    p.target,
+                    None,
+                    sensor,
+                    "unrelated: far, other street",
+                )
+            )
+    sets, negatives = real_sets(data, per_bucket, [])
+    for b, pairs in sets.get("raw22", {}).items():
+        for p in pairs:
+            rows.append(
+                run_pair(
+                    scaled_pipeline(p.target),
+                    p.source,
+                    p.target,
+                    p.T_target_source,
+                    "real_hdl64",
+                    f"real raw22, {b:g} m",
+                )
+            )
+    for p in negatives:
+        rows.append(
+            run_pair(
+                scaled_pipeline(p.target),
+                p.source,
+                p.target,
+                None,
+                "real_hdl64",
+                "unrelated: raw22 vs KITTI 00",
+            )
+        )
+    print(f"far pairs: {len(rows)} rows", flush=True)
+    return rows
+
+
+def collect(sensors, frames: int, steps, seed: int, data: Path) -> list[dict]:
+    rows = far_rows(sensors, seed, data)
     for sensor in sensors:
         seqs = sim_sequences(sensor, frames, seed)
         for scene, seq in seqs.items():
@@ -170,11 +227,7 @@ def leave_one_out(rows: list[dict], features: tuple) -> dict:
 
 def report_rows(rows: list[dict]) -> dict:
     cfg = load_config("kitti").acceptance
-    preset = {
-        "sc_fraction": cfg.min_sc_fraction,
-        "inlier_ratio": cfg.min_inlier_ratio,
-        "overlap": cfg.min_overlap,
-    }
+    preset = {f: getattr(cfg, f"min_{f}") for f in RECORDED}
     ok = usable(rows)
     per_sensor = {}
     for sensor in sorted({r["sensor"] for r in ok}):
@@ -218,8 +271,8 @@ def section(report: dict) -> str:
         "right / pairs",
         "preset: false accepts",
         "preset: right accepted",
-        "LOSO today's set: false accepts",
-        "LOSO today's set: right accepted",
+        "LOSO sc_fraction set: false accepts",
+        "LOSO sc_fraction set: right accepted",
         "LOSO invariant set: false accepts",
         "LOSO invariant set: right accepted",
         "min sc_fraction of right",
@@ -230,15 +283,17 @@ def section(report: dict) -> str:
         "",
         f"Generated {report['date']} ({report['command']}); rows in `results/{report['json_name']}`. "
         "Pairs of each simulated sensor (street, campus, indoor; frames apart: "
-        f"{', '.join(map(str, report['steps']))}) and of the real bags, registered with the kitti preset "
+        f"{', '.join(map(str, report['steps']))}) and of the real bags, and pair-mode pairs 5-30 m apart "
+        "(bench_far_pairs' sets: hdl64, os1_64, real_hdl64, with their negatives), "
+        "registered with the kitti preset "
         "(lengths scaled from the data), all thresholds off; right = KITTI rule; unrelated scenes are wrong. "
         f"Preset thresholds: {th(r['preset_thresholds'])}. LOSO: thresholds fitted on every other sensor "
-        "(zero false accepts, most right results), scored on the held-out one; today's set = "
+        "(zero false accepts, most right results), scored on the held-out one; sc_fraction set = "
         "sc_fraction (SC / fine points), inlier ratio, overlap; invariant set = sc_ratio "
         "(SC / min(correspondences, the classifier's cap)), inlier ratio, overlap.",
         "",
         *md_table(cols, body),
-        f"Fitted on all sensors: today's set {th(r['fitted_on_all']['today'])}; invariant set "
+        f"Fitted on all sensors: sc_fraction set {th(r['fitted_on_all']['today'])}; invariant set "
         f"{th(r['fitted_on_all']['invariant'])}.",
     ]
     return "\n".join(lines) + "\n"

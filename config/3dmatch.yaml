@@ -30,7 +30,6 @@ icp:
   max_correspondence_distance: 0.1
   normal_radius: 0.08
 acceptance:                  # calibrated on the real fragments + simulated rooms, held out by scene: benchmarks/bench_acceptance.py
-  min_sc_fraction: 0.0           # off: the smaller cloud's point count sets it (a small fragment of another scene: 0.28-0.62)
   min_sc_ratio: 0.143            # SC / correspondences scored: negatives <= 0.152, right >= 0.159 (RESULTS.md)
   min_overlap: 0.25
   overlap_radius: 0.05           # m: two level-0 voxels (at 10 cm a point of another room lies near some surface)

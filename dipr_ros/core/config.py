@@ -180,15 +180,16 @@ class AcceptanceConfig:
     benchmarks/bench_acceptance.py)."""
 
     min_inlier_ratio: float = setting(0.0, lo=0.0, hi=1.0, doc="inliers / correspondences of the kept stage")
-    # right results >= 0.071, wrong ones <= 0.044
+    # off: it falls with the separation and with the point counts (far pairs right at 0.027-0.06,
+    # a small cloud of another place above 0.28); min_sc_ratio replaces it
     min_sc_fraction: float = setting(
-        0.055, lo=0.0, hi=1.0, doc="SC score of the kept stage / fine points of the smaller cloud"
+        0.0, lo=0.0, hi=1.0, doc="SC score of the kept stage / fine points of the smaller cloud"
     )
-    # off until calibrated on the far pairs and indoor fragments too: over 14 simulated sensors and
-    # the real bags, left-one-sensor-out thresholds on it kept as many or more right results than
-    # on sc_fraction, with as few or fewer false accepts (RESULTS.md, acceptance across sensors)
+    # over 16 LiDARs (simulated and real), scenes and 1-30 m between the scans: right results with
+    # overlap >= min_overlap score >= 0.076, wrong ones <= 0.055 (RESULTS.md, acceptance across
+    # sensors); it does not grow with the clouds' point counts
     min_sc_ratio: float = setting(
-        0.0, lo=0.0, hi=1.0, doc="SC score of the kept stage / min(correspondences, classifier cap)"
+        0.065, lo=0.0, hi=1.0, doc="SC score of the kept stage / min(correspondences, classifier cap)"
     )
     # right >= 0.71, wrong <= 0.58 (a second guard)
     min_overlap: float = setting(
