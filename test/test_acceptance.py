@@ -186,3 +186,60 @@ def test_the_memory_bound_is_a_clear_input_error(pair):
 def test_the_indoor_preset_refuses_a_street_scan(pair):
     with pytest.raises(InputError, match="more than pipeline.max_extent = 100 m for preset '3dmatch'"):
         DiprPipeline("3dmatch").register(pair["source"], pair["target"])
+
+
+# -- real data: the presets' thresholds on pairs they were not tuned to refuse by luck -------------
+def _fragments(name: str) -> list:
+    import json
+
+    path = shared_dataset("rgbd_real_fragments").parent / name
+    return json.loads(path.read_text())["pairs"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "pair_id",
+    [  # all four were accepted with the SC-fraction check (a small fragment's SC fraction is large)
+        "tabletop_00_to_redkitchen_13",
+        "tabletop_01_to_redkitchen_03",
+        "tabletop_01_to_redkitchen_00",
+        "tabletop_00_to_redkitchen_04",
+    ],
+)
+def test_a_real_fragment_of_another_scene_is_not_a_success(pair_id):
+    root = shared_dataset("rgbd_real_fragments").parent
+    p = next(p for p in _fragments("negatives.json") if p["id"] == pair_id)
+    res = DiprPipeline("3dmatch").register(np.load(root / p["source"]), np.load(root / p["target"]))
+    assert not res.success and "acceptance." in res.failure_reason, res.failure_reason
+
+
+@pytest.mark.slow
+def test_a_real_fragment_pair_of_one_scene_is_accepted_and_right():
+    root = shared_dataset("rgbd_real_fragments").parent
+    p = next(p for p in _fragments("pairs.json") if p["id"] == "redkitchen_13_to_redkitchen_12")
+    src, tgt = np.load(root / p["source"]), np.load(root / p["target"])
+    res = DiprPipeline("3dmatch").register(src, tgt)
+    assert res.success, res.failure_reason
+    m = evaluate(
+        res.transform, np.array(p["T_target_source"]), "3DMatch", src.astype(float), tgt.astype(float)
+    )
+    assert m["success"]
+
+
+@pytest.mark.slow
+def test_a_real_pair_15_m_apart_is_accepted_and_right():
+    # the SC fraction fell below its threshold at this separation; the SC ratio holds (issue 23)
+    from dipr_ros.core.geometry import relative_rotation_error, relative_translation_error
+    from dipr_ros.sim.real_variants import real_sequence
+
+    bag = shared_dataset("lidar_kitti00_f0_f1").parents[1] / "rosbag_kitti_raw22"
+    if not bag.is_dir():
+        pytest.skip(f"real data not available: {bag}")
+    seq = real_sequence(bag, "full")
+    T = seq.T_target_source(3, 21)
+    assert np.linalg.norm(T[:3, 3]) > 14.0
+    res = DiprPipeline("kitti").register(seq.points[21], seq.points[3])
+    assert res.success, res.failure_reason
+    assert (
+        relative_rotation_error(res.transform, T) < 5.0 and relative_translation_error(res.transform, T) < 2.0
+    )
