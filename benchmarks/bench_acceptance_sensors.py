@@ -15,11 +15,12 @@ keyframe bag, with their reference poses. Every pair is registered with the kitt
 lengths scaled from the target's point spacing as consecutive mode does (dipr_ros.core.data_scale),
 and every acceptance threshold at zero, so that all measures are recorded.
 
-Measure sets compared: today's (sc_fraction = SC / fine points, inlier ratio, overlap) and
-`sc_ratio` = SC / min(correspondences, the classifier's cap) (acceptance.Acceptance: the largest
-consistent set as a fraction of the most it could be, whatever the clouds' point counts). For
-each sensor X and set: today's preset thresholds on X, and thresholds fitted (zero false accepts,
-most right results, bench_acceptance.fit_thresholds) on every sensor but X, scored on X. Writes
+Measure sets compared: the preset's checks (`sc_ratio` = SC / min(correspondences, the
+classifier's cap), the largest consistent set as a fraction of the most it could be, whatever the
+clouds' point counts; overlap; constraint) and the same with `sc_fraction` = SC / fine points in
+place of the SC ratio (the check it replaced). For each sensor X and set: the preset's thresholds
+on X, and thresholds fitted (zero false accepts, most right results,
+bench_acceptance.fit_thresholds) on every sensor but X, scored on X. Writes
 benchmarks/results/acceptance_sensors_<date>.json and the RESULTS.md section.
 """
 
@@ -52,9 +53,9 @@ REAL = {  # group -> (bag, lasers in its scan order or None, variants)
     "real_hdl64": ("rosbag_kitti_raw22", 64, ("full", "vlp16_like", "front_wedge_70", "keyframe")),
     "real_livox_keyframe": ("rosbag_livox_hku2", None, ("full",)),
 }
-MEASURE_SETS = {
-    "today": ("sc_fraction", "inlier_ratio", "overlap"),
-    "invariant": ("sc_ratio", "inlier_ratio", "overlap"),
+MEASURE_SETS = {  # the checks of the kitti preset, with the SC fraction or the SC ratio
+    "today": ("sc_fraction", "overlap", "constraint"),
+    "invariant": ("sc_ratio", "overlap", "constraint"),
 }
 QUICK = {"sensors": ["vlp16", "os1_64_keyframe"], "frames": 5, "steps": [1, 3]}
 FAR_SENSORS = ("hdl64", "os1_64")  # the simulated sensors of the far-pair sets (bench_far_pairs.py)
@@ -289,8 +290,8 @@ def section(report: dict) -> str:
         "(lengths scaled from the data), all thresholds off; right = KITTI rule; unrelated scenes are wrong. "
         f"Preset thresholds: {th(r['preset_thresholds'])}. LOSO: thresholds fitted on every other sensor "
         "(zero false accepts, most right results), scored on the held-out one; sc_fraction set = "
-        "sc_fraction (SC / fine points), inlier ratio, overlap; invariant set = sc_ratio "
-        "(SC / min(correspondences, the classifier's cap)), inlier ratio, overlap.",
+        "sc_fraction (SC / fine points), overlap, constraint; invariant set (the preset's checks) = "
+        "sc_ratio (SC / min(correspondences, the classifier's cap)), overlap, constraint.",
         "",
         *md_table(cols, body),
         f"Fitted on all sensors: sc_fraction set {th(r['fitted_on_all']['today'])}; invariant set "
