@@ -17,6 +17,7 @@ def _row(sensor, right, sc_fraction, sc_ratio, overlap=0.9, inlier_ratio=0.1):
         "sc_ratio": sc_ratio,
         "inlier_ratio": inlier_ratio,
         "overlap": overlap,
+        "constraint": 0.3,
         "fine_points": [1000, 1200],
     }
 
