@@ -393,9 +393,10 @@ def held_out(rows: list, features: tuple) -> list[dict]:
     return out
 
 
-def open3d_rows(cases: list, notes: list, timeout: float) -> dict:
+def open3d_rows(cases: list, notes: list, timeout: float, chunk: int = 16) -> dict:
     """name -> {right, time_s} of Open3D FPFH + RANSAC (4M iterations, 0.999; the 3dmatch voxel)
-    on `cases`, run in a worker of the interpreter that imports open3d; {} (with a note) without."""
+    on `cases`, run in workers of the interpreter that imports open3d, `chunk` pairs a worker (each
+    within `timeout`); {} (with a note) without one."""
     import tempfile
 
     from harness import JobRunner, find_interpreters
@@ -407,25 +408,41 @@ def open3d_rows(cases: list, notes: list, timeout: float) -> dict:
         return {}
     params = dict(anchor_params("rgbd", load_config("3dmatch").icp.max_correspondence_distance))
     params["ransac_iterations"] = O3D_ITERATIONS
-    with tempfile.TemporaryDirectory() as tmp:
-        npz = str(write_pairs_npz(Path(tmp) / "pairs.npz", cases))
-        job = {"task": "pairs", "method": "o3d_ransac", "npz": npz, "params": params, "seed": 0}
-        res = JobRunner(Path(tmp), 1, timeout, Path(__file__))(job, "Open3D FPFH + RANSAC", python=python)
-    if "error" in res:
-        notes.append(f"Open3D: {res['error']}")
-        return {}
     out = {}
-    for case, row in zip(cases, res["rows"]):
-        right = case.T is not None and bool(
-            evaluate(
-                np.asarray(row["T"]),
-                case.T,
-                case.benchmark,
-                case.source.astype(np.float64),
-                case.target.astype(np.float64),
-            )["success"]
-        )
-        out[case.name] = {"right": right, "time_s": row["time_s"]}
+    with tempfile.TemporaryDirectory() as tmp:
+        runner = JobRunner(Path(tmp), 1, timeout, Path(__file__))
+        for k in range(0, len(cases), chunk):
+            part = cases[k : k + chunk]
+            npz = str(write_pairs_npz(Path(tmp) / f"pairs_{k}.npz", part))
+            job = {"task": "pairs", "method": "o3d_ransac", "npz": npz, "params": params, "seed": 0}
+            res = runner(
+                job, f"Open3D FPFH + RANSAC, pairs {k + 1}-{k + len(part)} of {len(cases)}", python=python
+            )
+            if "error" in res:
+                notes.append(f"Open3D, pairs {k + 1}-{k + len(part)}: {res['error']}")
+                continue
+            for case, row in zip(part, res["rows"]):
+                out[case.name] = {"right": _right(case, np.asarray(row["T"])), "time_s": row["time_s"]}
+    return out
+
+
+def _right(case: Case, T: np.ndarray) -> bool:
+    """Whether T passes the benchmark's rule (never for a pair without a transform)."""
+    if case.T is None:
+        return False
+    src, tgt = case.source.astype(np.float64), case.target.astype(np.float64)
+    return bool(evaluate(T, case.T, case.benchmark, src, tgt)["success"])
+
+
+def every_nth_of_each_group(cases: list, n: int) -> list:
+    """Every n-th case of each group (the first included): a subset that keeps every group."""
+    seen: dict = {}
+    out = []
+    for c in cases:
+        k = seen.get(c.group, 0)
+        seen[c.group] = k + 1
+        if k % n == 0:
+            out.append(c)
     return out
 
 
@@ -500,23 +517,27 @@ def bucket_table(rows: list, th: dict, o3d: dict) -> str:
         return ""
     lines = [
         "Real fragments (rgbd_real_fragments), the preset's thresholds; Open3D FPFH + RANSAC "
-        f"({O3D_ITERATIONS:,} iterations) on the same pairs:",
+        f"({O3D_ITERATIONS:,} iterations) on the pairs it ran (all, or every n-th of each set), DIPR's RR on "
+        "the same pairs beside it:",
         "",
         "| set | pairs | right (checks off) | RR (right, accepted) | right rejected | wrong accepted | "
-        "Open3D RR | DIPR s / pair (median) | Open3D s / pair |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "Open3D RR (pairs) | DIPR RR on them | DIPR s / pair (median) | Open3D s / pair |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for g in sorted({r["group"] for r in real}):
         rs = [r for r in real if r["group"] == g]
         c = counts(rs, th)
-        o = [o3d[r["name"]] for r in rs if r["name"] in o3d]
-        o3d_rr = f"{sum(x['right'] for x in o) / len(o):.0%}" if o and c["negatives"] == 0 else "-"
-        o3d_t = f"{np.median([x['time_s'] for x in o]):.2f}" if o else "-"
+        both = [r for r in rs if r["name"] in o3d]
+        o3d_rr = dipr_rr = "-"
+        if both and not c["negatives"]:
+            o3d_rr = f"{sum(o3d[r['name']]['right'] for r in both) / len(both):.0%} ({len(both)})"
+            dipr_rr = f"{counts(both, th)['accepted_right'] / len(both):.0%}"
+        o3d_t = f"{np.median([o3d[r['name']]['time_s'] for r in both]):.2f}" if both else "-"
         acc = c["negatives_accepted"] if c["negatives"] else c["wrong_accepted"]
         rr = f"{c['accepted_right'] / len(rs):.0%}" if not c["negatives"] else "-"
         lines.append(
             f"| {g} | {len(rs)} | {c['right']} | {rr} | {c['right'] - c['accepted_right']} | {acc} | "
-            f"{o3d_rr} | {np.median([r['time_s'] for r in rs if 'time_s' in r]):.2f} | {o3d_t} |"
+            f"{o3d_rr} | {dipr_rr} | {np.median([r['time_s'] for r in rs if 'time_s' in r]):.2f} | {o3d_t} |"
         )
     return "\n".join(lines)
 
@@ -542,6 +563,14 @@ def main(argv=None) -> int:
         action="store_true",
         help="also run Open3D FPFH + RANSAC on the real fragments (the interpreter that imports open3d)",
     )
+    ap.add_argument(
+        "--open3d-every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="Open3D on every N-th fragment pair of each group (4M iterations take 3-60 s a pair)",
+    )
+    ap.add_argument("--open3d-from", type=Path, help="the Open3D rows of an earlier run's JSON")
     add_run_args(ap, "acceptance_<date>.json")
     args = ap.parse_args(argv)
     if args.worker:
@@ -559,8 +588,11 @@ def main(argv=None) -> int:
     sections = []
     earlier = json.loads(args.rows_from.read_text()) if args.rows_from else {}
     o3d = earlier.get("open3d", {})
+    if args.open3d_from:
+        o3d = json.loads(args.open3d_from.read_text())["open3d"]
     if args.open3d and not o3d:
-        o3d = open3d_rows(fragment_cases(), report["notes"], args.job_timeout)
+        cases = every_nth_of_each_group(fragment_cases(), args.open3d_every)
+        o3d = open3d_rows(cases, report["notes"], args.job_timeout)
     report["open3d"] = o3d
     for preset in args.presets:
         rows = (

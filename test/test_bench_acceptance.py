@@ -153,8 +153,13 @@ def test_the_bucket_table_puts_open3d_beside_the_same_pairs(bench):
     ]
     o3d = {rows[0]["name"]: {"right": True, "time_s": 3.0}, rows[1]["name"]: {"right": False, "time_s": 5.0}}
     text = bench.bucket_table(rows, {"sc_ratio": 0.2}, o3d)
-    assert "| real fragments, a, >= 30 % overlap | 2 | 2 | 50% | 1 | 0 | 50% | 0.20 | 4.00 |" in text
-    assert "| unrelated: real fragments of another scene | 1 | 0 | - | 0 | 1 | - | 0.20 | - |" in text
+    assert (
+        "| real fragments, a, >= 30 % overlap | 2 | 2 | 50% | 1 | 0 | 50% (2) | 50% | 0.20 | 4.00 |" in text
+    )
+    assert "| unrelated: real fragments of another scene | 1 | 0 | - | 0 | 1 | - | - | 0.20 | - |" in text
+    # Open3D on one of the two: its RR and DIPR's on that pair
+    one = bench.bucket_table(rows, {"sc_ratio": 0.2}, {rows[1]["name"]: {"right": True, "time_s": 5.0}})
+    assert "| 2 | 2 | 50% | 1 | 0 | 100% (1) | 0% | 0.20 | 5.00 |" in one
     assert bench.bucket_table(rows[3:], {}, {}) == ""
 
 
@@ -171,6 +176,13 @@ def test_fragment_pairs_are_labelled_by_scene_and_bucket(bench):
     assert all(c.group.startswith("unrelated") for c in negatives)
     assert {c.scenes for c in cases if c.T is not None} == {("redkitchen",), ("tabletop",)}
     assert all(c.overlap >= 0.05 for c in cases if c.T is not None)
+
+
+def test_every_nth_of_each_group_keeps_every_group(bench):
+    cases = [bench.Case(f"{g}{k}", g, None, None, None) for g in "ab" for k in range(5)]
+    picked = [c.name for c in bench.every_nth_of_each_group(cases, 2)]
+    assert picked == ["a0", "a2", "a4", "b0", "b2", "b4"]
+    assert len(bench.every_nth_of_each_group(cases, 1)) == 10
 
 
 def test_open3d_is_skipped_with_a_note_where_no_interpreter_has_it(bench, monkeypatch):
