@@ -37,13 +37,7 @@ from results_md import replace_section
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
-FEATURES = ("sc_fraction", "inlier_ratio", "overlap")
-# the measures whose thresholds are fitted, per preset: the indoor presets check the SC ratio, the
-# overlap and the constraint (RESULTS.md, indoor acceptance held out by scene)
-PRESET_FEATURES = {
-    "3dmatch": ("sc_ratio", "overlap", "constraint"),
-    "3dlomatch": ("sc_ratio", "overlap", "constraint"),
-}
+FEATURES = ("sc_ratio", "overlap", "constraint")  # the measures every preset checks (thresholds fitted)
 RECORDED = ("sc_fraction", "sc_ratio", "inlier_ratio", "overlap", "constraint")
 ZERO = {f"acceptance.min_{f}": 0.0 for f in RECORDED}
 FRAGMENTS = "rgbd_real_fragments"
@@ -600,7 +594,7 @@ def main(argv=None) -> int:
             if preset in earlier.get("presets", {})
             else run_cases(preset, preset_cases(preset, args.quick))
         )
-        features = PRESET_FEATURES.get(preset, FEATURES)
+        features = FEATURES
         cfg = load_config(preset).acceptance
         configured = {f: getattr(cfg, f"min_{f}") for f in features}
         fitted = fit_thresholds(rows, features)

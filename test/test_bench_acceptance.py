@@ -31,6 +31,7 @@ def _row(right, sc, overlap, today=True, group="g"):
         "right": right,
         "today": today,
         "sc_fraction": sc,
+        "sc_ratio": sc,
         "inlier_ratio": 0.05,
         "overlap": overlap,
         "sc_score": 100 * sc,
@@ -60,8 +61,8 @@ def test_score_and_fit(bench):
     fitted = bench.fit_thresholds(rows)
     s = bench.score(rows, fitted)
     assert s["false_accepts"] == 0 and s["accepted_right"] == 3
-    assert 0.04 < fitted["sc_fraction"] <= 0.07 or 0.5 < fitted["overlap"] <= 0.75
-    text = bench.table("kitti", rows, {"sc_fraction": 0.05, "inlier_ratio": 0.0, "overlap": 0.6}, fitted)
+    assert 0.04 < fitted["sc_ratio"] <= 0.07 or 0.5 < fitted["overlap"] <= 0.75
+    text = bench.table("kitti", rows, {"sc_ratio": 0.05, "overlap": 0.6, "constraint": 0.05}, fitted)
     assert "| today (inliers, collinearity, rigidity) | 4 | 3 | 3 | 3 | 100.0% | 50.0% |" in text
 
 

@@ -185,15 +185,16 @@ class AcceptanceConfig:
     min_sc_fraction: float = setting(
         0.0, lo=0.0, hi=1.0, doc="SC score of the kept stage / fine points of the smaller cloud"
     )
-    # over 16 LiDARs (simulated and real), scenes and 1-30 m between the scans: right results with
-    # overlap >= min_overlap score >= 0.076, wrong ones <= 0.055 (RESULTS.md, acceptance across
+    # over 16 LiDARs (simulated and real), scenes and 1-30 m between the scans: right results
+    # score >= 0.076, wrong ones with overlap >= 0.45 <= 0.055 (RESULTS.md, acceptance across
     # sensors); it does not grow with the clouds' point counts
     min_sc_ratio: float = setting(
         0.065, lo=0.0, hi=1.0, doc="SC score of the kept stage / min(correspondences, classifier cap)"
     )
-    # right >= 0.71, wrong <= 0.58 (a second guard)
+    # over the same LiDAR pairs and simulated scans of other streets: right results >= 0.597 (but
+    # for pairs of the real Livox keyframe bag, 0.27-0.6), wrong ones with SC ratio >= 0.065 <= 0.558
     min_overlap: float = setting(
-        0.45, lo=0.0, hi=1.0, doc="fraction of source fine points near a target one after alignment"
+        0.57, lo=0.0, hi=1.0, doc="fraction of source fine points near a target one after alignment"
     )
     overlap_radius: float = setting(
         1.2,
