@@ -462,7 +462,7 @@ def table(preset: str, rows: list, configured: dict, fitted: dict) -> str:
     lines += [
         "",
         "| set | pairs | refused (InputError) | right | accepted (preset thresholds) | "
-        "SC fraction med (right / wrong) | overlap med (right / wrong) |",
+        "SC ratio med (right / wrong) | overlap med (right / wrong) |",
         "|---|---|---|---|---|---|---|",
     ]
     for g in groups:
@@ -475,8 +475,8 @@ def table(preset: str, rows: list, configured: dict, fitted: dict) -> str:
         wrong = [r for r in ok if not r["right"]]
         lines.append(
             f"| {g} | {len(rs)} | {len(rs) - len(ok)} | {len(right)} | "
-            f"{sum(accepted(r, configured) for r in ok)} | {med('sc_fraction', right)} / "
-            f"{med('sc_fraction', [r for r in wrong if 'sc_fraction' in r])} | "
+            f"{sum(accepted(r, configured) for r in ok)} | {med('sc_ratio', right)} / "
+            f"{med('sc_ratio', [r for r in wrong if 'sc_ratio' in r])} | "
             f"{med('overlap', right)} / "
             f"{med('overlap', [r for r in wrong if 'overlap' in r])} |"
         )

@@ -10,9 +10,8 @@ classifier:
 refined_nodes:
   eps: [0.25, 0.30, 0.35, 0.40]
   min_pts: 5
-acceptance:                  # zero false accepts on the real fragments + simulated rooms (RESULTS.md)
-  min_sc_ratio: 0.15
-  min_overlap: 0.21
-  min_constraint: 0.17
+acceptance:                  # zero false accepts on the real fragments + simulated rooms, this preset (RESULTS.md)
+  min_sc_ratio: 0.216
+  min_overlap: 0.206
 pipeline:
   max_local_iterations: 4
