@@ -581,6 +581,7 @@ def main(argv=None) -> int:
     }
     sections = []
     earlier = json.loads(args.rows_from.read_text()) if args.rows_from else {}
+    report["notes"] += earlier.get("notes", [])
     o3d = earlier.get("open3d", {})
     if args.open3d_from:
         o3d = json.loads(args.open3d_from.read_text())["open3d"]
@@ -613,17 +614,21 @@ def main(argv=None) -> int:
             "with_fitted": score(rows, fitted),
         }
     report["uptime_end"] = uptime()
+    # when the rows were registered (an earlier run's, when they come from one), with the load
+    report["registered"] = earlier.get("registered") or [report["uptime"], report["uptime_end"]]
     out = args.json or (args.out or ROOT / "benchmarks" / "results") / f"acceptance_{report['date']}.json"
     write_json(out, report)
     if args.results_md:
-        _update_results(args.results_md, "\n\n".join(sections), report["date"])
+        notes = "".join(f"\n\nNote: {n}" for n in report["notes"])
+        _update_results(args.results_md, "\n\n".join(sections) + notes, report["date"], report["registered"])
     return 0
 
 
-def _update_results(path: Path, body: str, date: str) -> None:
+def _update_results(path: Path, body: str, date: str, registered: list | None = None) -> None:
     head = "## Acceptance of results (bench_acceptance.py)"
     text = path.read_text() if path.is_file() else ""
-    section = f"{head}\n\nGenerated {date}; rows in results/acceptance_{date}.json.\n\n{body}\n"
+    when = f" Rows registered from `{registered[0]}` to `{registered[1]}`." if registered else ""
+    section = f"{head}\n\nGenerated {date}; rows in results/acceptance_{date}.json.{when}\n\n{body}\n"
     path.write_text(replace_section(text, head, section))
 
 
