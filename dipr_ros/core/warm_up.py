@@ -23,16 +23,18 @@ STEP_M = 0.5  # forward motion between the synthetic scans
 
 def synthetic_scan(seed: int = 0) -> np.ndarray:
     """(N, 3) float64 points of a small street-like scene in a sensor frame 1.7 m above a ground
-    plane: the ground, a wall along it and two across, 40 box-shaped clusters (42k points)."""
+    plane: a 27 x 16 m stretch of ground closed by a wall along it and two across, 40 box-shaped
+    clusters (42k points). Closed so that its surfaces fix the motion in every direction well
+    enough for every preset's acceptance (translational constraint > 0.16 once scaled to it)."""
     rng = np.random.default_rng(seed)
-    ground = np.c_[rng.uniform(-30.0, 30.0, (20000, 2)), rng.normal(-1.7, 0.02, 20000)]
-    side = np.c_[rng.uniform(-30.0, 30.0, 5000), rng.normal(8.0, 0.02, 5000), rng.uniform(-1.7, 3.0, 5000)]
+    ground = np.c_[rng.uniform([-15.0, -8.0], [12.0, 8.0], (20000, 2)), rng.normal(-1.7, 0.02, 20000)]
+    side = np.c_[rng.uniform(-15.0, 12.0, 5000), rng.normal(8.0, 0.02, 5000), rng.uniform(-1.7, 3.0, 5000)]
     front = np.c_[
         rng.choice([-15.0, 12.0], 10000) + rng.normal(0.0, 0.02, 10000),
         rng.uniform(-8.0, 8.0, 10000),
         rng.uniform(-1.7, 3.0, 10000),
     ]
-    centres = np.c_[rng.uniform(-20.0, 20.0, (40, 2)), np.full(40, -1.0)]  # (40, 3)
+    centres = np.c_[rng.uniform([-12.0, -6.0], [10.0, 6.0], (40, 2)), np.full(40, -1.0)]  # (40, 3)
     boxes = (centres[:, None, :] + rng.uniform(-0.5, 0.5, (40, 300, 3))).reshape(-1, 3)
     return np.concatenate([ground, side, front, boxes])
 
