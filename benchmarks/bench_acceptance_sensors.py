@@ -142,54 +142,27 @@ def cross_rows(seqs: dict, sensor: str) -> list[dict]:
 
 def far_rows(sensors, seed: int, data: Path, per_bucket: int = 4) -> list[dict]:
     """Pair-mode pairs 5-30 m apart (bench_far_pairs' sets: simulated streets, revisits the other
-    way, the real raw22 drive up to 16 m) and their negatives, for the sensors that have them."""
+    way, the real raw22 drive up to 16 m) for the sensors that have them, and the negatives: the
+    real drive against KITTI 00 (those of two simulated streets need two seeds)."""
     from bench_far_pairs import real_sets, sim_sets
+
+    def rows_of(pairs, sensor: str, group: str) -> list[dict]:
+        return [
+            run_pair(scaled_pipeline(p.target), p.source, p.target, p.T_target_source, sensor, group)
+            for p in pairs
+        ]
 
     rows = []
     for sensor in [s for s in FAR_SENSORS if s in sensors]:
         sets, negatives = sim_sets([sensor], [seed], per_bucket, 8.0)
         for name, buckets in sets.items():
             for b, pairs in buckets.items():
-                for p in pairs:
-                    pipe = scaled_pipeline(p.target)
-                    rows.append(
-                        run_pair(pipe, p.source, p.target, p.T_target_source, sensor, f"{name}, {b:g} m")
-                    )
-        for p in negatives:
-            rows.append(
-                run_pair(
-                    scaled_pipeline(p.target),
-                    p.source,
-                    p.target,
-                    None,
-                    sensor,
-                    "unrelated: far, other street",
-                )
-            )
+                rows += rows_of(pairs, sensor, f"{name}, {b:g} m")
+        rows += rows_of(negatives, sensor, "unrelated: far, other street")  # no transform: wrong
     sets, negatives = real_sets(data, per_bucket, [])
     for b, pairs in sets.get("raw22", {}).items():
-        for p in pairs:
-            rows.append(
-                run_pair(
-                    scaled_pipeline(p.target),
-                    p.source,
-                    p.target,
-                    p.T_target_source,
-                    "real_hdl64",
-                    f"real raw22, {b:g} m",
-                )
-            )
-    for p in negatives:
-        rows.append(
-            run_pair(
-                scaled_pipeline(p.target),
-                p.source,
-                p.target,
-                None,
-                "real_hdl64",
-                "unrelated: raw22 vs KITTI 00",
-            )
-        )
+        rows += rows_of(pairs, "real_hdl64", f"real raw22, {b:g} m")
+    rows += rows_of(negatives, "real_hdl64", "unrelated: raw22 vs KITTI 00")
     print(f"far pairs: {len(rows)} rows", flush=True)
     return rows
 
