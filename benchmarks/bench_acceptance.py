@@ -3,13 +3,17 @@ wrong registrations, with today's checks and with the thresholds in the preset f
 
 Usage: .venv/bin/python benchmarks/bench_acceptance.py [--quick] [--presets kitti 3dmatch]
        [--json benchmarks/results/acceptance_<date>.json] [--results-md benchmarks/RESULTS.md]
+       [--rows-from JSON] [--open3d [--open3d-every N] | --open3d-from JSON]
 
 Per preset, pairs are registered with every acceptance threshold at zero (so all measures are
 recorded) and labelled: right when the transform passes the benchmark's rule against ground truth,
 wrong otherwise; pairs of unrelated clouds (other streets / rooms, random clouds, real scans of
 other places) are always wrong. The report gives false accepts and recall of `success` for
 (a) today's checks, (b) the preset's thresholds, and the thresholds fitted on this data (zero false
-accepts, most right results kept, then the largest margin).
+accepts, most right results kept, then the largest margin). The indoor presets also register the
+real fragments of ../shared/data/rgbd_real_fragments: reported by scene and overlap bucket, with
+thresholds held out by scene (fitted without a scene, scored on it) and, with --open3d, Open3D
+FPFH + RANSAC on the same pairs.
 """
 
 from __future__ import annotations
@@ -242,16 +246,7 @@ def run_case(pipe: DiprPipeline, case: Case) -> dict | None:
         res = pipe.register(case.source, case.target)
     except InputError as exc:
         return {"name": case.name, "group": case.group, "refused": str(exc)}
-    right = False  # a transform returned (today's checks) that passes the benchmark's rule
-    if case.T is not None and res.success:
-        m = evaluate(
-            res.transform,
-            case.T,
-            case.benchmark,
-            case.source.astype(np.float64),
-            case.target.astype(np.float64),
-        )
-        right = bool(m["success"])
+    right = res.success and _right(case, res.transform)  # returned (today's checks) and right
     acc = res.acceptance
     row = {
         "name": case.name,
