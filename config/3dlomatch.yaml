@@ -13,5 +13,6 @@ refined_nodes:
 acceptance:                  # zero false accepts on the real fragments + simulated rooms, this preset (RESULTS.md)
   min_sc_ratio: 0.216
   min_overlap: 0.206
+  min_constraint: 0.16
 pipeline:
   max_local_iterations: 4

@@ -29,11 +29,11 @@ icp:
   voxel_size: 0.025
   max_correspondence_distance: 0.1
   normal_radius: 0.08
-acceptance:                  # zero false accepts on the real fragments + simulated rooms: benchmarks/bench_acceptance.py
-  min_sc_ratio: 0.132            # SC / correspondences scored (real negatives <= 0.152 but refused by the others)
+acceptance:                  # fitted on the real fragments + simulated rooms: benchmarks/bench_acceptance.py
+  min_sc_ratio: 0.143            # SC / correspondences scored (real negatives <= 0.152, refused by the others too)
   min_overlap: 0.25
   overlap_radius: 0.05           # m: two level-0 voxels (at 10 cm a point of another room lies near some surface)
-  min_constraint: 0.16           # simulated rooms of one generator look alike below it; real right results >= 0.047
+  min_constraint: 0.031          # real right results >= 0.047; 0.16 also refuses simulated rooms of one generator that look alike, but half the right simulated results
 prior:                       # a predicted transform (odometry: constant velocity) restricts coarse matching
   num_correspondences: 256
   node_radius: 0.6             # m: node pairs farther apart under the prediction are not matched

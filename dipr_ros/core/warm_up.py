@@ -25,7 +25,8 @@ def synthetic_scan(seed: int = 0) -> np.ndarray:
     """(N, 3) float64 points of a small street-like scene in a sensor frame 1.7 m above a ground
     plane: a 27 x 16 m stretch of ground closed by a wall along it and two across, 40 box-shaped
     clusters (42k points). Closed so that its surfaces fix the motion in every direction well
-    enough for every preset's acceptance (translational constraint > 0.16 once scaled to it)."""
+    enough for every preset's acceptance (translational constraint > 0.16 once scaled to it, the
+    strictest preset's threshold)."""
     rng = np.random.default_rng(seed)
     ground = np.c_[rng.uniform([-15.0, -8.0], [12.0, 8.0], (20000, 2)), rng.normal(-1.7, 0.02, 20000)]
     side = np.c_[rng.uniform(-15.0, 12.0, 5000), rng.normal(8.0, 0.02, 5000), rng.uniform(-1.7, 3.0, 5000)]
