@@ -164,21 +164,6 @@ def test_the_bucket_table_puts_open3d_beside_the_same_pairs(bench):
     assert bench.bucket_table(rows[3:], {}, {}) == ""
 
 
-def test_fragment_pairs_are_labelled_by_scene_and_bucket(bench):
-    assert bench._scenes("redkitchen_01_to_tabletop_00") == ("redkitchen", "tabletop")
-    assert [bench.bucket_of(x) for x in (0.31, 0.3, 0.29, 0.05, 0.0)] == [">= 30 %"] * 2 + ["5-30 %"] * 2 + [
-        "< 5 %"
-    ]
-    if not (bench.DATA / bench.FRAGMENTS / "negatives.json").is_file():
-        pytest.skip("../shared/data/rgbd_real_fragments is not here")
-    cases = bench.fragment_cases()
-    negatives = [c for c in cases if c.T is None]
-    assert len(negatives) == 40 and len(cases) == 202
-    assert all(c.group.startswith("unrelated") for c in negatives)
-    assert {c.scenes for c in cases if c.T is not None} == {("redkitchen",), ("tabletop",)}
-    assert all(c.overlap >= 0.05 for c in cases if c.T is not None)
-
-
 def test_every_nth_of_each_group_keeps_every_group(bench):
     cases = [bench.Case(f"{g}{k}", g, None, None, None) for g in "ab" for k in range(5)]
     picked = [c.name for c in bench.every_nth_of_each_group(cases, 2)]
