@@ -19,6 +19,7 @@ import torch
 from .config import LGRConfig
 
 PRESCORE_CORRESPONDENCES = 2048  # hypotheses are first ranked on this many correspondences
+CONVERGENCE_STEPS = 20  # bound on the winner's further refinement steps
 
 
 @dataclass
@@ -258,9 +259,6 @@ def register_correspondences(
     steps = CONVERGENCE_STEPS if cfg.num_refinement_steps else 0
     T, inliers = refine_hypotheses(refined[win : win + 1], corr, r2, r2, steps, until_stable=True)
     return LGRResult(T[0], corr.ref, corr.src, corr.scores, inliers[0], len(hyps), True)
-
-
-CONVERGENCE_STEPS = 20  # bound on the winner's further refinement steps
 
 
 def local_to_global_registration(
